@@ -1,0 +1,27 @@
+"""ament_python-compatible setup: `pip install -e .` here, or `colcon build` in a ROS 2 workspace."""
+
+from setuptools import find_packages, setup
+
+PACKAGE = "nwm"
+
+setup(
+    name=PACKAGE,
+    version="0.1.0",
+    description="Navigation world model served as a ROS 2 Jazzy node",
+    license="Apache-2.0",
+    python_requires=">=3.11",
+    packages=find_packages(include=["nwm_core", "nwm_core.*", "nwm_ros", "nwm_ros.*"]),
+    package_data={"nwm_core": ["weights/*.safetensors", "weights/*.json"]},
+    data_files=[
+        ("share/ament_index/resource_index/packages", [f"resource/{PACKAGE}"]),
+        (f"share/{PACKAGE}", ["package.xml"]),
+    ],
+    install_requires=[],  # pinned in requirements.txt; ROS packages come from the workspace
+    tests_require=["pytest"],
+    entry_points={
+        "console_scripts": [
+            "nwm = nwm_core.cli:main",
+            "nwm_node = nwm_ros.node:main",
+        ],
+    },
+)
