@@ -1,0 +1,113 @@
+"""GNM/NWM trajectory folders: `<traj>/<i>.jpg` + `traj_data.pkl` {position (T, 2), yaw (T,)}.
+
+`traj_data.pkl` is the only pickle the project ever reads, and it is read by an unpickler
+that can rebuild numpy arrays and nothing else: a pickle is a program, and a downloaded
+dataset must not be able to run code.
+"""
+
+from __future__ import annotations
+
+import pickle
+from pathlib import Path
+
+import numpy as np
+
+from nwm_core.data.jpeg import decode_jpeg, encode_jpeg
+from nwm_core.data.trajectory import Trajectory, steady_timestamps
+from nwm_core.errors import DataError
+
+POSES_FILE = "traj_data.pkl"
+
+# Exactly what numpy (1.x: numpy.core, 2.x: numpy._core) needs to rebuild plain and object arrays.
+_ALLOWED_GLOBALS = {
+    (module, name)
+    for module in ("numpy.core.multiarray", "numpy._core.multiarray")
+    for name in ("_reconstruct", "scalar")
+} | {("numpy", "ndarray"), ("numpy", "dtype")}
+
+
+class _NumpyOnlyUnpickler(pickle.Unpickler):
+    def find_class(self, module: str, name: str):
+        if (module, name) not in _ALLOWED_GLOBALS:
+            raise pickle.UnpicklingError(f"refusing to load {module}.{name}: only numpy arrays are allowed")
+        return super().find_class(module, name)
+
+
+def load_numpy_pickle(path: Path) -> object:
+    """Unpickle a file that may contain only numpy arrays, dicts, lists and plain scalars."""
+    try:
+        with open(path, "rb") as file:
+            return _NumpyOnlyUnpickler(file).load()
+    except FileNotFoundError:
+        raise DataError(f"{path}: file not found") from None
+    except (pickle.UnpicklingError, EOFError, ValueError, TypeError, AttributeError) as error:
+        raise DataError(f"{path}: not a numpy-only pickle: {error}") from None
+
+
+def _as_float_column(values: object, field: str, path: Path) -> np.ndarray:
+    """(T,) float64 from a plain or object array whose elements may be 1-element arrays."""
+    try:
+        return np.array([float(np.ravel(v)[0]) for v in np.asarray(values, dtype=object).ravel()])
+    except (TypeError, ValueError, IndexError) as error:
+        raise DataError(f"{path}: field '{field}' is not a sequence of numbers: {error}") from None
+
+
+def read_gnm_poses(path: Path) -> np.ndarray:
+    """(T, 3) poses from a `traj_data.pkl`, handling go_stanford's object arrays."""
+    data = load_numpy_pickle(path)
+    if not isinstance(data, dict) or not {"position", "yaw"} <= data.keys():
+        raise DataError(f"{path}: expected a dict with 'position' and 'yaw'")
+    position = np.asarray(data["position"], dtype=object)
+    if position.ndim != 2 or position.shape[1] < 2:
+        raise DataError(f"{path}: 'position' must have shape (T, 2), got {position.shape}")
+    x = _as_float_column(position[:, 0], "position", path)
+    y = _as_float_column(position[:, 1], "position", path)
+    yaw = _as_float_column(data["yaw"], "yaw", path)
+    if len(yaw) != len(x):
+        raise DataError(f"{path}: {len(yaw)} yaw values for {len(x)} positions")
+    return np.stack([x, y, yaw], axis=1)
+
+
+def read_gnm_trajectory(folder: Path, frames: bool = True) -> Trajectory:
+    """One GNM trajectory folder. `frames=False` reads poses only (e.g. `scand_odom`)."""
+    folder = Path(folder)
+    poses = read_gnm_poses(folder / POSES_FILE)
+    images = None
+    if frames:
+        decoded = []
+        for step in range(len(poses)):
+            image_path = folder / f"{step}.jpg"
+            try:
+                data = image_path.read_bytes()
+            except FileNotFoundError:
+                raise DataError(f"{image_path}: frame of step {step} is missing ({len(poses)} poses)") from None
+            decoded.append(decode_jpeg(data, f"{image_path} (step {step})"))
+        shapes = {image.shape for image in decoded}
+        if len(shapes) > 1:
+            raise DataError(f"{folder}: frames have differing sizes {sorted(shapes)}")
+        images = np.stack(decoded) if decoded else None
+    return Trajectory(str(folder), poses, steady_timestamps(len(poses)), images)
+
+
+def read_gnm_dataset(root: Path, frames: bool = True) -> list[Trajectory]:
+    """Every trajectory folder (one holding `traj_data.pkl`) directly under `root`, sorted by name."""
+    root = Path(root)
+    if not root.is_dir():
+        raise DataError(f"{root}: dataset folder not found")
+    folders = sorted(p.parent for p in root.glob(f"*/{POSES_FILE}"))
+    if not folders:
+        raise DataError(f"{root}: no '<trajectory>/{POSES_FILE}' found")
+    return [read_gnm_trajectory(folder, frames) for folder in folders]
+
+
+def write_gnm_trajectory(trajectory: Trajectory, folder: Path) -> Path:
+    """Write a trajectory as a GNM folder: plain float64 arrays, frames as `<i>.jpg`."""
+    folder = Path(folder)
+    folder.mkdir(parents=True, exist_ok=True)
+    if trajectory.frames is not None:
+        for step, frame in enumerate(trajectory.frames):
+            (folder / f"{step}.jpg").write_bytes(encode_jpeg(frame))
+    poses = {"position": trajectory.poses[:, :2].copy(), "yaw": trajectory.poses[:, 2].copy()}
+    with open(folder / POSES_FILE, "wb") as file:
+        pickle.dump(poses, file)
+    return folder

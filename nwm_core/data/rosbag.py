@@ -1,0 +1,178 @@
+"""ROS bags (rosbag2 sqlite3/mcap, ROS 1 `.bag`) <-> trajectories, through `rosbags` (no ROS install needed).
+
+Reading takes the first present topic of each default list (SCAND and RECON-style names) or
+the topics the caller names, and resamples to 4 Hz by "latest image and latest odometry
+every 0.25 s". Message time is the header stamp, or the recording time when a stamp is zero.
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+from typing import Sequence
+
+import cv2
+import numpy as np
+from rosbags.highlevel import AnyReader, AnyReaderError
+from rosbags.rosbag1 import Writer as Ros1Writer
+from rosbags.rosbag2 import StoragePlugin, Writer as Ros2Writer
+from rosbags.typesys import Stores, get_typestore
+
+from nwm_core.data.jpeg import decode_jpeg, encode_jpeg
+from nwm_core.data.trajectory import STEP_SECONDS, Trajectory, latest_at_ticks, wrap_angle
+from nwm_core.errors import DataError
+
+IMAGE_TOPICS = ("/image_raw/compressed", "/camera/rgb/image_raw/compressed", "/image_raw", "/camera/rgb/image_raw")
+ODOMETRY_TOPICS = ("/odom", "/jackal_velocity_controller/odom")
+COMPRESSED_IMAGE, RAW_IMAGE, ODOMETRY = "sensor_msgs/msg/CompressedImage", "sensor_msgs/msg/Image", "nav_msgs/msg/Odometry"
+STORAGES = ("mcap", "sqlite3", "ros1")
+
+_CHANNELS = {"rgb8": 3, "bgr8": 3, "mono8": 1, "bgra8": 4, "rgba8": 4}
+_TO_RGB = {"bgr8": cv2.COLOR_BGR2RGB, "mono8": cv2.COLOR_GRAY2RGB, "bgra8": cv2.COLOR_BGRA2RGB, "rgba8": cv2.COLOR_RGBA2RGB}
+
+
+def raw_image_to_rgb(message, where: str) -> np.ndarray:
+    """RGB uint8 (H, W, 3) from a sensor_msgs/Image in rgb8, bgr8, mono8, bgra8 or rgba8."""
+    channels = _CHANNELS.get(message.encoding)
+    if channels is None:
+        raise DataError(f"{where}: unsupported image encoding '{message.encoding}' (use one of {', '.join(_CHANNELS)})")
+    row_bytes = message.width * channels
+    data = np.asarray(message.data, dtype=np.uint8)
+    if message.step < row_bytes or len(data) < message.step * message.height:
+        raise DataError(f"{where}: image data ({len(data)} bytes, step {message.step}) too short for {message.width}x{message.height} {message.encoding}")
+    pixels = data[: message.step * message.height].reshape(message.height, message.step)[:, :row_bytes]
+    pixels = pixels.reshape(message.height, message.width, channels)
+    return pixels.copy() if message.encoding == "rgb8" else cv2.cvtColor(pixels, _TO_RGB[message.encoding])
+
+
+def _yaw_from_quaternion(q) -> float:
+    return float(np.arctan2(2.0 * (q.w * q.z + q.x * q.y), 1.0 - 2.0 * (q.y * q.y + q.z * q.z)))
+
+
+def _stamp_ns(message, recorded_ns: int) -> int:
+    stamp = message.header.stamp
+    stamp_ns = int(stamp.sec) * 1_000_000_000 + int(stamp.nanosec)
+    return stamp_ns or recorded_ns
+
+
+def _pick_topic(available: dict, requested: str | None, defaults: Sequence[str], kind: str, path: Path) -> str:
+    candidates = (requested,) if requested else defaults
+    for topic in candidates:
+        if topic in available:
+            return topic
+    raise DataError(f"{path}: no {kind} topic {' or '.join(candidates)}; the bag has {', '.join(sorted(available)) or 'no topics'}")
+
+
+def _increasing(stamps: list[int], topic: str, path: Path) -> np.ndarray:
+    stamps = np.asarray(stamps, dtype=np.int64)
+    backwards = np.flatnonzero(np.diff(stamps) <= 0)
+    if backwards.size:
+        index = backwards[0] + 1
+        raise DataError(f"{path}: {topic} stamps not increasing at message {index} ({stamps[index - 1]} ns then {stamps[index]} ns)")
+    return stamps
+
+
+def read_bag_trajectory(path: Path, image_topic: str | None = None, odometry_topic: str | None = None) -> Trajectory:
+    """A rosbag2 directory or ROS 1 `.bag` file as a 4 Hz trajectory."""
+    path = Path(path)
+    if not path.exists():
+        raise DataError(f"{path}: bag not found")
+    typestore = get_typestore(Stores.ROS1_NOETIC if path.suffix == ".bag" else Stores.ROS2_JAZZY)
+    try:
+        with AnyReader([path], default_typestore=typestore) as reader:
+            topics = {c.topic: c for c in reader.connections}
+            image_name = _pick_topic(topics, image_topic, IMAGE_TOPICS, "image", path)
+            odometry_name = _pick_topic(topics, odometry_topic, ODOMETRY_TOPICS, "odometry", path)
+            connections = [c for c in reader.connections if c.topic in (image_name, odometry_name)]
+            images, image_stamps, poses, odometry_stamps = [], [], [], []
+            for connection, recorded_ns, raw in reader.messages(connections=connections):
+                message = reader.deserialize(raw, connection.msgtype)
+                if connection.topic == image_name:
+                    images.append((connection.msgtype, message))
+                    image_stamps.append(_stamp_ns(message, recorded_ns))
+                else:
+                    pose = message.pose.pose
+                    poses.append((pose.position.x, pose.position.y, _yaw_from_quaternion(pose.orientation)))
+                    odometry_stamps.append(_stamp_ns(message, recorded_ns))
+    except AnyReaderError as error:
+        raise DataError(f"{path}: not a readable bag: {error}") from None
+    for topic, stamps in ((image_name, image_stamps), (odometry_name, odometry_stamps)):
+        if not stamps:
+            raise DataError(f"{path}: topic {topic} has no messages")
+    ticks, (image_index, odometry_index) = latest_at_ticks(
+        [_increasing(image_stamps, image_name, path), _increasing(odometry_stamps, odometry_name, path)]
+    )
+    frames = []
+    for step, index in enumerate(image_index):
+        msgtype, message = images[index]
+        where = f"{path}:{image_name} (message {index}, step {step})"
+        frames.append(decode_jpeg(message.data, where) if msgtype == COMPRESSED_IMAGE else raw_image_to_rgb(message, where))
+    return Trajectory(str(path), np.asarray(poses)[odometry_index], ticks / 1e9, np.stack(frames))
+
+
+def _header(typestore, stamp_ns: int, frame_id: str):
+    m = typestore.types
+    stamp = m["builtin_interfaces/msg/Time"](sec=stamp_ns // 1_000_000_000, nanosec=stamp_ns % 1_000_000_000)
+    ros1 = "seq" in m["std_msgs/msg/Header"].__dataclass_fields__
+    return m["std_msgs/msg/Header"](**({"seq": 0} if ros1 else {}), stamp=stamp, frame_id=frame_id)
+
+
+def _odometry_message(typestore, pose: np.ndarray, stamp_ns: int):
+    m = typestore.types
+    half = pose[2] / 2
+    quaternion = m["geometry_msgs/msg/Quaternion"](x=0.0, y=0.0, z=float(np.sin(half)), w=float(np.cos(half)))
+    point = m["geometry_msgs/msg/Point"](x=float(pose[0]), y=float(pose[1]), z=0.0)
+    covariance = np.zeros(36, dtype=np.float64)
+    still = m["geometry_msgs/msg/Vector3"](x=0.0, y=0.0, z=0.0)
+    return m[ODOMETRY](
+        header=_header(typestore, stamp_ns, "odom"),
+        child_frame_id="base_link",
+        pose=m["geometry_msgs/msg/PoseWithCovariance"](pose=m["geometry_msgs/msg/Pose"](position=point, orientation=quaternion), covariance=covariance),
+        twist=m["geometry_msgs/msg/TwistWithCovariance"](twist=m["geometry_msgs/msg/Twist"](linear=still, angular=still), covariance=covariance),
+    )
+
+
+def write_bag_trajectory(
+    trajectory: Trajectory,
+    path: Path,
+    storage: str = "mcap",
+    image_topic: str = IMAGE_TOPICS[0],
+    odometry_topic: str = ODOMETRY_TOPICS[0],
+    odometry_per_step: int = 5,
+) -> Path:
+    """Write a trajectory as a bag: JPEG CompressedImage per step, Odometry `odometry_per_step` times per step.
+
+    Odometry runs faster than the camera, as on real robots, with the intermediate poses
+    interpolated, so the reader's resampling is exercised. `storage` is mcap or sqlite3
+    (rosbag2, Jazzy types) or ros1 (a `.bag` file, Noetic types).
+    """
+    if storage not in STORAGES:
+        raise DataError(f"unknown bag storage '{storage}' (use one of {', '.join(STORAGES)})")
+    if trajectory.frames is None:
+        raise DataError(f"{trajectory.source}: bags need frames")
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    ros1 = storage == "ros1"
+    typestore = get_typestore(Stores.ROS1_NOETIC if ros1 else Stores.ROS2_JAZZY)
+    serialize = typestore.serialize_ros1 if ros1 else typestore.serialize_cdr
+    if ros1:
+        writer = Ros1Writer(path)
+    else:
+        plugin = StoragePlugin.MCAP if storage == "mcap" else StoragePlugin.SQLITE3
+        writer = Ros2Writer(path, version=9, storage_plugin=plugin)
+    stamps_ns = np.round(trajectory.timestamps * 1e9).astype(np.int64)
+    substep_ns = int(STEP_SECONDS * 1e9) // odometry_per_step
+    with writer:
+        image_connection = writer.add_connection(image_topic, COMPRESSED_IMAGE, typestore=typestore)
+        odometry_connection = writer.add_connection(odometry_topic, ODOMETRY, typestore=typestore)
+        for step, stamp_ns in enumerate(stamps_ns):
+            following = trajectory.poses[min(step + 1, len(trajectory) - 1)]
+            for sub in range(odometry_per_step if step + 1 < len(trajectory) else 1):
+                fraction = sub / odometry_per_step
+                pose = trajectory.poses[step] + fraction * np.append(following[:2] - trajectory.poses[step][:2], wrap_angle(following[2] - trajectory.poses[step][2]))
+                odometry_ns = int(stamp_ns) + sub * substep_ns
+                message = _odometry_message(typestore, pose, odometry_ns)
+                writer.write(odometry_connection, odometry_ns, serialize(message, ODOMETRY))
+            jpeg = np.frombuffer(encode_jpeg(trajectory.frames[step]), dtype=np.uint8)
+            image = typestore.types[COMPRESSED_IMAGE](header=_header(typestore, int(stamp_ns), "camera"), format="jpeg", data=jpeg)
+            writer.write(image_connection, int(stamp_ns), serialize(image, COMPRESSED_IMAGE))
+    return path
