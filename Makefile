@@ -1,0 +1,19 @@
+# One entry point. Every target runs the idempotent setup first (seconds when nothing changed).
+.PHONY: setup test test-fast clean
+
+VENV := .venv
+export ROS_AUTOMATIC_DISCOVERY_RANGE := LOCALHOST
+
+setup:
+	@bash scripts/setup.sh
+
+# The full suite, as CI runs it; the pytest summary is the last line printed.
+test: setup
+	@$(VENV)/bin/python -m pytest
+
+# Everything but the slow setup-idempotency check, for local iteration.
+test-fast: setup
+	@$(VENV)/bin/python -m pytest -m "not setup_check"
+
+clean:
+	rm -rf build $(VENV)

@@ -1,0 +1,41 @@
+"""Launch-free ROS fixtures: one rclpy Context and domain id per test, torn down in `finally`."""
+
+from __future__ import annotations
+
+import itertools
+import os
+
+import pytest
+
+os.environ.setdefault("ROS_AUTOMATIC_DISCOVERY_RANGE", "LOCALHOST")
+
+rclpy = pytest.importorskip("rclpy", reason="rclpy missing: run `make setup` (CI always has it)")
+from rclpy.context import Context  # noqa: E402
+from rclpy.executors import SingleThreadedExecutor  # noqa: E402
+
+# Domain ids 0..101 are safe on Linux; start from the pid so parallel sessions rarely collide.
+_domain_ids = itertools.cycle(range(1, 101))
+for _ in range(os.getpid() % 100):
+    next(_domain_ids)
+
+
+@pytest.fixture
+def ros_context():
+    context = Context()
+    rclpy.init(context=context, domain_id=next(_domain_ids))
+    try:
+        yield context
+    finally:
+        context.try_shutdown()
+
+
+@pytest.fixture
+def executor(ros_context):
+    executor = SingleThreadedExecutor(context=ros_context)
+    try:
+        yield executor
+    finally:
+        for node in list(executor.get_nodes()):
+            executor.remove_node(node)
+            node.destroy_node()
+        executor.shutdown(timeout_sec=1.0)
