@@ -1,0 +1,125 @@
+"""HistoryCache: the per-layer history state, built once per history window.
+
+Two levels per history-reading mixer:
+- `products`: per-frame tensors (frame axis 2) - K/V, per-frame (M, u), or GDN keys and
+  gates. The context stream never mixes frames, so a frame's products depend on it alone.
+- `states`: what a query reads - K/V (a view of the products), the (M, u) sum, window
+  tiles, or the GDN (S, r) after the last frame.
+
+`append` slides the window: it runs the context stream on the new frame only, drops the
+oldest frame's products and re-derives the states exactly as a rebuild would (sum, re-tile,
+or re-scan the stored products), so it costs at most one rebuild and equals one.
+`fork(n)` makes a batch-n cache whose tensors are stride-0 views of a batch-1 cache: no
+copy until a candidate appends its own frame, after which that layer's window is
+materialised per candidate.
+"""
+
+from __future__ import annotations
+
+import torch
+
+from nwm_core.errors import RequestError
+
+
+def _tensors(tree):
+    if isinstance(tree, torch.Tensor):
+        yield tree
+    elif isinstance(tree, dict):
+        for value in tree.values():
+            yield from _tensors(value)
+    elif isinstance(tree, (list, tuple)):
+        for value in tree:
+            yield from _tensors(value)
+
+
+def _map(fn, tree):
+    if isinstance(tree, dict):
+        return {key: _map(fn, value) for key, value in tree.items()}
+    if isinstance(tree, list):
+        return [_map(fn, value) for value in tree]
+    return None if tree is None else fn(tree)
+
+
+def _nbytes(tree) -> int:
+    """Bytes of distinct storage: a broadcast view or a view of a product is counted once."""
+    storages = {t.untyped_storage().data_ptr(): t.untyped_storage().nbytes() for t in _tensors(tree)}
+    return sum(storages.values())
+
+
+def _expand(t: torch.Tensor, n: int) -> torch.Tensor:
+    return t.expand(n, *t.shape[1:])
+
+
+class HistoryCache:
+    def __init__(self, model, anchor: torch.Tensor, products: list, states: list | None = None):
+        self.model = model
+        self.anchor = anchor  # (B, P, D): embedding of the last frame, added to every target token
+        self.products = products  # per block: [per mixer: dict of per-frame tensors, or None]
+        self.states = states if states is not None else _map_mixers(model, products, lambda m, p: m.state(p))
+
+    @classmethod
+    def build(cls, model, history: torch.Tensor) -> HistoryCache:
+        return cls(model, model.anchor_tokens(history[:, -1]), _products(model, history))
+
+    @property
+    def batch(self) -> int:
+        return self.anchor.shape[0]
+
+    @property
+    def length(self) -> int:
+        """H, the number of frames in the window."""
+        return next(t.shape[2] for t in _tensors(self.products))
+
+    def append(self, latent: torch.Tensor) -> HistoryCache:
+        """Slide the window by one frame, latent (B', C, G, G); equals a rebuild of the new window.
+
+        B' may equal the cache batch, or either may be 1 (a forked cache takes one predicted
+        latent per candidate).
+        """
+        if latent.ndim != 4 or 1 not in (latent.shape[0], self.batch) and latent.shape[0] != self.batch:
+            raise RequestError(f"append expects (B, C, G, G) with B in (1, {self.batch}), got {tuple(latent.shape)}")
+        n = max(self.batch, latent.shape[0])
+        new = _products(self.model, latent[:, None])
+
+        def slide(old: dict, fresh: dict) -> dict:
+            return {key: torch.cat([_expand(old[key][:, :, 1:], n), _expand(fresh[key], n)], 2) for key in old}
+
+        self.products = [
+            [None if old is None else slide(old, fresh) for old, fresh in zip(block_old, block_new)]
+            for block_old, block_new in zip(self.products, new)
+        ]
+        self.states = _map_mixers(self.model, self.products, lambda m, p: m.state(p))
+        self.anchor = _expand(self.model.anchor_tokens(latent), n)
+        return self
+
+    def fork(self, n: int) -> HistoryCache:
+        """n per-candidate caches as stride-0 views of this batch-1 cache (shared storage)."""
+        if self.batch != 1:
+            raise RequestError(f"fork needs a cache of batch 1, this one has batch {self.batch}")
+        expand = lambda tree: _map(lambda t: _expand(t, n), tree)  # noqa: E731
+        return HistoryCache(self.model, _expand(self.anchor, n), expand(self.products), expand(self.states))
+
+    def nbytes(self) -> int:
+        """Bytes that queries read: the anchor and every layer's state (the DESIGN invariant).
+
+        For Cached-Linear this does not depend on H. The per-frame products kept only to
+        slide the window are counted by `window_nbytes()`.
+        """
+        return _nbytes([self.anchor, self.states])
+
+    def window_nbytes(self) -> int:
+        """Bytes of the per-frame products kept for `append` beyond what the states share."""
+        return _nbytes([self.anchor, self.states, self.products]) - self.nbytes()
+
+
+def _products(model, frames: torch.Tensor) -> list:
+    """Per block, per mixer: the per-frame products of `frames` (B, F, C, G, G), None if it reads no history."""
+    ctx = model.context(frames)
+    return [[m.products(ctx) if hasattr(m, "products") else None for m in block.mixers] for block in model.blocks]
+
+
+def _map_mixers(model, products: list, fn) -> list:
+    return [
+        [None if p is None else fn(m, p) for p, m in zip(block_products, block.mixers)]
+        for block_products, block in zip(products, model.blocks)
+    ]

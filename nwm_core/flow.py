@@ -1,0 +1,60 @@
+"""Conditional flow matching in latent space and its Euler sampler.
+
+    z_t = (1 - t) z0 + t e        v* = e - z0        L = E || v(z_t, c) - v* ||^2
+
+Sampling integrates from t = 1 (noise) to t = 0 (data): z <- z - dt v(z, t). The history
+cache is an argument: nothing history-related is built inside the loop.
+"""
+
+from __future__ import annotations
+
+import torch
+import torch.nn.functional as F
+
+from nwm_core.cache import HistoryCache
+
+
+def flow_matching_loss(
+    model,
+    z0: torch.Tensor,
+    history: torch.Tensor,
+    action: torch.Tensor,
+    horizon: torch.Tensor,
+    generator: torch.Generator | None = None,
+    repa_target: torch.Tensor | None = None,
+    repa_weight: float = 0.5,
+) -> torch.Tensor:
+    """Mean velocity error on z0 (B, C, G, G) given history (B, H, C, G, G), action (B, 3), horizon (B,).
+
+    With `repa_target` (B, repa_dim, G, G), the normalised clean visual feature, the iREPA
+    alignment 1 - cos(projection, target) per token is added with `repa_weight`.
+    """
+    noise = torch.randn(z0.shape, generator=generator, device=z0.device, dtype=z0.dtype)
+    t = torch.rand(z0.shape[0], generator=generator, device=z0.device, dtype=z0.dtype)
+    z_t = (1 - t[:, None, None, None]) * z0 + t[:, None, None, None] * noise
+    cache = model.build_cache(history)
+    if repa_target is None:
+        return F.mse_loss(model.velocity(z_t, t, action, horizon, cache), noise - z0)
+    v, projection = model.velocity(z_t, t, action, horizon, cache, return_repa=True)
+    alignment = 1 - F.cosine_similarity(projection, repa_target, dim=1).mean()
+    return F.mse_loss(v, noise - z0) + repa_weight * alignment
+
+
+@torch.no_grad()
+def sample(
+    model,
+    cache: HistoryCache,
+    action: torch.Tensor,
+    horizon: torch.Tensor,
+    steps: int,
+    generator: torch.Generator | None = None,
+) -> torch.Tensor:
+    """Euler from noise at t = 1 to a latent at t = 0 for N = len(action) candidates -> (N, C, G, G)."""
+    cfg = model.cfg
+    n = action.shape[0]
+    x = torch.randn((n, cfg.latent_channels, cfg.grid, cfg.grid), generator=generator, device=action.device)
+    dt = 1.0 / steps
+    for i in range(steps):
+        t = torch.full((n,), 1.0 - i * dt, device=action.device)
+        x = x - dt * model.velocity(x, t, action, horizon, cache)
+    return x

@@ -1,0 +1,87 @@
+"""Transformer blocks: condition-free context blocks, adaLN target blocks, the DDT head."""
+
+from __future__ import annotations
+
+import torch
+from torch import nn
+
+from nwm_core.model.mixers import Attention, make_mixer
+
+
+def mlp(dim: int, ratio: float) -> nn.Sequential:
+    return nn.Sequential(nn.Linear(dim, int(dim * ratio)), nn.GELU(approximate="tanh"), nn.Linear(int(dim * ratio), dim))
+
+
+class ContextBlock(nn.Module):
+    """Pre-norm block over the tokens of one history frame. Sees no action, horizon or time."""
+
+    def __init__(self, dim: int, heads: int, mlp_ratio: float):
+        super().__init__()
+        self.norm1, self.norm2 = nn.LayerNorm(dim), nn.LayerNorm(dim)
+        self.attn, self.mlp = Attention(dim, heads, "full"), mlp(dim, mlp_ratio)
+
+    def forward(self, x: torch.Tensor) -> torch.Tensor:  # (frames, P, D)
+        x = x + self.attn(self.norm1(x))
+        return x + self.mlp(self.norm2(x))
+
+
+class AdaBlock(nn.Module):
+    """adaLN-Zero block: each sublayer is x + gate * sublayer(norm(x) * (1 + scale) + shift).
+
+    Shift, scale and gate come from the condition c (N, 1 or P, D); the modulation layer is
+    zero-initialised, so every block starts as the identity (DiT).
+    """
+
+    def __init__(self, dim: int, mixers: list[nn.Module], mlp_ratio: float):
+        super().__init__()
+        self.mixers = nn.ModuleList(mixers)
+        self.mlp = mlp(dim, mlp_ratio)
+        self.norms = nn.ModuleList(nn.LayerNorm(dim, elementwise_affine=False) for _ in range(len(mixers) + 1))
+        self.ada = nn.Sequential(nn.SiLU(), nn.Linear(dim, 3 * (len(mixers) + 1) * dim))
+        nn.init.zeros_(self.ada[1].weight)
+        nn.init.zeros_(self.ada[1].bias)
+
+    def forward(self, x, c, ctx=None, states=None):
+        """states: one entry per mixer (None for mixers that do not read history)."""
+        mods = self.ada(c).chunk(3 * len(self.norms), -1)
+        states = states or [None] * len(self.mixers)
+        sublayers = [lambda h, m=m, s=s: m(h, ctx=ctx, state=s) for m, s in zip(self.mixers, states)] + [self.mlp]
+        for i, (norm, sublayer) in enumerate(zip(self.norms, sublayers)):
+            shift, scale, gate = mods[3 * i : 3 * i + 3]
+            x = x + gate * sublayer(norm(x) * (1 + scale) + shift)
+        return x
+
+
+def target_block(cfg, self_kind: str, cross_kind: str | None) -> AdaBlock:
+    mixers = [make_mixer(self_kind, False, cfg.width, cfg.heads, cfg.grid, cfg.window)]
+    if cross_kind:
+        mixers.append(make_mixer(cross_kind, True, cfg.width, cfg.heads, cfg.grid, cfg.window))
+    return AdaBlock(cfg.width, mixers, cfg.mlp_ratio)
+
+
+class DDTHead(nn.Module):
+    """Shallow wide decoder (DDT / RAE DiT^DH): re-reads x_t at width Dh, conditioned per token
+    on the backbone output z plus the global condition c, and predicts the velocity."""
+
+    def __init__(self, cfg):
+        super().__init__()
+        dim = cfg.head_width
+        self.inp = nn.Linear(cfg.latent_channels, dim)
+        self.cond = nn.Linear(cfg.width, dim)
+        self.blocks = nn.ModuleList(
+            AdaBlock(dim, [Attention(dim, cfg.head_heads, "full")], cfg.mlp_ratio) for _ in range(cfg.head_depth)
+        )
+        self.norm = nn.LayerNorm(dim, elementwise_affine=False)
+        self.ada = nn.Sequential(nn.SiLU(), nn.Linear(dim, 2 * dim))
+        self.out = nn.Linear(dim, cfg.latent_channels)
+        for layer in (self.ada[1], self.out):
+            nn.init.zeros_(layer.weight)
+            nn.init.zeros_(layer.bias)
+
+    def forward(self, x_tokens, z, c, pos):  # x_tokens (N, P, C), z (N, P, D), c (N, D) -> (N, P, C)
+        h = self.inp(x_tokens) + pos
+        cond = self.cond(z + c[:, None])
+        for block in self.blocks:
+            h = block(h, cond)
+        shift, scale = self.ada(cond).chunk(2, -1)
+        return self.out(self.norm(h) * (1 + scale) + shift)

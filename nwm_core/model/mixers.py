@@ -1,0 +1,219 @@
+"""Token mixers of a target block.
+
+A mixer maps target tokens x (N, P, D) to (N, P, D). Mixers that read the history also
+define the two halves of the cache:
+
+    products(ctx) -> per-frame tensors, frame axis 2   ctx: context tokens (B, H, P, D)
+    state(products) -> what a query reads              (K/V, (M, u) or (S, r))
+
+and `forward(x, ctx=...)` (uncached: the history is recomputed, the reference) or
+`forward(x, state=...)` (cached). A state of batch 1 broadcasts over N candidates as a view.
+Per-frame products exist because the context stream never mixes frames: sliding the window
+drops the oldest frame's products and computes only the new frame's.
+"""
+
+from __future__ import annotations
+
+import torch
+import torch.nn.functional as F
+from torch import nn
+
+from nwm_core.model.embed import Rope2d
+from nwm_core.ops import (
+    attention_lse,
+    gdn_scan,
+    linear_read,
+    linear_summary,
+    merge_attention,
+    phi,
+    window_attention,
+    window_mask,
+    window_partition,
+    window_reverse,
+)
+from nwm_core.ops.attention import sdpa
+
+
+def split_heads(x: torch.Tensor, parts: int, heads: int) -> list[torch.Tensor]:
+    """(..., L, parts*D) -> parts tensors (..., heads, L, D/heads); leading frame axes stay in front of L."""
+    return list(x.unflatten(-1, (parts, heads, -1)).movedim(-4, -2).unbind(-4))
+
+
+def merge_heads(x: torch.Tensor) -> torch.Tensor:
+    """(N, heads, L, d) -> (N, L, heads*d)."""
+    return x.transpose(1, 2).flatten(2)
+
+
+def frames_first(x: torch.Tensor) -> torch.Tensor:
+    """(B, H, heads, P, d) -> (B, heads, H, P, d): the frame axis becomes axis 2, as gdn_scan wants."""
+    return x.transpose(1, 2).contiguous()
+
+
+class Attention(nn.Module):
+    """Softmax self-attention of the target: 'full', 'W' (8x8 windows) or 'SWA' (shifted windows)."""
+
+    def __init__(self, dim: int, heads: int, kind: str = "full", grid: int = 16, window: int = 8):
+        super().__init__()
+        self.heads, self.kind, self.grid, self.window = heads, kind, (grid, grid), window
+        self.qkv, self.proj = nn.Linear(dim, 3 * dim), nn.Linear(dim, dim)
+
+    def forward(self, x, ctx=None, state=None):
+        q, k, v = split_heads(self.qkv(x), 3, self.heads)
+        if self.kind == "full":
+            out = F.scaled_dot_product_attention(q, k, v)
+        else:
+            shift = self.window // 2 if self.kind == "SWA" else 0
+            out = window_attention(q, k, v, self.grid, self.window, shift)
+        return self.proj(merge_heads(out))
+
+
+class HistoryMixer(nn.Module):
+    """Base of the mixers that read history: a plain LayerNorm and a K/V projection of the context."""
+
+    def __init__(self, dim: int, heads: int):
+        super().__init__()
+        self.heads = heads
+        self.ctx_norm = nn.LayerNorm(dim)
+        self.ctx_kv = nn.Linear(dim, 2 * dim)
+        self.proj = nn.Linear(dim, dim)
+
+    def history_kv(self, ctx: torch.Tensor) -> list[torch.Tensor]:
+        """ctx (B, H, P, D) -> k, v (B, heads, H, P, d)."""
+        return [frames_first(t) for t in split_heads(self.ctx_kv(self.ctx_norm(ctx)), 2, self.heads)]
+
+    def products(self, ctx):
+        k, v = self.history_kv(ctx)
+        return {"k": k, "v": v}
+
+
+class JointAttention(HistoryMixer):
+    """Global-Softmax: one softmax over [target; history] keys. History has its own K/V projection."""
+
+    def __init__(self, dim: int, heads: int):
+        super().__init__(dim, heads)
+        self.qkv = nn.Linear(dim, 3 * dim)
+
+    def state(self, products):
+        return {name: t.flatten(2, 3) for name, t in products.items()}  # (B, heads, H*P, d), a view
+
+    def forward(self, x, ctx=None, state=None):
+        q, k, v = split_heads(self.qkv(x), 3, self.heads)
+        if state is None:  # reference: concatenate, one softmax
+            kh, vh = (t.flatten(2, 3).expand(q.shape[0], -1, -1, -1) for t in self.history_kv(ctx))
+            out = F.scaled_dot_product_attention(q, torch.cat([k, kh], 2), torch.cat([v, vh], 2))
+        else:  # shared history keys are attended in place and merged by log-sum-exp
+            n = q.shape[0]
+            kh, vh = (state[name].expand(n, -1, -1, -1) for name in ("k", "v"))
+            out = merge_attention([attention_lse(q, k, v), attention_lse(q, kh, vh)])
+        return self.proj(merge_heads(out))
+
+
+class LinearCross(HistoryMixer):
+    """Cached-Linear cross-mixer L: one (M, u) summary per frame; the state is their sum."""
+
+    def __init__(self, dim: int, heads: int):
+        super().__init__(dim, heads)
+        self.q = nn.Linear(dim, dim)
+
+    def products(self, ctx):
+        M, u = linear_summary(*self.history_kv(ctx))  # (B, heads, H, d, d), (B, heads, H, d)
+        return {"M": M, "u": u}
+
+    def state(self, products):
+        return {"M": products["M"].sum(2), "u": products["u"].sum(2)}
+
+    def forward(self, x, ctx=None, state=None):
+        (q,) = split_heads(self.q(x), 1, self.heads)
+        if state is None:
+            M, u = linear_summary(*(t.flatten(2, 3) for t in self.history_kv(ctx)))
+        else:
+            M, u = state["M"], state["u"]
+        return self.proj(merge_heads(linear_read(q, M, u)))
+
+
+class WindowCross(HistoryMixer):
+    """Cross SWA: each shifted 8x8 target tile attends to the same tile in every history frame."""
+
+    def __init__(self, dim: int, heads: int, grid: int, window: int):
+        super().__init__(dim, heads)
+        self.grid, self.window, self.shift = (grid, grid), window, window // 2
+        self.q = nn.Linear(dim, dim)
+
+    def state(self, products):
+        """Tiles cut once per window of history: (B, heads, nW, H*w^2, d)."""
+        return {name: window_partition(t.flatten(2, 3), self.grid, self.window, self.shift) for name, t in products.items()}
+
+    def forward(self, x, ctx=None, state=None):
+        (q,) = split_heads(self.q(x), 1, self.heads)
+        if state is None:
+            k, v = (t.flatten(2, 3) for t in self.history_kv(ctx))
+            out = window_attention(q, k, v, self.grid, self.window, self.shift)
+        else:
+            frames = state["k"].shape[-2] // self.window**2
+            mask = window_mask(self.grid, self.window, self.shift, frames, q.device)
+            tiles = window_partition(q, self.grid, self.window, self.shift)
+            out = window_reverse(sdpa(tiles, state["k"], state["v"], mask), self.grid, self.window, self.shift)
+        return self.proj(merge_heads(out))
+
+
+class GatedDeltaNet(nn.Module):
+    """Frame-wise GDN self-mixer over [history frames; target frame], scanned in time order.
+
+    Both streams use the same projections (it is one sequence of frames); history tokens
+    are normalised by a plain LayerNorm, the target by its adaLN. Keys are phi-mapped,
+    unit-normalised and scaled by 1/sqrt(P), so the P-token erase sum_p beta_p k_p k_p^T has
+    spectral norm <= 1 and the state stays bounded over long histories. alpha (retention)
+    comes from the frame's mean token. The cache is (S, r) after the last history frame;
+    the target continues the scan from it.
+    """
+
+    def __init__(self, dim: int, heads: int, grid: int):
+        super().__init__()
+        self.heads, self.tokens = heads, grid * grid
+        self.ctx_norm = nn.LayerNorm(dim)
+        self.qkv, self.proj = nn.Linear(dim, 3 * dim), nn.Linear(dim, dim)
+        self.beta, self.alpha = nn.Linear(dim, heads), nn.Linear(dim, heads)
+        self.rope = Rope2d(grid, dim // heads)
+
+    def features(self, x: torch.Tensor) -> dict[str, torch.Tensor]:
+        """Frames of tokens x (B, T, P, D) -> gdn_scan's keyword arguments, frames on axis 2."""
+        q, k, v = (frames_first(t) for t in split_heads(self.qkv(x), 3, self.heads))
+        q, k = F.normalize(phi(q), dim=-1), F.normalize(phi(k), dim=-1) * self.tokens**-0.5
+        beta = torch.sigmoid(self.beta(x)).permute(0, 3, 1, 2)  # (B, heads, T, P)
+        alpha = torch.sigmoid(self.alpha(x.mean(2))).transpose(1, 2)  # (B, heads, T)
+        return dict(q=q, k=k, v=v, q_rot=self.rope(q), k_rot=self.rope(k), beta=beta, alpha=alpha)
+
+    def products(self, ctx):
+        f = self.features(self.ctx_norm(ctx))
+        return {name: f[name] for name in ("k", "v", "k_rot", "beta", "alpha")}
+
+    @staticmethod
+    def with_key_queries(products):
+        """History outputs are never read, so history keeps no queries; its keys stand in."""
+        return {**products, "q": products["k"], "q_rot": products["k_rot"]}
+
+    def state(self, products):
+        _, (S, r) = gdn_scan(**self.with_key_queries(products))
+        return {"S": S, "r": r}
+
+    def forward(self, x, ctx=None, state=None):
+        f = self.features(x[:, None])
+        if state is None:  # reference: scan all H + 1 frames at once
+            n = x.shape[0]
+            history = self.with_key_queries(self.products(ctx))
+            f = {name: torch.cat([history[name].expand(n, *history[name].shape[1:]), t], 2) for name, t in f.items()}
+            y = gdn_scan(**f)[0][:, :, -1]
+        else:
+            y = gdn_scan(**f, state=(state["S"], state["r"]))[0][:, :, 0]
+        return self.proj(merge_heads(F.rms_norm(y, y.shape[-1:])))
+
+
+def make_mixer(kind: str, cross: bool, dim: int, heads: int, grid: int, window: int) -> nn.Module:
+    """A schedule entry -> its module; 'SWA' is a self-mixer or, with cross=True, the cross SWA."""
+    if cross:
+        return {"L": lambda: LinearCross(dim, heads), "SWA": lambda: WindowCross(dim, heads, grid, window)}[kind]()
+    if kind == "joint":
+        return JointAttention(dim, heads)
+    if kind == "GDN":
+        return GatedDeltaNet(dim, heads, grid)
+    return Attention(dim, heads, kind, grid, window)

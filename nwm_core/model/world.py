@@ -1,0 +1,136 @@
+"""WorldModel: the CDiT backbone with a context stream, a target stream and a DDT head.
+
+    history (B, H, C, 16, 16) --embed--> context blocks, per frame --> ctx (B, H, P, D)
+        each history-reading mixer turns ctx into per-frame products -> HistoryCache
+    x_t (N, C, 16, 16) + anchor(last history frame) --> target blocks (adaLN on c) --> z
+    c = fuse(a, tau, t)                                 DDT head(x_t | z + c) --> v
+
+The context stream sees no action, horizon or flow time, so everything computed from the
+history is reused by all candidates, Euler steps and horizons. It never mixes frames
+either: each frame's per-layer products depend on that frame alone, so sliding the window
+computes one frame. Temporal order enters through the anchor (the action is relative to the
+last frame, whose embedding is added to every target token) and, in balanced_gdn, through
+the ordered scan; Global-Softmax and Cached-Linear read the older frames as a set.
+"""
+
+from __future__ import annotations
+
+import torch
+from torch import nn
+
+from nwm_core.cache import HistoryCache
+from nwm_core.errors import RequestError
+from nwm_core.model.blocks import ContextBlock, DDTHead, target_block
+from nwm_core.model.config import ModelConfig
+from nwm_core.model.embed import ConditionEmbed, sincos_2d
+
+
+def _init_linear(module: nn.Module) -> None:
+    if isinstance(module, nn.Linear):
+        nn.init.xavier_uniform_(module.weight)
+        nn.init.zeros_(module.bias)
+
+
+class WorldModel(nn.Module):
+    def __init__(self, cfg: ModelConfig):
+        super().__init__()
+        self.cfg = cfg
+        dim = cfg.width
+        self.embed = nn.Linear(cfg.latent_channels, dim)  # shared by both streams: one latent space
+        self.anchor = nn.Linear(cfg.latent_channels, dim)
+        self.register_buffer("pos", sincos_2d(cfg.grid, dim), persistent=False)
+        self.register_buffer("head_pos", sincos_2d(cfg.grid, cfg.head_width), persistent=False)
+        self.cond = ConditionEmbed(dim, cfg.fourier_features, cfg.fourier_scale)
+        self.context_blocks = nn.ModuleList(ContextBlock(dim, cfg.heads, cfg.mlp_ratio) for _ in range(cfg.context_depth))
+        self.blocks = nn.ModuleList(target_block(cfg, s, c) for s, c in cfg.schedule())
+        self.norm = nn.LayerNorm(dim)
+        self.head = DDTHead(cfg)
+        self.repa = nn.Conv2d(dim, cfg.repa_dim, 3, padding=1) if cfg.repa_dim else None
+        self.repa_block = cfg.depth // 2 if cfg.repa_block is None else cfg.repa_block
+        self.cache_builds = 0  # incremented by build_cache; lets callers prove one build per planning call
+        self._reset_parameters()
+
+    def _reset_parameters(self) -> None:
+        zero_init = [m for m in self.modules() if hasattr(m, "ada")]
+        self.apply(_init_linear)
+        for module in zero_init:  # re-zero what xavier overwrote: adaLN-Zero and the output layer
+            nn.init.zeros_(module.ada[1].weight)
+            nn.init.zeros_(module.ada[1].bias)
+        nn.init.zeros_(self.head.out.weight)
+        nn.init.zeros_(self.head.out.bias)
+        for _, _, mixer in self.history_mixers():
+            if hasattr(mixer, "alpha"):
+                nn.init.constant_(mixer.alpha.bias, 3.0)  # GDN retention starts near 1
+
+    # -- history ---------------------------------------------------------------------------
+
+    def tokens(self, latents: torch.Tensor) -> torch.Tensor:
+        """(..., C, G, G) -> (..., P, C) row-major tokens."""
+        return latents.flatten(-2).transpose(-1, -2)
+
+    def context(self, history: torch.Tensor) -> torch.Tensor:
+        """history (B, H, C, G, G) -> ctx (B, H, P, D); frames are processed independently."""
+        batch, frames = history.shape[:2]
+        x = self.embed(self.tokens(history.flatten(0, 1))) + self.pos
+        for block in self.context_blocks:
+            x = block(x)
+        return x.unflatten(0, (batch, frames))
+
+    def history_mixers(self):
+        """(block index, mixer index, mixer) for every mixer that reads history."""
+        for i, block in enumerate(self.blocks):
+            for j, mixer in enumerate(block.mixers):
+                if hasattr(mixer, "products"):
+                    yield i, j, mixer
+
+    def anchor_tokens(self, last: torch.Tensor) -> torch.Tensor:
+        return self.anchor(self.tokens(last))
+
+    def build_cache(self, history: torch.Tensor) -> HistoryCache:
+        """Everything the target stream needs from `history` (B, H, C, G, G). Takes no a, tau or t."""
+        self._check_latents(history, 5, "history")
+        self.cache_builds += 1
+        return HistoryCache.build(self, history)
+
+    # -- queries ---------------------------------------------------------------------------
+
+    def velocity(self, x_t, t, action, horizon, cache: HistoryCache, return_repa: bool = False):
+        """v(x_t | history, a, tau, t) for N queries; a cache of batch 1 broadcasts over N."""
+        self._check_query(x_t, t, action, horizon, cache.batch)
+        return self._forward(x_t, t, action, horizon, cache.anchor, states=cache.states, return_repa=return_repa)
+
+    def velocity_uncached(self, x_t, t, action, horizon, history, return_repa: bool = False):
+        """The same function with the history recomputed inside every layer (the cache's reference)."""
+        self._check_latents(history, 5, "history")
+        self._check_query(x_t, t, action, horizon, history.shape[0])
+        anchor = self.anchor_tokens(history[:, -1])
+        return self._forward(x_t, t, action, horizon, anchor, ctx=self.context(history), return_repa=return_repa)
+
+    def _forward(self, x_t, t, action, horizon, anchor, ctx=None, states=None, return_repa=False):
+        x_tokens = self.tokens(x_t)
+        c = self.cond(action, horizon, t)
+        x = self.embed(x_tokens) + self.pos + anchor
+        repa = None
+        for i, block in enumerate(self.blocks):
+            x = block(x, c[:, None], ctx=ctx, states=None if states is None else states[i])
+            if self.repa is not None and i == self.repa_block:
+                repa = self.repa(x.transpose(1, 2).unflatten(-1, x_t.shape[-2:]))
+        v = self.head(x_tokens, self.norm(x), c, self.head_pos)
+        v = v.transpose(1, 2).reshape(x_t.shape)
+        return (v, repa) if return_repa else v
+
+    # -- checks ----------------------------------------------------------------------------
+
+    def _check_latents(self, x: torch.Tensor, ndim: int, name: str) -> None:
+        c, g = self.cfg.latent_channels, self.cfg.grid
+        if x.ndim != ndim or tuple(x.shape[-3:]) != (c, g, g):
+            raise RequestError(f"{name} must have shape ({'B, H, ' if ndim == 5 else 'N, '}{c}, {g}, {g}), got {tuple(x.shape)}")
+
+    def _check_query(self, x_t, t, action, horizon, batch: int) -> None:
+        self._check_latents(x_t, 4, "x_t")
+        n = x_t.shape[0]
+        for name, value, shape in (("t", t, (n,)), ("action", action, (n, 3)), ("horizon", horizon, (n,))):
+            if tuple(value.shape) != shape:
+                raise RequestError(f"{name} must have shape {shape} for {n} queries, got {tuple(value.shape)}")
+        if batch not in (1, n):
+            raise RequestError(f"history batch {batch} must be 1 (broadcast) or match the {n} queries")

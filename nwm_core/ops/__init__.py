@@ -1,0 +1,19 @@
+"""Functional kernels, each checkable against a naive loop: no modules, no parameters."""
+
+from nwm_core.ops.attention import attention_lse, merge_attention
+from nwm_core.ops.gdn import gdn_scan
+from nwm_core.ops.linear import linear_read, linear_summary, phi
+from nwm_core.ops.window import window_attention, window_mask, window_partition, window_reverse
+
+__all__ = [
+    "attention_lse",
+    "gdn_scan",
+    "linear_read",
+    "linear_summary",
+    "merge_attention",
+    "phi",
+    "window_attention",
+    "window_mask",
+    "window_partition",
+    "window_reverse",
+]

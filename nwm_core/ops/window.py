@@ -1,0 +1,71 @@
+"""Swin window attention on a row-major token grid, optionally across stacked frames.
+
+Tokens are cut into window x window tiles; each query attends only inside its tile. With
+shift = window // 2 (Swin's shifted window) the grid is first rolled by -shift, so tiles
+straddle the previous tiling, and a boundary mask keeps tokens that the roll wrapped around
+from attending to each other; the result is rolled back.
+
+Keys may stack F frames of the same grid, (B, h, F * G_h * G_w, d): a query tile then
+attends to the same tile in every frame (the cross-attention from target to history).
+"""
+
+from __future__ import annotations
+
+import functools
+import itertools
+
+import torch
+
+from nwm_core.ops.attention import sdpa
+
+
+def window_partition(x: torch.Tensor, grid: tuple[int, int], window: int, shift: int = 0) -> torch.Tensor:
+    """(B, h, F*G_h*G_w, d) -> (B, h, nW, F*window^2, d), rolled by -shift; a tile's tokens frame-major."""
+    batch, heads, length, d = x.shape
+    gh, gw = grid
+    x = x.reshape(batch, heads, length // (gh * gw), gh, gw, d)
+    if shift:
+        x = x.roll((-shift, -shift), dims=(3, 4))
+    x = x.reshape(batch, heads, -1, gh // window, window, gw // window, window, d)
+    x = x.permute(0, 1, 3, 5, 2, 4, 6, 7)  # B h nH nW F w w d
+    return x.reshape(batch, heads, (gh // window) * (gw // window), -1, d)
+
+
+def window_reverse(x: torch.Tensor, grid: tuple[int, int], window: int, shift: int = 0) -> torch.Tensor:
+    """Inverse of `window_partition` for one frame: (B, h, nW, window^2, d) -> (B, h, G_h*G_w, d)."""
+    batch, heads, _, _, d = x.shape
+    gh, gw = grid
+    x = x.reshape(batch, heads, gh // window, gw // window, window, window, d)
+    x = x.permute(0, 1, 2, 4, 3, 5, 6).reshape(batch, heads, gh, gw, d)
+    if shift:
+        x = x.roll((shift, shift), dims=(2, 3))
+    return x.reshape(batch, heads, gh * gw, d)
+
+
+@functools.lru_cache(maxsize=64)
+def window_mask(grid: tuple[int, int], window: int, shift: int, frames: int = 1, device=None) -> torch.Tensor | None:
+    """Swin boundary mask, bool (nW, window^2, frames*window^2), True = may attend; None without shift.
+
+    Cached: it depends only on the geometry, never on the data.
+    Regions are labelled in rolled coordinates: the last `shift` rows/columns came from the
+    opposite border, so they form their own region inside the boundary tiles.
+    """
+    if not shift:
+        return None
+    gh, gw = grid
+    region = torch.zeros(gh, gw, device=device)
+    cuts = lambda n: (slice(0, n - window), slice(n - window, n - shift), slice(n - shift, None))  # noqa: E731
+    for label, (rows, cols) in enumerate(itertools.product(cuts(gh), cuts(gw))):
+        region[rows, cols] = label
+    ids = window_partition(region.reshape(1, 1, gh * gw, 1), grid, window)[0, 0, :, :, 0]  # (nW, w^2)
+    return ids[:, :, None] == ids.repeat(1, frames)[:, None, :]
+
+
+def window_attention(
+    q: torch.Tensor, k: torch.Tensor, v: torch.Tensor, grid: tuple[int, int] = (16, 16), window: int = 8, shift: int = 0
+) -> torch.Tensor:
+    """q (B, h, G_h*G_w, d); k, v (B or 1, h, F*G_h*G_w, d) -> (B, h, G_h*G_w, d)."""
+    frames = k.shape[2] // q.shape[2]
+    mask = window_mask(grid, window, shift, frames, q.device)
+    out = sdpa(*(window_partition(x, grid, window, shift) for x in (q, k, v)), mask)
+    return window_reverse(out, grid, window, shift)
