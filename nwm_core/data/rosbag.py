@@ -109,14 +109,16 @@ def read_bag_trajectory(path: Path, image_topic: str | None = None, odometry_top
     return Trajectory(str(path), np.asarray(poses)[odometry_index], ticks / 1e9, np.stack(frames))
 
 
-def _header(typestore, stamp_ns: int, frame_id: str):
+def stamped_header(typestore, stamp_ns: int, frame_id: str):
+    """A std_msgs/Header of `typestore` (ROS 1 headers also carry `seq`)."""
     m = typestore.types
     stamp = m["builtin_interfaces/msg/Time"](sec=stamp_ns // 1_000_000_000, nanosec=stamp_ns % 1_000_000_000)
     ros1 = "seq" in m["std_msgs/msg/Header"].__dataclass_fields__
     return m["std_msgs/msg/Header"](**({"seq": 0} if ros1 else {}), stamp=stamp, frame_id=frame_id)
 
 
-def _odometry_message(typestore, pose: np.ndarray, stamp_ns: int):
+def odometry_message(typestore, pose: np.ndarray, stamp_ns: int):
+    """A nav_msgs/Odometry at planar `pose` (x, y, yaw), standing still."""
     m = typestore.types
     half = pose[2] / 2
     quaternion = m["geometry_msgs/msg/Quaternion"](x=0.0, y=0.0, z=float(np.sin(half)), w=float(np.cos(half)))
@@ -124,7 +126,7 @@ def _odometry_message(typestore, pose: np.ndarray, stamp_ns: int):
     covariance = np.zeros(36, dtype=np.float64)
     still = m["geometry_msgs/msg/Vector3"](x=0.0, y=0.0, z=0.0)
     return m[ODOMETRY](
-        header=_header(typestore, stamp_ns, "odom"),
+        header=stamped_header(typestore, stamp_ns, "odom"),
         child_frame_id="base_link",
         pose=m["geometry_msgs/msg/PoseWithCovariance"](pose=m["geometry_msgs/msg/Pose"](position=point, orientation=quaternion), covariance=covariance),
         twist=m["geometry_msgs/msg/TwistWithCovariance"](twist=m["geometry_msgs/msg/Twist"](linear=still, angular=still), covariance=covariance),
@@ -170,9 +172,9 @@ def write_bag_trajectory(
                 fraction = sub / odometry_per_step
                 pose = trajectory.poses[step] + fraction * np.append(following[:2] - trajectory.poses[step][:2], wrap_angle(following[2] - trajectory.poses[step][2]))
                 odometry_ns = int(stamp_ns) + sub * substep_ns
-                message = _odometry_message(typestore, pose, odometry_ns)
+                message = odometry_message(typestore, pose, odometry_ns)
                 writer.write(odometry_connection, odometry_ns, serialize(message, ODOMETRY))
             jpeg = np.frombuffer(encode_jpeg(trajectory.frames[step]), dtype=np.uint8)
-            image = typestore.types[COMPRESSED_IMAGE](header=_header(typestore, int(stamp_ns), "camera"), format="jpeg", data=jpeg)
+            image = typestore.types[COMPRESSED_IMAGE](header=stamped_header(typestore, int(stamp_ns), "camera"), format="jpeg", data=jpeg)
             writer.write(image_connection, int(stamp_ns), serialize(image, COMPRESSED_IMAGE))
     return path

@@ -9,7 +9,7 @@ from __future__ import annotations
 
 import warnings
 from dataclasses import dataclass
-from typing import Iterable
+from typing import Iterable, Protocol, TypeVar
 
 import numpy as np
 
@@ -101,22 +101,34 @@ def compose_pose(origin: np.ndarray, action: np.ndarray) -> np.ndarray:
     return np.stack([x, y, wrap_angle(origin[..., 2] + action[..., 2])], axis=-1)
 
 
-def latest_at_ticks(stamps_ns: Iterable[np.ndarray], step_ns: int = int(STEP_SECONDS * 1e9)) -> tuple[np.ndarray, list[np.ndarray]]:
+def latest_at_ticks(
+    stamps_ns: Iterable[np.ndarray], step_ns: int = int(STEP_SECONDS * 1e9), jitter_ns: int = 1_000_000
+) -> tuple[np.ndarray, list[np.ndarray]]:
     """Resample several message streams to a common 4 Hz clock.
 
     Ticks start when every stream has produced a message and end at the earliest last
-    message; at each tick each stream contributes its latest message. Returns the tick
-    times (ns) and, per stream, the index of the message taken at each tick. Integer
-    nanoseconds keep ticks exact. Each stream must be sorted.
+    message; at each tick each stream contributes its latest message. A message up to
+    `jitter_ns` after a tick still counts for it, so a stream stamped at exactly 4 Hz
+    (up to rounding) is not shifted by one step. Returns the tick times (ns) and, per
+    stream, the index of the message taken at each tick. Each stream must be sorted.
     """
     streams = [np.asarray(s, dtype=np.int64) for s in stamps_ns]
     start = max(int(s[0]) for s in streams)
     end = min(int(s[-1]) for s in streams)
-    ticks = np.arange(start, end + 1, step_ns, dtype=np.int64)
-    return ticks, [np.searchsorted(s, ticks, side="right") - 1 for s in streams]
+    ticks = np.arange(start, end + jitter_ns + 1, step_ns, dtype=np.int64)
+    return ticks, [np.searchsorted(s, ticks + jitter_ns, side="right") - 1 for s in streams]
 
 
-def keep_long_enough(trajectories: Iterable[Trajectory], min_steps: int, purpose: str) -> list[Trajectory]:
+class _NamedSequence(Protocol):
+    name: str
+
+    def __len__(self) -> int: ...
+
+
+_Steps = TypeVar("_Steps", bound=_NamedSequence)
+
+
+def keep_long_enough(trajectories: Iterable[_Steps], min_steps: int, purpose: str) -> list[_Steps]:
     """Trajectories with at least `min_steps` steps; the rest skipped with one counted warning."""
     trajectories = list(trajectories)
     kept = [t for t in trajectories if len(t) >= min_steps]

@@ -1,0 +1,124 @@
+"""Training samples on pre-encoded latents: H history frames, then future targets at sampled horizons.
+
+Frames are encoded once per trajectory (`encode_trajectory`) and samples index into those
+latents, so training never runs the encoder per sample. A sample is a pure function of
+(seed, index): the same seed gives the same horizons in any worker and any epoch order.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import Sequence
+
+import numpy as np
+import torch
+from torch.utils.data import Dataset
+
+from nwm_core.data.trajectory import Trajectory, keep_long_enough, relative_pose
+from nwm_core.errors import DataError
+from nwm_core.representation.base import Representation
+
+
+@dataclass(frozen=True)
+class SampleSpec:
+    """History length, targets per observation and the largest horizon (steps of 0.25 s)."""
+
+    history: int = 4
+    targets: int = 4
+    max_horizon: int = 16
+
+    def __post_init__(self) -> None:
+        if self.history < 1 or self.targets < 1 or self.max_horizon < self.targets:
+            raise DataError(f"invalid sample spec {self}: need history >= 1 and max_horizon >= targets >= 1")
+
+    @property
+    def min_steps(self) -> int:
+        """Shortest usable trajectory: a full history plus the largest horizon."""
+        return self.history + self.max_horizon
+
+
+@dataclass(frozen=True)
+class EncodedTrajectory:
+    """A trajectory's latents (T, C, 16, 16) with its poses (T, 3)."""
+
+    source: str
+    latents: torch.Tensor
+    poses: np.ndarray
+
+    def __len__(self) -> int:
+        return len(self.poses)
+
+    @property
+    def name(self) -> str:
+        return self.source.rstrip("/").rsplit("/", 1)[-1]
+
+
+def encode_trajectory(trajectory: Trajectory, representation: Representation, batch_size: int = 64) -> EncodedTrajectory:
+    """Encode every frame once, in batches, keeping the poses alongside."""
+    if trajectory.frames is None:
+        raise DataError(f"{trajectory.source}: has no frames to encode")
+    latents = torch.cat(
+        [representation.encode(trajectory.frames[i : i + batch_size]) for i in range(0, len(trajectory), batch_size)]
+    )
+    return EncodedTrajectory(trajectory.source, latents, trajectory.poses)
+
+
+class TrajectorySamples(Dataset):
+    """Samples of one dataset: every step with a full history and room for the largest horizon.
+
+    Item: `history` (H, C, 16, 16), `targets` (K, C, 16, 16), `actions` (K, 3) float32 —
+    each target's pose in the frame of the last history pose — and `horizons` (K,) int64
+    steps, K distinct horizons drawn from 1..max_horizon and sorted.
+    """
+
+    def __init__(self, trajectories: Sequence[EncodedTrajectory], spec: SampleSpec = SampleSpec(), seed: int = 0):
+        self.trajectories = keep_long_enough(trajectories, spec.min_steps, f"history {spec.history} + horizon {spec.max_horizon}")
+        self.spec, self.seed = spec, seed
+        self.index = [
+            (k, t)
+            for k, trajectory in enumerate(self.trajectories)
+            for t in range(spec.history - 1, len(trajectory) - spec.max_horizon)
+        ]
+
+    def __len__(self) -> int:
+        return len(self.index)
+
+    def __getitem__(self, item: int) -> dict[str, torch.Tensor]:
+        k, now = self.index[item]
+        trajectory, spec = self.trajectories[k], self.spec
+        rng = np.random.default_rng((self.seed, item))
+        horizons = np.sort(rng.choice(np.arange(1, spec.max_horizon + 1), spec.targets, replace=False))
+        future = now + horizons
+        return {
+            "history": trajectory.latents[now - spec.history + 1 : now + 1],
+            "targets": trajectory.latents[future],
+            "actions": torch.from_numpy(relative_pose(trajectory.poses[now], trajectory.poses[future]).astype(np.float32)),
+            "horizons": torch.from_numpy(horizons.astype(np.int64)),
+        }
+
+
+class InterleavedSamples(Dataset):
+    """Several datasets with equal weight whatever their sizes.
+
+    Item i comes from dataset i mod D; each dataset walks through its own seeded
+    permutation, smaller ones wrapping around, so one pass shows every sample of the
+    largest dataset once and the same number from each other dataset.
+    """
+
+    def __init__(self, datasets: Sequence[Dataset], seed: int = 0):
+        self.datasets = [d for d in datasets if len(d)]
+        if not self.datasets:
+            raise DataError("no dataset has any usable sample")
+        rng = np.random.default_rng(seed)
+        self.orders = [rng.permutation(len(d)) for d in self.datasets]
+        self.per_dataset = max(len(d) for d in self.datasets)
+
+    def __len__(self) -> int:
+        return self.per_dataset * len(self.datasets)
+
+    def __getitem__(self, item: int):
+        if not 0 <= item < len(self):
+            raise IndexError(item)
+        which, position = item % len(self.datasets), item // len(self.datasets)
+        order = self.orders[which]
+        return self.datasets[which][int(order[position % len(order)])]

@@ -1,0 +1,35 @@
+"""Synthetic trajectories: a seeded world, a path through it, and the frames seen along it."""
+
+from __future__ import annotations
+
+import numpy as np
+
+from nwm_core.data.synth.paths import controller_path
+from nwm_core.data.synth.render import Camera, Renderer
+from nwm_core.data.synth.world import random_world
+from nwm_core.data.trajectory import Trajectory, relative_pose, steady_timestamps
+
+RENDER_BATCH = 64  # frames per vectorised render call: fast, and bounded memory
+
+
+def render_along(renderer: Renderer, poses: np.ndarray) -> np.ndarray:
+    """Frames (T, H, W, 3) for every pose, rendered in batches."""
+    return np.concatenate([renderer.render(poses[i : i + RENDER_BATCH]) for i in range(0, len(poses), RENDER_BATCH)])
+
+
+def synthetic_trajectory(seed: int, steps: int, camera: Camera = Camera(), odometry: np.ndarray | None = None) -> Trajectory:
+    """One trajectory, a pure function of its arguments.
+
+    Without `odometry` the path comes from the controller in a random arena. With it, the
+    (T, 3) real poses (first `steps` of them) drive the camera, re-based to start at the
+    origin facing +x, and the world is generated around them keeping the path clear.
+    """
+    rng = np.random.default_rng(seed)
+    if odometry is None:
+        world = random_world(seed)
+        poses = controller_path(world, steps, rng)
+    else:
+        poses = relative_pose(odometry[0], odometry[:steps])
+        world = random_world(seed, keep_clear=poses[:, :2])
+    frames = render_along(Renderer(world, camera), poses)
+    return Trajectory(f"synth_{seed:05d}", poses, steady_timestamps(len(poses)), frames)

@@ -1,0 +1,70 @@
+"""Robot paths through a synthetic world: a goal-seeking controller, or real odometry replayed."""
+
+from __future__ import annotations
+
+import numpy as np
+
+from nwm_core.data.synth.render import cast_rays
+from nwm_core.data.synth.world import World
+from nwm_core.data.trajectory import wrap_angle
+
+CLEARANCE_METRES = 0.6
+
+
+def is_free(world: World, point: np.ndarray, clearance: float = CLEARANCE_METRES) -> bool:
+    """True when `point` is inside the arena, outside every box, and `clearance` from every wall.
+
+    Inside/outside comes from the parity of wall crossings of a ray towards +x: inside the
+    arena alone gives one crossing, inside a box as well gives two.
+    """
+    distance, _, _ = cast_rays(world, point[None], np.linspace(-np.pi, np.pi, 16, endpoint=False)[None])
+    if distance.min() < clearance:
+        return False
+    edge = world.ends - world.starts
+    with np.errstate(divide="ignore", invalid="ignore"):
+        t = (point[1] - world.starts[:, 1]) / edge[:, 1]
+        crossing_x = world.starts[:, 0] + t * edge[:, 0]
+    crossings = np.sum((t >= 0) & (t < 1) & (crossing_x > point[0]))
+    return bool(crossings % 2 == 1)
+
+
+def random_free_point(world: World, rng: np.random.Generator) -> np.ndarray:
+    """A uniformly drawn free point within the bounding box of the walls."""
+    low = np.minimum(world.starts, world.ends).min(axis=0)
+    high = np.maximum(world.starts, world.ends).max(axis=0)
+    for _ in range(1000):
+        point = rng.uniform(low, high)
+        if is_free(world, point):
+            return point
+    raise RuntimeError("the world has no free space for a robot")
+
+
+def controller_path(
+    world: World, steps: int, rng: np.random.Generator, speed: float = 0.25, max_turn: float = 0.3
+) -> np.ndarray:
+    """(steps, 3) poses of a unicycle that drives to random goals and steers away from walls.
+
+    `speed` is metres per 0.25 s step (1 m/s by default, like the datasets' robots);
+    `max_turn` radians per step bounds the yaw rate. Near a wall it turns in place towards
+    the more open side and picks a new goal.
+    """
+    pose = np.append(random_free_point(world, rng), rng.uniform(-np.pi, np.pi))
+    goal = random_free_point(world, rng)
+    poses = np.empty((steps, 3))
+    look = np.array([-0.5, 0.0, 0.5])
+    for step in range(steps):
+        poses[step] = pose
+        if np.linalg.norm(goal - pose[:2]) < 0.5:
+            goal = random_free_point(world, rng)
+        error = wrap_angle(np.arctan2(*(goal - pose[:2])[::-1]) - pose[2])
+        ahead, _, _ = cast_rays(world, pose[None, :2], pose[2] + look[None])
+        left, centre, right = ahead[0][::-1]
+        if min(centre, left, right) < CLEARANCE_METRES + speed:
+            turn, forward = (max_turn if left > right else -max_turn), 0.0
+            goal = random_free_point(world, rng)
+        else:
+            turn = float(np.clip(error, -max_turn, max_turn))
+            forward = speed * max(np.cos(error), 0.2)
+        heading = pose[2] + turn
+        pose = np.array([pose[0] + forward * np.cos(heading), pose[1] + forward * np.sin(heading), wrap_angle(heading)])
+    return poses
