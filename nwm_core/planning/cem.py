@@ -1,0 +1,164 @@
+"""CEM over 2 s of planar actions, every candidate reading one shared history cache.
+
+The history is encoded once (`model.build_cache`), before planning; each CEM round samples
+candidates, predicts the frame each one ends at, scores it against the goal latent and refits
+the sampling Gaussian on the top-k. The plan is the final mean, as in NWM's protocol.
+
+Prediction modes (`predict`):
+- direct: one prediction of the endpoint, the 8 steps composed in SE(2), at horizon 2 s;
+- rollout: 8 predictions of 0.25 s, each candidate extending its own fork of the cache with its
+  predicted latent; the shared history part is read, never recomputed or copied.
+"""
+
+from __future__ import annotations
+
+import time
+from dataclasses import dataclass, field, replace
+from typing import Callable
+
+import numpy as np
+import torch
+
+from nwm_core import flow
+from nwm_core.data.trajectory import STEP_SECONDS
+from nwm_core.errors import RequestError
+from nwm_core.planning.poses import compose_steps
+from nwm_core.planning.samplers import KNOTS, PRIORS, ActionPrior, initial_knots, knots_to_steps, sample_knots
+from nwm_core.planning.scoring import goal_distance
+
+MODES = ("direct", "rollout")
+
+
+@dataclass(frozen=True)
+class PlanConfig:
+    """One planning call. Defaults are the paper's protocol but for Euler steps (50 there)."""
+
+    candidates: int = 120
+    top_k: int = 3
+    iterations: int = 1  # CEM updates: sample, score, refit
+    steps: int = 8
+    step_seconds: float = STEP_SECONDS
+    euler_steps: int = 50
+    sampler: str = "curve"  # see samplers.KNOTS
+    mode: str = "direct"  # see MODES
+    prior: ActionPrior = field(default_factory=lambda: PRIORS["go_stanford"])
+
+    def __post_init__(self) -> None:
+        if not 1 <= self.top_k <= self.candidates:
+            raise RequestError(f"top_k must be in [1, candidates={self.candidates}], got {self.top_k}")
+        for name in ("iterations", "steps", "euler_steps"):
+            if getattr(self, name) < 1:
+                raise RequestError(f"{name} must be at least 1, got {getattr(self, name)}")
+        if self.step_seconds <= 0:
+            raise RequestError(f"step_seconds must be positive, got {self.step_seconds}")
+        if self.sampler not in KNOTS:
+            raise RequestError(f"unknown sampler {self.sampler!r}; choose one of: {', '.join(KNOTS)}")
+        if self.mode not in MODES:
+            raise RequestError(f"unknown mode {self.mode!r}; choose one of: {', '.join(MODES)}")
+
+
+@dataclass(frozen=True)
+class PlanResult:
+    """The plan, what it predicts, and every candidate CEM scored on the way (for baselines/plots)."""
+
+    actions: np.ndarray  # (steps, 3) per-step (dx, dy, dtheta): the mean of the last elites
+    poses: np.ndarray  # (steps, 3) compose_steps(actions), start frame
+    score: float  # goal_distance of the plan's own prediction
+    predicted_goal_latent: torch.Tensor  # (C, 16, 16) the plan's predicted endpoint
+    candidates: np.ndarray  # (iterations, N, steps, 3); round 0 is pure prior samples
+    scores: np.ndarray  # (iterations, N)
+    elites: np.ndarray  # (top_k, steps, 3) the last round's elites, best first
+    timings: dict[str, float]  # sampling_s, scoring_s, total_s (+ cache_build_s from plan_from_history)
+
+
+def predict(model, cache, actions: torch.Tensor, mode: str, euler_steps: int, generator: torch.Generator,
+            step_seconds: float = STEP_SECONDS) -> torch.Tensor:
+    """Predicted latents (N, C, 16, 16) at the end of each action sequence (N, T, 3).
+
+    `cache` holds one history (B = 1) and is left as it was: rollout works on forks of it.
+    """
+    n, steps, _ = actions.shape
+    if mode == "direct":
+        endpoint = torch.as_tensor(compose_steps(actions.cpu())[:, -1], dtype=actions.dtype, device=actions.device)
+        horizon = torch.full((n,), steps * step_seconds, device=actions.device)
+        return flow.sample(model, cache, endpoint, horizon, euler_steps, generator)
+    forks = cache.fork(n)
+    horizon = torch.full((n,), step_seconds, device=actions.device)
+    for k in range(steps):
+        latent = flow.sample(model, forks, actions[:, k], horizon, euler_steps, generator)
+        if k + 1 < steps:  # the last prediction is the endpoint; nothing reads past it
+            forks.append(latent)
+    return latent
+
+
+@torch.inference_mode()
+def plan(model, cache, goal_latent: torch.Tensor, config: PlanConfig = PlanConfig(),
+         generator: torch.Generator | None = None,
+         on_iteration: Callable[[int, float], None] | None = None) -> PlanResult:
+    """CEM toward `goal_latent` (C, 16, 16) from the history in `cache` (built once by the caller).
+
+    `on_iteration(iterations_done, best_score_so_far)` is called after each CEM update, e.g.
+    for ROS action feedback. The node keeps its cache current and passes it here as is.
+    """
+    if goal_latent.ndim != 3:
+        raise RequestError(f"goal latent must be (C, 16, 16), got {tuple(goal_latent.shape)}")
+    generator = generator if generator is not None else torch.Generator(goal_latent.device)
+    timings = {"sampling_s": 0.0, "scoring_s": 0.0}
+    start = time.perf_counter()
+
+    def score(actions: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        t0 = time.perf_counter()
+        latents = predict(model, cache, actions, config.mode, config.euler_steps, generator, config.step_seconds)
+        t1 = time.perf_counter()
+        if latents.shape[1:] != goal_latent.shape:
+            raise RequestError(f"goal latent is {tuple(goal_latent.shape)}, the model predicts {tuple(latents.shape[1:])}")
+        scores = goal_distance(latents, goal_latent.to(latents))
+        timings["sampling_s"] += t1 - t0
+        timings["scoring_s"] += time.perf_counter() - t1
+        return latents, scores
+
+    mean, std = initial_knots(config.prior, config.sampler)  # (K, 3) each
+    rounds, best = [], float("inf")
+    for iteration in range(config.iterations):
+        knots = sample_knots(mean, std, config.candidates, generator)  # (N, K, 3)
+        actions = knots_to_steps(knots, config.steps)  # (N, steps, 3)
+        _, scores = score(actions)
+        elite = scores.topk(config.top_k, largest=False).indices  # best first
+        mean, std = knots[elite].mean(0), knots[elite].std(0, correction=0)
+        rounds.append((actions, scores, elite))
+        best = min(best, scores[elite[0]].item())
+        if on_iteration is not None:
+            on_iteration(iteration + 1, best)
+
+    final = knots_to_steps(mean.unsqueeze(0), config.steps)  # (1, steps, 3)
+    latent, final_score = score(final)
+    timings["total_s"] = time.perf_counter() - start
+    actions, scores, elite = rounds[-1]
+    plan_actions = final[0].double().cpu().numpy()
+    return PlanResult(
+        actions=plan_actions,
+        poses=compose_steps(plan_actions),
+        score=final_score.item(),
+        predicted_goal_latent=latent[0],
+        candidates=torch.stack([r[0] for r in rounds]).double().cpu().numpy(),
+        scores=torch.stack([r[1] for r in rounds]).double().cpu().numpy(),
+        elites=actions[elite].double().cpu().numpy(),
+        timings=timings,
+    )
+
+
+def plan_from_history(model, history: torch.Tensor, goal_latent: torch.Tensor, config: PlanConfig = PlanConfig(),
+                      generator: torch.Generator | None = None,
+                      on_iteration: Callable[[int, float], None] | None = None) -> PlanResult:
+    """`plan` for callers that hold frames, not a cache (evaluation, benchmarks): history (H, C, 16, 16).
+
+    Builds the cache exactly once and reports its cost as timings["cache_build_s"].
+    """
+    if history.ndim != 4:
+        raise RequestError(f"history must be (H, C, 16, 16), got {tuple(history.shape)}")
+    start = time.perf_counter()
+    with torch.inference_mode():
+        cache = model.build_cache(history.unsqueeze(0))
+    build_s = time.perf_counter() - start
+    result = plan(model, cache, goal_latent, config, generator, on_iteration)
+    return replace(result, timings={"cache_build_s": build_s, **result.timings})

@@ -1,0 +1,95 @@
+"""CEM on the analytic world of conftest.py: convergence, build-once, forks, result contents."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+import torch
+
+from nwm_core.errors import RequestError
+from nwm_core.planning import PlanConfig, compose_steps, goal_distance, plan, plan_from_history, predict
+from nwm_core.planning.samplers import knots_to_steps
+
+# A fast left curve, about one prior std off the go_stanford mean: the best of 120 random
+# candidates misses its end by 0.3-0.7 m, so refinement has something to do.
+TRUE_KNOTS = torch.tensor([[[0.18, 0.0, 0.2], [0.2, 0.02, 0.3], [0.16, 0.0, 0.35]]])
+TRUE_STEPS = knots_to_steps(TRUE_KNOTS, 8)[0].double().numpy()  # (8, 3)
+
+
+@pytest.fixture
+def goal(world):
+    return world.encode(torch.as_tensor(compose_steps(TRUE_STEPS)[-1:]))[0]  # (C, 16, 16)
+
+
+def endpoint_errors(poses: np.ndarray) -> np.ndarray:
+    return np.linalg.norm(poses[..., -1, :2] - compose_steps(TRUE_STEPS)[-1, :2], axis=-1)
+
+
+def test_direct_and_rollout_predict_the_same_endpoint(world, history):
+    """Direct composes the 8 steps in SE(2) into one action; rollout steps through forks."""
+    cache = world.build_cache(history[None])
+    actions = knots_to_steps(torch.randn(6, 3, 3, generator=torch.Generator().manual_seed(0)) * 0.3, 8)
+    direct = predict(world, cache, actions, "direct", 3, torch.Generator().manual_seed(1))
+    rollout = predict(world, cache, actions, "rollout", 3, torch.Generator().manual_seed(2))
+    torch.testing.assert_close(world.decode(direct), world.decode(rollout), atol=1e-3, rtol=0)
+    torch.testing.assert_close(world.decode(direct), torch.as_tensor(compose_steps(actions.double())[:, -1]), atol=1e-3, rtol=0)
+    assert world.forks == 1
+    torch.testing.assert_close(cache.pose, torch.zeros(1, 3, dtype=torch.float64))  # shared history untouched
+
+
+@pytest.mark.parametrize("mode", ["direct", "rollout"])
+def test_cache_is_built_once_per_planning_call(world, history, goal, mode):
+    config = PlanConfig(candidates=16, iterations=3, euler_steps=2, mode=mode)
+    result = plan_from_history(world, history, goal, config, torch.Generator().manual_seed(0))
+    assert world.cache_builds == 1
+    assert world.forks == (config.iterations + 1 if mode == "rollout" else 0)  # one per round + the plan
+    assert set(result.timings) == {"cache_build_s", "sampling_s", "scoring_s", "total_s"}
+
+
+@pytest.mark.parametrize("sampler", ["line", "curve"])
+def test_cem_refines_the_random_candidates(world, history, goal, sampler):
+    seen = []
+    config = PlanConfig(iterations=3, euler_steps=2, sampler=sampler)
+    result = plan_from_history(world, history, goal, config, torch.Generator().manual_seed(0),
+                               on_iteration=lambda i, best: seen.append((i, best)))
+    random_best = result.candidates[0][result.scores[0].argmin()]  # the no-CEM baseline
+    assert endpoint_errors(result.poses) < 0.5 * endpoint_errors(compose_steps(random_best))
+    assert endpoint_errors(result.poses) < 0.2  # metres, on a 1.4 m path
+    assert result.score < result.scores[0].min()
+    assert [i for i, _ in seen] == [1, 2, 3]
+    assert all(a >= b for (_, a), (_, b) in zip(seen, seen[1:]))  # best so far never gets worse
+
+
+def test_result_holds_the_plan_and_every_scored_candidate(world, history, goal):
+    config = PlanConfig(candidates=30, top_k=4, iterations=2, euler_steps=2, mode="rollout")
+    result = plan_from_history(world, history, goal, config, torch.Generator().manual_seed(0))
+    assert result.actions.shape == result.poses.shape == (8, 3)
+    np.testing.assert_allclose(result.poses, compose_steps(result.actions))
+    assert result.candidates.shape == (2, 30, 8, 3) and result.scores.shape == (2, 30)
+    # the elites are the last round's best, best first, and the plan is their mean
+    order = np.argsort(result.scores[-1])[:4]
+    np.testing.assert_array_equal(result.elites, result.candidates[-1][order])
+    np.testing.assert_allclose(result.actions, result.elites.mean(0), atol=1e-6)
+    expected = goal_distance(result.predicted_goal_latent[None], goal).item()
+    assert result.score == pytest.approx(expected, abs=1e-6)
+
+
+def test_same_generator_seed_same_plan(world, history, goal):
+    config = PlanConfig(candidates=20, euler_steps=2)
+    a, b = (plan_from_history(world, history, goal, config, torch.Generator().manual_seed(7)) for _ in range(2))
+    np.testing.assert_array_equal(a.candidates, b.candidates)
+    np.testing.assert_array_equal(a.actions, b.actions)
+
+
+@pytest.mark.parametrize("bad", [dict(top_k=0), dict(top_k=121), dict(iterations=0), dict(euler_steps=0),
+                                 dict(steps=0), dict(step_seconds=0.0), dict(sampler="spline"), dict(mode="dream")])
+def test_bad_config_is_a_request_error(bad):
+    with pytest.raises(RequestError):
+        PlanConfig(**bad)
+
+
+def test_goal_of_the_wrong_shape_is_a_request_error(world, history):
+    with pytest.raises(RequestError, match="goal latent"):
+        plan_from_history(world, history, torch.zeros(16, 16), PlanConfig(candidates=4, euler_steps=1))
+    with pytest.raises(RequestError, match="goal latent"):
+        plan_from_history(world, history, torch.zeros(5, 16, 16), PlanConfig(candidates=4, euler_steps=1))
