@@ -1,0 +1,196 @@
+"""WorldModel and HistoryCache: the DESIGN invariants and the public API contract."""
+
+import inspect
+import json
+
+import pytest
+import torch
+
+import nwm_core.model.mixers as mixers
+from nwm_core.errors import NwmError
+from nwm_core.flow import flow_matching_loss, sample
+from nwm_core.model import MIXERS, ModelConfig, WorldModel
+
+from .conftest import C, latents, make_model, queries
+
+TIGHT = dict(rtol=1e-4, atol=1e-5)
+
+
+@torch.no_grad()
+def test_cached_equals_uncached_broadcast_and_batched(model):
+    x, t, a, h = queries(5)
+    history = latents(1, 3)
+    cached = model.velocity(x, t, a, h, model.build_cache(history))
+    torch.testing.assert_close(cached, model.velocity_uncached(x, t, a, h, history), **TIGHT)
+    assert cached.abs().mean() > 1e-2  # a perturbed model does not output zeros
+    per_query = latents(5, 3, seed=7)
+    torch.testing.assert_close(
+        model.velocity(x, t, a, h, model.build_cache(per_query)), model.velocity_uncached(x, t, a, h, per_query), **TIGHT
+    )
+
+
+@torch.no_grad()
+def test_history_action_horizon_and_time_each_matter(model):
+    x, t, a, h = queries(2)
+    history = latents(1, 3)
+    cache = model.build_cache(history)
+    base = model.velocity(x, t, a, h, cache)
+    older = history.clone()
+    older[:, 0] += 1.0  # not the anchor frame: the mixer itself must read it
+    variants = {
+        "older history frame": model.velocity(x, t, a, h, model.build_cache(older)),
+        "action": model.velocity(x, t, a + 0.5, h, cache),
+        "horizon": model.velocity(x, t, a, h + 1.0, cache),
+        "flow time": model.velocity(x, (t + 0.3) % 1, a, h, cache),
+    }
+    for name, out in variants.items():
+        assert (out - base).abs().max() > 1e-3, f"{name} does not change the velocity"
+
+
+def test_build_cache_takes_only_history():
+    assert list(inspect.signature(WorldModel.build_cache).parameters) == ["self", "history"]
+
+
+@torch.no_grad()
+def test_cached_linear_bytes_do_not_grow_with_history():
+    model = make_model("cached_linear")
+    short, long = model.build_cache(latents(1, 8)), model.build_cache(latents(1, 128))
+    assert short.nbytes() == long.nbytes() > 0
+    assert long.window_nbytes() > short.window_nbytes()  # only the slide bookkeeping grows
+    gdn = make_model("balanced_gdn")
+    assert gdn.build_cache(latents(1, 8)).nbytes() < gdn.build_cache(latents(1, 16)).nbytes()  # its SWA K/V grows
+
+
+@torch.no_grad()
+def test_candidates_read_the_shared_cache_in_place(model, monkeypatch):
+    cache = model.build_cache(latents(1, 3))
+    state_storages = {t.untyped_storage().data_ptr() for t in _tensors(cache.states)}
+    seen = set()
+
+    def recording(fn):
+        def wrapper(*args, **kwargs):
+            for arg in [*args, *kwargs.values()]:
+                for t in _tensors(arg):
+                    seen.add(t.untyped_storage().data_ptr())
+            return fn(*args, **kwargs)
+
+        return wrapper
+
+    for name in ("attention_lse", "sdpa", "linear_read", "gdn_scan"):
+        monkeypatch.setattr(mixers, name, recording(getattr(mixers, name)))
+    model.velocity(*queries(6), cache)
+    assert state_storages and state_storages <= seen  # every state reached a kernel as the cache's own storage
+
+
+def _tensors(tree):
+    if isinstance(tree, torch.Tensor):
+        yield tree
+    elif isinstance(tree, dict):
+        for v in tree.values():
+            yield from _tensors(v)
+    elif isinstance(tree, (list, tuple)):
+        for v in tree:
+            yield from _tensors(v)
+
+
+@torch.no_grad()
+def test_append_equals_rebuild(model):
+    window = latents(1, 5)
+    x, t, a, h = queries(3)
+    cache = model.build_cache(window[:, :4]).append(window[:, 4])
+    rebuilt = model.build_cache(window[:, 1:])
+    assert cache.length == rebuilt.length == 4
+    for got, want in zip(_tensors(cache.states), _tensors(rebuilt.states)):
+        torch.testing.assert_close(got, want, **TIGHT)
+    torch.testing.assert_close(model.velocity(x, t, a, h, cache), model.velocity(x, t, a, h, rebuilt), **TIGHT)
+
+
+@torch.no_grad()
+def test_fork_shares_storage_then_each_candidate_appends_its_own(model):
+    window = latents(1, 3)
+    cache = model.build_cache(window)
+    forks = cache.fork(3)
+    assert forks.batch == 3
+    for parent, child in zip(_tensors([cache.anchor, cache.states]), _tensors([forks.anchor, forks.states])):
+        assert child.data_ptr() == parent.data_ptr() and child.stride(0) == 0
+    assert forks.nbytes() == cache.nbytes()
+    predicted = latents(3, seed=9)
+    forks.append(predicted)
+    x, t, a, h = queries(3)
+    for i in range(3):
+        own = torch.cat([window[:, 1:], predicted[i : i + 1, None]], 1)
+        torch.testing.assert_close(
+            model.velocity(x, t, a, h, forks)[i], model.velocity_uncached(x[i : i + 1], t[i : i + 1], a[i : i + 1], h[i : i + 1], own)[0], **TIGHT
+        )
+    torch.testing.assert_close(model.velocity(x, t, a, h, cache), model.velocity(x, t, a, h, model.build_cache(window)))
+
+
+@torch.no_grad()
+def test_sample_is_deterministic_and_builds_nothing(model):
+    cache = model.build_cache(latents(1, 2))
+    _, _, a, h = queries(4)
+    builds = model.cache_builds
+    first = sample(model, cache, a, h, steps=3, generator=torch.Generator().manual_seed(3))
+    again = sample(model, cache, a, h, steps=3, generator=torch.Generator().manual_seed(3))
+    other = sample(model, cache, a, h, steps=3, generator=torch.Generator().manual_seed(4))
+    assert model.cache_builds == builds
+    assert first.shape == (4, C, 16, 16)
+    torch.testing.assert_close(first, again, rtol=0, atol=0)
+    assert not torch.equal(first, other)
+
+
+@pytest.mark.parametrize("mixer", MIXERS)
+@torch.no_grad()
+def test_long_history_and_horizon_stay_finite(mixer):
+    model = make_model(mixer)
+    x, t, a, _ = queries(2)
+    history = 3 * latents(1, 128, seed=4)
+    out = model.velocity(x, t, a * 4, torch.tensor([8.0, 16.0]), model.build_cache(history))
+    assert torch.isfinite(out).all() and out.abs().max() < 1e3
+
+
+@pytest.mark.parametrize("mixer", MIXERS)
+def test_gradients_reach_every_parameter(mixer):
+    """Perturbed weights (zero-init gates would hide everything behind them); iREPA on."""
+    model = make_model(mixer, repa_dim=6).train()
+    history, z0 = latents(2, 2), latents(2, seed=5)
+    action, horizon = torch.randn(2, 3), torch.tensor([0.5, 2.0])
+    target = torch.nn.functional.normalize(torch.randn(2, 6, 16, 16), dim=1)
+    loss = flow_matching_loss(model, z0, history, action, horizon, torch.Generator().manual_seed(0), repa_target=target)
+    loss.backward()
+    silent = [name for name, p in model.named_parameters() if p.grad is None or p.grad.abs().max() == 0]
+    assert torch.isfinite(loss) and not silent, f"no gradient reaches {silent}"
+
+
+def test_config_round_trips_through_json_and_rejects_unknown_keys():
+    cfg = ModelConfig.preset("small", mixer="balanced_gdn", latent_channels=768, repa_dim=32)
+    assert ModelConfig.from_dict(json.loads(json.dumps(cfg.to_dict()))) == cfg
+    with pytest.raises(NwmError, match="unknown ModelConfig keys.*'widht'"):
+        ModelConfig.from_dict({**cfg.to_dict(), "widht": 3})
+    with pytest.raises(NwmError, match="groups of 4"):
+        ModelConfig.preset("tiny", mixer="balanced_gdn", depth=6)
+
+
+def test_balanced_gdn_schedule_is_the_design_schedule():
+    schedule = ModelConfig.preset("paper", mixer="balanced_gdn").schedule()
+    group = lambda a: list(zip(("GDN", "W", "W", a), ("L", "L", "L", "SWA")))  # noqa: E731
+    assert schedule == group("SWA") + group("SWA") + group("full")
+    assert ModelConfig.preset("paper", mixer="cached_linear").schedule()[:2] == [("W", "L"), ("SWA", "L")]
+
+
+@pytest.mark.parametrize("mixer", MIXERS)
+def test_paper_preset_is_about_364m_parameters(mixer):
+    with torch.device("meta"):
+        model = WorldModel(ModelConfig.preset("paper", mixer=mixer, latent_channels=768))
+    count = sum(p.numel() for p in model.parameters())
+    assert abs(count - 364e6) <= 0.1 * 364e6, f"{mixer}: {count / 1e6:.1f}M"
+
+
+def test_irepa_branch_is_off_by_default_and_dropped_at_inference():
+    assert make_model("cached_linear").repa is None
+    model = make_model("cached_linear", repa_dim=6)
+    x, t, a, h = queries(2)
+    cache = model.build_cache(latents(1, 2))
+    v, projection = model.velocity(x, t, a, h, cache, return_repa=True)
+    assert projection.shape == (2, 6, 16, 16)
+    torch.testing.assert_close(model.velocity(x, t, a, h, cache), v)

@@ -1,0 +1,133 @@
+"""Each op against a naive loop written here, in float32 with tight tolerances."""
+
+import itertools
+
+import pytest
+import torch
+import torch.nn.functional as F
+
+from nwm_core.ops import attention_lse, gdn_scan, linear_read, linear_summary, merge_attention, window_attention, window_mask
+
+G, W = 16, 8
+
+
+def naive_window_attention(q, k, v, window, shift):
+    """Per query: softmax over keys in the same rolled tile whose original positions are no
+    more than window - 1 apart on each axis (i.e. not wrapped around by the roll)."""
+    batch, heads, P, d = q.shape
+    frames = k.shape[2] // P
+    out = torch.zeros_like(q)
+    pos = [(i // G, i % G) for i in range(P)]
+    tile = lambda rc: (((rc[0] - shift) % G) // window, ((rc[1] - shift) % G) // window)  # noqa: E731
+    for i, pi in enumerate(pos):
+        keys = [
+            f * P + j
+            for f in range(frames)
+            for j, pj in enumerate(pos)
+            if tile(pi) == tile(pj) and abs(pi[0] - pj[0]) < window and abs(pi[1] - pj[1]) < window
+        ]
+        scores = (q[:, :, i : i + 1] @ k[:, :, keys].mT) / d**0.5
+        out[:, :, i] = (scores.softmax(-1) @ v[:, :, keys])[:, :, 0]
+    return out
+
+
+@pytest.mark.parametrize("shift, frames, kv_batch", [(0, 1, 2), (4, 1, 2), (4, 3, 1), (0, 2, 1)])
+def test_window_attention_matches_naive(shift, frames, kv_batch):
+    g = torch.Generator().manual_seed(0)
+    q = torch.randn(2, 2, G * G, 8, generator=g)
+    k, v = (torch.randn(kv_batch, 2, frames * G * G, 8, generator=g) for _ in range(2))
+    expected = naive_window_attention(q, k.expand(2, -1, -1, -1), v.expand(2, -1, -1, -1), W, shift)
+    torch.testing.assert_close(window_attention(q, k, v, (G, G), W, shift), expected, rtol=1e-5, atol=1e-5)
+
+
+def test_shift_mask_separates_wrapped_tokens():
+    mask = window_mask((G, G), W, W // 2)
+    assert mask.shape == (4, 64, 64)
+    assert mask[0].all()  # the interior tile holds one contiguous region
+    # the corner tile mixes 4 regions of 16 tokens; each token sees exactly its own 16
+    assert (mask[3].sum(-1) == 16).all()
+    assert mask[1].sum(-1).unique().tolist() == [32]
+    assert window_mask((G, G), W, 0) is None
+
+
+def test_shift_without_mask_would_leak():
+    """A key moved to the far border changes the unshifted-window output only through the wrap."""
+    g = torch.Generator().manual_seed(1)
+    q, k, v = (torch.randn(1, 1, G * G, 4, generator=g) for _ in range(3))
+    v2 = v.clone()
+    v2[0, 0, 0] += 100.0  # token (0, 0); after the roll it sits in the corner tile with (12..15, 12..15)
+    out, out2 = window_attention(q, k, v, shift=4), window_attention(q, k, v2, shift=4)
+    changed = (out - out2).abs().amax(-1)[0, 0].reshape(G, G) > 1e-4
+    assert changed[:4, :4].all() and changed.sum() == 16  # only its own pre-roll region (the 4x4 corner)
+
+
+def test_linear_matches_naive_and_summaries_add():
+    g = torch.Generator().manual_seed(2)
+    q, k = torch.randn(2, 3, 7, 5, generator=g), torch.randn(2, 3, 11, 5, generator=g)
+    v = torch.randn(2, 3, 11, 6, generator=g)
+    M, u = linear_summary(k, v)
+    phi = lambda x: torch.where(x > 0, x + 1, torch.exp(x))  # noqa: E731  ELU + 1
+    expected = torch.zeros(2, 3, 7, 6)
+    for b, h, i in itertools.product(range(2), range(3), range(7)):
+        weights = torch.stack([phi(q[b, h, i]) @ phi(k[b, h, j]) for j in range(11)])
+        expected[b, h, i] = (weights[:, None] * v[b, h]).sum(0) / (weights.sum() + 1e-6)
+    torch.testing.assert_close(linear_read(q, M, u), expected, rtol=1e-5, atol=1e-6)
+    Ma, ua = linear_summary(k[:, :, :4], v[:, :, :4])
+    Mb, ub = linear_summary(k[:, :, 4:], v[:, :, 4:])
+    torch.testing.assert_close(Ma + Mb, M, rtol=1e-5, atol=1e-5)
+    torch.testing.assert_close(ua + ub, u, rtol=1e-5, atol=1e-5)
+
+
+def gdn_inputs(seed, batch=2, heads=2, frames=5, tokens=6, dk=4, dv=3):
+    g = torch.Generator().manual_seed(seed)
+    rand = lambda *s: torch.randn(*s, generator=g)  # noqa: E731
+    q, k, q_rot, k_rot = (rand(batch, heads, frames, tokens, dk) for _ in range(4))
+    k, k_rot = F.normalize(k, dim=-1) / tokens**0.5, F.normalize(k_rot, dim=-1) / tokens**0.5
+    v = rand(batch, heads, frames, tokens, dv)
+    beta = torch.sigmoid(rand(batch, heads, frames, tokens))
+    alpha = torch.sigmoid(rand(batch, heads, frames) + 2)
+    return dict(q=q, k=k, v=v, q_rot=q_rot, k_rot=k_rot, beta=beta, alpha=alpha)
+
+
+def test_gdn_scan_matches_naive_column_recurrence():
+    x = gdn_inputs(3)
+    y, (S, r) = gdn_scan(**x)
+    batch, heads, frames, tokens, dk = x["k"].shape
+    for b, h in itertools.product(range(batch), range(heads)):
+        Sn, rn = torch.zeros(x["v"].shape[-1], dk), torch.zeros(dk)
+        for t in range(frames):
+            col = {name: x[name][b, h, t].T for name in ("q", "k", "v", "q_rot", "k_rot")}  # d x P
+            beta, a = x["beta"][b, h, t], x["alpha"][b, h, t]
+            B, Bbar, U = col["k"] * beta, col["k_rot"] * beta, col["v"] * beta
+            Sn = a * (Sn - (Sn @ Bbar) @ col["k_rot"].T) + U @ col["k_rot"].T
+            rn = a * (rn - B @ (col["k"].T @ rn)) + B @ torch.ones(tokens)
+            Y = Sn @ col["q_rot"] / (rn @ col["q"] + 1e-6)
+            torch.testing.assert_close(y[b, h, t], Y.T, rtol=1e-5, atol=1e-5)
+        torch.testing.assert_close(S[b, h], Sn, rtol=1e-5, atol=1e-6)
+        torch.testing.assert_close(r[b, h], rn, rtol=1e-5, atol=1e-6)
+
+
+def test_gdn_scan_all_at_once_equals_frame_by_frame():
+    x = gdn_inputs(4)
+    y, (S, r) = gdn_scan(**x)
+    state, ys = None, []
+    for t in range(x["k"].shape[2]):
+        yt, state = gdn_scan(**{n: v[:, :, t : t + 1] for n, v in x.items()}, state=state)
+        ys.append(yt)
+    torch.testing.assert_close(torch.cat(ys, 2), y, rtol=1e-6, atol=1e-6)
+    torch.testing.assert_close(state[0], S, rtol=1e-6, atol=1e-6)
+    torch.testing.assert_close(state[1], r, rtol=1e-6, atol=1e-6)
+
+
+def test_lse_merge_equals_one_softmax_over_the_union():
+    g = torch.Generator().manual_seed(5)
+    q = torch.randn(3, 2, 10, 8, generator=g)
+    k1, v1 = torch.randn(3, 2, 7, 8, generator=g), torch.randn(3, 2, 7, 8, generator=g)
+    k2, v2 = torch.randn(1, 2, 13, 8, generator=g), torch.randn(1, 2, 13, 8, generator=g)
+    k2e, v2e = k2.expand(3, -1, -1, -1), v2.expand(3, -1, -1, -1)
+    expected = torch.zeros_like(q)
+    for b, h, i in itertools.product(range(3), range(2), range(10)):
+        keys, values = torch.cat([k1[b, h], k2[0, h]]), torch.cat([v1[b, h], v2[0, h]])
+        expected[b, h, i] = torch.softmax(keys @ q[b, h, i] / 8**0.5, 0) @ values
+    out = merge_attention([attention_lse(q, k1, v1), attention_lse(q, k2e, v2e)])
+    torch.testing.assert_close(out, expected, rtol=1e-5, atol=1e-5)
