@@ -1,0 +1,155 @@
+"""Predictor: the serving core behind the node, the demo and `nwm bag predict`.
+
+It owns the rolling history: each kept camera frame is encoded once and appended to the
+HistoryCache once. Requests work on a snapshot taken under a lock: `HistoryCache.append`
+replaces its tensors instead of writing into them, so a shallow copy stays exactly the
+history the request started with while new frames keep arriving. Until H frames have been
+seen, the window is filled by repeating the first frame (as NWM does at episode starts).
+"""
+
+from __future__ import annotations
+
+import copy
+import threading
+import time
+from dataclasses import dataclass
+
+import numpy as np
+import torch
+
+from nwm_core.data.trajectory import STEP_SECONDS, compose_pose
+from nwm_core.errors import RequestError
+from nwm_core.planning import PRIORS, PlanConfig, compose_steps, goal_distance, plan, predict
+from nwm_core.trained_model import TrainedModel, describe, load_trained_model
+
+
+@dataclass(frozen=True)
+class HistorySnapshot:
+    cache: object  # HistoryCache, batch 1
+    length: int  # real frames in the window (<= history_frames)
+    stamp_ns: int  # stamp of the newest frame
+    pose: np.ndarray  # (3,) odometry pose of the newest frame
+    frame_id: str
+
+
+@dataclass(frozen=True)
+class Prediction:
+    latents: torch.Tensor  # (N, C, 16, 16)
+    frames: np.ndarray | None  # (N, S, S, 3) uint8 decoded, when asked
+    scores: np.ndarray | None  # (N,) 1 - cos to the goal, when a goal was given
+    euler_steps: int
+    history_length: int
+    history_stamp_ns: int
+    frame_id: str
+    compute_ms: float
+
+
+@dataclass(frozen=True)
+class Plan:
+    actions: np.ndarray  # (S, 3) per-step relative actions
+    poses: np.ndarray  # (S, 3) world (odometry-frame) poses after each step
+    score: float
+    predicted_goal: np.ndarray  # (S, S, 3) uint8 decoded endpoint
+    elite_poses: np.ndarray  # (top_k, S, 3) world poses of the last round's elites
+    history_stamp_ns: int
+    frame_id: str
+    compute_ms: float
+    timings: dict
+
+
+class Predictor:
+    def __init__(self, trained: TrainedModel, history_frames: int | None = None, euler_steps: int | None = None,
+                 device: str = "cpu", seed: int = 0):
+        self.trained = trained
+        self.model, self.representation = trained.model, trained.representation
+        self.history_frames = history_frames or trained.serving["history_frames"]
+        self.euler_steps = euler_steps or trained.serving["euler_steps"]
+        self.action_prior = PRIORS[trained.serving["action_prior"]]
+        self.device, self.seed = torch.device(device), seed
+        self._lock = threading.Lock()
+        self._snapshot: HistorySnapshot | None = None
+
+    @classmethod
+    def load(cls, checkpoint: str | None = None, device: str = "cpu", **kwargs) -> Predictor:
+        return cls(load_trained_model(checkpoint, device), device=device, **kwargs)
+
+    def describe(self) -> str:
+        return f"{describe(self.trained)}; history {self.history_frames} frames, {self.euler_steps} Euler steps"
+
+    # --- history -------------------------------------------------------------------------------
+    @torch.inference_mode()
+    def encode(self, rgb: np.ndarray) -> torch.Tensor:
+        """(C, 16, 16) latent of one uint8 (H, W, 3) frame."""
+        return self.representation.encode(rgb[None])[0].to(self.device)
+
+    @torch.inference_mode()
+    def add_frame(self, rgb: np.ndarray, stamp_ns: int, pose: np.ndarray | None = None, frame_id: str = "camera") -> None:
+        """Encode one frame and slide the history window by it (the only cache update per frame)."""
+        latent = self.encode(rgb)
+        with self._lock:
+            previous = self._snapshot
+            if previous is None:
+                window = latent.expand(self.history_frames, *latent.shape)[None]  # (1, H, C, 16, 16)
+                cache = self.model.build_cache(window)
+            else:
+                cache = copy.copy(previous.cache).append(latent[None])
+            if pose is None:
+                pose = previous.pose if previous is not None else np.zeros(3)
+            length = min(self.history_frames, (previous.length if previous else 0) + 1)
+            self._snapshot = HistorySnapshot(cache, length, stamp_ns, np.asarray(pose, dtype=np.float64), frame_id)
+
+    def snapshot(self) -> HistorySnapshot:
+        with self._lock:
+            if self._snapshot is None:
+                raise RequestError("not ready: no camera frame has entered the history yet")
+            return self._snapshot
+
+    @property
+    def history_length(self) -> int:
+        snapshot = self._snapshot
+        return 0 if snapshot is None else snapshot.length
+
+    def cache_nbytes(self) -> int:
+        snapshot = self._snapshot
+        return 0 if snapshot is None else snapshot.cache.nbytes()
+
+    # --- requests ------------------------------------------------------------------------------
+    def _generator(self) -> torch.Generator:
+        return torch.Generator(self.device).manual_seed(self.seed)  # same noise for every call: paired comparisons
+
+    @torch.inference_mode()
+    def predict(self, actions: np.ndarray, mode: str = "direct", euler_steps: int | None = None,
+                goal_rgb: np.ndarray | None = None, return_frames: bool = True) -> Prediction:
+        """Predicted endpoint latents for candidates (N, S, 3) of 0.25 s steps from the current history."""
+        started = time.perf_counter()
+        actions = np.asarray(actions, dtype=np.float32)
+        if actions.ndim != 3 or actions.shape[-1] != 3 or 0 in actions.shape:
+            raise RequestError(f"actions must be (N, S, 3) with N, S >= 1, got {actions.shape}")
+        if not np.isfinite(actions).all():
+            raise RequestError("actions contain NaN or inf")
+        snapshot = self.snapshot()
+        goal = None if goal_rgb is None else self.encode(goal_rgb)
+        steps = euler_steps or self.euler_steps
+        latents = predict(self.model, snapshot.cache, torch.from_numpy(actions).to(self.device), mode, steps,
+                          self._generator(), STEP_SECONDS)
+        frames = self.representation.decode(latents) if return_frames else None
+        scores = None if goal is None else goal_distance(latents, goal).cpu().numpy()
+        return Prediction(latents, frames, scores, steps, snapshot.length, snapshot.stamp_ns, snapshot.frame_id,
+                          (time.perf_counter() - started) * 1e3)
+
+    @torch.inference_mode()
+    def plan(self, goal_rgb: np.ndarray, num_candidates: int | None = None, num_steps: int | None = None,
+             top_k: int | None = None, iterations: int | None = None, euler_steps: int | None = None,
+             mode: str = "direct", on_iteration=None) -> Plan:
+        """CEM toward a goal frame over the current history; poses come back in the odometry frame."""
+        started = time.perf_counter()
+        snapshot = self.snapshot()
+        defaults = PlanConfig()
+        config = PlanConfig(candidates=num_candidates or defaults.candidates, top_k=top_k or defaults.top_k,
+                            iterations=iterations or defaults.iterations, steps=num_steps or defaults.steps,
+                            euler_steps=euler_steps or self.euler_steps, mode=mode, prior=self.action_prior)
+        result = plan(self.model, snapshot.cache, self.encode(goal_rgb), config, self._generator(), on_iteration)
+        to_world = lambda poses: compose_pose(snapshot.pose, poses)  # noqa: E731  relative (start frame) -> odom frame
+        return Plan(result.actions, to_world(result.poses), result.score,
+                    self.representation.decode(result.predicted_goal_latent[None])[0], to_world(compose_steps(result.elites)),
+                    snapshot.stamp_ns, snapshot.frame_id, (time.perf_counter() - started) * 1e3, result.timings)
