@@ -1,5 +1,5 @@
 # One entry point. Every target runs the idempotent setup first (seconds when nothing changed).
-.PHONY: setup test test-fast clean
+.PHONY: setup test test-fast demo clean
 
 VENV := .venv
 export ROS_AUTOMATIC_DISCOVERY_RANGE := LOCALHOST
@@ -17,3 +17,7 @@ test-fast: setup
 
 clean:
 	rm -rf build $(VENV)
+
+# The README's first command: replay the sample bag into nwm_node and write pictures to out/demo.
+demo: setup
+	@$(VENV)/bin/nwm demo

@@ -20,7 +20,7 @@ setup(
     tests_require=["pytest"],
     entry_points={
         "console_scripts": [
-            "nwm = nwm_core.cli:main",
+            "nwm = nwm_ros.cli:main",
             "nwm_node = nwm_ros.node:main",
         ],
     },

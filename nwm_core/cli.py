@@ -1,7 +1,8 @@
 """The `nwm` command: one entry point, one module per subcommand.
 
 Each subcommand module exposes `add_arguments(parser)` and `run(args) -> int`, so the code a
-command drives and its flags live side by side; this file only lists them. An `NwmError`
+command drives and its flags live side by side; this file only lists them and imports just
+the one being run. An `NwmError`
 becomes one line on stderr and exit code 2, never a traceback.
 """
 
@@ -14,22 +15,31 @@ import sys
 from nwm_core.errors import NwmError
 
 # name -> (module, one-line help). Later features add their line here.
-COMMANDS: dict[str, tuple[str, str]] = {}
+COMMANDS: dict[str, tuple[str, str]] = {
+    "data": ("nwm_core.data.commands", "dataset tools: synthesise trajectories"),
+    "train-ae": ("nwm_core.representation.train_ae", "train the built-in `ae` autoencoder representation"),
+    "train": ("nwm_core.train.cli", "train a world model (flow matching; recipes, resume, DDP under torchrun)"),
+    "eval": ("nwm_core.evaluate.cli", "evaluate a world model: Direct/Rollout@h, baselines, diagnostics"),
+}
 
 
-def build_parser() -> argparse.ArgumentParser:
+def build_parser(argv: list[str]) -> argparse.ArgumentParser:
+    """Every command is listed, but only the one being run is imported (keeps `nwm --help` instant)."""
     parser = argparse.ArgumentParser(prog="nwm", description="nwm: a navigation world model")
     sub = parser.add_subparsers(dest="command", metavar="COMMAND")
+    chosen = next((word for word in argv if not word.startswith("-")), None)
     for name, (module_name, help_text) in COMMANDS.items():
-        module = importlib.import_module(module_name)
         command = sub.add_parser(name, help=help_text, description=help_text)
-        module.add_arguments(command)
-        command.set_defaults(_run=module.run)
+        if name == chosen:
+            module = importlib.import_module(module_name)
+            module.add_arguments(command)
+            command.set_defaults(_run=module.run)
     return parser
 
 
 def main(argv: list[str] | None = None) -> int:
-    parser = build_parser()
+    argv = sys.argv[1:] if argv is None else argv
+    parser = build_parser(argv)
     args = parser.parse_args(argv)
     if not getattr(args, "_run", None):
         parser.print_help()

@@ -1,0 +1,24 @@
+"""The `nwm` command: the core library's subcommands plus the ROS-side ones (bag tools, demo).
+
+`nwm_core.cli` stays free of ROS; this module adds the commands that need nwm_ros, and is
+what the `nwm` console script runs.
+"""
+
+from __future__ import annotations
+
+import sys
+
+from nwm_core.cli import COMMANDS, main as core_main
+
+COMMANDS.update({
+    "bag": ("nwm_ros.bag_cli", "convert, replay, or run the model over recordings"),
+    "demo": ("nwm_ros.demo", "replay the sample bag into nwm_node, predict candidates, plan; write pictures"),
+})
+
+
+def main(argv: list[str] | None = None) -> int:
+    return core_main(argv)
+
+
+if __name__ == "__main__":
+    sys.exit(main())

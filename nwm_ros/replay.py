@@ -1,0 +1,80 @@
+"""Publishing a recorded bag into a live ROS graph with its original timing.
+
+Messages go out as the bag's own serialized bytes (`publish_raw`), so nothing is decoded on
+the way; ROS 1 bags are converted to CDR by `rosbags` first. Timing follows recording time
+divided by `rate`; `rate=0` publishes as fast as the graph takes it (tests, soak).
+"""
+
+from __future__ import annotations
+
+import importlib
+import threading
+import time
+from pathlib import Path
+
+from rclpy.node import Node
+from rosbags.highlevel import AnyReader, AnyReaderError
+from rosbags.typesys import Stores, get_typestore
+
+from nwm_core.errors import DataError
+
+
+def message_class(msgtype: str):
+    """The rclpy class of 'pkg/msg/Type'; a type this install lacks is a clear error."""
+    package, _, name = msgtype.split("/")
+    try:
+        return getattr(importlib.import_module(f"{package}.msg"), name)
+    except (ImportError, AttributeError):
+        raise DataError(f"message type {msgtype} is not available in this ROS install") from None
+
+
+def parse_remaps(remaps: list[str]) -> dict[str, str]:
+    """['/a:=/b', ...] -> {'/a': '/b'}."""
+    pairs = {}
+    for remap in remaps:
+        source, sep, target = remap.partition(":=")
+        if not sep or not source or not target:
+            raise DataError(f"bad remap '{remap}': use FROM:=TO, e.g. /image_raw/compressed:=/image/compressed")
+        pairs[source] = target
+    return pairs
+
+
+class BagPlayer:
+    def __init__(self, node: Node, path: Path, rate: float = 1.0, remap: dict[str, str] | None = None,
+                 topics: list[str] | None = None):
+        if rate < 0:
+            raise DataError(f"rate must be >= 0 (0 = as fast as possible), got {rate}")
+        self.node, self.path, self.rate = node, Path(path), rate
+        self.remap, self.topics = remap or {}, topics
+        self.published = 0
+        self._publishers: dict[str, object] = {}
+
+    def _publisher(self, topic: str, msgtype: str):
+        if topic not in self._publishers:
+            self._publishers[topic] = self.node.create_publisher(message_class(msgtype), self.remap.get(topic, topic), 50)
+        return self._publishers[topic]
+
+    def play(self, stop: threading.Event | None = None, until_ns: int | None = None) -> int:
+        """Publish every message (up to bag time `until_ns` from the start); returns how many."""
+        stop = stop or threading.Event()
+        ros1 = self.path.suffix == ".bag"
+        typestore = get_typestore(Stores.ROS1_NOETIC if ros1 else Stores.ROS2_JAZZY)
+        try:
+            with AnyReader([self.path], default_typestore=typestore) as reader:
+                connections = [c for c in reader.connections if self.topics is None or c.topic in self.topics]
+                publishers = {c.topic: self._publisher(c.topic, c.msgtype) for c in connections}
+                start_ns, wall_start = reader.start_time, time.monotonic()
+                for connection, stamp_ns, raw in reader.messages(connections=connections):
+                    offset_ns = stamp_ns - start_ns
+                    if until_ns is not None and offset_ns > until_ns:
+                        break
+                    if self.rate > 0 and stop.wait(max(0.0, wall_start + offset_ns / 1e9 / self.rate - time.monotonic())):
+                        break
+                    if stop.is_set():
+                        break
+                    data = typestore.ros1_to_cdr(raw, connection.msgtype) if ros1 else raw
+                    publishers[connection.topic].publish(bytes(data))
+                    self.published += 1
+        except AnyReaderError as error:
+            raise DataError(f"{self.path}: not a readable bag: {error}") from None
+        return self.published
