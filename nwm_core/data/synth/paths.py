@@ -42,29 +42,28 @@ def random_free_point(world: World, rng: np.random.Generator) -> np.ndarray:
 def controller_path(
     world: World, steps: int, rng: np.random.Generator, speed: float = 0.25, max_turn: float = 0.3
 ) -> np.ndarray:
-    """(steps, 3) poses of a unicycle that drives to random goals and steers away from walls.
+    """(steps, 3) poses of a unicycle that drives to random goals and never leaves free space.
 
     `speed` is metres per 0.25 s step (1 m/s by default, like the datasets' robots);
-    `max_turn` radians per step bounds the yaw rate. Near a wall it turns in place towards
-    the more open side and picks a new goal.
+    `max_turn` radians per step bounds the yaw rate. When the next position would not be
+    free it turns in place towards the more open side and picks a new goal.
     """
     pose = np.append(random_free_point(world, rng), rng.uniform(-np.pi, np.pi))
     goal = random_free_point(world, rng)
     poses = np.empty((steps, 3))
-    look = np.array([-0.5, 0.0, 0.5])
     for step in range(steps):
         poses[step] = pose
         if np.linalg.norm(goal - pose[:2]) < 0.5:
             goal = random_free_point(world, rng)
         error = wrap_angle(np.arctan2(*(goal - pose[:2])[::-1]) - pose[2])
-        ahead, _, _ = cast_rays(world, pose[None, :2], pose[2] + look[None])
-        left, centre, right = ahead[0][::-1]
-        if min(centre, left, right) < CLEARANCE_METRES + speed:
-            turn, forward = (max_turn if left > right else -max_turn), 0.0
-            goal = random_free_point(world, rng)
+        heading = pose[2] + float(np.clip(error, -max_turn, max_turn))
+        forward = speed * max(np.cos(error), 0.2)
+        moved = pose[:2] + forward * np.array([np.cos(heading), np.sin(heading)])
+        if is_free(world, moved):
+            pose = np.append(moved, wrap_angle(heading))
         else:
-            turn = float(np.clip(error, -max_turn, max_turn))
-            forward = speed * max(np.cos(error), 0.2)
-        heading = pose[2] + turn
-        pose = np.array([pose[0] + forward * np.cos(heading), pose[1] + forward * np.sin(heading), wrap_angle(heading)])
+            distance, _, _ = cast_rays(world, pose[None, :2], pose[2] + np.array([[0.5, -0.5]]))
+            left, right = distance[0]
+            pose = np.append(pose[:2], wrap_angle(pose[2] + (max_turn if left > right else -max_turn)))
+            goal = random_free_point(world, rng)
     return poses
