@@ -41,11 +41,12 @@ def parse_remaps(remaps: list[str]) -> dict[str, str]:
 
 class BagPlayer:
     def __init__(self, node: Node, path: Path, rate: float = 1.0, remap: dict[str, str] | None = None,
-                 topics: list[str] | None = None):
+                 topics: list[str] | None = None, wait_for_subscribers_s: float = 2.0):
         if rate < 0:
             raise DataError(f"rate must be >= 0 (0 = as fast as possible), got {rate}")
         self.node, self.path, self.rate = node, Path(path), rate
         self.remap, self.topics = remap or {}, topics
+        self.wait_for_subscribers_s = wait_for_subscribers_s  # so the first messages are not lost to discovery
         self.published = 0
         self._publishers: dict[str, object] = {}
 
@@ -63,6 +64,10 @@ class BagPlayer:
             with AnyReader([self.path], default_typestore=typestore) as reader:
                 connections = [c for c in reader.connections if self.topics is None or c.topic in self.topics]
                 publishers = {c.topic: self._publisher(c.topic, c.msgtype) for c in connections}
+                deadline = time.monotonic() + self.wait_for_subscribers_s
+                while not all(p.get_subscription_count() for p in publishers.values()) and time.monotonic() < deadline:
+                    if stop.wait(0.02):
+                        return self.published
                 start_ns, wall_start = reader.start_time, time.monotonic()
                 for connection, stamp_ns, raw in reader.messages(connections=connections):
                     offset_ns = stamp_ns - start_ns

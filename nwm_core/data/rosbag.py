@@ -21,7 +21,9 @@ from nwm_core.data.jpeg import decode_jpeg, encode_jpeg
 from nwm_core.data.trajectory import STEP_SECONDS, Trajectory, latest_at_ticks, wrap_angle
 from nwm_core.errors import DataError
 
-IMAGE_TOPICS = ("/image_raw/compressed", "/camera/rgb/image_raw/compressed", "/image_raw", "/camera/rgb/image_raw")
+# SCAND / RECON layouts first, then the topics nwm_node subscribes to (what `nwm bag convert` writes)
+IMAGE_TOPICS = ("/image_raw/compressed", "/camera/rgb/image_raw/compressed", "/image_raw", "/camera/rgb/image_raw",
+                "/image/compressed", "/image")
 ODOMETRY_TOPICS = ("/odom", "/jackal_velocity_controller/odom")
 COMPRESSED_IMAGE, RAW_IMAGE, ODOMETRY = "sensor_msgs/msg/CompressedImage", "sensor_msgs/msg/Image", "nav_msgs/msg/Odometry"
 STORAGES = ("mcap", "sqlite3", "ros1")

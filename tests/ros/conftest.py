@@ -10,8 +10,16 @@ import pytest
 os.environ.setdefault("ROS_AUTOMATIC_DISCOVERY_RANGE", "LOCALHOST")
 
 rclpy = pytest.importorskip("rclpy", reason="rclpy missing: run `make setup` (CI always has it)")
+import torch  # noqa: E402
 from rclpy.context import Context  # noqa: E402
-from rclpy.executors import SingleThreadedExecutor  # noqa: E402
+from rclpy.executors import MultiThreadedExecutor, SingleThreadedExecutor  # noqa: E402
+from rclpy.node import Node  # noqa: E402
+from rclpy.parameter import Parameter  # noqa: E402
+
+from nwm_core.model import ModelConfig, WorldModel  # noqa: E402
+from nwm_core.representation import load_representation  # noqa: E402
+from nwm_core.trained_model import TrainedModel  # noqa: E402
+from nwm_ros.node import NwmNode  # noqa: E402
 
 # Domain ids 0..101 are safe on Linux; start from the pid so parallel sessions rarely collide.
 _domain_ids = itertools.cycle(range(1, 101))
@@ -39,3 +47,29 @@ def executor(ros_context):
             executor.remove_node(node)
             node.destroy_node()
         executor.shutdown(timeout_sec=1.0)
+
+
+@pytest.fixture(scope="session")
+def checkpoint(tmp_path_factory):
+    """A tiny random-weight model on the weights-free pixel representation: fast and self-contained."""
+    torch.manual_seed(0)
+    representation = load_representation("pixel")
+    model = WorldModel(ModelConfig.preset("tiny", latent_channels=representation.channels))
+    serving = {"history_frames": 4, "euler_steps": 2, "action_prior": "go_stanford"}
+    return str(TrainedModel(model, representation, "pixel", serving).save(tmp_path_factory.mktemp("ckpt") / "tiny"))
+
+
+@pytest.fixture
+def graph(ros_context, checkpoint):
+    """(executor, nwm node, client node); the nwm node starts unconfigured."""
+    executor = MultiThreadedExecutor(num_threads=4, context=ros_context)
+    node = NwmNode(context=ros_context, parameter_overrides=[Parameter("checkpoint", value=checkpoint)])
+    client = Node("test_client", context=ros_context)
+    executor.add_node(node)
+    executor.add_node(client)
+    try:
+        yield executor, node, client
+    finally:
+        executor.shutdown(timeout_sec=2.0)
+        client.destroy_node()
+        node.destroy_node()

@@ -2,111 +2,20 @@
 
 from __future__ import annotations
 
-import numpy as np
 import pytest
-import torch
 from nav_msgs.msg import Odometry, Path
 from rclpy.action import ActionClient
-from rclpy.executors import MultiThreadedExecutor
 from rclpy.lifecycle import TransitionCallbackReturn
-from rclpy.node import Node
 from rclpy.parameter import Parameter
 from rclpy.qos import qos_profile_sensor_data
-from sensor_msgs.msg import CompressedImage, Image
+from ros_graph import TIMEOUT_S, call, camera_frame, candidates, odometry, spin_until, stream
+from sensor_msgs.msg import Image
 
-from nwm_core.data.jpeg import encode_jpeg
-from nwm_core.model import ModelConfig, WorldModel
-from nwm_core.representation import load_representation
-from nwm_core.trained_model import TrainedModel
 from nwm_msgs.action import PlanTrajectory
-from nwm_msgs.msg import ActionSequence, PlanarAction
+from nwm_msgs.msg import PlanarAction
 from nwm_msgs.srv import PredictFutures
 from nwm_ros.conversions import ns_to_stamp, rgb_to_image
 from nwm_ros.node import NwmNode
-
-TIMEOUT_S = 60.0
-STEP_NS = 250_000_000
-
-
-@pytest.fixture(scope="module")
-def checkpoint(tmp_path_factory):
-    """A tiny random-weight model on the weights-free pixel representation: fast and self-contained."""
-    torch.manual_seed(0)
-    representation = load_representation("pixel")
-    model = WorldModel(ModelConfig.preset("tiny", latent_channels=representation.channels))
-    serving = {"history_frames": 4, "euler_steps": 2, "action_prior": "go_stanford"}
-    return str(TrainedModel(model, representation, "pixel", serving).save(tmp_path_factory.mktemp("ckpt") / "tiny"))
-
-
-def spin_until(executor, predicate, timeout_s: float = TIMEOUT_S) -> bool:
-    """Spin callbacks until `predicate()` holds; bounded by `timeout_s` of executor time, no sleeping."""
-    import time
-
-    deadline = time.monotonic() + timeout_s
-    while not predicate() and time.monotonic() < deadline:
-        executor.spin_once(timeout_sec=0.05)
-    return predicate()
-
-
-def camera_frame(index: int) -> np.ndarray:
-    rng = np.random.default_rng(index)
-    return rng.integers(0, 256, (48, 64, 3), dtype=np.uint8)
-
-
-def odometry(stamp_ns: int, x: float, yaw: float = 0.0) -> Odometry:
-    message = Odometry()
-    message.header.stamp, message.header.frame_id = ns_to_stamp(stamp_ns), "odom"
-    message.pose.pose.position.x = x
-    message.pose.pose.orientation.z, message.pose.pose.orientation.w = np.sin(yaw / 2), np.cos(yaw / 2)
-    return message
-
-
-def candidates(n: int, steps: int = 8) -> list[ActionSequence]:
-    return [ActionSequence(steps=[PlanarAction(dx=0.1, dy=0.01 * i, dtheta=0.02 * i)] * steps, step_dt=0.25) for i in range(n)]
-
-
-@pytest.fixture
-def graph(ros_context, checkpoint):
-    """(executor, nwm node, client node) with the nwm node configured and active."""
-    executor = MultiThreadedExecutor(num_threads=4, context=ros_context)
-    node = NwmNode(context=ros_context, parameter_overrides=[Parameter("checkpoint", value=checkpoint)])
-    client = Node("test_client", context=ros_context)
-    executor.add_node(node)
-    executor.add_node(client)
-    try:
-        yield executor, node, client
-    finally:
-        executor.shutdown(timeout_sec=2.0)
-        client.destroy_node()
-        node.destroy_node()
-
-
-def call(executor, client, request) -> PredictFutures.Response:
-    assert client.wait_for_service(timeout_sec=TIMEOUT_S)
-    future = client.call_async(request)
-    executor.spin_until_future_complete(future, timeout_sec=TIMEOUT_S)
-    assert future.done(), "no response within the timeout"
-    return future.result()
-
-
-def stream(executor, node, client, count: int, start: int = 0, compressed: bool = False) -> None:
-    """Publish `count` frames 0.25 s apart with odometry, and wait until the node has taken them."""
-    images = client.create_publisher(CompressedImage if compressed else Image, "image/compressed" if compressed else "image",
-                                     qos_profile_sensor_data)
-    odom = client.create_publisher(Odometry, "odom", 50)
-    assert spin_until(executor, lambda: images.get_subscription_count() > 0 and odom.get_subscription_count() > 0)
-    for i in range(start, start + count):
-        stamp_ns = 10**9 * 100 + i * STEP_NS
-        received, kept = node.counters["odometry_received"], node.counters["frames_kept"]
-        odom.publish(odometry(stamp_ns, 0.1 * i))
-        assert spin_until(executor, lambda: node.counters["odometry_received"] > received)
-        if compressed:
-            message = CompressedImage(format="jpeg", data=encode_jpeg(camera_frame(i)))
-            message.header.stamp, message.header.frame_id = ns_to_stamp(stamp_ns), "camera"
-        else:
-            message = rgb_to_image(camera_frame(i), ns_to_stamp(stamp_ns), "camera")
-        images.publish(message)
-        assert spin_until(executor, lambda: node.counters["frames_kept"] > kept), f"frame {i} never entered the history"
 
 
 def test_requests_before_configure_and_before_any_frame_get_not_ready(graph):

@@ -1,0 +1,94 @@
+"""Bag conversion, replay into a live node, and streaming while predictions run."""
+
+from __future__ import annotations
+
+import threading
+
+import numpy as np
+import pytest
+from rclpy.lifecycle import TransitionCallbackReturn
+from rclpy.qos import qos_profile_sensor_data
+from ros_graph import TIMEOUT_S, call, camera_frame, candidates, spin_until, stream
+from sensor_msgs.msg import Image
+
+import nwm_ros.bag_cli as bag_cli
+from nwm_core.data.sources import read_trajectory
+from nwm_msgs.srv import PredictFutures
+from nwm_ros.cli import main as nwm
+from nwm_ros.conversions import ns_to_stamp, rgb_to_image
+from nwm_ros.replay import BagPlayer
+
+
+@pytest.fixture(scope="module")
+def go_stanford_bag(shared_data, tmp_path_factory):
+    out = tmp_path_factory.mktemp("bags") / "no1vc_7_0"
+    assert nwm(["bag", "convert", str(shared_data / "go_stanford" / "no1vc_7_0"), str(out)]) == 0
+    return out
+
+
+def test_convert_keeps_every_step_of_the_real_recording(go_stanford_bag, shared_data):
+    source = read_trajectory(shared_data / "go_stanford" / "no1vc_7_0")
+    converted = read_trajectory(go_stanford_bag)
+    assert len(converted) == len(source) == 60
+    np.testing.assert_allclose(converted.poses, source.poses, atol=1e-6)
+    assert np.abs(converted.frames.astype(int) - source.frames).mean() < 3  # JPEG re-encoding only
+
+
+def test_failed_conversion_leaves_nothing_that_looks_valid(shared_data, tmp_path, monkeypatch):
+    def write_then_fail(trajectory, path, **kwargs):
+        path.mkdir(parents=True)
+        (path / "metadata.yaml").write_text("half written")
+        raise OSError("disk full")
+
+    monkeypatch.setattr(bag_cli, "write_bag_trajectory", write_then_fail)
+    out = tmp_path / "bag"
+    with pytest.raises(OSError, match="disk full"):
+        nwm(["bag", "convert", str(shared_data / "go_stanford" / "no1vc_10_0"), str(out)])
+    assert list(tmp_path.iterdir()) == []
+
+
+def test_convert_refuses_to_overwrite_and_names_bad_sources(tmp_path, capsys):
+    (tmp_path / "exists").mkdir()
+    assert nwm(["bag", "convert", str(tmp_path), str(tmp_path / "exists")]) == 2
+    assert "exists; pass --force" in capsys.readouterr().err
+    assert nwm(["bag", "convert", str(tmp_path / "missing"), str(tmp_path / "out")]) == 2
+    assert "missing: not found" in capsys.readouterr().err
+
+
+def test_replaying_a_converted_go_stanford_bag_fills_the_history(graph, go_stanford_bag):
+    executor, node, client_node = graph
+    assert node.trigger_configure() == TransitionCallbackReturn.SUCCESS
+    node.trigger_activate()
+    player = BagPlayer(client_node, go_stanford_bag, rate=8.0)
+    replay = threading.Thread(target=player.play)
+    replay.start()
+    try:
+        assert spin_until(executor, lambda: not replay.is_alive() and node.counters["frames_kept"] == 60)
+    finally:
+        replay.join(TIMEOUT_S)
+    assert player.published == 60 + 59 * 5 + 1  # every image and every odometry message
+    client = client_node.create_client(PredictFutures, "/nwm_node/predict_futures")
+    response = call(executor, client, PredictFutures.Request(candidates=candidates(3), return_frames=True))
+    assert response.success and len(response.frames) == 3 and response.history_length == 4
+    assert node.counters["images_rejected"] == node.counters["odometry_rejected"] == 0
+
+
+def test_frames_keep_entering_the_history_while_a_prediction_runs(graph):
+    executor, node, client_node = graph
+    assert node.trigger_configure() == TransitionCallbackReturn.SUCCESS
+    node.trigger_activate()
+    stream(executor, node, client_node, 4)
+    images = client_node.create_publisher(Image, "image", qos_profile_sensor_data)
+    stamps = iter(range(10**9 * 200, 10**9 * 400, 33_333_333))  # a 30 Hz camera
+    camera = client_node.create_timer(1 / 30, lambda: images.publish(rgb_to_image(camera_frame(0), ns_to_stamp(next(stamps)), "camera")))
+    client = client_node.create_client(PredictFutures, "/nwm_node/predict_futures")
+    kept_before = node.counters["frames_kept"]
+    stamp_before = node.predictor.snapshot().stamp_ns
+    response = call(executor, client, PredictFutures.Request(candidates=candidates(64), euler_steps=4))
+    kept_during = node.counters["frames_kept"] - kept_before
+    camera.cancel()
+    assert response.success, response.message
+    assert kept_during >= 1, "no frame entered the history while the prediction ran"
+    # the reply describes the history it started from, not frames that arrived meanwhile
+    assert response.history_stamp.sec * 10**9 + response.history_stamp.nanosec == stamp_before
+    assert node.predictor.snapshot().stamp_ns > stamp_before

@@ -1,0 +1,73 @@
+"""Helpers for launch-free ROS tests: bounded spinning, and streams of camera frames and odometry."""
+
+from __future__ import annotations
+
+import time
+
+import numpy as np
+from nav_msgs.msg import Odometry
+from rclpy.qos import qos_profile_sensor_data
+from sensor_msgs.msg import CompressedImage, Image
+
+from nwm_core.data.jpeg import encode_jpeg
+from nwm_msgs.msg import ActionSequence, PlanarAction
+from nwm_msgs.srv import PredictFutures
+from nwm_ros.conversions import ns_to_stamp, rgb_to_image
+
+TIMEOUT_S = 60.0
+STEP_NS = 250_000_000
+
+
+def spin_until(executor, predicate, timeout_s: float = TIMEOUT_S) -> bool:
+    """Spin callbacks until `predicate()` holds, at most `timeout_s`; spin_once waits on work, never sleeps."""
+    deadline = time.monotonic() + timeout_s
+    while not predicate() and time.monotonic() < deadline:
+        executor.spin_once(timeout_sec=0.05)
+    return predicate()
+
+
+def camera_frame(index: int) -> np.ndarray:
+    rng = np.random.default_rng(index)
+    return rng.integers(0, 256, (48, 64, 3), dtype=np.uint8)
+
+
+def odometry(stamp_ns: int, x: float, yaw: float = 0.0) -> Odometry:
+    message = Odometry()
+    message.header.stamp, message.header.frame_id = ns_to_stamp(stamp_ns), "odom"
+    message.pose.pose.position.x = x
+    message.pose.pose.orientation.z, message.pose.pose.orientation.w = np.sin(yaw / 2), np.cos(yaw / 2)
+    return message
+
+
+def candidates(n: int, steps: int = 8) -> list[ActionSequence]:
+    return [ActionSequence(steps=[PlanarAction(dx=0.1, dy=0.01 * i, dtheta=0.02 * i)] * steps, step_dt=0.25) for i in range(n)]
+
+
+def call(executor, client, request) -> PredictFutures.Response:
+    assert client.wait_for_service(timeout_sec=TIMEOUT_S)
+    future = client.call_async(request)
+    executor.spin_until_future_complete(future, timeout_sec=TIMEOUT_S)
+    assert future.done(), "no response within the timeout"
+    return future.result()
+
+
+def stream(executor, node, client, count: int, start: int = 0, compressed: bool = False) -> None:
+    """Publish `count` frames 0.25 s apart with odometry, and wait until the node has taken them."""
+    images = client.create_publisher(CompressedImage if compressed else Image, "image/compressed" if compressed else "image",
+                                     qos_profile_sensor_data)
+    odom = client.create_publisher(Odometry, "odom", 50)
+    assert spin_until(executor, lambda: images.get_subscription_count() > 0 and odom.get_subscription_count() > 0)
+    for i in range(start, start + count):
+        stamp_ns = 10**9 * 100 + i * STEP_NS
+        received, kept = node.counters["odometry_received"], node.counters["frames_kept"]
+        odom.publish(odometry(stamp_ns, 0.1 * i))
+        assert spin_until(executor, lambda: node.counters["odometry_received"] > received)
+        if compressed:
+            message = CompressedImage(format="jpeg", data=encode_jpeg(camera_frame(i)))
+            message.header.stamp, message.header.frame_id = ns_to_stamp(stamp_ns), "camera"
+        else:
+            message = rgb_to_image(camera_frame(i), ns_to_stamp(stamp_ns), "camera")
+        images.publish(message)
+        assert spin_until(executor, lambda: node.counters["frames_kept"] > kept), f"frame {i} never entered the history"
+
+
