@@ -123,3 +123,29 @@ def test_corrupt_checkpoint_leaves_node_unconfigured_until_fixed(ros_context, ch
         assert node.predictor is not None
     finally:
         node.destroy_node()
+
+
+def test_a_120_candidate_batch_returns_120_frames_and_diagnostics_report_it(graph):
+    from diagnostic_msgs.msg import DiagnosticArray
+
+    executor, node, client_node = graph
+    assert node.trigger_configure() == TransitionCallbackReturn.SUCCESS
+    node.trigger_activate()
+    stream(executor, node, client_node, 2)
+    reports: list[DiagnosticArray] = []
+    client_node.create_subscription(DiagnosticArray, "/diagnostics", reports.append, 10)
+    client = client_node.create_client(PredictFutures, "/nwm_node/predict_futures")
+    response = call(executor, client, PredictFutures.Request(candidates=candidates(120), euler_steps=1, return_frames=True))
+    assert response.success and len(response.frames) == 120 and len(response.scores) == 0
+    def answered_report() -> dict | None:
+        for report in reversed(reports):
+            values = {v.key: v.value for v in report.status[0].values}
+            if values["requests"] == "1" and values["latency_p50_ms"] != "nan":
+                return values
+        return None
+
+    assert spin_until(executor, lambda: answered_report() is not None)
+    values = answered_report()
+    assert int(values["frames_kept"]) == 2 and int(values["history_length"]) == 2
+    assert int(values["cache_bytes"]) == node.predictor.cache_nbytes() > 0
+    assert float(values["latency_p50_ms"]) > 0
