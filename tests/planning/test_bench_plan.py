@@ -1,0 +1,22 @@
+"""`nwm bench plan` end to end, at a size that runs in seconds."""
+
+from __future__ import annotations
+
+import json
+
+from nwm_core.cli import main
+
+
+def test_bench_plan_prints_a_table_and_writes_json(tmp_path, capsys):
+    out = tmp_path / "plan.json"
+    argv = ["bench", "plan", "--candidates", "3", "--top-k", "2", "--euler-steps", "1", "--history", "2",
+            "--latent-channels", "8", "--modes", "direct", "--json", str(out)]
+    assert main(argv) == 0
+    table = capsys.readouterr().out
+    assert "| mode | cache build (s) | sampling (s) | scoring (s) | total (s) |" in table
+    assert "| direct |" in table and "| rollout |" not in table
+    report = json.loads(out.read_text())
+    (row,) = report["results"]
+    assert row["mode"] == "direct"
+    assert row["total_s"] >= row["cache_build_s"] + row["sampling_s"] + row["scoring_s"] > 0
+    assert report["config"]["candidates"] == 3 and report["model"]["latent_channels"] == 8
