@@ -1,4 +1,7 @@
-"""Planning with the world model: CEM over planar actions, and NWM's trajectory metrics."""
+"""Planning with the world model: CEM over planar actions, and NWM's trajectory metrics.
+
+`plot_plan` (matplotlib) is imported from `nwm_core.planning.plot` by those who draw.
+"""
 
 from nwm_core.planning.cem import MODES, PlanConfig, PlanResult, plan, plan_from_history, predict
 from nwm_core.planning.metrics import ate, rpe
