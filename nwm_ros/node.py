@@ -19,7 +19,7 @@ from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
 from nav_msgs.msg import Odometry, Path
 from rcl_interfaces.msg import FloatingPointRange, IntegerRange, ParameterDescriptor
 from rclpy.action import ActionServer, CancelResponse, GoalResponse
-from rclpy.callback_groups import MutuallyExclusiveCallbackGroup, ReentrantCallbackGroup
+from rclpy.callback_groups import MutuallyExclusiveCallbackGroup
 from rclpy.executors import ExternalShutdownException, MultiThreadedExecutor
 from rclpy.lifecycle import LifecycleNode, LifecycleState, TransitionCallbackReturn
 from rclpy.qos import qos_profile_sensor_data
@@ -103,9 +103,12 @@ class NwmNode(LifecycleNode):
         self.sampler = FrameSampler()
         self._runtime_entities: list = []
 
-        # Requests may take seconds; camera and odometry keep flowing on their own group meanwhile.
+        # Requests take seconds and run one at a time (two cores gain nothing from concurrent
+        # model calls); camera, odometry and diagnostics have their own groups, so they keep
+        # flowing on the executor's other threads while a request computes.
         self.input_group = MutuallyExclusiveCallbackGroup()
-        self.request_group = ReentrantCallbackGroup()
+        self.request_group = MutuallyExclusiveCallbackGroup()
+        self.diagnostics_group = MutuallyExclusiveCallbackGroup()
         self.create_service(PredictFutures, "~/predict_futures", self.on_predict_futures, callback_group=self.request_group)
         self.plan_server = ActionServer(self, PlanTrajectory, "~/plan_trajectory", execute_callback=self.on_plan,
                                         goal_callback=lambda _: GoalResponse.ACCEPT,
@@ -145,7 +148,8 @@ class NwmNode(LifecycleNode):
         self.image_publisher = self.create_publisher(Image, "~/predicted_image", 10)
         self.diagnostics_publisher = self.create_publisher(DiagnosticArray, "/diagnostics", 10)
         entities += [self.plan_publisher, self.image_publisher, self.diagnostics_publisher]
-        entities.append(self.create_timer(self.param("diagnostics_period_s"), self.publish_diagnostics))
+        entities.append(self.create_timer(self.param("diagnostics_period_s"), self.publish_diagnostics,
+                                          callback_group=self.diagnostics_group))
         self.state_label = "active"
         return super().on_activate(state)
 

@@ -30,6 +30,13 @@ class HistorySnapshot:
     stamp_ns: int  # stamp of the newest frame
     pose: np.ndarray  # (3,) odometry pose of the newest frame
     frame_id: str
+    frame_shape: tuple[int, int, int]  # (H, W, 3) of the camera; goals must match it
+
+    def check_goal(self, goal_rgb: np.ndarray) -> None:
+        """A goal from another camera (another size) would be cropped differently: refuse it."""
+        if goal_rgb.shape != self.frame_shape:
+            raise RequestError(f"goal image is {goal_rgb.shape[1]}x{goal_rgb.shape[0]} but the camera frames are "
+                               f"{self.frame_shape[1]}x{self.frame_shape[0]}; send a goal from the same camera")
 
 
 @dataclass(frozen=True)
@@ -96,7 +103,8 @@ class Predictor:
             if pose is None:
                 pose = previous.pose if previous is not None else np.zeros(3)
             length = min(self.history_frames, (previous.length if previous else 0) + 1)
-            self._snapshot = HistorySnapshot(cache, length, stamp_ns, np.asarray(pose, dtype=np.float64), frame_id)
+            self._snapshot = HistorySnapshot(cache, length, stamp_ns, np.asarray(pose, dtype=np.float64), frame_id,
+                                             rgb.shape)
 
     def snapshot(self) -> HistorySnapshot:
         with self._lock:
@@ -128,6 +136,8 @@ class Predictor:
         if not np.isfinite(actions).all():
             raise RequestError("actions contain NaN or inf")
         snapshot = self.snapshot()
+        if goal_rgb is not None:
+            snapshot.check_goal(goal_rgb)
         goal = None if goal_rgb is None else self.encode(goal_rgb)
         steps = euler_steps or self.euler_steps
         latents = predict(self.model, snapshot.cache, torch.from_numpy(actions).to(self.device), mode, steps,
@@ -144,6 +154,7 @@ class Predictor:
         """CEM toward a goal frame over the current history; poses come back in the odometry frame."""
         started = time.perf_counter()
         snapshot = self.snapshot()
+        snapshot.check_goal(goal_rgb)
         defaults = PlanConfig()
         config = PlanConfig(candidates=num_candidates or defaults.candidates, top_k=top_k or defaults.top_k,
                             iterations=iterations or defaults.iterations, steps=num_steps or defaults.steps,
