@@ -15,6 +15,7 @@ which suits DINOv2's per-token LayerNorm output.
 from __future__ import annotations
 
 import json
+from abc import abstractmethod
 from pathlib import Path
 
 import torch
@@ -59,9 +60,9 @@ class PretrainedEncoder(Representation):
         self.model = model.eval().requires_grad_(False)
         super().__init__(*_latent_statistics(folder, channels))
 
+    @abstractmethod
     def _tokens(self, images: torch.Tensor) -> torch.Tensor:
         """(N, 256, C) patch tokens of ImageNet-normalised images."""
-        raise NotImplementedError
 
     def _encode_raw(self, images: torch.Tensor) -> torch.Tensor:
         tokens = self._tokens((images - IMAGENET_MEAN) / IMAGENET_STD)
