@@ -164,17 +164,17 @@ def write_bag_trajectory(
         plugin = StoragePlugin.MCAP if storage == "mcap" else StoragePlugin.SQLITE3
         writer = Ros2Writer(path, version=9, storage_plugin=plugin)
     stamps_ns = np.round(trajectory.timestamps * 1e9).astype(np.int64)
-    substep_ns = int(STEP_SECONDS * 1e9) // odometry_per_step
     with writer:
         image_connection = writer.add_connection(image_topic, COMPRESSED_IMAGE, typestore=typestore)
         odometry_connection = writer.add_connection(odometry_topic, ODOMETRY, typestore=typestore)
         for step, stamp_ns in enumerate(stamps_ns):
-            following = trajectory.poses[min(step + 1, len(trajectory) - 1)]
-            for sub in range(odometry_per_step if step + 1 < len(trajectory) else 1):
-                fraction = sub / odometry_per_step
-                pose = trajectory.poses[step] + fraction * np.append(following[:2] - trajectory.poses[step][:2], wrap_angle(following[2] - trajectory.poses[step][2]))
-                odometry_ns = int(stamp_ns) + sub * substep_ns
-                message = odometry_message(typestore, pose, odometry_ns)
+            current, last = trajectory.poses[step], step + 1 == len(trajectory)
+            following = current if last else trajectory.poses[step + 1]
+            delta = np.append(following[:2] - current[:2], wrap_angle(following[2] - current[2]))
+            gap_ns = 0 if last else int(stamps_ns[step + 1] - stamp_ns)
+            for fraction in np.arange(1 if last else odometry_per_step) / odometry_per_step:
+                odometry_ns = int(stamp_ns) + round(fraction * gap_ns)
+                message = odometry_message(typestore, current + fraction * delta, odometry_ns)
                 writer.write(odometry_connection, odometry_ns, serialize(message, ODOMETRY))
             jpeg = np.frombuffer(encode_jpeg(trajectory.frames[step]), dtype=np.uint8)
             image = typestore.types[COMPRESSED_IMAGE](header=stamped_header(typestore, int(stamp_ns), "camera"), format="jpeg", data=jpeg)

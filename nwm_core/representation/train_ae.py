@@ -140,7 +140,6 @@ def run(args: argparse.Namespace) -> int:
         "latent_std": std.tolist(),
         "training": {
             "arguments": {k: (str(v) if isinstance(v, Path) else v) for k, v in vars(args).items() if not k.startswith("_") and k != "command"},
-            "real_eval": args.real_eval if args.real else [],
             "steps_done": step,
             "wall_seconds": round(wall, 1),
             "metrics": metrics,
