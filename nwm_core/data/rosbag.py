@@ -154,6 +154,8 @@ def write_bag_trajectory(
     if trajectory.frames is None:
         raise DataError(f"{trajectory.source}: bags need frames")
     path = Path(path)
+    if path.exists():
+        raise DataError(f"{path}: exists already; bags are never overwritten")
     path.parent.mkdir(parents=True, exist_ok=True)
     ros1 = storage == "ros1"
     typestore = get_typestore(Stores.ROS1_NOETIC if ros1 else Stores.ROS2_JAZZY)

@@ -122,3 +122,13 @@ def test_bag_without_odometry_and_missing_bag_are_clear(tmp_path, run):
         read_bag_trajectory(path)
     with pytest.raises(DataError, match=r"nothing_here: bag not found"):
         read_bag_trajectory(tmp_path / "nothing_here")
+
+
+def test_existing_bag_is_not_overwritten_and_garbage_is_not_a_bag(tmp_path, run):
+    path = write_bag_trajectory(run, tmp_path / "once")
+    with pytest.raises(DataError, match=r"once: exists already; bags are never overwritten"):
+        write_bag_trajectory(run, path)
+    garbage = tmp_path / "garbage.bag"
+    garbage.write_bytes(b"#ROSBAG V2.0\n" + bytes(range(256)) * 4)
+    with pytest.raises(DataError, match=r"garbage.bag: not a readable bag"):
+        read_bag_trajectory(garbage)
