@@ -18,7 +18,7 @@ from rosbags.rosbag2 import StoragePlugin, Writer as Ros2Writer
 from rosbags.typesys import Stores, get_typestore
 
 from nwm_core.data.jpeg import decode_jpeg, encode_jpeg
-from nwm_core.data.trajectory import STEP_SECONDS, Trajectory, latest_at_ticks, wrap_angle
+from nwm_core.data.trajectory import Trajectory, latest_at_ticks, wrap_angle
 from nwm_core.errors import DataError
 
 # SCAND / RECON layouts first, then the topics nwm_node subscribes to (what `nwm bag convert` writes)
@@ -84,6 +84,9 @@ def read_bag_trajectory(path: Path, image_topic: str | None = None, odometry_top
             topics = {c.topic: c for c in reader.connections}
             image_name = _pick_topic(topics, image_topic, IMAGE_TOPICS, "image", path)
             odometry_name = _pick_topic(topics, odometry_topic, ODOMETRY_TOPICS, "odometry", path)
+            for topic, expected in ((image_name, (COMPRESSED_IMAGE, RAW_IMAGE)), (odometry_name, (ODOMETRY,))):
+                if topics[topic].msgtype not in expected:
+                    raise DataError(f"{path}: topic {topic} has type {topics[topic].msgtype}, expected {' or '.join(expected)}")
             connections = [c for c in reader.connections if c.topic in (image_name, odometry_name)]
             images, image_stamps, poses, odometry_stamps = [], [], [], []
             for connection, recorded_ns, raw in reader.messages(connections=connections):

@@ -120,6 +120,12 @@ def test_bag_without_odometry_and_missing_bag_are_clear(tmp_path, run):
         writer.add_connection("/image_raw/compressed", "sensor_msgs/msg/CompressedImage", typestore=JAZZY)
     with pytest.raises(DataError, match=r"images_only: no odometry topic /odom or /jackal_velocity_controller/odom"):
         read_bag_trajectory(path)
+    wrong = tmp_path / "wrong_type"
+    with Writer(wrong, version=9, storage_plugin=StoragePlugin.MCAP) as writer:
+        writer.add_connection("/image_raw/compressed", "std_msgs/msg/String", typestore=JAZZY)
+        writer.add_connection("/odom", "nav_msgs/msg/Odometry", typestore=JAZZY)
+    with pytest.raises(DataError, match=r"wrong_type: topic /image_raw/compressed has type std_msgs/msg/String, expected sensor_msgs/msg/CompressedImage or sensor_msgs/msg/Image"):
+        read_bag_trajectory(wrong)
     with pytest.raises(DataError, match=r"nothing_here: bag not found"):
         read_bag_trajectory(tmp_path / "nothing_here")
 
