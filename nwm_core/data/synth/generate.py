@@ -9,12 +9,13 @@ from nwm_core.data.synth.render import Camera, Renderer
 from nwm_core.data.synth.world import random_world
 from nwm_core.data.trajectory import Trajectory, relative_pose, steady_timestamps
 
-RENDER_BATCH = 64  # frames per vectorised render call: fast, and bounded memory
+RAY_SEGMENT_PAIRS = 2_000_000  # per render call: bounds the (frames x columns x segments) arrays to ~10 MB each
 
 
 def render_along(renderer: Renderer, poses: np.ndarray) -> np.ndarray:
-    """Frames (T, H, W, 3) for every pose, rendered in batches."""
-    return np.concatenate([renderer.render(poses[i : i + RENDER_BATCH]) for i in range(0, len(poses), RENDER_BATCH)])
+    """Frames (T, H, W, 3) for every pose, rendered in batches sized to the world's complexity."""
+    batch = int(np.clip(RAY_SEGMENT_PAIRS // (renderer.camera.width * len(renderer.world.starts)), 1, 64))
+    return np.concatenate([renderer.render(poses[i : i + batch]) for i in range(0, len(poses), batch)])
 
 
 def synthetic_trajectory(seed: int, steps: int, camera: Camera = Camera(), odometry: np.ndarray | None = None) -> Trajectory:

@@ -14,6 +14,8 @@ import numpy as np
 TEXTURE_SIZE = 32  # texels per texture side; one texture tile spans TILE_METRES on a wall
 TILE_METRES = 1.0
 WALL_HEIGHT = 2.0
+NEAR_PATH_METRES = 6.0
+COUNTED_AREA = 60.0 * 60.0  # square metres
 
 
 @dataclass(frozen=True)
@@ -120,7 +122,9 @@ def random_world(seed: int, half_extent: float = 10.0, keep_clear: np.ndarray | 
 
     Nothing is placed within `clearance` metres of the `keep_clear` (K, 2) points, so a path
     given in advance (real odometry) never passes through a wall; the arena grows to
-    contain it.
+    contain it, and obstacles are then placed within NEAR_PATH_METRES of the path, where
+    the camera sees them. Obstacle counts follow the area, capped at that of a
+    COUNTED_AREA arena, which bounds the rendering cost of long paths.
     """
     rng = np.random.default_rng(seed)
     centre = np.zeros(2)
@@ -137,7 +141,7 @@ def random_world(seed: int, half_extent: float = 10.0, keep_clear: np.ndarray | 
             return bool(inside)
         return bool(inside and np.min(np.linalg.norm(keep_clear - point, axis=1)) > radius + clearance)
 
-    area = (2 * half_extent) ** 2
+    area = min((2 * half_extent) ** 2, COUNTED_AREA)
     boxes, partitions, landmarks = [], [], []
     kinds = (  # (how many, half-side range, aspect range, where): boxes, partition walls, landmarks
         (int(area / 30), (0.4, 1.2), (1.0, 1.0), boxes),
@@ -148,7 +152,10 @@ def random_world(seed: int, half_extent: float = 10.0, keep_clear: np.ndarray | 
         for _ in range(wanted * 20):
             if len(placed) == wanted:
                 break
-            point = centre + rng.uniform(-half_extent, half_extent, 2)
+            if keep_clear is None or not len(keep_clear):
+                point = centre + rng.uniform(-half_extent, half_extent, 2)
+            else:
+                point = keep_clear[rng.integers(len(keep_clear))] + rng.uniform(-NEAR_PATH_METRES, NEAR_PATH_METRES, 2)
             half_sides = rng.uniform(*sizes) * np.array([rng.uniform(*aspects), 1.0])[rng.permutation(2)]
             if free(point, half_sides.max() * 1.5):
                 placed.append(rectangle_corners(point, half_sides))
