@@ -7,6 +7,7 @@ dataset must not be able to run code.
 
 from __future__ import annotations
 
+import io
 import pickle
 from pathlib import Path
 
@@ -33,15 +34,27 @@ class _NumpyOnlyUnpickler(pickle.Unpickler):
         return super().find_class(module, name)
 
 
+MAX_POSES_FILE_BYTES = 64 << 20  # real files are kilobytes; a bigger one is not a trajectory
+
+
 def load_numpy_pickle(path: Path) -> object:
-    """Unpickle a file that may contain only numpy arrays, dicts, lists and plain scalars."""
+    """Unpickle a file that may contain only numpy arrays, dicts, lists and plain scalars.
+
+    The bytes are read first (size-capped) and unpickled from memory, so a damaged length
+    field cannot make the unpickler allocate gigabytes; any malformation is a DataError.
+    """
     try:
-        with open(path, "rb") as file:
-            return _NumpyOnlyUnpickler(file).load()
+        size = Path(path).stat().st_size
+        if size > MAX_POSES_FILE_BYTES:
+            raise DataError(f"{path}: {size} bytes is too large for a {POSES_FILE} (limit {MAX_POSES_FILE_BYTES})")
+        data = Path(path).read_bytes()
     except FileNotFoundError:
         raise DataError(f"{path}: file not found") from None
-    except (pickle.UnpicklingError, EOFError, ValueError, TypeError, AttributeError) as error:
-        raise DataError(f"{path}: not a numpy-only pickle: {error}") from None
+    try:
+        return _NumpyOnlyUnpickler(io.BytesIO(data)).load()
+    except (pickle.UnpicklingError, EOFError, ValueError, TypeError, AttributeError, IndexError, KeyError,
+            MemoryError, OverflowError, RecursionError) as error:
+        raise DataError(f"{path}: not a numpy-only pickle: {error or type(error).__name__}") from None
 
 
 def _as_float_column(values: object, field: str, path: Path) -> np.ndarray:
