@@ -11,7 +11,7 @@ from nwm_core.data.rosbag import read_bag_trajectory
 from nwm_core.data.synth.generate import synthetic_trajectory
 from nwm_core.data.synth.paths import CLEARANCE_METRES, is_free
 from nwm_core.data.synth.render import Camera, Renderer, cast_rays
-from nwm_core.data.synth.world import assemble_world, random_world, rectangle_corners
+from nwm_core.data.synth.world import COUNTED_AREA, NEAR_PATH_METRES, assemble_world, random_world, rectangle_corners
 from nwm_core.data.trajectory import relative_pose
 
 
@@ -125,3 +125,15 @@ def test_synth_from_odometry_skips_short_paths_with_a_count(tmp_path, shared_dat
 def test_synth_command_reports_bad_arguments_in_one_line(tmp_path, capsys):
     assert main(["data", "synth", "--out", str(tmp_path), "--steps", "0"]) == 2
     assert capsys.readouterr().err.strip() == "nwm data: error: --trajectories and --steps must be at least 1"
+
+
+def test_long_real_paths_get_a_bounded_world_with_obstacles_near_the_path(shared_data):
+    longest = max(read_gnm_dataset(shared_data / "scand_odom", frames=False), key=len)
+    path = longest.poses[:, :2]
+    world = random_world(9, keep_clear=path)
+    counted = COUNTED_AREA / 30 + COUNTED_AREA / 80 + COUNTED_AREA / 60  # boxes, partitions, landmarks
+    assert len(world.starts) <= 4 * (1 + counted)
+    corners = world.starts[4:]  # every obstacle corner (the first four segments are the arena)
+    nearest = np.min(np.linalg.norm(corners[:, None] - path[None], axis=-1), axis=1)
+    assert nearest.max() < NEAR_PATH_METRES * np.sqrt(2) + 3  # placed around the path, where the camera looks
+    assert nearest.min() > 1.0 - 1e-9  # and never on it
