@@ -76,8 +76,9 @@ class HistoryCache:
         B' may equal the cache batch, or either may be 1 (a forked cache takes one predicted
         latent per candidate).
         """
-        if latent.ndim != 4 or 1 not in (latent.shape[0], self.batch) and latent.shape[0] != self.batch:
-            raise RequestError(f"append expects (B, C, G, G) with B in (1, {self.batch}), got {tuple(latent.shape)}")
+        self.model._check_latents(latent, 4, "latent")
+        if latent.shape[0] != self.batch and 1 not in (latent.shape[0], self.batch):
+            raise RequestError(f"append got {latent.shape[0]} latents for a cache of batch {self.batch}")
         n = max(self.batch, latent.shape[0])
         new = _products(self.model, latent[:, None])
 

@@ -7,7 +7,7 @@ import pytest
 import torch
 
 import nwm_core.model.mixers as mixers
-from nwm_core.errors import NwmError
+from nwm_core.errors import NwmError, RequestError
 from nwm_core.flow import flow_matching_loss, sample
 from nwm_core.model import MIXERS, ModelConfig, WorldModel
 
@@ -103,6 +103,31 @@ def test_append_equals_rebuild(model):
     for got, want in zip(_tensors(cache.states), _tensors(rebuilt.states)):
         torch.testing.assert_close(got, want, **TIGHT)
     torch.testing.assert_close(model.velocity(x, t, a, h, cache), model.velocity(x, t, a, h, rebuilt), **TIGHT)
+
+
+@torch.no_grad()
+def test_append_runs_the_context_stream_on_the_new_frame_only(monkeypatch):
+    model = make_model("balanced_gdn")
+    cache = model.build_cache(latents(1, 6))
+    frames_seen = []
+    context = model.context
+    monkeypatch.setattr(model, "context", lambda frames: frames_seen.append(frames.shape[1]) or context(frames))
+    cache.append(latents(1, seed=3))
+    assert frames_seen == [1]
+
+
+def test_bad_shapes_are_request_errors():
+    model = make_model("cached_linear")
+    cache = model.build_cache(latents(2, 2))
+    x, t, a, h = queries(3)
+    with pytest.raises(RequestError, match="batch 2"):
+        model.velocity(x, t, a, h, cache)
+    with pytest.raises(RequestError, match="action"):
+        model.velocity(x[:2], t[:2], a[:2, :2], h[:2], cache)
+    with pytest.raises(RequestError, match="history"):
+        model.build_cache(latents(2))
+    with pytest.raises(RequestError, match="latents for a cache of batch 2"):
+        cache.append(latents(3))
 
 
 @torch.no_grad()

@@ -1,0 +1,58 @@
+"""Cached vs uncached `velocity`, side by side in one process (not a test; run it by hand).
+
+    .venv/bin/python tests/core/bench_velocity.py [--preset small] [--candidates 32] [--history 8 64]
+
+Weights are random (timing does not depend on them). Cached = one `velocity` call on a
+prebuilt cache (the per-Euler-step cost in planning); uncached recomputes the history in
+every call. The one-off `build_cache` time is reported too. Median of --repeats calls.
+"""
+
+import argparse
+import statistics
+import time
+
+import torch
+
+from nwm_core.model import MIXERS, ModelConfig, WorldModel
+
+
+def median_seconds(fn, repeats: int) -> float:
+    fn()  # warm-up
+    times = []
+    for _ in range(repeats):
+        start = time.perf_counter()
+        fn()
+        times.append(time.perf_counter() - start)
+    return statistics.median(times)
+
+
+@torch.no_grad()
+def main() -> None:
+    parser = argparse.ArgumentParser()
+    parser.add_argument("--preset", default="small")
+    parser.add_argument("--candidates", type=int, default=32)
+    parser.add_argument("--history", type=int, nargs="+", default=[8, 64])
+    parser.add_argument("--latent-channels", type=int, default=48)
+    parser.add_argument("--repeats", type=int, default=3)
+    args = parser.parse_args()
+    print(f"torch {torch.__version__}, {torch.get_num_threads()} threads, preset {args.preset}, N={args.candidates}")
+    print(f"{'mixer':15} {'H':>4} {'build ms':>9} {'cached ms':>10} {'uncached ms':>12} {'speed-up':>9} {'cache MB':>9}")
+    for mixer in MIXERS:
+        torch.manual_seed(0)
+        model = WorldModel(ModelConfig.preset(args.preset, mixer=mixer, latent_channels=args.latent_channels)).eval()
+        n, c = args.candidates, args.latent_channels
+        x, t, a, h = torch.randn(n, c, 16, 16), torch.rand(n), torch.randn(n, 3), torch.full((n,), 2.0)
+        for frames in args.history:
+            history = torch.randn(1, frames, c, 16, 16)
+            build = median_seconds(lambda: model.build_cache(history), args.repeats)
+            cache = model.build_cache(history)
+            cached = median_seconds(lambda: model.velocity(x, t, a, h, cache), args.repeats)
+            uncached = median_seconds(lambda: model.velocity_uncached(x, t, a, h, history), args.repeats)
+            print(
+                f"{mixer:15} {frames:4d} {build * 1e3:9.0f} {cached * 1e3:10.0f} {uncached * 1e3:12.0f}"
+                f" {uncached / cached:8.1f}x {cache.nbytes() / 2**20:9.1f}"
+            )
+
+
+if __name__ == "__main__":
+    main()
