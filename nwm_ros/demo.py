@@ -15,8 +15,10 @@ from pathlib import Path
 
 import numpy as np
 
+from nwm_core.checkpoint import read_checkpoint
 from nwm_core.data.sources import read_trajectory
 from nwm_core.data.trajectory import STEP_SECONDS, relative_pose
+from nwm_core.trained_model import DEFAULT_CHECKPOINT
 
 SAMPLE_BAG = Path(__file__).resolve().parents[1] / "bags" / "sample_synthetic"
 BAG_IMAGE_TOPIC = "/image_raw/compressed"  # the SCAND layout the synthetic bag is written in
@@ -65,6 +67,7 @@ def run(args: argparse.Namespace) -> int:
     from nwm_ros.replay import BagPlayer
 
     started = time.perf_counter()
+    read_checkpoint(args.checkpoint or DEFAULT_CHECKPOINT)  # a bad checkpoint is one clear line, before ROS starts
     trajectory = read_trajectory(args.bag)
     now, goal_step = args.history_steps - 1, args.history_steps - 1 + args.goal_steps
     if goal_step >= len(trajectory):

@@ -11,6 +11,11 @@ import os
 from pathlib import Path
 
 import pytest
+import torch
+
+from nwm_core.model import ModelConfig, WorldModel
+from nwm_core.representation import load_representation
+from nwm_core.trained_model import TrainedModel
 
 SHARED_DATA = Path(__file__).resolve().parents[1].parent / "shared" / "data"
 
@@ -23,3 +28,13 @@ def shared_data() -> Path:
     if os.environ.get("CI") == "true":
         pytest.fail(reason + "; CI must provide them")
     pytest.skip(reason)
+
+
+@pytest.fixture(scope="session")
+def checkpoint(tmp_path_factory):
+    """A tiny random-weight model on the weights-free pixel representation: fast and self-contained."""
+    torch.manual_seed(0)
+    representation = load_representation("pixel")
+    model = WorldModel(ModelConfig.preset("tiny", latent_channels=representation.channels))
+    serving = {"history_frames": 4, "euler_steps": 2, "action_prior": "go_stanford"}
+    return str(TrainedModel(model, representation, "pixel", serving).save(tmp_path_factory.mktemp("ckpt") / "tiny"))

@@ -10,15 +10,11 @@ import pytest
 os.environ.setdefault("ROS_AUTOMATIC_DISCOVERY_RANGE", "LOCALHOST")
 
 rclpy = pytest.importorskip("rclpy", reason="rclpy missing: run `make setup` (CI always has it)")
-import torch  # noqa: E402
 from rclpy.context import Context  # noqa: E402
 from rclpy.executors import MultiThreadedExecutor, SingleThreadedExecutor  # noqa: E402
 from rclpy.node import Node  # noqa: E402
 from rclpy.parameter import Parameter  # noqa: E402
 
-from nwm_core.model import ModelConfig, WorldModel  # noqa: E402
-from nwm_core.representation import load_representation  # noqa: E402
-from nwm_core.trained_model import TrainedModel  # noqa: E402
 from nwm_ros.node import NwmNode  # noqa: E402
 
 # Domain ids 0..101 are safe on Linux; start from the pid so parallel sessions rarely collide.
@@ -47,16 +43,6 @@ def executor(ros_context):
             executor.remove_node(node)
             node.destroy_node()
         executor.shutdown(timeout_sec=1.0)
-
-
-@pytest.fixture(scope="session")
-def checkpoint(tmp_path_factory):
-    """A tiny random-weight model on the weights-free pixel representation: fast and self-contained."""
-    torch.manual_seed(0)
-    representation = load_representation("pixel")
-    model = WorldModel(ModelConfig.preset("tiny", latent_channels=representation.channels))
-    serving = {"history_frames": 4, "euler_steps": 2, "action_prior": "go_stanford"}
-    return str(TrainedModel(model, representation, "pixel", serving).save(tmp_path_factory.mktemp("ckpt") / "tiny"))
 
 
 @pytest.fixture
