@@ -13,7 +13,7 @@ Prediction modes (`predict`):
 from __future__ import annotations
 
 import time
-from dataclasses import dataclass, field, replace
+from dataclasses import dataclass, replace
 from typing import Callable
 
 import numpy as np
@@ -41,7 +41,7 @@ class PlanConfig:
     euler_steps: int = 50
     sampler: str = "curve"  # see samplers.KNOTS
     mode: str = "direct"  # see MODES
-    prior: ActionPrior = field(default_factory=lambda: PRIORS["go_stanford"])
+    prior: ActionPrior = PRIORS["go_stanford"]
 
     def __post_init__(self) -> None:
         if not 1 <= self.top_k <= self.candidates:

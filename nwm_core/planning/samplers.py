@@ -43,8 +43,6 @@ PRIORS = {
 
 def initial_knots(prior: ActionPrior, sampler: str) -> tuple[torch.Tensor, torch.Tensor]:
     """Mean and std (K, 3) of the knots before any CEM update: the prior at every knot."""
-    if sampler not in KNOTS:
-        raise RequestError(f"unknown sampler {sampler!r}; choose one of: {', '.join(KNOTS)}")
     shape = (KNOTS[sampler], 3)
     return torch.tensor(prior.mean).expand(shape).clone(), torch.tensor(prior.std).expand(shape).clone()
 

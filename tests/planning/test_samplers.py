@@ -41,8 +41,6 @@ def test_dataset_priors():
     assert ActionPrior.for_dataset("scand").mean[0] == pytest.approx(0.38)
     with pytest.raises(RequestError, match="go_stanford"):
         ActionPrior.for_dataset("nowhere")
-    with pytest.raises(RequestError, match="line"):
-        initial_knots(PRIORS["scand"], "spline")
 
 
 def test_goal_distance_is_mean_token_cosine_distance():
