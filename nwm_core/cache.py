@@ -21,15 +21,16 @@ import torch
 from nwm_core.errors import RequestError
 
 
-def _tensors(tree):
+def tree_tensors(tree):
+    """Every tensor in a nest of dicts, lists and tuples (None leaves skipped)."""
     if isinstance(tree, torch.Tensor):
         yield tree
     elif isinstance(tree, dict):
         for value in tree.values():
-            yield from _tensors(value)
+            yield from tree_tensors(value)
     elif isinstance(tree, (list, tuple)):
         for value in tree:
-            yield from _tensors(value)
+            yield from tree_tensors(value)
 
 
 def _map(fn, tree):
@@ -42,7 +43,7 @@ def _map(fn, tree):
 
 def _nbytes(tree) -> int:
     """Bytes of distinct storage: a broadcast view or a view of a product is counted once."""
-    storages = {t.untyped_storage().data_ptr(): t.untyped_storage().nbytes() for t in _tensors(tree)}
+    storages = {t.untyped_storage().data_ptr(): t.untyped_storage().nbytes() for t in tree_tensors(tree)}
     return sum(storages.values())
 
 
@@ -68,7 +69,7 @@ class HistoryCache:
     @property
     def length(self) -> int:
         """H, the number of frames in the window."""
-        return next(t.shape[2] for t in _tensors(self.products))
+        return next(t.shape[2] for t in tree_tensors(self.products))
 
     def append(self, latent: torch.Tensor) -> HistoryCache:
         """Slide the window by one frame, latent (B', C, G, G); equals a rebuild of the new window.

@@ -64,14 +64,14 @@ class WorldModel(nn.Module):
 
     # -- history ---------------------------------------------------------------------------
 
-    def tokens(self, latents: torch.Tensor) -> torch.Tensor:
+    def as_tokens(self, latents: torch.Tensor) -> torch.Tensor:
         """(..., C, G, G) -> (..., P, C) row-major tokens."""
         return latents.flatten(-2).transpose(-1, -2)
 
     def context(self, history: torch.Tensor) -> torch.Tensor:
         """history (B, H, C, G, G) -> ctx (B, H, P, D); frames are processed independently."""
         batch, frames = history.shape[:2]
-        x = self.embed(self.tokens(history.flatten(0, 1))) + self.pos
+        x = self.embed(self.as_tokens(history.flatten(0, 1))) + self.pos
         for block in self.context_blocks:
             x = block(x)
         return x.unflatten(0, (batch, frames))
@@ -84,7 +84,7 @@ class WorldModel(nn.Module):
                     yield i, j, mixer
 
     def anchor_tokens(self, last: torch.Tensor) -> torch.Tensor:
-        return self.anchor(self.tokens(last))
+        return self.anchor(self.as_tokens(last))
 
     def build_cache(self, history: torch.Tensor) -> HistoryCache:
         """Everything the target stream needs from `history` (B, H, C, G, G). Takes no a, tau or t."""
@@ -107,13 +107,15 @@ class WorldModel(nn.Module):
         return self._forward(x_t, t, action, horizon, anchor, ctx=self.context(history), return_repa=return_repa)
 
     def _forward(self, x_t, t, action, horizon, anchor, ctx=None, states=None, return_repa=False):
-        x_tokens = self.tokens(x_t)
+        if return_repa and self.repa is None:
+            raise ValueError("return_repa needs a model built with ModelConfig.repa_dim > 0")
+        x_tokens = self.as_tokens(x_t)
         c = self.cond(action, horizon, t)
         x = self.embed(x_tokens) + self.pos + anchor
         repa = None
         for i, block in enumerate(self.blocks):
             x = block(x, c[:, None], ctx=ctx, states=None if states is None else states[i])
-            if self.repa is not None and i == self.repa_block:
+            if return_repa and i == self.repa_block:
                 repa = self.repa(x.transpose(1, 2).unflatten(-1, x_t.shape[-2:]))
         v = self.head(x_tokens, self.norm(x), c, self.head_pos)
         v = v.transpose(1, 2).reshape(x_t.shape)

@@ -34,10 +34,11 @@ def main() -> None:
     parser.add_argument("--history", type=int, nargs="+", default=[8, 64])
     parser.add_argument("--latent-channels", type=int, default=48)
     parser.add_argument("--repeats", type=int, default=3)
+    parser.add_argument("--mixers", nargs="+", default=list(MIXERS), choices=MIXERS)
     args = parser.parse_args()
     print(f"torch {torch.__version__}, {torch.get_num_threads()} threads, preset {args.preset}, N={args.candidates}")
     print(f"{'mixer':15} {'H':>4} {'build ms':>9} {'cached ms':>10} {'uncached ms':>12} {'speed-up':>9} {'cache MB':>9}")
-    for mixer in MIXERS:
+    for mixer in args.mixers:
         torch.manual_seed(0)
         model = WorldModel(ModelConfig.preset(args.preset, mixer=mixer, latent_channels=args.latent_channels)).eval()
         n, c = args.candidates, args.latent_channels
@@ -50,7 +51,8 @@ def main() -> None:
             uncached = median_seconds(lambda: model.velocity_uncached(x, t, a, h, history), args.repeats)
             print(
                 f"{mixer:15} {frames:4d} {build * 1e3:9.0f} {cached * 1e3:10.0f} {uncached * 1e3:12.0f}"
-                f" {uncached / cached:8.1f}x {cache.nbytes() / 2**20:9.1f}"
+                f" {uncached / cached:8.1f}x {cache.nbytes() / 2**20:9.1f}",
+                flush=True,
             )
 
 

@@ -7,6 +7,7 @@ import pytest
 import torch
 
 import nwm_core.model.mixers as mixers
+from nwm_core.cache import tree_tensors
 from nwm_core.errors import NwmError, RequestError
 from nwm_core.flow import flow_matching_loss, sample
 from nwm_core.model import MIXERS, ModelConfig, WorldModel
@@ -64,13 +65,13 @@ def test_cached_linear_bytes_do_not_grow_with_history():
 @torch.no_grad()
 def test_candidates_read_the_shared_cache_in_place(model, monkeypatch):
     cache = model.build_cache(latents(1, 3))
-    state_storages = {t.untyped_storage().data_ptr() for t in _tensors(cache.states)}
+    state_storages = {t.untyped_storage().data_ptr() for t in tree_tensors(cache.states)}
     seen = set()
 
     def recording(fn):
         def wrapper(*args, **kwargs):
             for arg in [*args, *kwargs.values()]:
-                for t in _tensors(arg):
+                for t in tree_tensors(arg):
                     seen.add(t.untyped_storage().data_ptr())
             return fn(*args, **kwargs)
 
@@ -82,17 +83,6 @@ def test_candidates_read_the_shared_cache_in_place(model, monkeypatch):
     assert state_storages and state_storages <= seen  # every state reached a kernel as the cache's own storage
 
 
-def _tensors(tree):
-    if isinstance(tree, torch.Tensor):
-        yield tree
-    elif isinstance(tree, dict):
-        for v in tree.values():
-            yield from _tensors(v)
-    elif isinstance(tree, (list, tuple)):
-        for v in tree:
-            yield from _tensors(v)
-
-
 @torch.no_grad()
 def test_append_equals_rebuild(model):
     window = latents(1, 5)
@@ -100,7 +90,7 @@ def test_append_equals_rebuild(model):
     cache = model.build_cache(window[:, :4]).append(window[:, 4])
     rebuilt = model.build_cache(window[:, 1:])
     assert cache.length == rebuilt.length == 4
-    for got, want in zip(_tensors(cache.states), _tensors(rebuilt.states)):
+    for got, want in zip(tree_tensors(cache.states), tree_tensors(rebuilt.states)):
         torch.testing.assert_close(got, want, **TIGHT)
     torch.testing.assert_close(model.velocity(x, t, a, h, cache), model.velocity(x, t, a, h, rebuilt), **TIGHT)
 
@@ -136,7 +126,7 @@ def test_fork_shares_storage_then_each_candidate_appends_its_own(model):
     cache = model.build_cache(window)
     forks = cache.fork(3)
     assert forks.batch == 3
-    for parent, child in zip(_tensors([cache.anchor, cache.states]), _tensors([forks.anchor, forks.states])):
+    for parent, child in zip(tree_tensors([cache.anchor, cache.states]), tree_tensors([forks.anchor, forks.states])):
         assert child.data_ptr() == parent.data_ptr() and child.stride(0) == 0
     assert forks.nbytes() == cache.nbytes()
     predicted = latents(3, seed=9)
