@@ -7,6 +7,7 @@ import importlib
 # name -> (module, one-line help). Later benchmarks add their line here.
 BENCHMARKS: dict[str, tuple[str, str]] = {
     "plan": ("nwm_core.bench.plan", "time one CEM planning call per mode: cache build, sampling, scoring"),
+    "scaling": ("nwm_core.bench.scaling", "the paper's repeated-query table: latency, memory, GFLOP/s per mixer x frames"),
 }
 
 

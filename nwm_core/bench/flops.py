@@ -1,0 +1,107 @@
+"""Analytic FLOP count of the world model's query path and of its cache build.
+
+Counted: 2 FLOPs per multiply-add of every matrix product - linear layers, attention
+scores and values, the linear-attention read, the GDN frame update. Left out: elementwise
+work (norms, activations, adaLN modulation, residuals, softmax, RoPE, phi), which is
+memory-bound and small next to the products; leaving it out makes achieved GFLOP/s
+directly comparable to a dense matmul rate. Masked window tiles count dense, as the
+kernels compute them. `tests/bench/test_flops.py` checks these formulas against a hand count
+and against torch's FlopCounterMode on real forward passes.
+
+Notation: P target tokens, D width, h heads, d = D / h, R MLP hidden width, C latent
+channels, F history frames, w2 = window^2 tokens per tile, f Fourier features,
+Dh / Rh the DDT head's width / MLP width. Per query and velocity call:
+
+    condition MLPs        5 (4 f D + 2 D^2) + 10 D^2          embed x_t    2 P C D
+    target block          adaLN 6 (m + 1) D^2 (m mixers; c is one vector per query) + MLP 4 P D R
+      self W / SWA          8 P D^2 + 4 P w2 D                full         8 P D^2 + 4 P^2 D
+      joint (Global-Sm.)    8 P D^2 + 4 P (P + F P) D         (history K/V read from the cache)
+      GDN (target frame)    8 P D^2 + 2 P D h + 2 D h + 8 P D d + 6 P D   (one frame on the cached state)
+      cross L               4 P D^2 + 2 P D d + 2 P D         (phi(q) M and phi(q) u)
+      cross SWA             4 P D^2 + 4 P F w2 D
+    DDT head              2 P C Dh + 2 P D Dh + 4 P Dh^2 + 2 P Dh C
+      per head block        12 P Dh^2 (per-token adaLN) + 8 P Dh^2 + 4 P^2 Dh + 4 P Dh Rh
+
+Cache build (batch 1): embed and anchor 2 (F + 1) P C D; per context block and frame
+8 P D^2 + 4 P^2 D + 4 P D R; per history-reading mixer the context K/V 4 F P D^2, plus
+for cross L the per-frame summaries 2 F P D d, for GDN its features 6 F P D^2 + 2 F P D h
++ 2 F D h (instead of K/V) and the scan over F frames F (8 P D d + 6 P D).
+`global_softmax_recompute` (`velocity_uncached`) pays the joint cache build inside every
+velocity call, once for all queries of the call.
+"""
+
+from __future__ import annotations
+
+
+def _attention(queries: int, keys: int, dim: int) -> int:
+    return 4 * queries * keys * dim
+
+
+def _mlp(cfg, dim: int) -> int:
+    return 4 * cfg.tokens * dim * int(dim * cfg.mlp_ratio)
+
+
+def _self_mixer(cfg, kind: str, frames: int) -> int:
+    P, D, h = cfg.tokens, cfg.width, cfg.heads
+    projections = 8 * P * D * D
+    if kind == "full":
+        return projections + _attention(P, P, D)
+    if kind in ("W", "SWA"):
+        return projections + _attention(P, cfg.window**2, D)
+    if kind == "joint":
+        return projections + _attention(P, P + frames * P, D)
+    if kind == "GDN":
+        return projections + 2 * P * D * h + 2 * D * h + 8 * P * D * (D // h) + 6 * P * D
+    raise ValueError(f"unknown self-mixer {kind!r}")
+
+
+def _cross_mixer(cfg, kind: str, frames: int) -> int:
+    P, D = cfg.tokens, cfg.width
+    if kind == "L":
+        return 4 * P * D * D + 2 * P * D * (D // cfg.heads) + 2 * P * D
+    if kind == "SWA":
+        return 4 * P * D * D + _attention(P, frames * cfg.window**2, D)
+    raise ValueError(f"unknown cross-mixer {kind!r}")
+
+
+def _head(cfg) -> int:
+    P, D, Dh, C = cfg.tokens, cfg.width, cfg.head_width, cfg.latent_channels
+    block = 12 * P * Dh * Dh + 8 * P * Dh * Dh + _attention(P, P, Dh) + _mlp(cfg, Dh)
+    return 2 * P * C * Dh + 2 * P * D * Dh + cfg.head_depth * block + 4 * P * Dh * Dh + 2 * P * Dh * C
+
+
+def query_flops(cfg, frames: int) -> int:
+    """FLOPs of one velocity call for one query against a built cache of `frames` frames."""
+    P, D, f = cfg.tokens, cfg.width, cfg.fourier_features
+    total = 5 * (4 * f * D + 2 * D * D) + 10 * D * D + 2 * P * cfg.latent_channels * D
+    for self_kind, cross_kind in cfg.schedule():
+        mixers = 1 if cross_kind is None else 2
+        total += 6 * (mixers + 1) * D * D + _mlp(cfg, D) + _self_mixer(cfg, self_kind, frames)
+        if cross_kind is not None:
+            total += _cross_mixer(cfg, cross_kind, frames)
+    return total + _head(cfg)
+
+
+def cache_flops(cfg, frames: int) -> int:
+    """FLOPs of `build_cache` for one history window of `frames` frames."""
+    P, D, h = cfg.tokens, cfg.width, cfg.heads
+    d = D // h
+    context_block = 8 * P * D * D + _attention(P, P, D) + _mlp(cfg, D)
+    total = 2 * (frames + 1) * P * cfg.latent_channels * D + cfg.context_depth * frames * context_block
+    kv = 4 * frames * P * D * D
+    for self_kind, cross_kind in cfg.schedule():
+        if self_kind == "joint":
+            total += kv
+        elif self_kind == "GDN":
+            total += frames * (6 * P * D * D + 2 * P * D * h + 2 * D * h + 8 * P * D * d + 6 * P * D)
+        if cross_kind == "L":
+            total += kv + 2 * frames * P * D * d
+        elif cross_kind == "SWA":
+            total += kv
+    return total
+
+
+def velocity_call_flops(cfg, frames: int, queries: int, recompute: bool = False) -> int:
+    """One velocity call for `queries` queries; `recompute` adds the history work that
+    `velocity_uncached` redoes in every call."""
+    return queries * query_flops(cfg, frames) + (cache_flops(cfg, frames) if recompute else 0)

@@ -1,0 +1,49 @@
+"""`nwm bench scaling` on tiny cells: records, timeouts and real per-cell peak memory."""
+
+from __future__ import annotations
+
+import json
+
+from nwm_core.bench.scaling import RECORD_KEYS, VARIANTS, run_in_worker
+from nwm_core.cli import main
+from nwm_core.model import ModelConfig
+
+TINY = dict(latent_channels=4, width=32, heads=4, depth=4, context_depth=1, head_width=32, head_heads=4, head_depth=0)
+
+
+def cell(queries: int, frames: int = 4, euler_steps: int = 1, mixer: str = "cached_linear") -> dict:
+    return {"device": "cpu", "dtype": "float32", "seed": 0, "mixer": mixer, "queries": queries, "frames": frames,
+            "euler_steps": euler_steps, "repeats": 1, "model": ModelConfig(mixer=mixer, **TINY).to_dict()}
+
+
+def test_tiny_grid_writes_records_with_every_key(tmp_path):
+    paths = {name: tmp_path / f"scaling.{name}" for name in ("json", "md", "png")}
+    code = main(["bench", "scaling", "--preset", "tiny", "--width", "32", "--heads", "4", "--latent-channels", "4",
+                 "--queries", "2", "--frames", "4", "--euler-steps", "1", "--json", str(paths["json"]),
+                 "--markdown", str(paths["md"]), "--plot", str(paths["png"])])
+    assert code == 0
+    report = json.loads(paths["json"].read_text())
+    records = report["records"]
+    assert [r["mixer"] for r in records] == list(VARIANTS)
+    for record in records:
+        assert set(RECORD_KEYS) <= set(record)
+        assert record["status"] == "ok", record.get("error")
+        assert record["latency_s"] >= record["prefill_s"] >= 0 and record["query_step_s"] > 0
+        assert record["gflops"] > 0 and record["peak_mem_bytes"] > 0
+        assert (record["layers"], record["width"], record["heads"], record["euler_steps"]) == (4, 32, 4, 1)
+    assert report["matmul_gflops"]["used"] > 0
+    assert "| 2 / 4 |" in paths["md"].read_text()
+    assert paths["png"].read_bytes()[:4] == b"\x89PNG"
+
+
+def test_a_cell_past_its_timeout_is_reported_not_raised():
+    result = run_in_worker("cell", cell(queries=64, euler_steps=8), timeout=0.01)
+    assert result["status"] == "timeout"
+
+
+def test_peak_memory_is_real_and_grows_with_the_cell():
+    small, big = (run_in_worker("cell", cell(queries), timeout=120) for queries in (1, 256))
+    assert small["status"] == big["status"] == "ok"
+    assert 0 < small["peak_mem_bytes"] < big["peak_mem_bytes"]
+    # 256 queries hold at least one (256 x 256 tokens x 128) float32 MLP activation beyond one query's
+    assert big["peak_mem_bytes"] - small["peak_mem_bytes"] > 256 * 256 * 128 * 4
