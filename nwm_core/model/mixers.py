@@ -27,9 +27,7 @@ from nwm_core.ops import (
     merge_attention,
     phi,
     window_attention,
-    window_mask,
-    window_partition,
-    window_reverse,
+    window_cells,
 )
 from nwm_core.ops.attention import sdpa
 
@@ -132,7 +130,13 @@ class LinearCross(HistoryMixer):
 
 
 class WindowCross(HistoryMixer):
-    """Cross SWA: each shifted 8x8 target tile attends to the same tile in every history frame."""
+    """Cross SWA: each shifted 8x8 target tile attends to the same tile in every history frame.
+
+    The cached path attends within the mask's cells (`window_cells`), unmasked, so the fused
+    kernel runs and nothing the size of candidates x history is materialised: candidates of
+    a shared batch-1 (or forked, stride-0) state are folded into the query axis against one
+    copy of the history keys.
+    """
 
     def __init__(self, dim: int, heads: int, grid: int, window: int):
         super().__init__(dim, heads)
@@ -140,20 +144,38 @@ class WindowCross(HistoryMixer):
         self.q = nn.Linear(dim, dim)
 
     def state(self, products):
-        """Tiles cut once per window of history: (B, heads, nW, H*w^2, d)."""
-        return {name: window_partition(t.flatten(2, 3), self.grid, self.window, self.shift) for name, t in products.items()}
+        """Per cell size: the cells' tokens in every frame, {k, v: [(B, heads*cells, H*size, d)]}, cut once."""
+        order, _, groups = window_cells(self.grid, self.window, self.shift, products["k"].device)
+        state = {}
+        for name, t in products.items():  # (B, heads, H, P, d)
+            batch, heads, frames, _, d = t.shape
+            parts = t.index_select(3, order).split([cells * size for cells, size in groups], 3)
+            state[name] = [
+                part.unflatten(3, (cells, size)).transpose(2, 3).reshape(batch, heads * cells, frames * size, d)
+                for part, (cells, size) in zip(parts, groups)
+            ]
+        return state
 
     def forward(self, x, ctx=None, state=None):
-        (q,) = split_heads(self.q(x), 1, self.heads)
         if state is None:
+            (q,) = split_heads(self.q(x), 1, self.heads)
             k, v = (t.flatten(2, 3) for t in self.history_kv(ctx))
-            out = window_attention(q, k, v, self.grid, self.window, self.shift)
-        else:
-            frames = state["k"].shape[-2] // self.window**2
-            mask = window_mask(self.grid, self.window, self.shift, frames, q.device)
-            tiles = window_partition(q, self.grid, self.window, self.shift)
-            out = window_reverse(sdpa(tiles, state["k"], state["v"], mask), self.grid, self.window, self.shift)
-        return self.proj(merge_heads(out))
+            return self.proj(merge_heads(window_attention(q, k, v, self.grid, self.window, self.shift)))
+        order, inverse, groups = window_cells(self.grid, self.window, self.shift, x.device)
+        n, heads = x.shape[0], self.heads
+        q = self.q(x).index_select(1, order).split([cells * size for cells, size in groups], 1)  # tokens by cell
+        outs = []
+        for part, (cells, size), k, v in zip(q, groups, state["k"], state["v"]):
+            part = part.unflatten(1, (cells, size)).unflatten(-1, (heads, -1))  # (N, cells, size, heads, d)
+            if k.shape[0] == 1 or k.stride(0) == 0:  # one history for all: candidates join the query axis
+                folded = part.permute(3, 1, 0, 2, 4).reshape(1, heads * cells, n * size, -1)
+                out = sdpa(folded, k[:1], v[:1]).unflatten(1, (heads, cells)).unflatten(3, (n, size))[0]
+                out = out.permute(2, 1, 3, 0, 4)  # (N, cells, size, heads, d)
+            else:
+                out = sdpa(part.permute(0, 3, 1, 2, 4).flatten(1, 2), k, v).unflatten(1, (heads, cells))
+                out = out.permute(0, 2, 3, 1, 4)
+            outs.append(out.reshape(n, cells * size, -1))
+        return self.proj(torch.cat(outs, 1).index_select(1, inverse))
 
 
 class GatedDeltaNet(nn.Module):

@@ -4,7 +4,9 @@
 
 Weights are random (timing does not depend on them). Cached = one `velocity` call on a
 prebuilt cache (the per-Euler-step cost in planning); uncached recomputes the history in
-every call. The one-off `build_cache` time is reported too. Median of --repeats calls.
+every call. The one-off `build_cache` time is reported too. Medians of --repeats calls,
+interleaved (build, cached, uncached, build, ...) so that other load on the machine hits
+all three alike.
 """
 
 import argparse
@@ -16,14 +18,21 @@ import torch
 from nwm_core.model import MIXERS, ModelConfig, WorldModel
 
 
-def median_seconds(fn, repeats: int) -> float:
-    fn()  # warm-up
-    times = []
+def seconds(fn) -> float:
+    start = time.perf_counter()
+    fn()
+    return time.perf_counter() - start
+
+
+def interleaved_medians(fns: dict, repeats: int) -> dict:
+    """Median seconds of each fn, calls interleaved so load from other jobs hits all alike."""
+    for fn in fns.values():
+        fn()  # warm-up
+    times = {name: [] for name in fns}
     for _ in range(repeats):
-        start = time.perf_counter()
-        fn()
-        times.append(time.perf_counter() - start)
-    return statistics.median(times)
+        for name, fn in fns.items():
+            times[name].append(seconds(fn))
+    return {name: statistics.median(ts) for name, ts in times.items()}
 
 
 @torch.no_grad()
@@ -45,10 +54,16 @@ def main() -> None:
         x, t, a, h = torch.randn(n, c, 16, 16), torch.rand(n), torch.randn(n, 3), torch.full((n,), 2.0)
         for frames in args.history:
             history = torch.randn(1, frames, c, 16, 16)
-            build = median_seconds(lambda: model.build_cache(history), args.repeats)
             cache = model.build_cache(history)
-            cached = median_seconds(lambda: model.velocity(x, t, a, h, cache), args.repeats)
-            uncached = median_seconds(lambda: model.velocity_uncached(x, t, a, h, history), args.repeats)
+            ms = interleaved_medians(
+                {
+                    "build": lambda: model.build_cache(history),
+                    "cached": lambda: model.velocity(x, t, a, h, cache),
+                    "uncached": lambda: model.velocity_uncached(x, t, a, h, history),
+                },
+                args.repeats,
+            )
+            build, cached, uncached = ms["build"], ms["cached"], ms["uncached"]
             print(
                 f"{mixer:15} {frames:4d} {build * 1e3:9.0f} {cached * 1e3:10.0f} {uncached * 1e3:12.0f}"
                 f" {uncached / cached:8.1f}x {cache.nbytes() / 2**20:9.1f}",

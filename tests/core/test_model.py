@@ -63,6 +63,25 @@ def test_cached_linear_bytes_do_not_grow_with_history():
 
 
 @torch.no_grad()
+def test_cached_linear_query_cost_does_not_grow_with_history():
+    from torch.utils.flop_counter import FlopCounterMode
+
+    model = make_model("cached_linear")
+    x, t, a, h = queries(2)
+
+    def flops(call) -> int:
+        with FlopCounterMode(display=False) as counter:
+            call()
+        return counter.get_total_flops()
+
+    short, long = latents(1, 2), latents(1, 16)
+    cache_short, cache_long = model.build_cache(short), model.build_cache(long)
+    assert flops(lambda: model.velocity(x, t, a, h, cache_short)) == flops(lambda: model.velocity(x, t, a, h, cache_long)) > 0
+    # the counter does see history work: recomputing it costs more with a longer history
+    assert flops(lambda: model.velocity_uncached(x, t, a, h, short)) < flops(lambda: model.velocity_uncached(x, t, a, h, long))
+
+
+@torch.no_grad()
 def test_candidates_read_the_shared_cache_in_place(model, monkeypatch):
     cache = model.build_cache(latents(1, 3))
     state_storages = {t.untyped_storage().data_ptr() for t in tree_tensors(cache.states)}
@@ -138,6 +157,14 @@ def test_fork_shares_storage_then_each_candidate_appends_its_own(model):
             model.velocity(x, t, a, h, forks)[i], model.velocity_uncached(x[i : i + 1], t[i : i + 1], a[i : i + 1], h[i : i + 1], own)[0], **TIGHT
         )
     torch.testing.assert_close(model.velocity(x, t, a, h, cache), model.velocity(x, t, a, h, model.build_cache(window)))
+
+
+@torch.no_grad()
+def test_a_fresh_fork_reads_the_shared_history_like_the_reference(model):
+    """Stride-0 forked states take the shared-history path of the mixers (e.g. candidates folded into the queries)."""
+    history, (x, t, a, h) = latents(1, 3), queries(3)
+    forks = model.build_cache(history).fork(3)
+    torch.testing.assert_close(model.velocity(x, t, a, h, forks), model.velocity_uncached(x, t, a, h, history), **TIGHT)
 
 
 @torch.no_grad()
