@@ -52,13 +52,40 @@ def window_mask(grid: tuple[int, int], window: int, shift: int, frames: int = 1,
     """
     if not shift:
         return None
+    ids = _tile_regions(grid, window, shift, device)
+    return ids[:, :, None] == ids.repeat(1, frames)[:, None, :]
+
+
+def _tile_regions(grid: tuple[int, int], window: int, shift: int, device=None) -> torch.Tensor:
+    """Mask region label of every tile slot, (nW, window^2); all zero without shift."""
     gh, gw = grid
     region = torch.zeros(gh, gw, device=device)
-    cuts = lambda n: (slice(0, n - window), slice(n - window, n - shift), slice(n - shift, None))  # noqa: E731
-    for label, (rows, cols) in enumerate(itertools.product(cuts(gh), cuts(gw))):
-        region[rows, cols] = label
-    ids = window_partition(region.reshape(1, 1, gh * gw, 1), grid, window)[0, 0, :, :, 0]  # (nW, w^2)
-    return ids[:, :, None] == ids.repeat(1, frames)[:, None, :]
+    if shift:
+        cuts = lambda n: (slice(0, n - window), slice(n - window, n - shift), slice(n - shift, None))  # noqa: E731
+        for label, (rows, cols) in enumerate(itertools.product(cuts(gh), cuts(gw))):
+            region[rows, cols] = label
+    return window_partition(region.reshape(1, 1, gh * gw, 1), grid, window)[0, 0, :, :, 0]
+
+
+@functools.lru_cache(maxsize=64)
+def window_cells(grid: tuple[int, int], window: int, shift: int, device=None):
+    """(Shifted-)window attention as plain attention within cells, for the flash kernel.
+
+    Inside a rolled tile the boundary mask allows exactly the pairs of one region, so the
+    masked tile attention equals unmasked attention within each cell = (tile, region): a
+    rectangle of the unrolled grid (8x8, 8x4, 4x8 or 4x4 for a 16-grid shifted by 4).
+    Returns `order` (the row-major token indices sorted by cell, cells of one size adjacent),
+    its inverse permutation, and per size the pair (cells, tokens per cell).
+    """
+    gh, gw = grid
+    tokens = torch.arange(gh * gw, dtype=torch.float64).reshape(1, 1, -1, 1)
+    slots = window_partition(tokens, grid, window, shift)[0, 0, :, :, 0].long()  # (nW, w^2) token of each slot
+    regions = _tile_regions(grid, window, shift)
+    cells = [slots[t][regions[t] == label] for t in range(len(slots)) for label in regions[t].unique()]
+    sizes = sorted({len(c) for c in cells}, reverse=True)
+    order = torch.cat([c for size in sizes for c in cells if len(c) == size])
+    groups = tuple((sum(len(c) == size for c in cells), size) for size in sizes)
+    return order.to(device), torch.argsort(order).to(device), groups
 
 
 def window_attention(
