@@ -1,0 +1,102 @@
+"""`nwm train`: flags over a named recipe over the issue's defaults.
+
+    nwm train --recipe default          # the embedded default model, ~20 CPU minutes
+    nwm train --data synth:50 --steps 200 --out runs/try
+    torchrun --nproc_per_node 2 -m nwm_core.cli train ...   # DDP
+
+A flag given on the command line wins over the recipe, which wins over `TrainConfig`'s
+defaults (the issue's schedule: LR 2e-4 -> 2e-6, EMA 0.9999, seed 42).
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+from dataclasses import fields
+from pathlib import Path
+
+from nwm_core.errors import NwmError
+from nwm_core.model.config import MIXERS, PRESETS, ModelConfig
+from nwm_core.trained_model import DEFAULT_CHECKPOINT
+from nwm_core.train.trainer import TrainConfig, train
+
+REPO = Path(__file__).resolve().parents[2]
+GO_STANFORD = REPO.parent / "shared" / "data" / "go_stanford"
+TRAIN_REAL = ("no1vc_10_1", "no1vc_7_0")  # no1vc_9_1 and no1vc_10_0 are held out for evaluation
+
+RECIPES: dict[str, dict] = {
+    "default": dict(
+        preset="tiny", mixer="cached_linear", representation="ae", out=DEFAULT_CHECKPOINT.with_suffix(""),
+        state_dir=REPO / "out" / "default",
+        data=("synth:200@0@64", f"gnm?:{GO_STANFORD}:{','.join(TRAIN_REAL)}"),
+        batch_size=8, steps=20_000, minutes=17.0, lr=2e-3, final_lr=2e-5, ema_decay=0.995, checkpoint_every=50, threads=1,
+        tune_serving=True,
+        note="CPU recipe: peak LR 2e-3 (10x the issue's 2e-4, same linear shape to peak/100) and EMA 0.995 because "
+             "20 minutes on a shared 2-core CPU allow only hundreds of steps, not the paper's 100k+; "
+             "the schedule is driven by the wall-clock budget. One torch thread: on the shared CPU a step took "
+             "1.8 s with 1 thread vs 4-9 s with 2 (oversubscribed cores stall multi-threaded ops).",
+    ),
+}
+
+
+def add_arguments(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument("--recipe", choices=sorted(RECIPES), help="named settings (flags override them)")
+    parser.add_argument("--data", action="append", metavar="SPEC",
+                        help="data source, repeatable: synth:COUNT[@SEED[@STEPS]], gnm:FOLDER[:traj,...], recon:PATH, "
+                             "bag:PATH; a '?' after the kind makes it optional")
+    parser.add_argument("--out", type=Path, help="checkpoint path without suffix")
+    parser.add_argument("--preset", choices=sorted(PRESETS))
+    parser.add_argument("--mixer", choices=MIXERS)
+    parser.add_argument("--representation", help="pixel, ae, or an ae checkpoint path")
+    for name, kind in (("history", int), ("max-horizon", int), ("batch-size", int), ("steps", int), ("stop-at", int), ("minutes", float),
+                       ("lr", float), ("final-lr", float), ("weight-decay", float), ("ema-decay", float), ("seed", int),
+                       ("repa-weight", float), ("checkpoint-every", int), ("log-every", int), ("threads", int)):
+        parser.add_argument(f"--{name}", type=kind)
+    parser.add_argument("--set", action="append", dest="overrides", metavar="FIELD=VALUE",
+                        help="ModelConfig field over the preset, repeatable (e.g. --set width=64)")
+    parser.add_argument("--device", help="cpu or cuda")
+    parser.add_argument("--state-dir", type=Path, help="folder for the resume state and JSONL log (default: beside --out)")
+    parser.add_argument("--repa", action="store_true", default=None, help="train the iREPA variant")
+    parser.add_argument("--resume", action="store_true", default=None, help="continue from <out>.resume")
+    parser.add_argument("--tune-serving", action=argparse.BooleanOptionalAction, default=None,
+                        help="measure Euler steps / history length on held-out synthetic data and store the choice")
+
+
+def resolve(args: argparse.Namespace) -> tuple[TrainConfig, bool]:
+    """(TrainConfig, tune_serving) from flags over the recipe over the defaults."""
+    chosen = dict(RECIPES[args.recipe]) if args.recipe else {}
+    given = {k: v for k, v in vars(args).items() if v is not None and not k.startswith("_") and k != "command"}
+    merged = {**chosen, **given, "recipe": args.recipe or ""}
+    tune = bool(merged.pop("tune_serving", False))
+    if "out" not in merged or "data" not in merged:
+        raise NwmError("nwm train needs --out and at least one --data (or a --recipe that sets them)")
+    merged["data"] = tuple(merged["data"])
+    merged["overrides"] = dict(_override(text) for text in merged.get("overrides", []))
+    known = {f.name for f in fields(TrainConfig)}
+    return TrainConfig(**{k: v for k, v in merged.items() if k in known}), tune
+
+
+def _override(text: str) -> tuple[str, object]:
+    field_name, sep, value = text.partition("=")
+    known = {f.name for f in fields(ModelConfig)}
+    if not sep or field_name not in known:
+        raise NwmError(f"--set {text!r}: expected FIELD=VALUE with FIELD one of {sorted(known)}")
+    try:
+        return field_name, json.loads(value)
+    except json.JSONDecodeError:
+        return field_name, value
+
+
+def run(args: argparse.Namespace) -> int:
+    cfg, tune = resolve(args)
+    trained = train(cfg)
+    if trained is None:  # a non-zero DDP rank
+        return 0
+    if tune:
+        from nwm_core.evaluate.serving import tune_serving
+
+        trained.serving, trained.training["serving_measurement"] = tune_serving(trained, seed=cfg.seed)
+        trained.save(cfg.out)
+    print(f"saved {cfg.out}.safetensors: step {trained.training['step']}, loss {trained.training['final_loss']}, "
+          f"{trained.training['wall_seconds']:.0f} s, serving {trained.serving}")
+    return 0

@@ -1,0 +1,47 @@
+"""Learning-rate schedule and EMA weights: the two pieces of training state besides AdamW.
+
+Progress is a fraction in [0, 1] rather than a step so a wall-clock budget and a step budget
+drive the same schedule (the trainer passes the larger of the two fractions).
+"""
+
+from __future__ import annotations
+
+import torch
+from torch import nn
+
+
+def linear_lr(progress: float, peak: float, final: float) -> float:
+    """Linear from `peak` at progress 0 to `final` at progress 1 (clamped outside)."""
+    progress = min(max(progress, 0.0), 1.0)
+    return peak + (final - peak) * progress
+
+
+class EMA:
+    """Exponential moving average of a module's parameters and buffers.
+
+    The effective decay is min(decay, (1 + n) / (10 + n)) after n updates, so a short run
+    is not dominated by the random initial weights (the usual warm-up of the average).
+    """
+
+    def __init__(self, module: nn.Module, decay: float):
+        if not 0.0 <= decay < 1.0:
+            raise ValueError(f"EMA decay must be in [0, 1), got {decay}")
+        self.decay, self.updates = decay, 0
+        self.shadow = {name: t.detach().clone().float() for name, t in module.state_dict().items()}
+
+    def current_decay(self) -> float:
+        return min(self.decay, (1 + self.updates) / (10 + self.updates))
+
+    @torch.no_grad()
+    def update(self, module: nn.Module) -> None:
+        decay = self.current_decay()
+        for name, value in module.state_dict().items():
+            if value.is_floating_point():
+                self.shadow[name].lerp_(value.detach().float(), 1.0 - decay)
+            else:
+                self.shadow[name].copy_(value)
+        self.updates += 1
+
+    def copy_to(self, module: nn.Module) -> nn.Module:
+        module.load_state_dict(self.shadow, strict=True)
+        return module

@@ -1,0 +1,103 @@
+"""Where training and evaluation data come from: `KIND:WHERE[:SELECT]` specs, one dataset each.
+
+    synth:COUNT[@FIRST_SEED[@STEPS]]   trajectories rendered on the fly by the project's renderer
+    gnm:FOLDER[:traj,traj]             GNM/NWM folders (also `nwm data synth --format gnm` output)
+    recon:FILE_OR_FOLDER               RECON HDF5 file(s)
+    bag:BAG_OR_FOLDER                  rosbag2 / ROS 1 bag(s)
+
+A `?` after the kind (`gnm?:...`) marks a source optional: if its files are missing it is
+skipped with a message instead of failing, so a recipe that names the workspace's real data
+still runs on a plain clone. Each source is one dataset for per-dataset weighting and metrics.
+"""
+
+from __future__ import annotations
+
+import sys
+from dataclasses import dataclass
+from pathlib import Path
+
+from nwm_core.data.gnm import POSES_FILE, read_gnm_dataset, read_gnm_trajectory
+from nwm_core.data.recon import read_recon_trajectory
+from nwm_core.data.rosbag import read_bag_trajectory
+from nwm_core.data.samples import EncodedTrajectory, encode_trajectory
+from nwm_core.data.synth.generate import synthetic_trajectory
+from nwm_core.data.trajectory import Trajectory
+from nwm_core.errors import DataError
+from nwm_core.representation import Representation
+
+KINDS = ("synth", "gnm", "recon", "bag")
+
+
+@dataclass(frozen=True)
+class DataSource:
+    kind: str
+    where: str
+    select: tuple[str, ...] = ()
+    optional: bool = False
+
+    @classmethod
+    def parse(cls, spec: str) -> DataSource:
+        kind, _, rest = spec.partition(":")
+        optional = kind.endswith("?")
+        kind = kind.rstrip("?")
+        if kind not in KINDS or not rest:
+            raise DataError(f"data source {spec!r}: expected KIND:WHERE[:SELECT] with KIND in {', '.join(KINDS)}")
+        where, _, select = rest.partition(":")
+        return cls(kind, where, tuple(s for s in select.split(",") if s), optional)
+
+    @property
+    def name(self) -> str:
+        return "synthetic" if self.kind == "synth" else Path(self.where).name
+
+    def spec(self) -> str:
+        select = ":" + ",".join(self.select) if self.select else ""
+        return f"{self.kind}{'?' if self.optional else ''}:{self.where}{select}"
+
+    def trajectories(self) -> list[Trajectory]:
+        if self.kind == "synth":
+            return self._synthetic()
+        path = Path(self.where)
+        if not path.exists():
+            raise DataError(f"data source {self.spec()}: {path} not found")
+        if self.kind == "gnm":
+            if self.select:
+                return [read_gnm_trajectory(path / name) for name in self.select]
+            return read_gnm_dataset(path) if not (path / POSES_FILE).is_file() else [read_gnm_trajectory(path)]
+        if self.kind == "recon":
+            files = sorted(path.glob("*.h5")) + sorted(path.glob("*.hdf5")) if path.is_dir() else [path]
+            return [read_recon_trajectory(file) for file in files]
+        bags = [path] if path.suffix in (".bag", ".mcap", ".db3") or (path / "metadata.yaml").is_file() else sorted(
+            p for p in path.iterdir() if p.suffix == ".bag" or (p / "metadata.yaml").is_file())
+        return [read_bag_trajectory(bag) for bag in bags]
+
+    def _synthetic(self) -> list[Trajectory]:
+        try:
+            count, first_seed, steps = ([int(x) for x in self.where.split("@")] + [0, 100])[:3]
+        except ValueError:
+            raise DataError(f"data source {self.spec()}: synth takes COUNT[@FIRST_SEED[@STEPS]]") from None
+        if count < 1 or steps < 2:
+            raise DataError(f"data source {self.spec()}: need COUNT >= 1 and STEPS >= 2")
+        return [synthetic_trajectory(first_seed + i, steps) for i in range(count)]
+
+
+def load_trajectories(sources: list[DataSource]) -> dict[str, list[Trajectory]]:
+    """{dataset name: trajectories}; optional sources whose files are missing are skipped with a message."""
+    datasets: dict[str, list[Trajectory]] = {}
+    for source in sources:
+        try:
+            trajectories = source.trajectories()
+        except DataError as error:
+            if not source.optional:
+                raise
+            print(f"skipping optional data source {source.spec()}: {error}", file=sys.stderr)
+            continue
+        datasets.setdefault(source.name, []).extend(trajectories)
+    if not datasets:
+        raise DataError("no data: every data source was skipped")
+    return datasets
+
+
+def load_encoded(sources: list[DataSource], representation: Representation) -> dict[str, list[EncodedTrajectory]]:
+    """{dataset name: its trajectories, every frame encoded once}."""
+    return {name: [encode_trajectory(t, representation) for t in trajectories]
+            for name, trajectories in load_trajectories(sources).items()}

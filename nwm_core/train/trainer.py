@@ -1,0 +1,203 @@
+"""The flow-matching training loop on pre-encoded latents.
+
+Every frame is encoded once (`load_encoded`); a step draws its batch and its noise from
+(seed, step) alone, so a resumed run sees exactly the batches and noise an uninterrupted run
+would. AdamW (0.9, 0.999), clip 1.0, a linear LR over `progress` (the larger of the step
+fraction and the wall-clock fraction when a time budget is set), EMA weights saved as the
+checkpoint's weights. Under torchrun the loss module is wrapped in DDP and the global batch
+is split across ranks.
+"""
+
+from __future__ import annotations
+
+import copy
+import json
+import time
+from dataclasses import asdict, dataclass, field
+from pathlib import Path
+
+import numpy as np
+import torch
+from torch import nn
+from torch.nn.parallel import DistributedDataParallel
+from tqdm import tqdm
+
+from nwm_core.data.samples import InterleavedSamples, SampleSpec, TrajectorySamples
+from nwm_core.data.trajectory import STEP_SECONDS
+from nwm_core.errors import NwmError
+from nwm_core.flow import flow_matching_loss
+from nwm_core.model import ModelConfig, WorldModel
+from nwm_core.representation import load_representation
+from nwm_core.trained_model import SERVING_DEFAULTS, TrainedModel
+from nwm_core.train.distributed import World, close_world, init_world
+from nwm_core.train.schedule import EMA, linear_lr
+from nwm_core.train.sources import DataSource, load_encoded
+from nwm_core.train.state import load_state, resume_path, save_state
+
+
+@dataclass
+class TrainConfig:
+    out: Path
+    data: tuple[str, ...]
+    preset: str = "tiny"
+    mixer: str = "cached_linear"
+    representation: str = "ae"
+    history: int = 4
+    max_horizon: int = 16  # steps of 0.25 s
+    batch_size: int = 16  # global: split across DDP ranks
+    steps: int = 1000
+    minutes: float | None = None  # optimisation wall-clock budget; the LR schedule completes within it
+    stop_at: int | None = None  # stop (with a resumable state) after this step; the schedule still spans `steps`
+    lr: float = 2e-4
+    final_lr: float = 2e-6
+    weight_decay: float = 0.0
+    ema_decay: float = 0.9999
+    seed: int = 42
+    overrides: dict = field(default_factory=dict)  # ModelConfig fields over the preset (e.g. small test shapes)
+    repa: bool = False  # iREPA: align the middle target block to the clean target latent
+    repa_weight: float = 0.5
+    checkpoint_every: int = 100
+    log_every: int = 10
+    threads: int = 2
+    device: str = "cpu"
+    resume: bool = False
+    state_dir: Path | None = None  # where the resume state and JSONL log go (default: beside `out`)
+    recipe: str = ""
+    note: str = ""  # why a recipe departs from the defaults, kept in the training record
+
+    @property
+    def state_base(self) -> Path:
+        return Path(self.state_dir or self.out.parent) / self.out.name
+
+    def record(self) -> dict:
+        return {k: (str(v) if isinstance(v, Path) else list(v) if isinstance(v, tuple) else v) for k, v in asdict(self).items()}
+
+
+class FlowLoss(nn.Module):
+    """The loss as a module, so DDP can wrap it: WorldModel is driven through build_cache/velocity, not forward."""
+
+    def __init__(self, model: WorldModel, repa_weight: float):
+        super().__init__()
+        self.model, self.repa_weight = model, repa_weight
+
+    def forward(self, batch: dict, generator: torch.Generator) -> torch.Tensor:
+        z0 = batch["targets"][:, 0]
+        horizon = batch["horizons"][:, 0].float() * STEP_SECONDS
+        target = z0 if self.model.repa is not None else None
+        return flow_matching_loss(self.model, z0, batch["history"], batch["actions"][:, 0], horizon, generator,
+                                  repa_target=target, repa_weight=self.repa_weight)
+
+
+def batch_at(samples, step: int, cfg: TrainConfig, world: World) -> dict[str, torch.Tensor]:
+    """This rank's share of the global batch of `step`: a pure function of (seed, step)."""
+    picks = np.random.default_rng((cfg.seed, step)).integers(len(samples), size=cfg.batch_size)[world.rank :: world.size]
+    items = [samples[int(i)] for i in picks]
+    return {key: torch.stack([item[key] for item in items]).to(world.device) for key in items[0]}
+
+
+def noise_generator(cfg: TrainConfig, step: int, world: World) -> torch.Generator:
+    return torch.Generator(world.device).manual_seed(cfg.seed * 1_000_003 + step * 1_009 + world.rank)
+
+
+def build_datasets(cfg: TrainConfig, representation) -> tuple[InterleavedSamples, dict]:
+    spec = SampleSpec(history=cfg.history, targets=1, max_horizon=cfg.max_horizon)
+    encoded = load_encoded([DataSource.parse(s) for s in cfg.data], representation)
+    per_dataset = {name: TrajectorySamples(trajs, spec, seed=cfg.seed) for name, trajs in encoded.items()}
+    summary = {name: {"trajectories": [t.name for t in d.trajectories] if name != "synthetic" else len(d.trajectories),
+                      "samples": len(d), "frames": sum(len(t) for t in d.trajectories)}
+               for name, d in per_dataset.items()}
+    return InterleavedSamples(list(per_dataset.values()), seed=cfg.seed), summary
+
+
+def train(cfg: TrainConfig) -> TrainedModel | None:
+    """Train (or resume) to `cfg.out`; returns the EMA model on rank 0, None on other ranks."""
+    started = time.perf_counter()
+    torch.set_num_threads(cfg.threads)
+    torch.manual_seed(cfg.seed)
+    world = init_world(cfg.device)
+    try:
+        return _train(cfg, world, started)
+    finally:
+        close_world(world)
+
+
+def _train(cfg: TrainConfig, world: World, started: float) -> TrainedModel | None:
+    representation = load_representation(cfg.representation)
+    samples, data_summary = build_datasets(cfg, representation)
+    model_cfg = ModelConfig.preset(cfg.preset, mixer=cfg.mixer, latent_channels=representation.channels,
+                                   repa_dim=representation.channels if cfg.repa else 0, **cfg.overrides)
+    model = WorldModel(model_cfg).to(world.device)
+    optimiser = torch.optim.AdamW(model.parameters(), lr=cfg.lr, betas=(0.9, 0.999), weight_decay=cfg.weight_decay)
+    ema = EMA(model, cfg.ema_decay)
+    progress = {"step": 0, "optimisation_seconds": 0.0, "wall_seconds": 0.0}
+    if cfg.resume:
+        if not resume_path(cfg.state_base).with_name(resume_path(cfg.state_base).name + ".json").is_file():
+            raise NwmError(f"--resume: no training state at {resume_path(cfg.state_base)}.json")
+        progress = load_state(cfg.state_base, model, ema, optimiser)
+    loss_module = FlowLoss(model, cfg.repa_weight)
+    if world.size > 1:
+        loss_module = DistributedDataParallel(loss_module)
+    autocast = torch.autocast(world.device.type, dtype=torch.bfloat16,
+                              enabled=world.device.type == "cuda" and torch.cuda.is_bf16_supported())
+    log_path = cfg.state_base.with_name(cfg.out.name + ".train.jsonl")
+    if world.main:
+        log_path.parent.mkdir(parents=True, exist_ok=True)
+    log = open(log_path, "a" if cfg.resume else "w") if world.main else None
+    step, seconds = int(progress["step"]), float(progress["optimisation_seconds"])
+    budget = cfg.minutes * 60 if cfg.minutes else None
+    fraction = lambda: max(step / cfg.steps, seconds / budget if budget else 0.0)  # noqa: E731
+    window: list[float] = []
+    logged_loss, trained = None, None
+    bar = tqdm(total=cfg.steps, initial=step, desc=f"train {cfg.mixer}", unit="step", disable=not world.main)
+    resumed_wall, run_started = float(progress["wall_seconds"]), started
+    while fraction() < 1.0 and step != cfg.stop_at:
+        tick = time.perf_counter()
+        lr = linear_lr(fraction(), cfg.lr, cfg.final_lr)
+        for group in optimiser.param_groups:
+            group["lr"] = lr
+        batch = batch_at(samples, step, cfg, world)
+        with autocast:
+            loss = loss_module(batch, noise_generator(cfg, step, world))
+        optimiser.zero_grad(set_to_none=True)
+        loss.backward()
+        grad_norm = float(torch.nn.utils.clip_grad_norm_(model.parameters(), 1.0))
+        optimiser.step()
+        ema.update(model)
+        step += 1
+        seconds = world.max(seconds + time.perf_counter() - tick)
+        window.append(loss.item())
+        bar.update()
+        last = fraction() >= 1.0 or step == cfg.stop_at
+        if step % cfg.log_every == 0 or last:
+            logged_loss = world.mean(float(np.mean(window)))
+            bar.set_postfix(loss=f"{logged_loss:.4f}", lr=f"{lr:.2e}")
+            if log:
+                log.write(json.dumps({"step": step, "loss": round(logged_loss, 6), "lr": lr, "grad_norm": round(grad_norm, 4),
+                                      "seconds": round(seconds, 2)}) + "\n")
+                log.flush()
+            window = []
+        if world.main and (step % cfg.checkpoint_every == 0 or last):
+            progress = {"step": step, "optimisation_seconds": round(seconds, 2),
+                        "wall_seconds": round(resumed_wall + time.perf_counter() - run_started, 2)}
+            trained = _save(cfg, model, ema, optimiser, representation, data_summary, progress, logged_loss, world.size)
+    bar.close()
+    if log:
+        log.close()
+    if not world.main:
+        return None
+    if trained is None:  # resumed at (or past) the end: nothing ran
+        raise NwmError(f"--resume: {cfg.out} already finished {step} steps (raise --steps or --minutes to continue)")
+    return trained
+
+
+def _save(cfg, model, ema, optimiser, representation, data_summary, progress, loss, world_size) -> TrainedModel:
+    save_state(cfg.state_base, model, ema, optimiser, progress)
+    averaged = ema.copy_to(copy.deepcopy(model)).eval().requires_grad_(False)
+    training = {
+        "recipe": cfg.recipe, "arguments": cfg.record(), "data": data_summary, **progress,
+        "samples_seen": progress["step"] * cfg.batch_size, "final_loss": loss,
+        "ema": {"decay": cfg.ema_decay, "updates": ema.updates}, "world_size": world_size, "torch": torch.__version__,
+    }
+    trained = TrainedModel(averaged, representation, cfg.representation, dict(SERVING_DEFAULTS), training)
+    trained.save(cfg.out)
+    return trained

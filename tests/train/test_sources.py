@@ -1,0 +1,32 @@
+import pytest
+
+from nwm_core.errors import DataError
+from nwm_core.train.sources import DataSource, load_trajectories
+
+
+def test_specs_parse_with_selection_and_optional_marker():
+    source = DataSource.parse("gnm?:/data/go_stanford:no1vc_10_1,no1vc_7_0")
+    assert (source.kind, source.where, source.select, source.optional) == ("gnm", "/data/go_stanford", ("no1vc_10_1", "no1vc_7_0"), True)
+    assert source.name == "go_stanford" and DataSource.parse(source.spec()) == source
+    assert DataSource.parse("synth:3@5@20").name == "synthetic"
+    for bad in ("nope:1", "gnm", "synth:"):
+        with pytest.raises(DataError):
+            DataSource.parse(bad)
+
+
+def test_synthetic_source_renders_count_trajectories_from_the_first_seed():
+    trajectories = load_trajectories([DataSource.parse("synth:2@7@12")])["synthetic"]
+    assert [t.name for t in trajectories] == ["synth_00007", "synth_00008"] and len(trajectories[0]) == 12
+
+
+def test_a_missing_optional_source_is_skipped_with_a_message_and_a_required_one_fails(tmp_path, capsys):
+    sets = load_trajectories([DataSource.parse("synth:1@0@8"), DataSource.parse(f"gnm?:{tmp_path}/absent:a")])
+    assert list(sets) == ["synthetic"]
+    assert "skipping optional data source" in capsys.readouterr().err
+    with pytest.raises(DataError, match="not found"):
+        load_trajectories([DataSource.parse(f"gnm:{tmp_path}/absent")])
+
+
+def test_real_gnm_selection(shared_data):
+    sets = load_trajectories([DataSource.parse(f"gnm:{shared_data / 'go_stanford'}:no1vc_7_0")])
+    assert [t.name for t in sets["go_stanford"]] == ["no1vc_7_0"] and len(sets["go_stanford"][0]) == 60

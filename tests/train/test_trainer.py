@@ -1,0 +1,86 @@
+import json
+
+import pytest
+import torch
+
+from nwm_core.checkpoint import checkpoint_paths, read_checkpoint
+from nwm_core.errors import CheckpointError, NwmError
+from nwm_core.model import WorldModel
+from nwm_core.representation import load_representation
+from nwm_core.trained_model import load_trained_model
+from nwm_core.train.trainer import FlowLoss, World, batch_at, build_datasets, noise_generator, train
+
+
+def _fixed_loss(cfg, model: WorldModel) -> float:
+    """The loss on the same 3 batches and the same noise, whatever the weights."""
+    samples, _ = build_datasets(cfg, load_representation(cfg.representation))
+    world, loss = World(), FlowLoss(model, cfg.repa_weight)
+    with torch.no_grad():
+        return sum(loss(batch_at(samples, 1000 + i, cfg, world), noise_generator(cfg, 1000 + i, world)).item() for i in range(3)) / 3
+
+
+def test_a_few_steps_reduce_the_loss(tiny_config):
+    cfg = tiny_config(steps=30, lr=3e-3, final_lr=3e-3, ema_decay=0.0, batch_size=8)
+    trained = train(cfg)
+    untrained = WorldModel(trained.model.cfg)
+    before, after = _fixed_loss(cfg, untrained), _fixed_loss(cfg, trained.model)
+    assert after < 0.8 * before, (before, after)
+    log = [json.loads(line) for line in cfg.state_base.with_name("model.train.jsonl").read_text().splitlines()]
+    assert [r["step"] for r in log] == list(range(1, 31)) and log[0]["lr"] == pytest.approx(3e-3)
+
+
+def test_resume_continues_from_the_saved_step_and_matches_an_uninterrupted_run(tiny_config, tmp_path):
+    straight = train(tiny_config(out=tmp_path / "a" / "model", steps=4))
+    interrupted = train(tiny_config(out=tmp_path / "b" / "model", steps=4, stop_at=2))
+    assert interrupted.training["step"] == 2
+    resumed = train(tiny_config(out=tmp_path / "b" / "model", steps=4, resume=True))
+    assert resumed.training["step"] == 4 and resumed.training["ema"]["updates"] == 4
+    for (name, a), b in zip(straight.model.state_dict().items(), resumed.model.state_dict().values()):
+        torch.testing.assert_close(a, b, rtol=0, atol=1e-6, msg=name)
+    steps = [json.loads(line)["step"] for line in (tmp_path / "b" / "model.train.jsonl").read_text().splitlines()]
+    assert steps == [1, 2, 3, 4]
+    with pytest.raises(NwmError, match="already finished"):
+        train(tiny_config(out=tmp_path / "b" / "model", steps=4, resume=True))
+
+
+def test_resume_without_a_state_is_a_clear_error(tiny_config):
+    with pytest.raises(NwmError, match="no training state"):
+        train(tiny_config(resume=True))
+
+
+def test_checkpoint_round_trips_through_load_trained_model_and_is_validated(tiny_config):
+    cfg = tiny_config(steps=2)
+    trained = train(cfg)
+    loaded = load_trained_model(cfg.out)
+    assert loaded.representation_name == "pixel" and loaded.training["step"] == 2
+    assert loaded.training["data"]["synthetic"]["trajectories"] == 2
+    assert loaded.training["arguments"]["data"] == ["synth:2@0@24"]
+    for (name, a), b in zip(trained.model.state_dict().items(), loaded.model.state_dict().values()):
+        torch.testing.assert_close(a, b, rtol=0, atol=0, msg=name)
+    sidecar_path = checkpoint_paths(cfg.out)[1]
+    sidecar = json.loads(sidecar_path.read_text())
+    sidecar["config"]["model"]["width"] = 64  # config no longer matches the tensors
+    sidecar_path.write_text(json.dumps(sidecar))
+    with pytest.raises(CheckpointError, match="shape"):
+        load_trained_model(cfg.out)
+
+
+def test_the_ema_weights_are_what_the_checkpoint_holds(tiny_config):
+    cfg = tiny_config(steps=3, ema_decay=0.5)
+    trained = train(cfg)
+    tensors, _ = read_checkpoint(cfg.state_base.with_name("model.resume"))
+    name = next(k for k in trained.model.state_dict() if k.endswith("weight"))
+    torch.testing.assert_close(trained.model.state_dict()[name], tensors[f"ema.{name}"])
+    assert not torch.equal(tensors[f"ema.{name}"], tensors[f"model.{name}"])
+
+
+def test_recipe_flags_override_the_recipe(tmp_path):
+    from nwm_core.cli import build_parser
+    from nwm_core.train.cli import resolve
+
+    argv = ["train", "--recipe", "default", "--minutes", "1", "--set", "width=64", "--out", str(tmp_path / "m")]
+    cfg, tune = resolve(build_parser(argv).parse_args(argv))
+    assert cfg.minutes == 1 and cfg.overrides == {"width": 64} and cfg.recipe == "default" and tune
+    assert cfg.lr == 2e-3 and cfg.mixer == "cached_linear" and cfg.out == tmp_path / "m"
+    with pytest.raises(NwmError, match="FIELD"):
+        resolve(build_parser(argv).parse_args(argv + ["--set", "nonsense=1"]))
