@@ -48,7 +48,8 @@ class AdaBlock(nn.Module):
         sublayers = [lambda h, m=m, s=s: m(h, ctx=ctx, state=s) for m, s in zip(self.mixers, states)] + [self.mlp]
         for i, (norm, sublayer) in enumerate(zip(self.norms, sublayers)):
             shift, scale, gate = mods[3 * i : 3 * i + 3]
-            x = x + gate * sublayer(norm(x) * (1 + scale) + shift)
+            # fused multiply-adds: one pass over the tokens each instead of two (the query path is memory-bound here)
+            x = torch.addcmul(x, gate, sublayer(torch.addcmul(shift, norm(x), 1 + scale)))
         return x
 
 
@@ -84,4 +85,4 @@ class DDTHead(nn.Module):
         for block in self.blocks:
             h = block(h, cond)
         shift, scale = self.ada(cond).chunk(2, -1)
-        return self.out(self.norm(h) * (1 + scale) + shift)
+        return self.out(torch.addcmul(shift, self.norm(h), 1 + scale))

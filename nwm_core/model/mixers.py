@@ -28,6 +28,7 @@ from nwm_core.ops import (
     phi,
     window_attention,
     window_cells,
+    window_self_attention,
 )
 from nwm_core.ops.attention import sdpa
 
@@ -56,13 +57,11 @@ class Attention(nn.Module):
         self.qkv, self.proj = nn.Linear(dim, 3 * dim), nn.Linear(dim, dim)
 
     def forward(self, x, ctx=None, state=None):
-        q, k, v = split_heads(self.qkv(x), 3, self.heads)
-        if self.kind == "full":
-            out = F.scaled_dot_product_attention(q, k, v)
-        else:
+        if self.kind != "full":
             shift = self.window // 2 if self.kind == "SWA" else 0
-            out = window_attention(q, k, v, self.grid, self.window, shift)
-        return self.proj(merge_heads(out))
+            return self.proj(window_self_attention(self.qkv(x), self.heads, self.grid, self.window, shift))
+        q, k, v = split_heads(self.qkv(x), 3, self.heads)
+        return self.proj(merge_heads(F.scaled_dot_product_attention(q, k, v)))
 
 
 class HistoryMixer(nn.Module):
@@ -163,19 +162,21 @@ class WindowCross(HistoryMixer):
             return self.proj(merge_heads(window_attention(q, k, v, self.grid, self.window, self.shift)))
         order, inverse, groups = window_cells(self.grid, self.window, self.shift, x.device)
         n, heads = x.shape[0], self.heads
-        q = self.q(x).index_select(1, order).split([cells * size for cells, size in groups], 1)  # tokens by cell
-        outs = []
-        for part, (cells, size), k, v in zip(q, groups, state["k"], state["v"]):
-            part = part.unflatten(1, (cells, size)).unflatten(-1, (heads, -1))  # (N, cells, size, heads, d)
+        q = self.q(x).index_select(1, order)  # tokens by cell
+        out, start = torch.empty_like(q), 0
+        for (cells, size), k, v in zip(groups, state["k"], state["v"]):
+            part = q[:, start : start + cells * size].unflatten(1, (cells, size)).unflatten(-1, (heads, -1))
+            # part: (N, cells, size, heads, d)
             if k.shape[0] == 1 or k.stride(0) == 0:  # one history for all: candidates join the query axis
                 folded = part.permute(3, 1, 0, 2, 4).reshape(1, heads * cells, n * size, -1)
-                out = sdpa(folded, k[:1], v[:1]).unflatten(1, (heads, cells)).unflatten(3, (n, size))[0]
-                out = out.permute(2, 1, 3, 0, 4)  # (N, cells, size, heads, d)
+                attended = sdpa(folded, k[:1], v[:1]).unflatten(1, (heads, cells)).unflatten(3, (n, size))[0]
+                attended = attended.permute(2, 1, 3, 0, 4)  # (N, cells, size, heads, d)
             else:
-                out = sdpa(part.permute(0, 3, 1, 2, 4).flatten(1, 2), k, v).unflatten(1, (heads, cells))
-                out = out.permute(0, 2, 3, 1, 4)
-            outs.append(out.reshape(n, cells * size, -1))
-        return self.proj(torch.cat(outs, 1).index_select(1, inverse))
+                attended = sdpa(part.permute(0, 3, 1, 2, 4).flatten(1, 2), k, v).unflatten(1, (heads, cells))
+                attended = attended.permute(0, 2, 3, 1, 4)
+            out[:, start : start + cells * size].view(attended.shape).copy_(attended)
+            start += cells * size
+        return self.proj(out.index_select(1, inverse))
 
 
 class GatedDeltaNet(nn.Module):

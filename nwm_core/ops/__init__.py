@@ -3,7 +3,14 @@
 from nwm_core.ops.attention import attention_lse, merge_attention
 from nwm_core.ops.gdn import gdn_scan
 from nwm_core.ops.linear import linear_read, linear_summary, phi
-from nwm_core.ops.window import window_attention, window_cells, window_mask, window_partition, window_reverse
+from nwm_core.ops.window import (
+    window_attention,
+    window_cells,
+    window_mask,
+    window_partition,
+    window_reverse,
+    window_self_attention,
+)
 
 __all__ = [
     "attention_lse",
@@ -17,4 +24,5 @@ __all__ = [
     "window_mask",
     "window_partition",
     "window_reverse",
+    "window_self_attention",
 ]

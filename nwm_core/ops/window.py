@@ -96,3 +96,26 @@ def window_attention(
     mask = window_mask(grid, window, shift, frames, q.device)
     out = sdpa(*(window_partition(x, grid, window, shift) for x in (q, k, v)), mask)
     return window_reverse(out, grid, window, shift)
+
+
+def window_self_attention(
+    qkv: torch.Tensor, heads: int, grid: tuple[int, int], window: int, shift: int = 0
+) -> torch.Tensor:
+    """Window attention of packed projections qkv (B, P, 3D) -> (B, P, D) with heads merged.
+
+    Equals `window_attention` on the split heads, but attends within `window_cells` through
+    the fused kernel: one gather of the packed tokens instead of a roll and a tiling of each
+    of q, k and v, no mask, and the heads merged straight into the output.
+    """
+    order, inverse, groups = window_cells(grid, window, shift, qkv.device)
+    batch, tokens, width = qkv.shape
+    packed = qkv.index_select(1, order)
+    out = qkv.new_empty(batch, tokens, width // 3)
+    start = 0
+    for cells, size in groups:
+        part = packed[:, start : start + cells * size].unflatten(1, (cells, size)).unflatten(-1, (3, heads, -1))
+        q, k, v = part.permute(3, 0, 1, 4, 2, 5).flatten(1, 2).unbind(0)  # (B * cells, heads, size, d) views
+        attended = sdpa(q, k, v).unflatten(0, (batch, cells)).transpose(2, 3)  # (B, cells, size, heads, d)
+        out[:, start : start + cells * size].view(attended.shape).copy_(attended)
+        start += cells * size
+    return out.index_select(1, inverse)

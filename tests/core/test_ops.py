@@ -6,7 +6,17 @@ import pytest
 import torch
 import torch.nn.functional as F
 
-from nwm_core.ops import attention_lse, gdn_scan, linear_read, linear_summary, merge_attention, window_attention, window_mask
+from nwm_core.ops import (
+    attention_lse,
+    gdn_scan,
+    linear_read,
+    linear_summary,
+    merge_attention,
+    window_attention,
+    window_cells,
+    window_mask,
+    window_self_attention,
+)
 
 G, W = 16, 8
 
@@ -38,6 +48,18 @@ def test_window_attention_matches_naive(shift, frames, kv_batch):
     k, v = (torch.randn(kv_batch, 2, frames * G * G, 8, generator=g) for _ in range(2))
     expected = naive_window_attention(q, k.expand(2, -1, -1, -1), v.expand(2, -1, -1, -1), W, shift)
     torch.testing.assert_close(window_attention(q, k, v, (G, G), W, shift), expected, rtol=1e-5, atol=1e-5)
+
+
+@pytest.mark.parametrize("shift", [0, 4])
+def test_window_self_attention_on_cells_equals_masked_tiles(shift):
+    g = torch.Generator().manual_seed(3)
+    qkv = torch.randn(3, G * G, 3 * 2 * 8, generator=g)
+    q, k, v = qkv.unflatten(-1, (3, 2, 8)).movedim(-3, 1).transpose(2, 3).unbind(1)  # (3, heads, P, d)
+    expected = window_attention(q, k, v, (G, G), W, shift).transpose(1, 2).flatten(2)
+    torch.testing.assert_close(window_self_attention(qkv, 2, (G, G), W, shift), expected, rtol=1e-5, atol=1e-6)
+    order, inverse, groups = window_cells((G, G), W, shift)
+    assert sorted(order.tolist()) == list(range(G * G)) and (order[inverse] == torch.arange(G * G)).all()
+    assert groups == (((4, 64),) if shift == 0 else ((1, 64), (4, 32), (4, 16)))
 
 
 def test_shift_mask_separates_wrapped_tokens():
