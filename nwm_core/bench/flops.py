@@ -14,11 +14,12 @@ Dh / Rh the DDT head's width / MLP width. Per query and velocity call:
 
     condition MLPs        5 (4 f D + 2 D^2) + 10 D^2          embed x_t    2 P C D
     target block          adaLN 6 (m + 1) D^2 (m mixers; c is one vector per query) + MLP 4 P D R
-      self W / SWA          8 P D^2 + 4 P w2 D                full         8 P D^2 + 4 P^2 D
+      self W / SWA          8 P D^2 + 4 D sum_cells size^2    full         8 P D^2 + 4 P^2 D
       joint (Global-Sm.)    8 P D^2 + 4 P (P + F P) D         (history K/V read from the cache)
       GDN (target frame)    8 P D^2 + 2 P D h + 2 D h + 8 P D d + 6 P D   (one frame on the cached state)
       cross L               4 P D^2 + 2 P D d + 2 P D         (phi(q) M and phi(q) u)
-      cross SWA             4 P D^2 + 4 P F w2 D
+      cross SWA             4 P D^2 + 4 F D sum_cells size^2
+    (windows attend within the mask's cells, `window_cells`: W 4 tiles of 64, SWA 64, 4 x 32, 4 x 16 tokens)
     DDT head              2 P C Dh + 2 P D Dh + 4 P Dh^2 + 2 P Dh C
       per head block        12 P Dh^2 (per-token adaLN) + 8 P Dh^2 + 4 P^2 Dh + 4 P Dh Rh
 
@@ -32,9 +33,17 @@ velocity call, once for all queries of the call.
 
 from __future__ import annotations
 
+from nwm_core.ops import window_cells
+
 
 def _attention(queries: int, keys: int, dim: int) -> int:
     return 4 * queries * keys * dim
+
+
+def _cells(cfg, shifted: bool, frames: int) -> int:
+    """Attention of every target token to its window cell in `frames` frames."""
+    groups = window_cells((cfg.grid, cfg.grid), cfg.window, cfg.window // 2 if shifted else 0)[2]
+    return 4 * frames * cfg.width * sum(cells * size**2 for cells, size in groups)
 
 
 def _mlp(cfg, dim: int) -> int:
@@ -47,7 +56,7 @@ def _self_mixer(cfg, kind: str, frames: int) -> int:
     if kind == "full":
         return projections + _attention(P, P, D)
     if kind in ("W", "SWA"):
-        return projections + _attention(P, cfg.window**2, D)
+        return projections + _cells(cfg, kind == "SWA", 1)
     if kind == "joint":
         return projections + _attention(P, P + frames * P, D)
     if kind == "GDN":
@@ -60,7 +69,7 @@ def _cross_mixer(cfg, kind: str, frames: int) -> int:
     if kind == "L":
         return 4 * P * D * D + 2 * P * D * (D // cfg.heads) + 2 * P * D
     if kind == "SWA":
-        return 4 * P * D * D + _attention(P, frames * cfg.window**2, D)
+        return 4 * P * D * D + _cells(cfg, True, frames)
     raise ValueError(f"unknown cross-mixer {kind!r}")
 
 

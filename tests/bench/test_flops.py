@@ -34,11 +34,13 @@ def test_cached_linear_query_matches_a_hand_count():
     embed = 2 * 256 * 4 * 32  # 65,536
     ada = 6 * 3 * 32 * 32  # two mixers + MLP, one condition vector per query: 18,432
     mlp = 4 * 256 * 32 * 128  # 4,194,304
-    window = 8 * 256 * 32 * 32 + 4 * 256 * 64 * 32  # qkv + proj, 8x8 tiles: 4,194,304
+    projections = 8 * 256 * 32 * 32  # qkv + proj: 2,097,152
+    window = 4 * 32 * (4 * 64**2)  # W: 4 tiles of 64 tokens: 2,097,152
+    shifted = 4 * 32 * (64**2 + 4 * 32**2 + 4 * 16**2)  # SWA: the mask's cells, 64 + 4 x 32 + 4 x 16 tokens: 1,179,648
     linear = 4 * 256 * 32 * 32 + 2 * 256 * 32 * 8 + 2 * 256 * 32  # q + proj, phi(q) M, phi(q) u: 1,196,032
     head = 2 * 256 * 4 * 32 + 2 * 256 * 32 * 32 + 4 * 256 * 32 * 32 + 2 * 256 * 32 * 4  # 1,703,936
-    hand = condition + embed + 4 * (ada + mlp + window + linear) + head
-    assert hand == 40_207_360
+    hand = condition + embed + 4 * (ada + mlp + projections + linear) + 2 * (window + shifted) + head
+    assert hand == 38_372_352
     assert query_flops(cfg, frames=8) == query_flops(cfg, frames=128) == hand  # Cached-Linear: flat in H
 
 
