@@ -2,8 +2,9 @@
 
 The cache build is timed once per call (the node pays it per frame, not per plan); sampling
 is the flow integration of every candidate; scoring is the goal distance. Random weights are
-enough: cost does not depend on them. A small warm-up call per mode keeps one-off allocator
-and kernel set-up out of the figures.
+enough: cost depends on the architecture alone, which `--checkpoint` takes from a trained
+model (e.g. the embedded default) instead of a preset. A small warm-up call per mode keeps
+one-off allocator and kernel set-up out of the figures.
 """
 
 from __future__ import annotations
@@ -18,15 +19,17 @@ import torch
 
 from nwm_core.model import MIXERS, PRESETS, ModelConfig, WorldModel
 from nwm_core.planning import KNOTS, MODES, PlanConfig, plan_from_history
+from nwm_core.trained_model import describe, load_trained_model
 
 PARTS = ("cache_build_s", "sampling_s", "scoring_s")
 
 
 def add_arguments(parser) -> None:
+    parser.add_argument("--checkpoint", help="time this world model (its architecture, and its history unless --history)")
     parser.add_argument("--preset", default="tiny", choices=sorted(PRESETS))
     parser.add_argument("--mixer", default="cached_linear", choices=MIXERS)
     parser.add_argument("--latent-channels", type=int, default=48, help="C of the representation (pixel: 48)")
-    parser.add_argument("--history", type=int, default=8, help="history frames H")
+    parser.add_argument("--history", type=int, help="history frames H (default: 8, or the checkpoint's serving value)")
     parser.add_argument("--candidates", type=int, default=120)
     parser.add_argument("--top-k", type=int, default=3)
     parser.add_argument("--iterations", type=int, default=1, help="CEM updates")
@@ -39,8 +42,13 @@ def add_arguments(parser) -> None:
 
 def run(args) -> int:
     torch.manual_seed(args.seed)
-    cfg = ModelConfig.preset(args.preset, mixer=args.mixer, latent_channels=args.latent_channels)
-    model = WorldModel(cfg).eval()
+    if args.checkpoint:
+        trained = load_trained_model(args.checkpoint)
+        model, args.history = trained.model, args.history or trained.serving["history_frames"]
+    else:
+        model = WorldModel(ModelConfig.preset(args.preset, mixer=args.mixer, latent_channels=args.latent_channels)).eval()
+        args.history = args.history or 8
+    cfg = model.cfg
     history = torch.randn(args.history, cfg.latent_channels, cfg.grid, cfg.grid)
     goal = torch.randn(cfg.latent_channels, cfg.grid, cfg.grid)
     rows = []
@@ -53,7 +61,8 @@ def run(args) -> int:
         rows.append({"mode": mode, **{k: result.timings[k] for k in PARTS},
                      "total_s": result.timings["cache_build_s"] + result.timings["total_s"]})
 
-    print(f"plan call: preset {args.preset}, mixer {args.mixer}, C={cfg.latent_channels}, H={args.history}, "
+    what = describe(trained) if args.checkpoint else f"preset {args.preset}, mixer {args.mixer}"
+    print(f"plan call: {what}, C={cfg.latent_channels}, H={args.history}, "
           f"{args.candidates} candidates x {args.iterations} update(s), Euler-{args.euler_steps}, "
           f"{torch.get_num_threads()} threads\n")
     print("| mode | cache build (s) | sampling (s) | scoring (s) | total (s) |")

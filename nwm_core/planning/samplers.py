@@ -23,6 +23,7 @@ class ActionPrior:
 
     dx means match the datasets' waypoint spacing (go_stanford 0.12 m, scand 0.38 m per step);
     the stds are wide enough that 120 samples cover the turns seen in 2 s of driving.
+    "synthetic" is the step mean/std of the training worlds' controller (seeds 0-199, 64 steps).
     """
 
     mean: tuple[float, float, float]
@@ -38,6 +39,7 @@ class ActionPrior:
 PRIORS = {
     "go_stanford": ActionPrior(mean=(0.12, 0.0, 0.0), std=(0.06, 0.03, 0.15)),
     "scand": ActionPrior(mean=(0.38, 0.0, 0.0), std=(0.15, 0.05, 0.10)),
+    "synthetic": ActionPrior(mean=(0.16, 0.0, 0.0), std=(0.11, 0.02, 0.21)),
 }
 
 

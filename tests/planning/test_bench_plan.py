@@ -20,3 +20,13 @@ def test_bench_plan_prints_a_table_and_writes_json(tmp_path, capsys):
     assert row["mode"] == "direct"
     assert row["total_s"] >= row["cache_build_s"] + row["sampling_s"] + row["scoring_s"] > 0
     assert report["config"]["candidates"] == 3 and report["model"]["latent_channels"] == 8
+
+
+def test_bench_plan_times_a_checkpoint_at_its_serving_history(checkpoint, tmp_path, capsys):
+    out = tmp_path / "plan.json"
+    argv = ["bench", "plan", "--checkpoint", checkpoint, "--candidates", "3", "--top-k", "2", "--euler-steps", "1",
+            "--modes", "rollout", "--json", str(out)]
+    assert main(argv) == 0
+    assert "from " + checkpoint in capsys.readouterr().out
+    report = json.loads(out.read_text())
+    assert report["config"]["history"] == 4 and report["model"]["latent_channels"] == 48  # the fixture's serving / pixel C
