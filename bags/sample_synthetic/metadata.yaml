@@ -8,12 +8,12 @@ rosbag2_bagfile_information:
   - duration:
       nanoseconds: 11750000000
     message_count: 284
-    path: synth_00007.mcap
+    path: synth_00015.mcap
     starting_time:
       nanoseconds_since_epoch: 0
   message_count: 284
   relative_file_paths:
-  - synth_00007.mcap
+  - synth_00015.mcap
   ros_distro: rosbags
   starting_time:
     nanoseconds_since_epoch: 0
