@@ -5,6 +5,7 @@ from __future__ import annotations
 import pickle
 import subprocess
 import sys
+from pathlib import Path
 
 import pytest
 
@@ -18,11 +19,12 @@ def files(tmp_path_factory, checkpoint):
     corrupt_bag.mkdir()
     (corrupt_bag / "metadata.yaml").write_text("rosbag2_bagfile_information: {version: 9}\n")
     (corrupt_bag / "corrupt_bag.mcap").write_bytes(b"\x89MCAP0\r\n" + b"\x00" * 64)
-    tensors, sidecar = checkpoint_paths(checkpoint)
+    _, sidecar = checkpoint_paths(checkpoint)
     evil = root / "evil.safetensors"
     evil.write_bytes(pickle.dumps({"weights": [1, 2, 3]}))
     (root / "evil.json").write_text(sidecar.read_text())
-    return {"root": root, "corrupt_bag": corrupt_bag, "evil": evil}
+    sample = Path(__file__).resolve().parents[2] / "bags" / "sample_synthetic"
+    return {"root": root, "corrupt_bag": corrupt_bag, "evil": evil, "sample": sample}
 
 
 CASES = {
@@ -32,7 +34,7 @@ CASES = {
     "replay: bad remap": (["bag", "replay", "{corrupt_bag}", "--remap", "image"], "bad remap"),
     "replay: negative rate": (["bag", "replay", "{corrupt_bag}", "--rate", "-1"], "rate must be >= 0"),
     "predict: zero horizon": (["bag", "predict", "{corrupt_bag}", "--horizon", "0"], "--horizon"),
-    "predict: pickle renamed to .safetensors": (["bag", "predict", "bags/sample_synthetic", "--checkpoint", "{evil}"], "evil"),
+    "predict: pickle renamed to .safetensors": (["bag", "predict", "{sample}", "--checkpoint", "{evil}"], "evil"),
     "demo: missing checkpoint": (["demo", "--checkpoint", "{root}/none.safetensors"], "none"),
     "synth: zero trajectories": (["data", "synth", "--out", "{root}/s", "--trajectories", "0"], "at least 1"),
 }

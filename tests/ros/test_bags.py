@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import threading
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -92,3 +93,44 @@ def test_frames_keep_entering_the_history_while_a_prediction_runs(graph):
     # the reply describes the history it started from, not frames that arrived meanwhile
     assert response.history_stamp.sec * 10**9 + response.history_stamp.nanosec == stamp_before
     assert node.predictor.snapshot().stamp_ns > stamp_before
+
+
+@pytest.mark.parametrize("storage", ["ros1", "recon"])
+def test_convert_reads_ros1_scand_layout_and_recon_files(tmp_path, storage):
+    from nwm_core.data.recon import write_recon_trajectory
+    from nwm_core.data.rosbag import write_bag_trajectory
+    from nwm_core.data.synth.generate import synthetic_trajectory
+
+    trajectory = synthetic_trajectory(seed=4, steps=6)
+    if storage == "ros1":
+        source = write_bag_trajectory(trajectory, tmp_path / "scand.bag", storage="ros1",
+                                      image_topic="/camera/rgb/image_raw/compressed",
+                                      odometry_topic="/jackal_velocity_controller/odom")
+    else:
+        source = write_recon_trajectory(trajectory, tmp_path / "recon.h5")
+    assert nwm(["bag", "convert", str(source), str(tmp_path / "out")]) == 0
+    converted = read_trajectory(tmp_path / "out")
+    assert len(converted) == 6
+    np.testing.assert_allclose(converted.poses, trajectory.poses, atol=1e-6)
+
+
+def test_bag_predict_runs_the_model_offline(checkpoint, tmp_path, capsys):
+    sample = str(Path(__file__).resolve().parents[2] / "bags" / "sample_synthetic")
+    assert nwm(["bag", "predict", sample, "--checkpoint", checkpoint, "--every", "12", "--out", str(tmp_path)]) == 0
+    out = capsys.readouterr().out
+    assert "4 predictions 1 s ahead" in out and "copy-last-frame" in out
+    assert (tmp_path / "predictions.png").stat().st_size > 0
+
+
+def test_the_demo_runs_end_to_end_and_writes_its_pictures(checkpoint, tmp_path):
+    import os
+    import subprocess
+    import sys
+
+    result = subprocess.run([sys.executable, "-m", "nwm_ros.cli", "demo", "--checkpoint", checkpoint, "--candidates", "6",
+                             "--rate", "8", "--out", str(tmp_path), "--domain-id", str(60 + os.getpid() % 20)],
+                            capture_output=True, text=True, timeout=600)
+    assert result.returncode == 0, result.stderr
+    assert "predict_futures, 6 candidates -> 6 frames" in result.stdout
+    assert "plan_trajectory -> 8 poses" in result.stdout
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["candidates.png", "history.png", "plan.png"]
