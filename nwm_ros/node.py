@@ -99,7 +99,6 @@ class NwmNode(LifecycleNode):
         self.latency = LatencyWindow()
         self.odometry = OdometryBuffer()
         self.odometry_frame = "odom"
-        self.intake_lock = threading.Lock()
         self.sampler = FrameSampler()
         self._runtime_entities: list = []
 
@@ -185,9 +184,8 @@ class NwmNode(LifecycleNode):
         self.counters["images_received"] += 1
         stamp_ns = stamp_to_ns(message.header.stamp)
         try:
-            with self.intake_lock:
-                if not self.sampler.offer(stamp_ns):
-                    return
+            if not self.sampler.offer(stamp_ns):  # both camera callbacks share one exclusive group
+                return
             rgb = decode()
             pose = self.odometry.pose_at(stamp_ns)
             self.predictor.add_frame(rgb, stamp_ns, pose, frame_id=message.header.frame_id)
