@@ -212,11 +212,12 @@ class GatedDeltaNet(nn.Module):
 
     @staticmethod
     def with_key_queries(products):
-        """History outputs are never read, so history keeps no queries; its keys stand in."""
+        """History outputs are never read, so history keeps no queries; its keys stand in where
+        the reference scans history and target together."""
         return {**products, "q": products["k"], "q_rot": products["k_rot"]}
 
     def state(self, products):
-        _, (S, r) = gdn_scan(**self.with_key_queries(products))
+        _, (S, r) = gdn_scan(q=None, q_rot=None, **products)
         return {"S": S, "r": r}
 
     def forward(self, x, ctx=None, state=None):

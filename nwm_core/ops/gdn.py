@@ -7,7 +7,11 @@ Per head, with B = K * beta, Bbar = Kbar * beta, U = V * beta (column = token):
     Y_t = S_t Qbar_t / (r_t^T Q_t + eps)
 
 Frames are scanned in order, the P tokens of a frame in parallel. Here tokens are rows, so
-every column-matrix product above appears transposed.
+every column-matrix product above appears transposed. The P-token products are regrouped
+so they do not sit in the sequential loop: (S Bbar) Kbar^T = S (Bbar Kbar^T) and
+B (K^T r) = (B K^T) r, with the d x d matrices Bbar Kbar^T, U Kbar^T, B K^T of every frame
+formed in one batched product; the loop then carries only d x d work per frame, and the
+outputs of all frames are read from the stored states in one batched product.
 """
 
 from __future__ import annotations
@@ -16,33 +20,39 @@ import torch
 
 
 def gdn_scan(
-    q: torch.Tensor,
+    q: torch.Tensor | None,
     k: torch.Tensor,
     v: torch.Tensor,
-    q_rot: torch.Tensor,
+    q_rot: torch.Tensor | None,
     k_rot: torch.Tensor,
     beta: torch.Tensor,
     alpha: torch.Tensor,
     state: tuple[torch.Tensor, torch.Tensor] | None = None,
     eps: float = 1e-6,
-) -> tuple[torch.Tensor, tuple[torch.Tensor, torch.Tensor]]:
+) -> tuple[torch.Tensor | None, tuple[torch.Tensor, torch.Tensor]]:
     """q, k, q_rot, k_rot (B, h, T, P, dk); v (B, h, T, P, dv); beta (B, h, T, P); alpha (B, h, T).
 
-    Returns y (B, h, T, P, dv) and the state (S (B, h, dv, dk), r (B, h, dk)) after frame T.
-    A given `state` (possibly batch 1, broadcast) continues an earlier scan.
+    Returns y (B, h, T, P, dv), or None when q is None (only the state is wanted), and the
+    state (S (B, h, dv, dk), r (B, h, dk)) after frame T. A given `state` (possibly batch 1,
+    broadcast) continues an earlier scan.
     """
     batch, heads, frames, _, dk = k.shape
     if state is None:
         S, r = k.new_zeros(batch, heads, v.shape[-1], dk), k.new_zeros(batch, heads, dk)
     else:
         S, r = state
-    b, b_rot, u = k * beta[..., None], k_rot * beta[..., None], v * beta[..., None]
-    ys = []
+    b = k * beta[..., None]
+    erase_S = (k_rot * beta[..., None]).mT @ k_rot  # Bbar Kbar^T per frame: (B, h, T, dk, dk)
+    write_S = (v * beta[..., None]).mT @ k_rot  # U Kbar^T: (B, h, T, dv, dk)
+    erase_r, write_r = b.mT @ k, b.sum(-2)  # B K^T (B, h, T, dk, dk); B 1: (B, h, T, dk)
+    states = []
     for t in range(frames):
         a = alpha[:, :, t, None]
-        S = a[..., None] * (S - (S @ b_rot[:, :, t].mT) @ k_rot[:, :, t]) + u[:, :, t].mT @ k_rot[:, :, t]
-        kr = (k[:, :, t] @ r[..., None]).squeeze(-1)  # K_t^T r_{t-1}: (B, h, P)
-        r = a * (r - (b[:, :, t].mT @ kr[..., None]).squeeze(-1)) + b[:, :, t].sum(-2)
-        den = (q[:, :, t] @ r[..., None]) + eps  # r_t^T Q_t: (B, h, P, 1)
-        ys.append((q_rot[:, :, t] @ S.mT) / den)
-    return torch.stack(ys, 2), (S, r)
+        S = a[..., None] * (S - S @ erase_S[:, :, t]) + write_S[:, :, t]
+        r = a * (r - (erase_r[:, :, t] @ r[..., None]).squeeze(-1)) + write_r[:, :, t]
+        states.append((S, r))
+    if q is None:
+        return None, (S, r)
+    S_all = torch.stack([s for s, _ in states], 2)  # (B, h, T, dv, dk)
+    r_all = torch.stack([r for _, r in states], 2)  # (B, h, T, dk)
+    return (q_rot @ S_all.mT) / (q @ r_all[..., None] + eps), (S, r)
