@@ -16,7 +16,7 @@ Dh / Rh the DDT head's width / MLP width. Per query and velocity call:
     target block          adaLN 6 (m + 1) D^2 (m mixers; c is one vector per query) + MLP 4 P D R
       self W / SWA          8 P D^2 + 4 D sum_cells size^2    full         8 P D^2 + 4 P^2 D
       joint (Global-Sm.)    8 P D^2 + 4 P (P + F P) D         (history K/V read from the cache)
-      GDN (target frame)    8 P D^2 + 2 P D h + 2 D h + 8 P D d + 6 P D   (one frame on the cached state)
+      GDN (target frame)    8 P D^2 + 2 P D h + 2 D h + 8 P D d + 2 D d^2 + 2 D d + 2 P D   (one frame on the state)
       cross L               4 P D^2 + 2 P D d + 2 P D         (phi(q) M and phi(q) u)
       cross SWA             4 P D^2 + 4 F D sum_cells size^2
     (windows attend within the mask's cells, `window_cells`: W 4 tiles of 64, SWA 64, 4 x 32, 4 x 16 tokens)
@@ -26,7 +26,7 @@ Dh / Rh the DDT head's width / MLP width. Per query and velocity call:
 Cache build (batch 1): embed and anchor 2 (F + 1) P C D; per context block and frame
 8 P D^2 + 4 P^2 D + 4 P D R; per history-reading mixer the context K/V 4 F P D^2, plus
 for cross L the per-frame summaries 2 F P D d, for GDN its features 6 F P D^2 + 2 F P D h
-+ 2 F D h (instead of K/V) and the scan over F frames F (8 P D d + 6 P D).
++ 2 F D h (instead of K/V) and the scan over F frames F (6 P D d + 2 D d^2 + 2 D d), which skips outputs.
 `global_softmax_recompute` (`velocity_uncached`) pays the joint cache build inside every
 velocity call, once for all queries of the call.
 """
@@ -60,7 +60,8 @@ def _self_mixer(cfg, kind: str, frames: int) -> int:
     if kind == "joint":
         return projections + _attention(P, P + frames * P, D)
     if kind == "GDN":
-        return projections + 2 * P * D * h + 2 * D * h + 8 * P * D * (D // h) + 6 * P * D
+        d = D // h
+        return projections + 2 * P * D * h + 2 * D * h + 8 * P * D * d + 2 * D * d * d + 2 * D * d + 2 * P * D
     raise ValueError(f"unknown self-mixer {kind!r}")
 
 
@@ -102,7 +103,7 @@ def cache_flops(cfg, frames: int) -> int:
         if self_kind == "joint":
             total += kv
         elif self_kind == "GDN":
-            total += frames * (6 * P * D * D + 2 * P * D * h + 2 * D * h + 8 * P * D * d + 6 * P * D)
+            total += frames * (6 * P * D * D + 2 * P * D * h + 2 * D * h + 6 * P * D * d + 2 * D * d * d + 2 * D * d)
         if cross_kind == "L":
             total += kv + 2 * frames * P * D * d
         elif cross_kind == "SWA":

@@ -270,7 +270,7 @@ def run_in_worker(task: str, spec: dict, timeout: float, memory_gib: float | Non
 # -- parent side ---------------------------------------------------------------------------------
 
 
-def _record(spec: dict, cfg, result: dict, matmul_gflops: float | None = None) -> dict:
+def _record(spec: dict, cfg, result: dict) -> dict:
     from nwm_core.bench.flops import cache_flops, velocity_call_flops
 
     ok = result["status"] == "ok"
@@ -308,8 +308,9 @@ def run_grid(args, log=print) -> dict:
                 cfg = configs.setdefault(mixer, model_config(args, mixer))
                 spec = {**base, "mixer": mixer, "queries": queries, "frames": frames, "euler_steps": args.euler_steps,
                         "repeats": args.repeats, "model": cfg.to_dict()}
+                load = os.getloadavg()[0]  # the machine may be shared: keep what else ran beside each cell
                 result = run_in_worker("cell", spec, args.cell_timeout, args.cell_memory_gib)
-                records.append(_record(spec, cfg, result))
+                records.append({**_record(spec, cfg, result), "load_1m_at_start": load})
                 log(_progress(records[-1]))
     grid_s = time.perf_counter() - started
     matmul_after = run_in_worker("matmul", base, 300, args.cell_memory_gib)
@@ -409,13 +410,13 @@ def markdown(report: dict) -> str:
     mm = report["matmul_gflops"]
     lines += ["", f"Dense matmul: {mm['before'] or float('nan'):.1f} GFLOP/s before the grid, "
               f"{mm['after'] or float('nan'):.1f} after; fractions use {mm['used'] or float('nan'):.1f}.", "",
-              "| mixer | queries | frames | prefill s | query step s | query GFLOP | GFLOP/s | of matmul | status |",
-              "|---|---:|---:|---:|---:|---:|---:|---:|---|"]
+              "| mixer | queries | frames | prefill s | query step s | query GFLOP | GFLOP/s | of matmul | load | status |",
+              "|---|---:|---:|---:|---:|---:|---:|---:|---:|---|"]
     fmt = lambda v, spec: "-" if v is None else format(v, spec)  # noqa: E731
     for r in records:
         lines.append(f"| {r['mixer']} | {r['queries']} | {r['frames']} | {fmt(r['prefill_s'], '.3f')} | "
                      f"{fmt(r['query_step_s'], '.3f')} | {r['query_gflop']:.0f} | {fmt(r['gflops'], '.1f')} | "
-                     f"{fmt(r['matmul_fraction'], '.0%')} | {r['status']} |")
+                     f"{fmt(r['matmul_fraction'], '.0%')} | {fmt(r.get('load_1m_at_start'), '.1f')} | {r['status']} |")
     lines += ["", "| target | value | bound | met |", "|---|---:|---|---|"]
     for t in report["targets"]:
         bound = "report" if t["bound"] is None else f"{t['op']} {t['bound']:g}"
