@@ -22,12 +22,14 @@ from torch import nn
 from torch.nn.parallel import DistributedDataParallel
 from tqdm import tqdm
 
+from nwm_core.checkpoint import checkpoint_paths
 from nwm_core.data.samples import InterleavedSamples, SampleSpec, TrajectorySamples
 from nwm_core.data.trajectory import STEP_SECONDS
 from nwm_core.errors import NwmError
 from nwm_core.flow import flow_matching_loss
 from nwm_core.model import ModelConfig, WorldModel
 from nwm_core.representation import load_representation
+from nwm_core.representation.autoencoder import BUILTIN_WEIGHTS
 from nwm_core.trained_model import SERVING_DEFAULTS, TrainedModel
 from nwm_core.train.distributed import World, close_world, init_world
 from nwm_core.train.schedule import EMA, linear_lr
@@ -190,11 +192,20 @@ def _train(cfg: TrainConfig, world: World, started: float) -> TrainedModel | Non
     return trained
 
 
+def representation_sha256(name: str) -> str | None:
+    """The sha256 of a checkpoint-backed representation: a world model is only valid with the exact encoder it saw."""
+    if name == "pixel":
+        return None
+    _, sidecar = checkpoint_paths(BUILTIN_WEIGHTS if name == "ae" else Path(name))
+    return json.loads(sidecar.read_text()).get("sha256") if sidecar.is_file() else None
+
+
 def _save(cfg, model, ema, optimiser, representation, data_summary, progress, loss, world_size) -> TrainedModel:
     save_state(cfg.state_base, model, ema, optimiser, progress)
     averaged = ema.copy_to(copy.deepcopy(model)).eval().requires_grad_(False)
     training = {
         "recipe": cfg.recipe, "arguments": cfg.record(), "data": data_summary, **progress,
+        "representation_sha256": representation_sha256(cfg.representation),
         "samples_seen": progress["step"] * cfg.batch_size, "final_loss": loss,
         "ema": {"decay": cfg.ema_decay, "updates": ema.updates}, "world_size": world_size, "torch": torch.__version__,
     }
