@@ -99,10 +99,19 @@ class JointAttention(HistoryMixer):
             kh, vh = (t.flatten(2, 3).expand(q.shape[0], -1, -1, -1) for t in self.history_kv(ctx))
             out = F.scaled_dot_product_attention(q, torch.cat([k, kh], 2), torch.cat([v, vh], 2))
         else:  # shared history keys are attended in place and merged by log-sum-exp
-            n = q.shape[0]
-            kh, vh = (state[name].expand(n, -1, -1, -1) for name in ("k", "v"))
-            out = merge_attention([attention_lse(q, k, v), attention_lse(q, kh, vh)])
+            out = merge_attention([attention_lse(q, k, v), self._history_attention(q, state["k"], state["v"])])
         return self.proj(merge_heads(out))
+
+    @staticmethod
+    def _history_attention(q, kh, vh):
+        """q (N, heads, P, d) against history keys of batch 1 or N; a shared history (batch 1 or a
+        stride-0 fork) takes all candidates' queries in one attention, whose longer query blocks
+        the fused CPU kernel runs faster than N batches over the same keys."""
+        n, heads, tokens, d = q.shape
+        if kh.shape[0] != 1 and kh.stride(0) != 0:
+            return attention_lse(q, kh, vh)
+        out, lse = attention_lse(q.transpose(0, 1).reshape(1, heads, n * tokens, d), kh[:1], vh[:1])
+        return out.reshape(heads, n, tokens, d).transpose(0, 1), lse.reshape(heads, n, tokens).transpose(0, 1)
 
 
 class LinearCross(HistoryMixer):
