@@ -265,7 +265,7 @@ def run_in_worker(task: str, spec: dict, timeout: float, memory_gib: float | Non
             process.kill()
         process.join()
         parent.close()
-    return message
+    return {**message, "memory_limit_bytes": memory}
 
 
 # -- parent side ---------------------------------------------------------------------------------
@@ -290,6 +290,7 @@ def _record(spec: dict, cfg, result: dict) -> dict:
         "query_gflop": flops / 1e9,
         "prefill_gflop": 0.0 if recompute else cache_flops(cfg, spec["frames"]) / 1e9,
         "baseline_mem_bytes": result.get("baseline_mem_bytes"),
+        "memory_limit_bytes": result.get("memory_limit_bytes"),
     }
     if "error" in result:
         record["error"] = result["error"]
@@ -396,6 +397,8 @@ def _cell_text(r) -> str:
         return "-"
     if r["status"] == "ok":
         return f"{r['latency_s']:.2f} / {r['peak_mem_bytes'] / GIB:.2f}"
+    if r["status"] == "oom" and r.get("memory_limit_bytes"):
+        return f"OOM / >{r['memory_limit_bytes'] / GIB:.1f}"
     return {"timeout": "timeout", "oom": "OOM"}.get(r["status"], r["status"])
 
 

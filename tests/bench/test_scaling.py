@@ -41,6 +41,13 @@ def test_a_cell_past_its_timeout_is_reported_not_raised():
     assert result["status"] == "timeout"
 
 
+def test_a_cell_past_its_memory_limit_is_reported_as_oom():
+    spec = {**cell(queries=64, frames=16), "mixer": "global_softmax_recompute",
+            "model": ModelConfig.preset("tiny", mixer="global_softmax", latent_channels=4).to_dict()}
+    result = run_in_worker("cell", spec, timeout=120, memory_gib=0.3)  # its per-query history keys need more
+    assert result["status"] == "oom", result
+
+
 def test_peak_memory_is_real_and_grows_with_the_cell():
     small, big = (run_in_worker("cell", cell(queries), timeout=120) for queries in (1, 256))
     assert small["status"] == big["status"] == "ok"
