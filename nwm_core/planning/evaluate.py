@@ -80,7 +80,7 @@ class DatasetRun:
         default_factory=lambda: {m: {"ate": [], "rpe": [], "goal_distance": []} for m in METHODS})
     call_s: list[float] = field(default_factory=list)
     score_ate_rank_correlation: list[float] = field(default_factory=list)  # over round-0 candidates, per start
-    drawings: list[dict] = field(default_factory=list)  # per start: plan, elites, truth, goal/predicted latents
+    drawings: list[dict] = field(default_factory=list)  # per start: plan, elite and true paths, predicted goal latent
     skipped: list[str] = field(default_factory=list)  # trajectories too short for one start
 
 
@@ -111,7 +111,7 @@ def evaluate_set(trained, eval_set: EvalSet, config: PlanConfig, history: int, s
         run.starts.append(int(s))
         run.call_s.append(result.timings["cache_build_s"] + result.timings["total_s"])
         run.score_ate_rank_correlation.append(rank_correlation(result.scores[0], ate(compose_steps(result.candidates[0]), truth)))
-        run.drawings.append({"plan": result.poses, "elites": result.elites, "truth": truth, "trajectory": k, "start": int(s),
+        run.drawings.append({"plan": result.poses, "elites": compose_steps(result.elites), "truth": truth, "trajectory": k, "start": int(s),
                              "predicted_goal_latent": result.predicted_goal_latent})
     return run
 

@@ -71,6 +71,8 @@ def test_too_short_trajectories_are_skipped_and_counted(checkpoint):
     run = plan_eval.evaluate_set(trained, eval_set, PlanConfig(candidates=3, top_k=2, euler_steps=1), 4, 5, progress=False)
     assert run.skipped == ["short", "tiny"]
     assert run.episodes == ["long", "long"] and run.starts == [3, 4]
+    drawing = run.drawings[0]  # paths, not actions: with one update the best elite is the random-best path
+    assert plan_eval.ate(drawing["elites"][0], drawing["truth"]) == run.metrics["random"]["ate"][0]
     summary = plan_eval.summarise(run)
     assert summary["skipped_trajectories"] == {"count": 2, "names": ["short", "tiny"]}
     assert summary["starts"] == 2 and summary["prior"] == "go_stanford"
