@@ -21,7 +21,7 @@ from nwm_core.trained_model import describe, load_trained_model
 from nwm_core.train.cli import GO_STANFORD
 
 EVAL_REAL = ("no1vc_9_1", "no1vc_10_0")  # never trained on
-DEFAULT_DATA = ("synth:16@910000@100", f"gnm?:{GO_STANFORD}:{','.join(EVAL_REAL)}")
+DEFAULT_DATA = ("synth:32@910000@100", f"gnm?:{GO_STANFORD}:{','.join(EVAL_REAL)}")
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
@@ -30,7 +30,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--horizons", type=float, nargs="+", default=[1, 2, 4, 8, 16], help="seconds")
     parser.add_argument("--avg4", type=float, nargs=2, default=[1, 4], help="the two horizons of Avg-4")
     parser.add_argument("--modes", nargs="+", choices=("direct", "rollout"), default=["direct", "rollout"])
-    parser.add_argument("--samples", type=int, default=24, help="anchors per dataset and horizon")
+    parser.add_argument("--samples", type=int, default=64, help="anchors per dataset and horizon")
     parser.add_argument("--euler-steps", type=int, help="default: the checkpoint's serving value")
     parser.add_argument("--history", type=int, help="history frames (default: the checkpoint's serving value)")
     parser.add_argument("--seed", type=int, default=0)
