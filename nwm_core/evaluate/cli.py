@@ -86,4 +86,6 @@ def comparison(results: dict, args) -> str:
                      + f" | {avg} | "
                      f"{cost['H8']['query_ms_32_candidates']} | {cost['H32']['query_ms_32_candidates']} | "
                      f"{cost['H8']['cache_kib']} / {cost['H32']['cache_kib']} |")
-    return "Macro average over datasets (model), Euler steps and history from each checkpoint's serving defaults.\n\n" + "\n".join(lines) + "\n"
+    settings = f"Euler steps {args.euler_steps or 'from each serving default'}, history {args.history or 'from each serving default'}"
+    return (f"Macro average over datasets (model); {settings}; {args.samples} anchors per dataset and cell. Query: 32 "
+            f"candidates x 1 step over a built cache.\n\n" + "\n".join(lines) + "\n")

@@ -46,7 +46,8 @@ def query_ms(model, history: int, euler: int, candidates: int = 32, repeats: int
 
 
 def tune_serving(trained, seed: int = 42, tolerance: float = 0.03, limit: int = 24) -> tuple[dict, dict]:
-    """(serving dict, the measurements behind it)."""
+    """(serving dict, the measurements behind it, including the seconds it took)."""
+    started = time.perf_counter()
     model, train_history = trained.model, trained.training.get("arguments", {}).get("history", 4)
     eval_set = load_eval_sets([HELD_OUT_SYNTHETIC], trained.representation)[0]
     euler = {e: {"latent_cos": _quality(model, eval_set, train_history, e, limit, seed),
@@ -57,5 +58,6 @@ def tune_serving(trained, seed: int = 42, tolerance: float = 0.03, limit: int = 
     best_h = min(history.values())
     frames = min(h for h, v in history.items() if v <= best_h * (1 + tolerance / 3))
     measurement = {"data": HELD_OUT_SYNTHETIC, "metric": "latent_cos at Direct@1s,2s", "tolerance": tolerance,
-                   "euler_steps": euler, "history_frames_at_chosen_steps": history}
+                   "euler_steps": euler, "history_frames_at_chosen_steps": history,
+                   "seconds": round(time.perf_counter() - started, 1)}
     return {**trained.serving, "euler_steps": steps, "history_frames": frames}, measurement

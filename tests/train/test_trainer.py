@@ -84,3 +84,10 @@ def test_recipe_flags_override_the_recipe(tmp_path):
     assert cfg.lr == 2e-3 and cfg.mixer == "cached_linear" and cfg.out == tmp_path / "m"
     with pytest.raises(NwmError, match="FIELD"):
         resolve(build_parser(argv).parse_args(argv + ["--set", "nonsense=1"]))
+
+
+def test_the_irepa_variant_trains_and_its_checkpoint_loads(tiny_config):
+    cfg = tiny_config(steps=2, repa=True)
+    trained = train(cfg)
+    assert trained.model.cfg.repa_dim == 48 and trained.model.repa is not None
+    assert load_trained_model(cfg.out).model.cfg.repa_dim == 48
