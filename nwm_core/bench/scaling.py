@@ -297,8 +297,9 @@ def _record(spec: dict, cfg, result: dict) -> dict:
     return record
 
 
-def run_grid(args, log=print) -> dict:
-    """Every (frames, queries, mixer) cell, mixers innermost so that load drift hits them alike."""
+def run_grid(args, log=print, partial=None) -> dict:
+    """Every (frames, queries, mixer) cell, mixers innermost so that load drift hits them alike;
+    `partial(records)` after each cell lets a long run leave its cells so far behind."""
     base = {"device": args.device, "dtype": args.dtype, "seed": args.seed}
     matmul_spec = {**base, "width": model_config(args, args.mixers[0]).width}
     matmul_before = run_in_worker("matmul", matmul_spec, 300, args.cell_memory_gib)
@@ -315,6 +316,8 @@ def run_grid(args, log=print) -> dict:
                 result = run_in_worker("cell", spec, args.cell_timeout, args.cell_memory_gib)
                 records.append({**_record(spec, cfg, result), "load_1m_at_start": load})
                 log(_progress(records[-1]))
+                if partial:
+                    partial(records)
     grid_s = time.perf_counter() - started
     matmul_after = run_in_worker("matmul", matmul_spec, 300, args.cell_memory_gib)
     rates = [r["gflops"] for r in (matmul_before, matmul_after) if r["status"] == "ok"]
@@ -467,7 +470,12 @@ def run(args) -> int:
         raise NwmError("--repeats and --euler-steps must be at least 1")
     for mixer in args.mixers:
         model_config(args, mixer)  # refuse a bad size before any worker starts
-    report = run_grid(args, log=lambda line: print(line, flush=True))
+    def partial(records):
+        if args.json:
+            args.json.parent.mkdir(parents=True, exist_ok=True)
+            args.json.write_text(json.dumps({"partial": True, "records": records}, indent=2) + "\n")
+
+    report = run_grid(args, log=lambda line: print(line, flush=True), partial=partial)
     text = markdown(report)
     print("\n" + text)
     for path, write in ((args.json, lambda p: p.write_text(json.dumps(report, indent=2) + "\n")),
