@@ -42,7 +42,21 @@ def window_reverse(x: torch.Tensor, grid: tuple[int, int], window: int, shift: i
     return x.reshape(batch, heads, gh * gw, d)
 
 
-@functools.lru_cache(maxsize=64)
+def _geometry_cache(fn):
+    """lru_cache for tensors that depend only on the geometry. They are built outside inference
+    mode, so one first made while serving is still usable by a training step (autograd refuses
+    inference tensors)."""
+
+    @functools.lru_cache(maxsize=64)
+    @functools.wraps(fn)
+    def cached(*args, **kwargs):
+        with torch.inference_mode(False):
+            return fn(*args, **kwargs)
+
+    return cached
+
+
+@_geometry_cache
 def window_mask(grid: tuple[int, int], window: int, shift: int, frames: int = 1, device=None) -> torch.Tensor | None:
     """Swin boundary mask, bool (nW, window^2, frames*window^2), True = may attend; None without shift.
 
@@ -67,7 +81,7 @@ def _tile_regions(grid: tuple[int, int], window: int, shift: int, device=None) -
     return window_partition(region.reshape(1, 1, gh * gw, 1), grid, window)[0, 0, :, :, 0]
 
 
-@functools.lru_cache(maxsize=64)
+@_geometry_cache
 def window_cells(grid: tuple[int, int], window: int, shift: int, device=None):
     """(Shifted-)window attention as plain attention within cells, for the flash kernel.
 

@@ -153,3 +153,18 @@ def test_lse_merge_equals_one_softmax_over_the_union():
         expected[b, h, i] = torch.softmax(keys @ q[b, h, i] / 8**0.5, 0) @ values
     out = merge_attention([attention_lse(q, k1, v1), attention_lse(q, k2e, v2e)])
     torch.testing.assert_close(out, expected, rtol=1e-5, atol=1e-5)
+
+
+def test_geometry_built_while_serving_still_trains():
+    """The cached window geometry, first built in inference mode, must not poison autograd."""
+    from nwm_core.ops.window import window_cells, window_mask, window_self_attention
+
+    window_cells.cache_clear()
+    window_mask.cache_clear()
+    qkv = torch.randn(1, 256, 3 * 16)
+    with torch.inference_mode():
+        window_self_attention(qkv, heads=2, grid=(16, 16), window=8, shift=4)
+        window_mask((16, 16), 8, 4)
+    trainable = qkv.clone().requires_grad_(True)
+    window_self_attention(trainable, heads=2, grid=(16, 16), window=8, shift=4).sum().backward()
+    assert trainable.grad is not None and torch.isfinite(trainable.grad).all()
