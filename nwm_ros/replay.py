@@ -41,12 +41,15 @@ def parse_remaps(remaps: list[str]) -> dict[str, str]:
 
 class BagPlayer:
     def __init__(self, node: Node, path: Path, rate: float = 1.0, remap: dict[str, str] | None = None,
-                 topics: list[str] | None = None, wait_for_subscribers_s: float = 2.0):
+                 topics: list[str] | None = None, wait_for_subscribers_s: float = 2.0, start_delay_s: float = 0.5):
         if rate < 0:
             raise DataError(f"rate must be >= 0 (0 = as fast as possible), got {rate}")
         self.node, self.path, self.rate = node, Path(path), rate
         self.remap, self.topics = remap or {}, topics
         self.wait_for_subscribers_s = wait_for_subscribers_s  # so the first messages are not lost to discovery
+        # Matching is asymmetric: a publisher can see a subscriber before that subscriber has
+        # matched it, and best-effort data sent meanwhile is dropped (`ros2 bag play --delay`).
+        self.start_delay_s = start_delay_s
         self.published = 0
         self._publishers: dict[str, object] = {}
 
@@ -68,7 +71,10 @@ class BagPlayer:
                 while not all(p.get_subscription_count() for p in publishers.values()) and time.monotonic() < deadline:
                     if stop.wait(0.02):
                         return self.published
-                start_ns, wall_start = reader.start_time, time.monotonic()
+                if stop.wait(self.start_delay_s):
+                    return self.published
+                start_ns = reader.start_time
+                wall_start = time.monotonic()
                 for connection, stamp_ns, raw in reader.messages(connections=connections):
                     offset_ns = stamp_ns - start_ns
                     if until_ns is not None and offset_ns > until_ns:
