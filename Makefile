@@ -7,9 +7,11 @@ export ROS_AUTOMATIC_DISCOVERY_RANGE := LOCALHOST
 setup:
 	@bash scripts/setup.sh
 
-# The full suite, as CI runs it; the pytest summary is the last line printed.
+# The full suite, as CI runs it; the pytest summary is the last line printed. Streaming tests
+# that measure rates run in a second, fresh process, so no state left by earlier tests skews them.
 test: setup
-	@$(VENV)/bin/python -m pytest
+	@$(VENV)/bin/python -m pytest -m "not isolated"
+	@$(VENV)/bin/python -m pytest -m isolated
 
 # Everything but the slow setup-idempotency check, for local iteration.
 test-fast: setup

@@ -38,3 +38,11 @@ def checkpoint(tmp_path_factory):
     model = WorldModel(ModelConfig.preset("tiny", latent_channels=representation.channels))
     serving = {"history_frames": 4, "euler_steps": 2, "action_prior": "go_stanford"}
     return str(TrainedModel(model, representation, "pixel", serving).save(tmp_path_factory.mktemp("ckpt") / "tiny"))
+
+
+@pytest.fixture(autouse=True)
+def restore_torch_threads():
+    """CLIs run in-process set torch's thread count; give every later test the original."""
+    threads = torch.get_num_threads()
+    yield
+    torch.set_num_threads(threads)

@@ -56,6 +56,7 @@ def test_convert_refuses_to_overwrite_and_names_bad_sources(tmp_path, capsys):
     assert "missing: not found" in capsys.readouterr().err
 
 
+@pytest.mark.isolated
 def test_replaying_a_converted_go_stanford_bag_fills_the_history(graph, go_stanford_bag):
     executor, node, client_node = graph
     assert node.trigger_configure() == TransitionCallbackReturn.SUCCESS
@@ -74,6 +75,7 @@ def test_replaying_a_converted_go_stanford_bag_fills_the_history(graph, go_stanf
     assert node.counters["images_rejected"] == node.counters["odometry_rejected"] == 0
 
 
+@pytest.mark.isolated
 def test_frames_keep_entering_the_history_while_a_prediction_runs(graph):
     executor, node, client_node = graph
     assert node.trigger_configure() == TransitionCallbackReturn.SUCCESS

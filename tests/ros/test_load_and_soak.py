@@ -30,6 +30,7 @@ def active(graph):
 
 
 @pytest.mark.slow
+@pytest.mark.isolated
 def test_four_clients_while_the_camera_streams_at_30_hz(graph, record_property):
     executor, node, camera_node = active(graph)
     stream(executor, node, camera_node, 2)
@@ -85,6 +86,7 @@ def rss_bytes() -> int:
 
 
 @pytest.mark.slow
+@pytest.mark.isolated
 def test_soak_10000_frames_with_a_prediction_every_50(graph, record_property):
     executor, node, client = active(graph)
     images = client.create_publisher(Image, "image", qos_profile_sensor_data)
