@@ -1,4 +1,5 @@
-"""The `nwm` command: the core library's subcommands plus the ROS-side ones (bag tools, demo).
+"""The `nwm` command: the core library's subcommands plus the ROS-side ones (bag tools, demo,
+the executor benchmark).
 
 `nwm_core.cli` stays free of ROS; this module adds the commands that need nwm_ros, and is
 what the `nwm` console script runs.
@@ -8,12 +9,14 @@ from __future__ import annotations
 
 import sys
 
+from nwm_core.bench.cli import BENCHMARKS
 from nwm_core.cli import COMMANDS, main as core_main
 
 COMMANDS.update({
     "bag": ("nwm_ros.bag_cli", "convert, replay, or run the model over recordings"),
     "demo": ("nwm_ros.demo", "replay the sample bag into nwm_node, predict candidates, plan; write pictures"),
 })
+BENCHMARKS["executor"] = ("nwm_ros.bench_executor", "messages an executor delivers at a fixed rate: stock rclpy vs ServingExecutor")
 
 
 def main(argv: list[str] | None = None) -> int:

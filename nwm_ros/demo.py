@@ -54,7 +54,6 @@ def run(args: argparse.Namespace) -> int:
     import rclpy
     from rclpy.action import ActionClient
     from rclpy.context import Context
-    from rclpy.executors import MultiThreadedExecutor
     from rclpy.lifecycle import TransitionCallbackReturn
     from rclpy.parameter import Parameter
 
@@ -62,6 +61,7 @@ def run(args: argparse.Namespace) -> int:
     from nwm_msgs.action import PlanTrajectory
     from nwm_msgs.srv import PredictFutures
     from nwm_ros.conversions import array_to_action_sequence, image_to_rgb, rgb_to_image
+    from nwm_ros.executor import ServingExecutor
     from nwm_ros.demo_pictures import save_candidates, save_history, save_plan
     from nwm_ros.node import NwmNode
     from nwm_ros.replay import BagPlayer
@@ -79,7 +79,7 @@ def run(args: argparse.Namespace) -> int:
     rclpy.init(context=context, domain_id=args.domain_id)
     node = NwmNode(context=context, parameter_overrides=[Parameter("checkpoint", value=args.checkpoint)])
     client = rclpy.create_node("nwm_demo_client", context=context)
-    executor = MultiThreadedExecutor(num_threads=4, context=context)
+    executor = ServingExecutor(context=context)
     executor.add_node(node)
     executor.add_node(client)
     spinner = threading.Thread(target=executor.spin, daemon=True)

@@ -20,7 +20,7 @@ from nav_msgs.msg import Odometry, Path
 from rcl_interfaces.msg import FloatingPointRange, IntegerRange, ParameterDescriptor
 from rclpy.action import ActionServer, CancelResponse, GoalResponse
 from rclpy.callback_groups import MutuallyExclusiveCallbackGroup
-from rclpy.executors import ExternalShutdownException, MultiThreadedExecutor
+from rclpy.executors import ExternalShutdownException
 from rclpy.lifecycle import LifecycleNode, LifecycleState, TransitionCallbackReturn
 from rclpy.qos import qos_profile_sensor_data
 from sensor_msgs.msg import CompressedImage, Image
@@ -40,6 +40,7 @@ from nwm_ros.conversions import (
     rgb_to_image,
     stamp_to_ns,
 )
+from nwm_ros.executor import ServingExecutor
 
 MODES = {PredictFutures.Request.MODE_DIRECT: "direct", PredictFutures.Request.MODE_ROLLOUT: "rollout"}
 IMAGE_TOPIC_TYPES = ("raw", "compressed", "both")
@@ -310,7 +311,7 @@ def main(args: list[str] | None = None) -> int:
     """Run the node, configure and activate it, and spin until Ctrl-C."""
     rclpy.init(args=args)
     node = NwmNode()
-    executor = MultiThreadedExecutor(num_threads=4)
+    executor = ServingExecutor()
     executor.add_node(node)
     try:
         if node.trigger_configure() != TransitionCallbackReturn.SUCCESS:

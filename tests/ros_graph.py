@@ -2,10 +2,13 @@
 
 from __future__ import annotations
 
+import threading
 import time
 
 import numpy as np
 from nav_msgs.msg import Odometry
+from rclpy.executors import SingleThreadedExecutor
+from rclpy.node import Node
 from rclpy.qos import qos_profile_sensor_data
 from sensor_msgs.msg import CompressedImage, Image
 
@@ -71,3 +74,41 @@ def stream(executor, node, client, count: int, start: int = 0, compressed: bool 
         assert spin_until(executor, lambda: node.counters["frames_kept"] > kept), f"frame {i} never entered the history"
 
 
+
+
+class Camera30Hz:
+    """A camera publishing raw frames at 30 Hz on its own executor thread, stamped by the wall clock.
+
+    Its own thread keeps the rate independent of how busy the node's executor is, and wall-clock
+    stamps make "frames per second of stream time" mean frames per second.
+    """
+
+    RATE_HZ = 30.0
+
+    def __init__(self, context, name: str = "camera_30hz"):
+        self.node = Node(name, context=context)
+        self.publisher = self.node.create_publisher(Image, "image", qos_profile_sensor_data)
+        self.frame = rgb_to_image(camera_frame(0), ns_to_stamp(0), "camera")
+        self.published = 0
+        self.executor = SingleThreadedExecutor(context=context)
+        self.executor.add_node(self.node)
+        self._thread = threading.Thread(target=self.executor.spin, daemon=True)
+
+    def _publish(self) -> None:
+        self.frame.header.stamp = self.node.get_clock().now().to_msg()
+        self.publisher.publish(self.frame)
+        self.published += 1
+
+    def __enter__(self) -> "Camera30Hz":
+        self.started = time.perf_counter()
+        self.node.create_timer(1 / self.RATE_HZ, self._publish)
+        self._thread.start()
+        return self
+
+    def rate_hz(self) -> float:
+        return self.published / (time.perf_counter() - self.started)
+
+    def __exit__(self, *exc) -> None:
+        self.executor.shutdown(timeout_sec=2.0)
+        self._thread.join(TIMEOUT_S)
+        self.node.destroy_node()

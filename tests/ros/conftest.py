@@ -11,10 +11,11 @@ os.environ.setdefault("ROS_AUTOMATIC_DISCOVERY_RANGE", "LOCALHOST")
 
 rclpy = pytest.importorskip("rclpy", reason="rclpy missing: run `make setup` (CI always has it)")
 from rclpy.context import Context  # noqa: E402
-from rclpy.executors import MultiThreadedExecutor, SingleThreadedExecutor  # noqa: E402
+from rclpy.executors import SingleThreadedExecutor  # noqa: E402
 from rclpy.node import Node  # noqa: E402
 from rclpy.parameter import Parameter  # noqa: E402
 
+from nwm_ros.executor import ServingExecutor  # noqa: E402
 from nwm_ros.node import NwmNode  # noqa: E402
 
 # Domain ids 0..101 are safe on Linux; start from the pid so parallel sessions rarely collide.
@@ -48,7 +49,7 @@ def executor(ros_context):
 @pytest.fixture
 def graph(ros_context, checkpoint):
     """(executor, nwm node, client node); the nwm node starts unconfigured."""
-    executor = MultiThreadedExecutor(num_threads=4, context=ros_context)
+    executor = ServingExecutor(context=ros_context)
     node = NwmNode(context=ros_context, parameter_overrides=[Parameter("checkpoint", value=checkpoint)])
     client = Node("test_client", context=ros_context)
     executor.add_node(node)

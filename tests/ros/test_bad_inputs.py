@@ -15,7 +15,6 @@ import rclpy
 from nav_msgs.msg import Odometry
 from rclpy.action import ActionClient
 from rclpy.context import Context
-from rclpy.executors import MultiThreadedExecutor
 from rclpy.lifecycle import TransitionCallbackReturn
 from rclpy.node import Node
 from rclpy.parameter import Parameter
@@ -28,6 +27,7 @@ from nwm_msgs.action import PlanTrajectory
 from nwm_msgs.msg import ActionSequence, PlanarAction
 from nwm_msgs.srv import PredictFutures
 from nwm_ros.conversions import ns_to_stamp, rgb_to_image
+from nwm_ros.executor import ServingExecutor
 from nwm_ros.node import NwmNode
 
 LATE = itertools.count(10**9 * 1000, 10**9)  # stamps after the streamed history, one second apart
@@ -38,7 +38,7 @@ def served(checkpoint):
     """One active node with two frames of history, shared by the whole catalogue."""
     context = Context()
     rclpy.init(context=context, domain_id=77)
-    executor = MultiThreadedExecutor(num_threads=4, context=context)
+    executor = ServingExecutor(context=context)
     node = NwmNode(context=context, parameter_overrides=[Parameter("checkpoint", value=checkpoint),
                                                          Parameter("max_image_bytes", value=1 << 20)])
     client = Node("bad_input_client", context=context)

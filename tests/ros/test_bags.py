@@ -9,7 +9,7 @@ import numpy as np
 import pytest
 from rclpy.lifecycle import TransitionCallbackReturn
 from rclpy.qos import qos_profile_sensor_data
-from ros_graph import TIMEOUT_S, call, camera_frame, candidates, spin_until, stream
+from ros_graph import TIMEOUT_S, Camera30Hz, call, candidates, spin_until, stream
 from sensor_msgs.msg import Image
 
 import nwm_ros.bag_cli as bag_cli
@@ -56,7 +56,6 @@ def test_convert_refuses_to_overwrite_and_names_bad_sources(tmp_path, capsys):
     assert "missing: not found" in capsys.readouterr().err
 
 
-@pytest.mark.isolated
 def test_replaying_a_converted_go_stanford_bag_fills_the_history(graph, go_stanford_bag):
     executor, node, client_node = graph
     assert node.trigger_configure() == TransitionCallbackReturn.SUCCESS
@@ -75,26 +74,24 @@ def test_replaying_a_converted_go_stanford_bag_fills_the_history(graph, go_stanf
     assert node.counters["images_rejected"] == node.counters["odometry_rejected"] == 0
 
 
-@pytest.mark.isolated
 def test_frames_keep_entering_the_history_while_a_prediction_runs(graph):
     executor, node, client_node = graph
     assert node.trigger_configure() == TransitionCallbackReturn.SUCCESS
     node.trigger_activate()
     stream(executor, node, client_node, 4)
-    images = client_node.create_publisher(Image, "image", qos_profile_sensor_data)
-    stamps = iter(range(10**9 * 200, 10**9 * 400, 33_333_333))  # a 30 Hz camera
-    camera = client_node.create_timer(1 / 30, lambda: images.publish(rgb_to_image(camera_frame(0), ns_to_stamp(next(stamps)), "camera")))
     client = client_node.create_client(PredictFutures, "/nwm_node/predict_futures")
-    kept_before = node.counters["frames_kept"]
-    stamp_before = node.predictor.snapshot().stamp_ns
-    response = call(executor, client, PredictFutures.Request(candidates=candidates(64), euler_steps=4))
-    kept_during = node.counters["frames_kept"] - kept_before
-    camera.cancel()
+    with Camera30Hz(executor.context):
+        assert spin_until(executor, lambda: node.counters["frames_kept"] > 4)  # the camera is matched
+        kept_before = node.counters["frames_kept"]
+        stamp_before = node.predictor.snapshot().stamp_ns
+        response = call(executor, client, PredictFutures.Request(candidates=candidates(64), euler_steps=4))
+        kept_during = node.counters["frames_kept"] - kept_before
     assert response.success, response.message
     assert kept_during >= 1, "no frame entered the history while the prediction ran"
-    # the reply describes the history it started from, not frames that arrived meanwhile
-    assert response.history_stamp.sec * 10**9 + response.history_stamp.nanosec == stamp_before
-    assert node.predictor.snapshot().stamp_ns > stamp_before
+    # the reply describes the history it started from, not frames that arrived meanwhile (a frame
+    # may still enter between reading stamp_before and the service taking the request)
+    reply_stamp = response.history_stamp.sec * 10**9 + response.history_stamp.nanosec
+    assert stamp_before <= reply_stamp < node.predictor.snapshot().stamp_ns
 
 
 @pytest.mark.parametrize("storage", ["ros1", "recon"])

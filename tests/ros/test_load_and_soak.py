@@ -12,7 +12,7 @@ import pytest
 from rclpy.lifecycle import TransitionCallbackReturn
 from rclpy.node import Node
 from rclpy.qos import qos_profile_sensor_data
-from ros_graph import TIMEOUT_S, camera_frame, candidates, odometry, spin_until, stream
+from ros_graph import TIMEOUT_S, Camera30Hz, camera_frame, candidates, odometry, spin_until, stream
 from nav_msgs.msg import Odometry
 from sensor_msgs.msg import Image
 
@@ -30,54 +30,53 @@ def active(graph):
 
 
 @pytest.mark.slow
-@pytest.mark.isolated
 def test_four_clients_while_the_camera_streams_at_30_hz(graph, record_property):
-    executor, node, camera_node = active(graph)
-    stream(executor, node, camera_node, 2)
-    images = camera_node.create_publisher(Image, "image", qos_profile_sensor_data)
-    stamps = iter(range(10**9 * 200, 10**9 * 100_000, 33_333_333))
-    frame = rgb_to_image(camera_frame(0), ns_to_stamp(0), "camera")
-
-    def publish_frame():
-        frame.header.stamp = ns_to_stamp(next(stamps))
-        images.publish(frame)
-
-    camera_node.create_timer(1 / 30, publish_frame)
+    executor, node, client = active(graph)
+    stream(executor, node, client, 2)
     clients = [Node(f"load_client_{i}", context=executor.context) for i in range(CLIENTS)]
     latencies: list[float] = []
     answered = [0] * CLIENTS
-    for index, client_node in enumerate(clients):
+    services = []
+    for client_node in clients:
         executor.add_node(client_node)
-        service = client_node.create_client(PredictFutures, "/nwm_node/predict_futures")
-        assert service.wait_for_service(timeout_sec=TIMEOUT_S)
+        services.append(client_node.create_client(PredictFutures, "/nwm_node/predict_futures"))
+        assert services[-1].wait_for_service(timeout_sec=TIMEOUT_S)
 
-        def next_call(index=index, service=service, sent=None):
-            """Each client keeps exactly one request in flight until it has made its 25 calls."""
-            if sent is not None:
-                assert sent.result().success, sent.result().message
-                latencies.append(time.perf_counter() - sent.started)
-                answered[index] += 1
-            if answered[index] < CALLS_PER_CLIENT:
-                future = service.call_async(PredictFutures.Request(candidates=candidates(4), euler_steps=1))
-                future.started = time.perf_counter()
-                future.add_done_callback(lambda done: next_call(index, service, done))
+    def next_call(index, sent=None):
+        """Each client keeps exactly one request in flight until it has made its 25 calls."""
+        if sent is not None:
+            assert sent.result().success, sent.result().message
+            latencies.append(time.perf_counter() - sent.started)
+            answered[index] += 1
+        if answered[index] < CALLS_PER_CLIENT:
+            future = services[index].call_async(PredictFutures.Request(candidates=candidates(4), euler_steps=1))
+            future.started = time.perf_counter()
+            future.add_done_callback(lambda done: next_call(index, done))
 
-        next_call()
-    kept_before, started = node.counters["frames_kept"], time.perf_counter()
     try:
-        assert spin_until(executor, lambda: sum(answered) == CLIENTS * CALLS_PER_CLIENT, timeout_s=600)
+        with Camera30Hz(executor.context) as camera:
+            assert spin_until(executor, lambda: node.counters["frames_kept"] > 2)  # the camera is matched
+            kept_before, started = node.counters["frames_kept"], time.perf_counter()
+            for index in range(CLIENTS):
+                next_call(index)
+            assert spin_until(executor, lambda: sum(answered) == CLIENTS * CALLS_PER_CLIENT, timeout_s=600)
+            elapsed = time.perf_counter() - started
+            kept = node.counters["frames_kept"] - kept_before
+            kept_rate = kept / elapsed
+            camera_rate = camera.rate_hz()
     finally:
         for client_node in clients:
             executor.remove_node(client_node)
             client_node.destroy_node()
-    elapsed = time.perf_counter() - started
-    kept_rate = (node.counters["frames_kept"] - kept_before) / elapsed
     p50, p95 = np.percentile(np.array(latencies) * 1e3, [50, 95])
-    record_property("load", dict(calls=len(latencies), p50_ms=p50, p95_ms=p95, kept_hz=kept_rate, seconds=elapsed))
-    print(f"\nload: {len(latencies)} calls from {CLIENTS} clients in {elapsed:.1f} s, "
-          f"p50 {p50:.0f} ms, p95 {p95:.0f} ms; {kept_rate:.2f} frames/s entered the history")
+    record_property("load", dict(calls=len(latencies), p50_ms=p50, p95_ms=p95, kept_hz=kept_rate, camera_hz=camera_rate,
+                                 seconds=elapsed))
+    print(f"\nload: {len(latencies)} calls from {CLIENTS} clients in {elapsed:.1f} s, p50 {p50:.0f} ms, "
+          f"p95 {p95:.0f} ms; camera {camera_rate:.1f} Hz, {kept_rate:.2f} frames/s entered the history")
     assert len(latencies) == CLIENTS * CALLS_PER_CLIENT
-    assert kept_rate >= 4.0 * 0.95  # the 4 Hz history keeps up (5% for the start and end of the window)
+    assert camera_rate >= 25.0  # the test really streamed at about 30 Hz
+    # The 4 Hz history keeps up: every 0.25 s tick of the window gave a frame, but one at its edges.
+    assert kept >= 4.0 * elapsed - 1, f"{kept} frames kept in {elapsed:.1f} s"
 
 
 def rss_bytes() -> int:
@@ -86,7 +85,6 @@ def rss_bytes() -> int:
 
 
 @pytest.mark.slow
-@pytest.mark.isolated
 def test_soak_10000_frames_with_a_prediction_every_50(graph, record_property):
     executor, node, client = active(graph)
     images = client.create_publisher(Image, "image", qos_profile_sensor_data)

@@ -1,0 +1,56 @@
+"""A MultiThreadedExecutor that hands each ready callback to its thread pool once.
+
+rclpy 7.1.6 (Jazzy, the version pinned here) keeps every handler in its task list until it
+finishes, and re-yields a handler that waits in the pool queue but has not started yet. The
+spin thread then re-submits it in a tight loop that holds the GIL, the pool threads starve,
+and a subscription gets about 30-50 callbacks/s instead of hundreds (ros2/rclpy#1452, fixed
+upstream by #1547 after this release). The node lost most camera frames to it: a best-effort
+queue of 5 overflows long before the executor comes back.
+
+`ServingExecutor` submits a handler once and, when it is yielded again while still queued,
+waits for a pool thread to start it instead. Everything else is rclpy's own executor.
+"""
+
+from __future__ import annotations
+
+import threading
+
+from rclpy.executors import (
+    ConditionReachedException,
+    ExternalShutdownException,
+    MultiThreadedExecutor,
+    ShutdownException,
+    TimeoutException,
+)
+
+QUEUED_WAIT_S = 0.05  # how long the spin thread waits for a queued handler to start before looking again
+
+
+class ServingExecutor(MultiThreadedExecutor):
+    def __init__(self, num_threads: int = 4, *, context=None):
+        super().__init__(num_threads=num_threads, context=context)
+        self._queued: set = set()  # handlers submitted to the pool that no pool thread has started
+        self._queued_changed = threading.Condition()
+
+    def _start(self, handler) -> None:
+        with self._queued_changed:
+            self._queued.discard(handler)
+            self._queued_changed.notify_all()
+        handler()
+
+    def _spin_once_impl(self, timeout_sec=None, wait_condition=lambda: False) -> None:
+        try:
+            handler, _, _ = self.wait_for_ready_callbacks(timeout_sec, None, wait_condition)
+        except (ExternalShutdownException, ShutdownException, TimeoutException, ConditionReachedException):
+            return
+        with self._queued_changed:
+            if handler in self._queued:
+                self._queued_changed.wait_for(lambda: handler not in self._queued, timeout=QUEUED_WAIT_S)
+                return
+            self._queued.add(handler)
+        self._executor.submit(self._start, handler)
+        self._futures.append(handler)
+        for future in self._futures[:]:
+            if future.done():
+                self._futures.remove(future)
+                future.result()  # raise what a callback raised, as rclpy does
