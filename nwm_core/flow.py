@@ -3,10 +3,13 @@
     z_t = (1 - t) z0 + t e        v* = e - z0        L = E || v(z_t, c) - v* ||^2
 
 Sampling integrates from t = 1 (noise) to t = 0 (data): z <- z - dt v(z, t). The history
-cache is an argument: nothing history-related is built inside the loop.
+cache is an argument: nothing history-related is built inside the loop. A rollout chains
+samples of one step each, feeding every predicted latent back into the cache.
 """
 
 from __future__ import annotations
+
+import copy
 
 import torch
 import torch.nn.functional as F
@@ -58,3 +61,27 @@ def sample(
         t = torch.full((n,), 1.0 - i * dt, device=action.device)
         x = x - dt * model.velocity(x, t, action, horizon, cache)
     return x
+
+
+@torch.no_grad()
+def rollout(
+    model,
+    cache: HistoryCache,
+    step_actions: torch.Tensor,
+    step_seconds: float,
+    euler_steps: int,
+    generator: torch.Generator | None = None,
+) -> torch.Tensor:
+    """Latents (N, C, G, G) after every step of `step_actions` (N, S, 3), one sample per step.
+
+    `cache` holds one history shared by all N rows (batch 1: each row reads a stride-0 fork of
+    it) or one history per row (batch N); either way it is left as it was.
+    """
+    n, steps, _ = step_actions.shape
+    rows = cache.fork(n) if cache.batch == 1 else copy.copy(cache)  # append rebinds, never writes in place
+    horizon = torch.full((n,), step_seconds, device=step_actions.device)
+    for k in range(steps):
+        latent = sample(model, rows, step_actions[:, k], horizon, euler_steps, generator)
+        if k + 1 < steps:  # the last prediction is the endpoint; nothing reads past it
+            rows.append(latent)
+    return latent

@@ -14,8 +14,7 @@ from geometry_msgs.msg import PoseStamped
 from nav_msgs.msg import Path
 from sensor_msgs.msg import CompressedImage, Image
 
-from nwm_core.data.jpeg import decode_jpeg
-from nwm_core.data.rosbag import raw_image_to_rgb
+from nwm_core.data.image_codecs import decode_jpeg, raw_image_to_rgb
 from nwm_core.errors import DataError, RequestError
 from nwm_msgs.msg import ActionSequence, PlanarAction
 

@@ -12,7 +12,7 @@ from rclpy.node import Node
 from rclpy.qos import qos_profile_sensor_data
 from sensor_msgs.msg import CompressedImage, Image
 
-from nwm_core.data.jpeg import encode_jpeg
+from nwm_core.data.image_codecs import encode_jpeg
 from nwm_msgs.msg import ActionSequence, PlanarAction
 from nwm_msgs.srv import PredictFutures
 from nwm_ros.conversions import ns_to_stamp, rgb_to_image

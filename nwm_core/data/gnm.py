@@ -13,7 +13,7 @@ from pathlib import Path
 
 import numpy as np
 
-from nwm_core.data.jpeg import decode_jpeg, encode_jpeg
+from nwm_core.data.image_codecs import decode_jpeg, encode_jpeg
 from nwm_core.data.trajectory import Trajectory, steady_timestamps
 from nwm_core.errors import DataError
 

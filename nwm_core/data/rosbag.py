@@ -10,14 +10,13 @@ from __future__ import annotations
 from pathlib import Path
 from typing import Sequence
 
-import cv2
 import numpy as np
 from rosbags.highlevel import AnyReader, AnyReaderError
 from rosbags.rosbag1 import Writer as Ros1Writer
 from rosbags.rosbag2 import StoragePlugin, Writer as Ros2Writer
 from rosbags.typesys import Stores, get_typestore
 
-from nwm_core.data.jpeg import decode_jpeg, encode_jpeg
+from nwm_core.data.image_codecs import decode_jpeg, encode_jpeg, raw_image_to_rgb
 from nwm_core.data.trajectory import Trajectory, latest_at_ticks, wrap_angle
 from nwm_core.errors import DataError
 
@@ -27,24 +26,6 @@ IMAGE_TOPICS = ("/image_raw/compressed", "/camera/rgb/image_raw/compressed", "/i
 ODOMETRY_TOPICS = ("/odom", "/jackal_velocity_controller/odom")
 COMPRESSED_IMAGE, RAW_IMAGE, ODOMETRY = "sensor_msgs/msg/CompressedImage", "sensor_msgs/msg/Image", "nav_msgs/msg/Odometry"
 STORAGES = ("mcap", "sqlite3", "ros1")
-
-_CHANNELS = {"rgb8": 3, "bgr8": 3, "mono8": 1, "bgra8": 4, "rgba8": 4}
-_TO_RGB = {"bgr8": cv2.COLOR_BGR2RGB, "mono8": cv2.COLOR_GRAY2RGB, "bgra8": cv2.COLOR_BGRA2RGB, "rgba8": cv2.COLOR_RGBA2RGB}
-
-
-def raw_image_to_rgb(message, where: str) -> np.ndarray:
-    """RGB uint8 (H, W, 3) from a sensor_msgs/Image in rgb8, bgr8, mono8, bgra8 or rgba8."""
-    channels = _CHANNELS.get(message.encoding)
-    if channels is None:
-        raise DataError(f"{where}: unsupported image encoding '{message.encoding}' (use one of {', '.join(_CHANNELS)})")
-    row_bytes = message.width * channels
-    data = np.asarray(message.data, dtype=np.uint8)
-    if message.step < row_bytes or len(data) < message.step * message.height:
-        raise DataError(f"{where}: image data ({len(data)} bytes, step {message.step}) too short for {message.width}x{message.height} {message.encoding}")
-    pixels = data[: message.step * message.height].reshape(message.height, message.step)[:, :row_bytes]
-    pixels = pixels.reshape(message.height, message.width, channels)
-    return pixels.copy() if message.encoding == "rgb8" else cv2.cvtColor(pixels, _TO_RGB[message.encoding])
-
 
 def _yaw_from_quaternion(q) -> float:
     return float(np.arctan2(2.0 * (q.w * q.z + q.x * q.y), 1.0 - 2.0 * (q.y * q.y + q.z * q.z)))

@@ -16,7 +16,7 @@ import torch
 
 from nwm_core.data.samples import EncodedTrajectory, encode_trajectory
 from nwm_core.data.trajectory import STEP_SECONDS, relative_pose
-from nwm_core.flow import sample
+from nwm_core.flow import rollout as flow_rollout, sample
 from nwm_core.representation.base import centre_square
 from nwm_core.train.sources import DataSource, load_trajectories
 
@@ -94,13 +94,6 @@ def direct(model, history, endpoint, horizon_seconds, euler_steps: int, seed: in
 
 @torch.inference_mode()
 def rollout(model, history, step_actions, euler_steps: int, seed: int) -> torch.Tensor:
-    """Latents after all steps of `step_actions` (N, S, 3), rolling every row forward in one batched cache."""
-    cache = model.build_cache(history)
+    """Latents after all steps of `step_actions` (N, S, 3), each row rolling its own history forward."""
     generator = torch.Generator().manual_seed(seed)
-    step_horizon = torch.full((len(history),), STEP_SECONDS)
-    steps = step_actions.shape[1]
-    for j in range(steps):
-        latent = sample(model, cache, step_actions[:, j], step_horizon, euler_steps, generator)
-        if j + 1 < steps:
-            cache.append(latent)
-    return latent
+    return flow_rollout(model, model.build_cache(history), step_actions, STEP_SECONDS, euler_steps, generator)

@@ -82,13 +82,7 @@ def predict(model, cache, actions: torch.Tensor, mode: str, euler_steps: int, ge
         endpoint = torch.as_tensor(compose_steps(actions.cpu())[:, -1], dtype=actions.dtype, device=actions.device)
         horizon = torch.full((n,), steps * step_seconds, device=actions.device)
         return flow.sample(model, cache, endpoint, horizon, euler_steps, generator)
-    forks = cache.fork(n)
-    horizon = torch.full((n,), step_seconds, device=actions.device)
-    for k in range(steps):
-        latent = flow.sample(model, forks, actions[:, k], horizon, euler_steps, generator)
-        if k + 1 < steps:  # the last prediction is the endpoint; nothing reads past it
-            forks.append(latent)
-    return latent
+    return flow.rollout(model, cache, actions, step_seconds, euler_steps, generator)
 
 
 @torch.inference_mode()

@@ -9,7 +9,7 @@ import torch
 import nwm_core.model.mixers as mixers
 from nwm_core.cache import tree_tensors
 from nwm_core.errors import NwmError, RequestError
-from nwm_core.flow import flow_matching_loss, sample
+from nwm_core.flow import flow_matching_loss, rollout, sample
 from nwm_core.model import MIXERS, ModelConfig, WorldModel
 
 from .conftest import C, latents, make_model, queries
@@ -179,6 +179,20 @@ def test_sample_is_deterministic_and_builds_nothing(model):
     assert first.shape == (4, C, 16, 16)
     torch.testing.assert_close(first, again, rtol=0, atol=0)
     assert not torch.equal(first, other)
+
+
+@torch.no_grad()
+def test_rollout_on_a_shared_or_a_per_row_history_agrees_and_leaves_the_cache_as_it_was(model):
+    """Planning rolls forks of one history; evaluation rolls a batch of histories: one function, same numbers."""
+    history, steps = latents(1, 3), 0.2 * torch.randn(3, 4, 3)
+    shared, per_row = model.build_cache(history), model.build_cache(history.expand(3, -1, -1, -1, -1))
+    before = [t.clone() for t in tree_tensors(per_row.states)]
+    forked = rollout(model, shared, steps, 0.25, 2, torch.Generator().manual_seed(5))
+    batched = rollout(model, per_row, steps, 0.25, 2, torch.Generator().manual_seed(5))
+    torch.testing.assert_close(forked, batched, **TIGHT)
+    assert shared.batch == 1 and per_row.batch == 3
+    for old, new in zip(before, tree_tensors(per_row.states)):
+        torch.testing.assert_close(old, new, rtol=0, atol=0)
 
 
 @pytest.mark.parametrize("mixer", MIXERS)

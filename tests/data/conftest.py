@@ -3,7 +3,7 @@
 import numpy as np
 import pytest
 
-from nwm_core.data.jpeg import decode_jpeg, encode_jpeg
+from nwm_core.data.image_codecs import decode_jpeg, encode_jpeg
 
 
 @pytest.fixture

@@ -6,7 +6,7 @@ import pytest
 
 
 from nwm_core.data.gnm import load_numpy_pickle, read_gnm_dataset, read_gnm_trajectory, write_gnm_trajectory
-from nwm_core.data.jpeg import encode_jpeg
+from nwm_core.data.image_codecs import encode_jpeg
 from nwm_core.data.trajectory import Trajectory, steady_timestamps
 from nwm_core.errors import DataError
 

@@ -3,7 +3,8 @@ import pytest
 from rosbags.rosbag2 import StoragePlugin, Writer
 from rosbags.typesys import Stores, get_typestore
 
-from nwm_core.data.rosbag import odometry_message, raw_image_to_rgb, read_bag_trajectory, stamped_header, write_bag_trajectory
+from nwm_core.data.image_codecs import raw_image_to_rgb
+from nwm_core.data.rosbag import odometry_message, read_bag_trajectory, stamped_header, write_bag_trajectory
 from nwm_core.data.synth.generate import synthetic_trajectory
 from nwm_core.data.synth.render import Camera
 from nwm_core.data.trajectory import Trajectory

@@ -22,7 +22,7 @@ from rclpy.qos import qos_profile_sensor_data
 from ros_graph import TIMEOUT_S, call, camera_frame, candidates, odometry, spin_until, stream
 from sensor_msgs.msg import CompressedImage, Image
 
-from nwm_core.data.jpeg import encode_jpeg
+from nwm_core.data.image_codecs import encode_jpeg
 from nwm_msgs.action import PlanTrajectory
 from nwm_msgs.msg import ActionSequence, PlanarAction
 from nwm_msgs.srv import PredictFutures

@@ -13,7 +13,7 @@ from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
 from nwm_core.data.gnm import POSES_FILE, read_gnm_poses
-from nwm_core.data.jpeg import encode_jpeg
+from nwm_core.data.image_codecs import encode_jpeg
 from nwm_core.data.rosbag import read_bag_trajectory
 from nwm_core.errors import DataError
 
