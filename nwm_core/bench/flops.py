@@ -27,8 +27,8 @@ Cache build (batch 1): embed and anchor 2 (F + 1) P C D; per context block and f
 8 P D^2 + 4 P^2 D + 4 P D R; per history-reading mixer the context K/V 4 F P D^2, plus
 for cross L the per-frame summaries 2 F P D d, for GDN its features 6 F P D^2 + 2 F P D h
 + 2 F D h (instead of K/V) and the scan over F frames F (6 P D d + 2 D d^2 + 2 D d), which skips outputs.
-`global_softmax_recompute` (`velocity_uncached`) pays the joint cache build inside every
-velocity call, once for all queries of the call.
+`global_softmax_recompute` (`velocity_uncached`, the history given to each query) pays the
+cache build inside every velocity call, once per query.
 """
 
 from __future__ import annotations
@@ -112,6 +112,6 @@ def cache_flops(cfg, frames: int) -> int:
 
 
 def velocity_call_flops(cfg, frames: int, queries: int, recompute: bool = False) -> int:
-    """One velocity call for `queries` queries; `recompute` adds the history work that
-    `velocity_uncached` redoes in every call."""
-    return queries * query_flops(cfg, frames) + (cache_flops(cfg, frames) if recompute else 0)
+    """One velocity call for `queries` queries; `recompute` adds the history work that each
+    query redoes in `velocity_uncached`."""
+    return queries * (query_flops(cfg, frames) + (cache_flops(cfg, frames) if recompute else 0))

@@ -3,9 +3,9 @@
 A cell is (mixer, queries, frames): one planning-style call = build the history cache once,
 then Euler-integrate every query against it. Mixers:
 
-    global_softmax_recompute  the paper's Global-Softmax: `velocity_uncached`, the history
-                              (context stream + per-layer K/V) recomputed in every velocity call
-                              and concatenated to each query's keys
+    global_softmax_recompute  the paper's Global-Softmax: `velocity_uncached` with the history
+                              given to every query, so each query recomputes the context stream
+                              and per-layer K/V in every velocity call
     global_softmax            the same model with history K/V cached and read in place
     cached_linear             W/SWA self-mixing, cached linear cross-attention
     balanced_gdn              GDN / W / SWA / Full self-mixers, L / SWA cross-mixers
@@ -106,14 +106,15 @@ def model_config(args, mixer: str):
 
 
 class _Recompute:
-    """Stands in for the model in `flow.sample`: each velocity call recomputes the history
-    from the raw frames passed as the 'cache' (the paper's Global-Softmax)."""
+    """Stands in for the model in `flow.sample`: every query recomputes the history from the raw
+    frames passed as the 'cache', in every velocity call (the paper's Global-Softmax)."""
 
     def __init__(self, model):
         self.model, self.cfg = model, model.cfg
 
     def velocity(self, x_t, t, action, horizon, history):
-        return self.model.velocity_uncached(x_t, t, action, horizon, history)
+        per_query = history.expand(x_t.shape[0], *history.shape[1:])  # (N, H, C, 16, 16), one history per query
+        return self.model.velocity_uncached(x_t, t, action, horizon, per_query)
 
 
 def _rss_peak_reset() -> bool:
@@ -253,7 +254,8 @@ def run_in_worker(task: str, spec: dict, timeout: float, memory_gib: float | Non
     try:
         message = parent.recv() if parent.poll(start_timeout) else None
         if message == "ready":
-            message = parent.recv() if parent.poll(timeout) else {"status": "timeout", "error": f"over {timeout:g} s"}
+            message = parent.recv() if parent.poll(timeout) else {"status": "timeout", "error": f"over {timeout:g} s",
+                                                                  "timed_s": timeout}
         elif message is None:
             message = {"status": "timeout", "error": f"no start within {start_timeout:g} s"}
     except EOFError:
@@ -294,6 +296,8 @@ def _record(spec: dict, cfg, result: dict) -> dict:
     }
     if "error" in result:
         record["error"] = result["error"]
+    if "timed_s" in result:  # the timed calls ran past the timeout: each took at least its share of it
+        record["latency_at_least_s"] = result["timed_s"] / spec["repeats"]
     return record
 
 
@@ -363,12 +367,23 @@ def _ratio(a, b, key="latency_s"):
     return a[key] / b[key] if a and b and a["status"] == b["status"] == "ok" else None
 
 
+def _ratio_at_least(a, b) -> tuple[float | None, bool]:
+    """(a / b latency, is_lower_bound): a cell past its timeout took longer than the timeout."""
+    if a and b and a["status"] == "timeout" and b["status"] == "ok" and a.get("latency_at_least_s"):
+        return a["latency_at_least_s"] / b["latency_s"], True
+    return _ratio(a, b), False
+
+
 def _median(values: list[float]) -> float | None:
     return statistics.median(values) if values else None
 
 
 def targets(records: list[dict]) -> list[dict]:
-    """The issue's targets, from the records of one run: (name, value, bound, met)."""
+    """The issue's targets, from the records of one run: (name, value, bound, met, lower_bound).
+
+    A `>=` target whose slower cell timed out is judged on the lower bound timeout / other latency:
+    met when that bound already clears it, undecided otherwise.
+    """
     many = max(r["queries"] for r in records)
     frames = sorted({r["frames"] for r in records})
     lo, hi = frames[0], frames[-1]
@@ -378,7 +393,7 @@ def targets(records: list[dict]) -> list[dict]:
         (f"cached_linear peak memory {hi}/{lo} frames",
          _ratio(at("cached_linear", hi), at("cached_linear", lo), "peak_mem_bytes"), "<=", 1.10),
         ("global_softmax_recompute / cached_linear latency at 64 frames",
-         _ratio(at("global_softmax_recompute", 64), at("cached_linear", 64)), ">=", 7.2),
+         _ratio_at_least(at("global_softmax_recompute", 64), at("cached_linear", 64)), ">=", 7.2),
         ("global_softmax / cached_linear latency at 64 frames",
          _ratio(at("global_softmax", 64), at("cached_linear", 64)), "report", None),
         (f"balanced_gdn latency {hi}/{lo} frames", _ratio(at("balanced_gdn", hi), at("balanced_gdn", lo)), "<=", 1.25),
@@ -390,8 +405,11 @@ def targets(records: list[dict]) -> list[dict]:
     ]
     out = []
     for name, value, op, bound in rows:
+        value, lower_bound = value if isinstance(value, tuple) else (value, False)
         met = None if value is None or bound is None else (value <= bound if op == "<=" else value >= bound)
-        out.append({"target": name, "value": value, "op": op, "bound": bound, "met": met})
+        if lower_bound and not met:
+            met = None  # a lower bound under the target decides nothing
+        out.append({"target": name, "value": value, "op": op, "bound": bound, "met": met, "lower_bound": lower_bound})
     return out
 
 
@@ -433,7 +451,8 @@ def markdown(report: dict) -> str:
     for t in report["targets"]:
         bound = "report" if t["bound"] is None else f"{t['op']} {t['bound']:g}"
         met = {True: "yes", False: "no", None: "-"}[t["met"]]
-        lines.append(f"| {t['target']} | {fmt(t['value'], '.3f')} | {bound} | {met} |")
+        value = ("> " if t.get("lower_bound") else "") + fmt(t["value"], ".3f")
+        lines.append(f"| {t['target']} | {value} | {bound} | {met} |")
     return "\n".join(lines) + "\n"
 
 

@@ -55,6 +55,7 @@ def test_formulas_match_torch_flop_counter(mixer):
     assert counted(lambda: model.build_cache(history)) == cache_flops(cfg, frames)
     cache = model.build_cache(history)
     assert counted(lambda: model.velocity(x, t, action, horizon, cache)) == velocity_call_flops(cfg, frames, n)
-    if mixer == "global_softmax":  # the recompute baseline redoes the cache build in every call
-        recompute = counted(lambda: model.velocity_uncached(x, t, action, horizon, history))
+    if mixer == "global_softmax":  # the recompute baseline: every query redoes the cache build in every call
+        per_query = history.expand(n, *history.shape[1:])
+        recompute = counted(lambda: model.velocity_uncached(x, t, action, horizon, per_query))
         assert recompute == velocity_call_flops(cfg, frames, n, recompute=True)

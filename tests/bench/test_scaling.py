@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import json
 
-from nwm_core.bench.scaling import RECORD_KEYS, VARIANTS, run_in_worker
+from nwm_core.bench.scaling import RECORD_KEYS, VARIANTS, run_in_worker, targets
 from nwm_core.cli import main
 from nwm_core.model import ModelConfig
 
@@ -54,3 +54,17 @@ def test_peak_memory_is_real_and_grows_with_the_cell():
     assert 0 < small["peak_mem_bytes"] < big["peak_mem_bytes"]
     # 256 queries hold at least one (256 x 256 tokens x 128) float32 MLP activation beyond one query's
     assert big["peak_mem_bytes"] - small["peak_mem_bytes"] > 256 * 256 * 128 * 4
+
+
+def test_a_baseline_past_its_timeout_still_bounds_the_speedup_from_below():
+    def record(mixer, frames, status="ok", latency=None, **extra):
+        return {"mixer": mixer, "queries": 120, "frames": frames, "status": status, "latency_s": latency,
+                "peak_mem_bytes": 1, "matmul_fraction": None, **extra}
+
+    records = [record("cached_linear", 8, latency=30.0), record("cached_linear", 64, latency=31.0),
+               record("global_softmax_recompute", 64, "timeout", latency_at_least_s=248.0)]
+    row = next(t for t in targets(records) if t["target"].startswith("global_softmax_recompute"))
+    assert row["lower_bound"] and row["value"] == 8.0 and row["met"]
+    records[-1]["latency_at_least_s"] = 124.0
+    row = next(t for t in targets(records) if t["target"].startswith("global_softmax_recompute"))
+    assert row["value"] == 4.0 and row["met"] is None  # a bound below the target decides nothing
