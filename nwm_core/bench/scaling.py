@@ -54,6 +54,7 @@ RECORD_KEYS = ("mixer", "queries", "frames", "euler_steps", "layers", "width", "
 CPU_PRESET = dict(depth=4, context_depth=0, head_width=768, head_heads=12, head_depth=0)
 PRESETS = ("cpu", "paper", "small", "tiny")
 DTYPES = ("float32", "bfloat16")
+RECOMPUTE_CHUNK = 8  # queries per recompute pass (see _Recompute)
 GIB = 2**30
 
 
@@ -107,14 +108,24 @@ def model_config(args, mixer: str):
 
 class _Recompute:
     """Stands in for the model in `flow.sample`: every query recomputes the history from the raw
-    frames passed as the 'cache', in every velocity call (the paper's Global-Softmax)."""
+    frames passed as the 'cache', in every velocity call (the paper's Global-Softmax).
+
+    Queries go through in chunks of RECOMPUTE_CHUNK: the same FLOPs as one batch, but per-query
+    history tokens for 120 queries x 64 frames (6 GiB per tensor at width 768) would not fit this
+    machine's memory, and an OOM cell measures no latency.
+    """
 
     def __init__(self, model):
         self.model, self.cfg = model, model.cfg
 
     def velocity(self, x_t, t, action, horizon, history):
-        per_query = history.expand(x_t.shape[0], *history.shape[1:])  # (N, H, C, 16, 16), one history per query
-        return self.model.velocity_uncached(x_t, t, action, horizon, per_query)
+        import torch
+
+        out = []
+        for rows in torch.arange(len(x_t)).split(RECOMPUTE_CHUNK):
+            per_query = history.expand(len(rows), *history.shape[1:])  # (n, H, C, 16, 16), one history per query
+            out.append(self.model.velocity_uncached(x_t[rows], t[rows], action[rows], horizon[rows], per_query))
+        return torch.cat(out)
 
 
 def _rss_peak_reset() -> bool:

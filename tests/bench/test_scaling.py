@@ -8,6 +8,8 @@ from nwm_core.bench.scaling import RECORD_KEYS, VARIANTS, run_in_worker, targets
 from nwm_core.cli import main
 from nwm_core.model import ModelConfig
 
+from .test_flops import counted
+
 TINY = dict(latent_channels=4, width=32, heads=4, depth=4, context_depth=1, head_width=32, head_heads=4, head_depth=0)
 
 
@@ -42,10 +44,29 @@ def test_a_cell_past_its_timeout_is_reported_not_raised():
 
 
 def test_a_cell_past_its_memory_limit_is_reported_as_oom():
-    spec = {**cell(queries=64, frames=16), "mixer": "global_softmax_recompute",
-            "model": ModelConfig.preset("tiny", mixer="global_softmax", latent_channels=4).to_dict()}
-    result = run_in_worker("cell", spec, timeout=120, memory_gib=0.3)  # its per-query history keys need more
+    # 4096 queries x 256 tokens x a 128-wide MLP hidden layer: 0.5 GiB for one float32 activation
+    result = run_in_worker("cell", cell(queries=4096), timeout=120, memory_gib=0.3)
     assert result["status"] == "oom", result
+
+
+def test_the_recompute_baseline_pays_the_history_once_per_query(monkeypatch):
+    """Chunked or not, every query recomputes its own history: FLOPs match the per-query count."""
+    import torch
+
+    from nwm_core.bench import scaling
+    from nwm_core.bench.flops import velocity_call_flops
+    from nwm_core.model import WorldModel
+
+    cfg = ModelConfig(mixer="global_softmax", **TINY)
+    model, n, frames = WorldModel(cfg).eval(), 5, 3
+    history = torch.randn(1, frames, cfg.latent_channels, cfg.grid, cfg.grid)
+    x, t, a, h = torch.randn(n, cfg.latent_channels, cfg.grid, cfg.grid), torch.rand(n), torch.randn(n, 3), torch.ones(n)
+    monkeypatch.setattr(scaling, "RECOMPUTE_CHUNK", 2)
+    recompute = scaling._Recompute(model)
+    assert counted(lambda: recompute.velocity(x, t, a, h, history)) == velocity_call_flops(cfg, frames, n, recompute=True)
+    with torch.no_grad():
+        torch.testing.assert_close(recompute.velocity(x, t, a, h, history),
+                                   model.velocity(x, t, a, h, model.build_cache(history)), rtol=1e-4, atol=1e-5)
 
 
 def test_peak_memory_is_real_and_grows_with_the_cell():
