@@ -1,6 +1,6 @@
 """`nwm train`: flags over a named recipe over the issue's defaults.
 
-    nwm train --recipe default          # the embedded default model, ~20 CPU minutes
+    nwm train --recipe default          # the embedded default model, ~45 CPU minutes
     nwm train --data synth:50 --steps 200 --out runs/try
     torchrun --nproc_per_node 2 -m nwm_core.cli train ...   # DDP
 
@@ -29,12 +29,13 @@ RECIPES: dict[str, dict] = {
         preset="tiny", mixer="cached_linear", representation="ae", out=DEFAULT_CHECKPOINT.with_suffix(""),
         state_dir=REPO / "out" / "default",
         data=("synth:200@0@64", f"gnm?:{GO_STANFORD}:{','.join(TRAIN_REAL)}"),
-        batch_size=8, steps=20_000, minutes=17.0, lr=2e-3, final_lr=2e-5, ema_decay=0.995, checkpoint_every=50, threads=1,
+        batch_size=8, steps=20_000, minutes=40.0, lr=2e-3, final_lr=2e-5, ema_decay=0.995, checkpoint_every=50, threads=2,
         tune_serving=True,
         note="CPU recipe: peak LR 2e-3 (10x the issue's 2e-4, same linear shape to peak/100) and EMA 0.995 because "
-             "20 minutes on a shared 2-core CPU allow only hundreds of steps, not the paper's 100k+; "
-             "the schedule is driven by the wall-clock budget. One torch thread: on the shared CPU a step took "
-             "1.8 s with 1 thread vs 4-9 s with 2 (oversubscribed cores stall multi-threaded ops).",
+             "40 minutes on a 2-core CPU allow only thousands of steps, not the paper's 100k+; "
+             "the schedule is driven by the wall-clock budget. Two torch threads: on the idle 2-core machine a step "
+             "took 0.41 s with 2 threads vs 0.77 s with 1; on a machine other jobs share, pass --threads 1 "
+             "(oversubscribed cores stall multi-threaded ops: 4-9 s a step with 2 threads vs 1.8 s with 1).",
     ),
 }
 
