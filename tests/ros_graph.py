@@ -74,8 +74,6 @@ def stream(executor, node, client, count: int, start: int = 0, compressed: bool 
         assert spin_until(executor, lambda: node.counters["frames_kept"] > kept), f"frame {i} never entered the history"
 
 
-
-
 class Camera30Hz:
     """A camera publishing raw frames at 30 Hz on its own executor thread, stamped by the wall clock.
 

@@ -16,7 +16,6 @@ from nwm_core.evaluate.cost import serving_cost
 from nwm_core.evaluate.protocol import load_eval_sets
 from nwm_core.evaluate.report import label, markdown, save_grids, summarise
 from nwm_core.evaluate.run import evaluate_model
-from nwm_core.evaluate.serving import HELD_OUT_SYNTHETIC
 from nwm_core.trained_model import describe, load_trained_model
 from nwm_core.train.cli import GO_STANFORD
 

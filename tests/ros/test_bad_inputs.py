@@ -12,7 +12,6 @@ import itertools
 import numpy as np
 import pytest
 import rclpy
-from nav_msgs.msg import Odometry
 from rclpy.action import ActionClient
 from rclpy.context import Context
 from rclpy.lifecycle import TransitionCallbackReturn

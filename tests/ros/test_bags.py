@@ -8,15 +8,12 @@ from pathlib import Path
 import numpy as np
 import pytest
 from rclpy.lifecycle import TransitionCallbackReturn
-from rclpy.qos import qos_profile_sensor_data
 from ros_graph import TIMEOUT_S, Camera30Hz, call, candidates, spin_until, stream
-from sensor_msgs.msg import Image
 
 import nwm_ros.bag_cli as bag_cli
 from nwm_core.data.sources import read_trajectory
 from nwm_msgs.srv import PredictFutures
 from nwm_ros.cli import main as nwm
-from nwm_ros.conversions import ns_to_stamp, rgb_to_image
 from nwm_ros.replay import BagPlayer
 
 

@@ -4,7 +4,6 @@ from __future__ import annotations
 
 import gc
 import resource
-import threading
 import time
 
 import numpy as np
@@ -75,8 +74,9 @@ def test_four_clients_while_the_camera_streams_at_30_hz(graph, record_property):
           f"p95 {p95:.0f} ms; camera {camera_rate:.1f} Hz, {kept_rate:.2f} frames/s entered the history")
     assert len(latencies) == CLIENTS * CALLS_PER_CLIENT
     assert camera_rate >= 25.0  # the test really streamed at about 30 Hz
-    # The 4 Hz history keeps up: every 0.25 s tick of the window gave a frame, but one at its edges.
-    assert kept >= 4.0 * elapsed - 1, f"{kept} frames kept in {elapsed:.1f} s"
+    # The 4 Hz history keeps up: every 0.25 s tick of the window gave a frame, but one at its
+    # edges, and the rate holds 95 % of 4 Hz as before.
+    assert kept >= max(4.0 * elapsed - 1, 4.0 * 0.95 * elapsed), f"{kept} frames kept in {elapsed:.1f} s"
 
 
 def rss_bytes() -> int:
