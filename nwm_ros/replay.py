@@ -13,9 +13,8 @@ import time
 from pathlib import Path
 
 from rclpy.node import Node
-from rosbags.highlevel import AnyReader, AnyReaderError
-from rosbags.typesys import Stores, get_typestore
 
+from nwm_core.data.rosbag import open_bag
 from nwm_core.errors import DataError
 
 
@@ -62,30 +61,26 @@ class BagPlayer:
         """Publish every message (up to bag time `until_ns` from the start); returns how many."""
         stop = stop or threading.Event()
         ros1 = self.path.suffix == ".bag"
-        typestore = get_typestore(Stores.ROS1_NOETIC if ros1 else Stores.ROS2_JAZZY)
-        try:
-            with AnyReader([self.path], default_typestore=typestore) as reader:
-                connections = [c for c in reader.connections if self.topics is None or c.topic in self.topics]
-                publishers = {c.topic: self._publisher(c.topic, c.msgtype) for c in connections}
-                deadline = time.monotonic() + self.wait_for_subscribers_s
-                while not all(p.get_subscription_count() for p in publishers.values()) and time.monotonic() < deadline:
-                    if stop.wait(0.02):
-                        return self.published
-                if stop.wait(self.start_delay_s):
+        with open_bag(self.path) as (reader, typestore):
+            connections = [c for c in reader.connections if self.topics is None or c.topic in self.topics]
+            publishers = {c.topic: self._publisher(c.topic, c.msgtype) for c in connections}
+            deadline = time.monotonic() + self.wait_for_subscribers_s
+            while not all(p.get_subscription_count() for p in publishers.values()) and time.monotonic() < deadline:
+                if stop.wait(0.02):
                     return self.published
-                start_ns = reader.start_time
-                wall_start = time.monotonic()
-                for connection, stamp_ns, raw in reader.messages(connections=connections):
-                    offset_ns = stamp_ns - start_ns
-                    if until_ns is not None and offset_ns > until_ns:
-                        break
-                    if self.rate > 0 and stop.wait(max(0.0, wall_start + offset_ns / 1e9 / self.rate - time.monotonic())):
-                        break
-                    if stop.is_set():
-                        break
-                    data = typestore.ros1_to_cdr(raw, connection.msgtype) if ros1 else raw
-                    publishers[connection.topic].publish(bytes(data))
-                    self.published += 1
-        except AnyReaderError as error:
-            raise DataError(f"{self.path}: not a readable bag: {error}") from None
+            if stop.wait(self.start_delay_s):
+                return self.published
+            start_ns = reader.start_time
+            wall_start = time.monotonic()
+            for connection, stamp_ns, raw in reader.messages(connections=connections):
+                offset_ns = stamp_ns - start_ns
+                if until_ns is not None and offset_ns > until_ns:
+                    break
+                if self.rate > 0 and stop.wait(max(0.0, wall_start + offset_ns / 1e9 / self.rate - time.monotonic())):
+                    break
+                if stop.is_set():
+                    break
+                data = typestore.ros1_to_cdr(raw, connection.msgtype) if ros1 else raw
+                publishers[connection.topic].publish(bytes(data))
+                self.published += 1
         return self.published

@@ -7,6 +7,7 @@ every 0.25 s". Message time is the header stamp, or the recording time when a st
 
 from __future__ import annotations
 
+from contextlib import contextmanager
 from pathlib import Path
 from typing import Sequence
 
@@ -26,6 +27,23 @@ IMAGE_TOPICS = ("/image_raw/compressed", "/camera/rgb/image_raw/compressed", "/i
 ODOMETRY_TOPICS = ("/odom", "/jackal_velocity_controller/odom")
 COMPRESSED_IMAGE, RAW_IMAGE, ODOMETRY = "sensor_msgs/msg/CompressedImage", "sensor_msgs/msg/Image", "nav_msgs/msg/Odometry"
 STORAGES = ("mcap", "sqlite3", "ros1")
+
+@contextmanager
+def open_bag(path: Path):
+    """(reader, typestore) of a rosbag2 folder or ROS 1 `.bag`; a damaged bag is a DataError.
+
+    rosbags allocates whatever size a record header claims, so a corrupted length field
+    surfaces as a MemoryError rather than a reader error.
+    """
+    typestore = get_typestore(Stores.ROS1_NOETIC if Path(path).suffix == ".bag" else Stores.ROS2_JAZZY)
+    try:
+        with AnyReader([Path(path)], default_typestore=typestore) as reader:
+            yield reader, typestore
+    except AnyReaderError as error:
+        raise DataError(f"{path}: not a readable bag: {error}") from None
+    except MemoryError:
+        raise DataError(f"{path}: damaged bag: a record claims more bytes than fit in memory") from None
+
 
 def _yaw_from_quaternion(q) -> float:
     return float(np.arctan2(2.0 * (q.w * q.z + q.x * q.y), 1.0 - 2.0 * (q.y * q.y + q.z * q.z)))
@@ -59,28 +77,24 @@ def read_bag_trajectory(path: Path, image_topic: str | None = None, odometry_top
     path = Path(path)
     if not path.exists():
         raise DataError(f"{path}: bag not found")
-    typestore = get_typestore(Stores.ROS1_NOETIC if path.suffix == ".bag" else Stores.ROS2_JAZZY)
-    try:
-        with AnyReader([path], default_typestore=typestore) as reader:
-            topics = {c.topic: c for c in reader.connections}
-            image_name = _pick_topic(topics, image_topic, IMAGE_TOPICS, "image", path)
-            odometry_name = _pick_topic(topics, odometry_topic, ODOMETRY_TOPICS, "odometry", path)
-            for topic, expected in ((image_name, (COMPRESSED_IMAGE, RAW_IMAGE)), (odometry_name, (ODOMETRY,))):
-                if topics[topic].msgtype not in expected:
-                    raise DataError(f"{path}: topic {topic} has type {topics[topic].msgtype}, expected {' or '.join(expected)}")
-            connections = [c for c in reader.connections if c.topic in (image_name, odometry_name)]
-            images, image_stamps, poses, odometry_stamps = [], [], [], []
-            for connection, recorded_ns, raw in reader.messages(connections=connections):
-                message = reader.deserialize(raw, connection.msgtype)
-                if connection.topic == image_name:
-                    images.append((connection.msgtype, message))
-                    image_stamps.append(_stamp_ns(message, recorded_ns))
-                else:
-                    pose = message.pose.pose
-                    poses.append((pose.position.x, pose.position.y, _yaw_from_quaternion(pose.orientation)))
-                    odometry_stamps.append(_stamp_ns(message, recorded_ns))
-    except AnyReaderError as error:
-        raise DataError(f"{path}: not a readable bag: {error}") from None
+    with open_bag(path) as (reader, _):
+        topics = {c.topic: c for c in reader.connections}
+        image_name = _pick_topic(topics, image_topic, IMAGE_TOPICS, "image", path)
+        odometry_name = _pick_topic(topics, odometry_topic, ODOMETRY_TOPICS, "odometry", path)
+        for topic, expected in ((image_name, (COMPRESSED_IMAGE, RAW_IMAGE)), (odometry_name, (ODOMETRY,))):
+            if topics[topic].msgtype not in expected:
+                raise DataError(f"{path}: topic {topic} has type {topics[topic].msgtype}, expected {' or '.join(expected)}")
+        connections = [c for c in reader.connections if c.topic in (image_name, odometry_name)]
+        images, image_stamps, poses, odometry_stamps = [], [], [], []
+        for connection, recorded_ns, raw in reader.messages(connections=connections):
+            message = reader.deserialize(raw, connection.msgtype)
+            if connection.topic == image_name:
+                images.append((connection.msgtype, message))
+                image_stamps.append(_stamp_ns(message, recorded_ns))
+            else:
+                pose = message.pose.pose
+                poses.append((pose.position.x, pose.position.y, _yaw_from_quaternion(pose.orientation)))
+                odometry_stamps.append(_stamp_ns(message, recorded_ns))
     for topic, stamps in ((image_name, image_stamps), (odometry_name, odometry_stamps)):
         if not stamps:
             raise DataError(f"{path}: topic {topic} has no messages")

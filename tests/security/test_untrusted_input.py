@@ -9,7 +9,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-from hypothesis import HealthCheck, given, settings
+from hypothesis import HealthCheck, example, given, settings
 from hypothesis import strategies as st
 
 from nwm_core.data.gnm import POSES_FILE, read_gnm_poses
@@ -106,6 +106,7 @@ def valid_bag(tmp_path_factory):
 
 @FUZZ
 @given(cut=st.floats(0.0, 1.0), flips=st.lists(st.tuples(st.floats(0.0, 1.0), st.integers(1, 255)), max_size=6))
+@example(cut=1.0, flips=[(0.0002, 1)])  # found by this test: a record length that made rosbags raise MemoryError
 def test_damaged_bags_read_or_fail_clearly(valid_bag, tmp_path_factory, cut, flips):
     (mcap,) = valid_bag.glob("*.mcap")
     data = bytearray(mcap.read_bytes())
