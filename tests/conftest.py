@@ -13,11 +13,10 @@ from pathlib import Path
 import pytest
 import torch
 
+from nwm_core.data.splits import SHARED_DATA
 from nwm_core.model import ModelConfig, WorldModel
 from nwm_core.representation import load_representation
 from nwm_core.trained_model import TrainedModel
-
-SHARED_DATA = Path(__file__).resolve().parents[1].parent / "shared" / "data"
 
 
 @pytest.fixture(scope="session")

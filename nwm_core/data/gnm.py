@@ -1,5 +1,9 @@
 """GNM/NWM trajectory folders: `<traj>/<i>.jpg` + `traj_data.pkl` {position (T, 2), yaw (T,)}.
 
+The folders carry no timestamps, so the frame rate is a per-dataset setting (go_stanford 4 Hz,
+Go2 about 10 Hz): a faster source gets steady timestamps at 1 / rate and is resampled to the
+project's 0.25 s step by taking the latest frame and pose at each tick, as bags are.
+
 `traj_data.pkl` is the only pickle the project ever reads, and it is read by an unpickler
 that can rebuild numpy arrays and nothing else: a pickle is a program, and a downloaded
 dataset must not be able to run code.
@@ -8,16 +12,18 @@ dataset must not be able to run code.
 from __future__ import annotations
 
 import io
+import math
 import pickle
 from pathlib import Path
 
 import numpy as np
 
 from nwm_core.data.image_codecs import decode_jpeg, encode_jpeg
-from nwm_core.data.trajectory import Trajectory, steady_timestamps
+from nwm_core.data.trajectory import STEP_SECONDS, Trajectory, latest_at_ticks
 from nwm_core.errors import DataError
 
 POSES_FILE = "traj_data.pkl"
+GNM_RATE_HZ = 1 / STEP_SECONDS  # the published GNM/NWM folders are already at the project's 4 Hz
 
 # Exactly what numpy (1.x: numpy.core, 2.x: numpy._core) needs to rebuild plain and object arrays.
 _ALLOWED_GLOBALS = {
@@ -81,15 +87,53 @@ def read_gnm_poses(path: Path) -> np.ndarray:
     return np.stack([x, y, yaw], axis=1)
 
 
-def read_gnm_trajectory(folder: Path, frames: bool = True) -> Trajectory:
-    """One GNM trajectory folder. `frames=False` reads poses only (e.g. `scand_odom`)."""
+def check_rate_hz(rate_hz: float) -> float:
+    """`rate_hz` as a float, or a DataError unless it is finite and at least 4 Hz.
+
+    Resampling only drops frames: a slower source would repeat frames, teaching standing still between jumps.
+    """
+    try:
+        rate = float(rate_hz)
+    except (TypeError, ValueError):
+        raise DataError(f"frame rate {rate_hz!r}: not a number of Hz") from None
+    if not math.isfinite(rate) or rate < GNM_RATE_HZ:
+        raise DataError(f"frame rate {rate_hz!r} Hz: must be finite and at least {GNM_RATE_HZ:g} Hz (the 0.25 s step)")
+    return rate
+
+
+def rate_suffix(rate_hz: float) -> str:
+    """The `@HZ` of a data source spec recorded at `rate_hz` ('' at the default 4 Hz), exact when parsed back."""
+    if rate_hz == GNM_RATE_HZ:
+        return ""
+    return f"@{int(rate_hz)}" if float(rate_hz).is_integer() else f"@{rate_hz!r}"
+
+
+def resample_steps(count: int, rate_hz: float) -> tuple[np.ndarray, np.ndarray]:
+    """(timestamps (N,) s, source indices (N,)): the frame kept at each 0.25 s tick.
+
+    The source has `count` frames at a steady `rate_hz`; at 4 Hz every frame is kept, stamped 0, 0.25, ...
+    """
+    rate = check_rate_hz(rate_hz)
+    if count == 0:
+        return np.zeros(0), np.zeros(0, dtype=np.int64)
+    stamps_ns = np.round(np.arange(count) * (1e9 / rate)).astype(np.int64)  # (count,)
+    ticks_ns, (index,) = latest_at_ticks([stamps_ns])
+    return ticks_ns / 1e9, index
+
+
+def read_gnm_trajectory(folder: Path, frames: bool = True, rate_hz: float = GNM_RATE_HZ) -> Trajectory:
+    """One GNM trajectory folder recorded at `rate_hz`, at 4 Hz; only the kept frames are decoded.
+
+    `frames=False` reads poses only (e.g. `scand_odom`).
+    """
     folder = Path(folder)
     poses = read_gnm_poses(folder / POSES_FILE)
+    timestamps, keep = resample_steps(len(poses), rate_hz)
     images = None
     if frames:
         decoded = []
-        for step in range(len(poses)):
-            image_path = folder / f"{step}.jpg"
+        for step, index in enumerate(keep):
+            image_path = folder / f"{index}.jpg"
             try:
                 data = image_path.read_bytes()
             except FileNotFoundError:
@@ -99,18 +143,18 @@ def read_gnm_trajectory(folder: Path, frames: bool = True) -> Trajectory:
         if len(shapes) > 1:
             raise DataError(f"{folder}: frames have differing sizes {sorted(shapes)}")
         images = np.stack(decoded) if decoded else None
-    return Trajectory(str(folder), poses, steady_timestamps(len(poses)), images)
+    return Trajectory(str(folder), poses[keep], timestamps, images)
 
 
-def read_gnm_dataset(root: Path, frames: bool = True) -> list[Trajectory]:
-    """Every trajectory folder (one holding `traj_data.pkl`) directly under `root`, sorted by name."""
+def read_gnm_dataset(root: Path, frames: bool = True, rate_hz: float = GNM_RATE_HZ) -> list[Trajectory]:
+    """Every trajectory folder (one holding `traj_data.pkl`) directly under `root`, sorted by name, at 4 Hz."""
     root = Path(root)
     if not root.is_dir():
         raise DataError(f"{root}: dataset folder not found")
     folders = sorted(p.parent for p in root.glob(f"*/{POSES_FILE}"))
     if not folders:
         raise DataError(f"{root}: no '<trajectory>/{POSES_FILE}' found")
-    return [read_gnm_trajectory(folder, frames) for folder in folders]
+    return [read_gnm_trajectory(folder, frames, rate_hz) for folder in folders]
 
 
 def write_gnm_trajectory(trajectory: Trajectory, folder: Path) -> Path:

@@ -12,8 +12,8 @@ Two diagnostics: "unscored mean" averages the first top-k round-0 samples, CEM's
 blindly picked elites, so what averaging alone gives (shrinking toward the prior mean) is not
 credited to the model's scores; and the per-start rank correlation between round-0 goal
 distance and ATE says whether the score points at the real path at all.
-Held-out synthetic worlds use seeds from 920000: training uses 0-199, `nwm eval` 910000+,
-serving tuning 900000+, so no seed here was trained on or used to choose a setting.
+Held-out synthetic worlds use `nwm_core.data.splits.COUNTERFACTUAL_SEED` (920000+), a range of
+their own, so no world here was trained on or used to choose a setting.
 Intervals are paired bootstrap 95% of per-start ATE differences, resampling starts and
 (stricter: starts of one trajectory are correlated) whole trajectories.
 """
@@ -29,19 +29,18 @@ import numpy as np
 import torch
 from tqdm import tqdm
 
+from nwm_core.data.splits import COUNTERFACTUAL_SEED, GO_STANFORD, GO_STANFORD_HELD_OUT, synth_source
 from nwm_core.data.trajectory import relative_pose
 from nwm_core.errors import DataError
 from nwm_core.evaluate.bootstrap import bootstrap_mean
 from nwm_core.evaluate.protocol import EvalSet, load_eval_sets
 from nwm_core.planning import KNOTS, MODES, PRIORS, PlanConfig, ate, compose_steps, plan_from_history, rpe
 from nwm_core.trained_model import describe, load_trained_model
-from nwm_core.train.cli import GO_STANFORD
 
 HORIZON_STEPS = 8  # 2 s of 0.25 s steps: the goal and the planned path
 METHODS = ("cem", "random", "constant_velocity", "unscored_mean")
 DATASETS = ("synthetic", "go_stanford")
-SYNTHETIC_FIRST_SEED = 920000
-DEFAULT_GO_STANFORD = GO_STANFORD / "no1vc_9_1"
+DEFAULT_GO_STANFORD = GO_STANFORD / GO_STANFORD_HELD_OUT[0]
 
 
 def truth_path(poses: np.ndarray, start: int, steps: int = HORIZON_STEPS) -> np.ndarray:
@@ -201,7 +200,8 @@ def draw(trained, run: DatasetRun, eval_set: EvalSet, path: Path) -> dict:
 def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--checkpoint", help="world-model checkpoint (default: the embedded one)")
     parser.add_argument("--datasets", default=",".join(DATASETS), help=f"comma-separated subset of {','.join(DATASETS)}")
-    parser.add_argument("--synthetic", type=int, default=16, help=f"held-out synthetic trajectories (seeds from {SYNTHETIC_FIRST_SEED})")
+    parser.add_argument("--synthetic", type=int, default=16,
+                        help=f"held-out synthetic trajectories (seeds from {COUNTERFACTUAL_SEED})")
     parser.add_argument("--synthetic-steps", type=int, default=48, help="length of each synthetic trajectory")
     parser.add_argument("--go-stanford", type=Path, help=f"a GNM trajectory folder (default: {DEFAULT_GO_STANFORD}, skipped if absent)")
     parser.add_argument("--starts-per-trajectory", type=int, default=4)
@@ -226,7 +226,7 @@ def _sources(args) -> tuple[dict[str, str], dict[str, str]]:
         raise DataError("--starts-per-trajectory and --synthetic must be at least 1")
     specs, skipped = {}, {}
     if "synthetic" in names:
-        specs["synthetic"] = f"synth:{args.synthetic}@{SYNTHETIC_FIRST_SEED}@{args.synthetic_steps}"
+        specs["synthetic"] = synth_source(args.synthetic, COUNTERFACTUAL_SEED, args.synthetic_steps)
     if "go_stanford" in names:
         folder = args.go_stanford or DEFAULT_GO_STANFORD
         if folder.is_dir():

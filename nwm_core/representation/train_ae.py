@@ -19,21 +19,20 @@ from tqdm import tqdm
 
 from nwm_core.checkpoint import save_checkpoint
 from nwm_core.data.gnm import read_gnm_trajectory
+from nwm_core.data.splits import GO_STANFORD_HELD_OUT, GO_STANFORD_TRAIN, SERVING_SEED
 from nwm_core.data.synth.generate import synthetic_trajectory
 from nwm_core.errors import DataError
 from nwm_core.representation.autoencoder import BUILTIN_WEIGHTS, AutoencoderRepresentation, ConvAutoencoder
 from nwm_core.representation.base import Representation, centre_square, to_unit_tensor
 
-TRAIN_REAL = ("no1vc_10_1", "no1vc_7_0")
-EVAL_REAL = ("no1vc_9_1", "no1vc_10_0")
-EVAL_SYNTHETIC_SEED = 900_000  # far from any training seed
-
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--out", type=Path, default=BUILTIN_WEIGHTS, help="checkpoint path without suffix")
     parser.add_argument("--real", type=Path, help="GNM dataset folder with the real trajectories (e.g. shared/data/go_stanford)")
-    parser.add_argument("--real-train", nargs="*", default=list(TRAIN_REAL), help="real trajectories to train on")
-    parser.add_argument("--real-eval", nargs="*", default=list(EVAL_REAL), help="real trajectories held out for PSNR")
+    parser.add_argument("--real-train", nargs="*", default=list(GO_STANFORD_TRAIN),
+                        help="real trajectories to train on")
+    parser.add_argument("--real-eval", nargs="*", default=list(GO_STANFORD_HELD_OUT),
+                        help="real trajectories held out for PSNR")
     parser.add_argument("--synthetic", type=int, default=30, help="synthetic training trajectories (100 steps each)")
     parser.add_argument("--channels", type=int, default=12, help="latent channels C")
     parser.add_argument("--width", type=int, default=32, help="base convolution width")
@@ -127,7 +126,7 @@ def run(args: argparse.Namespace) -> int:
 
     mean, std = latent_statistics(model.eval(), pools)
     representation = AutoencoderRepresentation(model, mean, std)
-    metrics = {"psnr_synthetic_heldout": reconstruction_psnr(representation, _synthetic_frames(EVAL_SYNTHETIC_SEED, 5))}
+    metrics = {"psnr_synthetic_heldout": reconstruction_psnr(representation, _synthetic_frames(SERVING_SEED, 5))}
     if args.real and args.real_eval:
         metrics["psnr_real_heldout"] = reconstruction_psnr(representation, _real_frames(args.real, args.real_eval))
     wall = time.perf_counter() - started

@@ -1,13 +1,16 @@
-"""Where training and evaluation data come from: `KIND:WHERE[:SELECT]` specs, one dataset each.
+"""Where training and evaluation data come from: `KIND[?][@HZ]:WHERE[:SELECT]` specs, one dataset each.
 
     synth:COUNT[@FIRST_SEED[@STEPS]]   trajectories rendered on the fly by the project's renderer
-    gnm:FOLDER[:traj,traj]             GNM/NWM folders (also `nwm data synth --format gnm` output)
+    gnm[@HZ]:FOLDER[:traj,traj]        GNM/NWM folders (also `nwm data synth --format gnm` output)
     recon:FILE_OR_FOLDER               RECON HDF5 file(s)
     bag:BAG_OR_FOLDER                  rosbag2 / ROS 1 bag(s)
 
 A `?` after the kind (`gnm?:...`) marks a source optional: if its files are missing it is
 skipped with a message instead of failing, so a recipe that names the workspace's real data
-still runs on a plain clone. Each source is one dataset for per-dataset weighting and metrics.
+still runs on a plain clone. GNM folders have no timestamps, so `@HZ` gives the rate they were
+recorded at (default 4; `gnm?@10:../shared/data/go2` for the ~10 Hz Go2) and they are resampled
+to 4 Hz; recon files are 4 Hz, bags carry timestamps and synth renders at 4 Hz, so only gnm takes
+a rate. Each source is one dataset for per-dataset weighting and metrics.
 """
 
 from __future__ import annotations
@@ -16,7 +19,7 @@ import sys
 from dataclasses import dataclass
 from pathlib import Path
 
-from nwm_core.data.gnm import POSES_FILE, read_gnm_dataset, read_gnm_trajectory
+from nwm_core.data.gnm import GNM_RATE_HZ, POSES_FILE, check_rate_hz, rate_suffix, read_gnm_dataset, read_gnm_trajectory
 from nwm_core.data.recon import read_recon_trajectory
 from nwm_core.data.rosbag import read_bag_trajectory
 from nwm_core.data.samples import EncodedTrajectory, encode_trajectory
@@ -34,16 +37,25 @@ class DataSource:
     where: str
     select: tuple[str, ...] = ()
     optional: bool = False
+    rate_hz: float = GNM_RATE_HZ  # the frame rate the source was recorded at (gnm only)
 
     @classmethod
     def parse(cls, spec: str) -> DataSource:
-        kind, _, rest = spec.partition(":")
-        optional = kind.endswith("?")
-        kind = kind.rstrip("?")
+        head, _, rest = spec.partition(":")
+        head, has_rate, rate = head.partition("@")
+        optional = head.endswith("?")
+        kind = head.removesuffix("?")
         if kind not in KINDS or not rest:
-            raise DataError(f"data source {spec!r}: expected KIND:WHERE[:SELECT] with KIND in {', '.join(KINDS)}")
+            raise DataError(f"data source {spec!r}: expected KIND[?][@HZ]:WHERE[:SELECT] "
+                            f"with KIND in {', '.join(KINDS)}")
+        if has_rate and kind != "gnm":
+            raise DataError(f"data source {spec!r}: only gnm takes a frame rate (@HZ); {kind} is read at its own rate")
+        try:
+            rate_hz = check_rate_hz(rate) if has_rate else GNM_RATE_HZ
+        except DataError as error:
+            raise DataError(f"data source {spec!r}: {error}") from None
         where, _, select = rest.partition(":")
-        return cls(kind, where, tuple(s for s in select.split(",") if s), optional)
+        return cls(kind, where, tuple(s for s in select.split(",") if s), optional, rate_hz)
 
     @property
     def name(self) -> str:
@@ -51,7 +63,7 @@ class DataSource:
 
     def spec(self) -> str:
         select = ":" + ",".join(self.select) if self.select else ""
-        return f"{self.kind}{'?' if self.optional else ''}:{self.where}{select}"
+        return f"{self.kind}{'?' if self.optional else ''}{rate_suffix(self.rate_hz)}:{self.where}{select}"
 
     def trajectories(self) -> list[Trajectory]:
         if self.kind == "synth":
@@ -61,8 +73,10 @@ class DataSource:
             raise DataError(f"data source {self.spec()}: {path} not found")
         if self.kind == "gnm":
             if self.select:
-                return [read_gnm_trajectory(path / name) for name in self.select]
-            return read_gnm_dataset(path) if not (path / POSES_FILE).is_file() else [read_gnm_trajectory(path)]
+                return [read_gnm_trajectory(path / name, rate_hz=self.rate_hz) for name in self.select]
+            if (path / POSES_FILE).is_file():
+                return [read_gnm_trajectory(path, rate_hz=self.rate_hz)]
+            return read_gnm_dataset(path, rate_hz=self.rate_hz)
         if self.kind == "recon":
             files = sorted(path.glob("*.h5")) + sorted(path.glob("*.hdf5")) if path.is_dir() else [path]
             return [read_recon_trajectory(file) for file in files]

@@ -102,3 +102,53 @@ def test_missing_pickle_and_empty_dataset_are_clear(tmp_path):
         read_gnm_trajectory(tmp_path / "nowhere")
     with pytest.raises(DataError, match=r"no '<trajectory>/traj_data.pkl' found"):
         read_gnm_dataset(tmp_path)
+
+
+GO2_FRAMES = {"go2_20250717_174636": 122, "go2_20250717_175049": 103, "go2_20250717_175151": 93,
+              "go2_20250717_175257": 95, "go2_20250717_175423": 89, "go2_20250717_175701": 68,
+              "go2_20250717_175819": 86, "go2_20250717_175934": 68, "go2_20250717_180032": 97,
+              "go2_20250717_180130": 80, "go2_20250717_180335": 86, "go2_20250717_180502": 94,
+              "go2_20250717_180609": 104}
+
+
+def _ten_hz_folder(tmp_path, frames: int = 26):
+    """A GNM folder as a 10 Hz recorder writes it: frame i is flat grey 9 i, so it is recognisable after JPEG."""
+    poses = np.column_stack([np.arange(frames) * 0.03, np.zeros(frames), np.arange(frames) * 0.01])
+    images = np.broadcast_to((np.arange(frames) * 9).astype(np.uint8)[:, None, None, None], (frames, 16, 16, 3))
+    run = Trajectory("ten_hz", poses, steady_timestamps(frames), np.ascontiguousarray(images))
+    return write_gnm_trajectory(run, tmp_path / "ten_hz"), poses
+
+
+def test_a_10hz_folder_is_resampled_to_the_latest_frame_and_pose_at_each_tick(tmp_path):
+    folder, poses = _ten_hz_folder(tmp_path)
+    run = read_gnm_trajectory(folder, rate_hz=10.0)
+    kept = [0, 2, 5, 7, 10, 12, 15, 17, 20, 22, 25]  # the latest frame at or before 0, 0.25, 0.5, ... s
+    assert len(run) == len(kept) == int(25 * 0.4) + 1
+    np.testing.assert_allclose(run.timestamps, np.arange(len(kept)) * 0.25)
+    np.testing.assert_array_equal(run.poses, poses[kept])
+    np.testing.assert_allclose(run.frames.mean(axis=(1, 2, 3)), np.array(kept) * 9, atol=2)
+    np.testing.assert_array_equal(read_gnm_trajectory(folder).poses, poses)  # at the default 4 Hz every frame
+
+
+def test_only_the_kept_frames_are_decoded(tmp_path):
+    folder, _ = _ten_hz_folder(tmp_path)
+    (folder / "1.jpg").unlink()  # dropped by resampling, so never read
+    assert len(read_gnm_trajectory(folder, rate_hz=10.0)) == 11
+    (folder / "5.jpg").unlink()
+    with pytest.raises(DataError, match=r"ten_hz/5.jpg: frame of step 2 is missing"):
+        read_gnm_trajectory(folder, rate_hz=10.0)
+
+
+@pytest.mark.parametrize("rate_hz", [0.0, -10.0, float("nan"), float("inf"), 2.0, "fast"])
+def test_a_bad_frame_rate_is_a_data_error(tmp_path, rate_hz):
+    folder, _ = _ten_hz_folder(tmp_path, frames=3)
+    with pytest.raises(DataError, match="frame rate"):
+        read_gnm_trajectory(folder, rate_hz=rate_hz)
+
+
+def test_reads_real_go2_at_10hz_as_4hz(shared_data):
+    runs = read_gnm_dataset(shared_data / "go2", rate_hz=10.0)
+    assert {run.name: len(run) for run in runs} == {name: int((n - 1) * 0.4) + 1 for name, n in GO2_FRAMES.items()}
+    assert all(run.frames.shape[1:] == (96, 96, 3) for run in runs)
+    steps = np.concatenate([np.linalg.norm(np.diff(run.poses[:, :2], axis=0), axis=1) for run in runs])
+    assert 0.06 < np.median(steps) < 0.11  # README: 0.03 m per 0.1 s frame, so ~0.075 m per 0.25 s step

@@ -1,5 +1,10 @@
+import re
+
+import numpy as np
 import pytest
 
+from nwm_core.data.gnm import write_gnm_trajectory
+from nwm_core.data.trajectory import Trajectory, steady_timestamps
 from nwm_core.errors import DataError
 from nwm_core.train.sources import DataSource, load_trajectories
 
@@ -30,3 +35,22 @@ def test_a_missing_optional_source_is_skipped_with_a_message_and_a_required_one_
 def test_real_gnm_selection(shared_data):
     sets = load_trajectories([DataSource.parse(f"gnm:{shared_data / 'go_stanford'}:no1vc_7_0")])
     assert [t.name for t in sets["go_stanford"]] == ["no1vc_7_0"] and len(sets["go_stanford"][0]) == 60
+
+
+def test_a_gnm_source_takes_its_frame_rate_and_round_trips():
+    source = DataSource.parse("gnm?@10:/data/go2:a,b")
+    assert (source.where, source.select, source.optional, source.rate_hz) == ("/data/go2", ("a", "b"), True, 10.0)
+    assert source.spec() == "gnm?@10:/data/go2:a,b" and DataSource.parse("gnm@12.5:/x").spec() == "gnm@12.5:/x"
+    assert DataSource.parse("gnm:/x").rate_hz == 4.0
+    for bad, why in (("gnm@:/x", "not a number"), ("gnm@0:/x", "at least 4 Hz"), ("gnm?@nan:/x", "finite"),
+                     ("synth@10:3", "only gnm takes a frame rate")):
+        with pytest.raises(DataError, match=rf"data source '{re.escape(bad)}': .*{why}"):
+            DataSource.parse(bad)
+
+
+def test_a_10hz_gnm_source_is_resampled(tmp_path):
+    frames = np.zeros((21, 8, 8, 3), np.uint8)
+    poses = np.column_stack([np.arange(21) * 0.03, np.zeros(21), np.zeros(21)])
+    write_gnm_trajectory(Trajectory("run", poses, steady_timestamps(21), frames), tmp_path / "go2" / "run")
+    (run,) = load_trajectories([DataSource.parse(f"gnm@10:{tmp_path / 'go2'}")])["go2"]
+    assert len(run) == 9  # 2 s of 10 Hz frames at 0.25 s steps

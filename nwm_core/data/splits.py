@@ -1,0 +1,62 @@
+"""Where the workspace's datasets live and which parts are held out: the one home for splits.
+
+Real data lives beside the checkout in `../shared/data` (see its README); a plain clone lacks
+it, so every real source given here is optional (`gnm?`) and is skipped with a message there.
+Synthetic worlds are split by seed: each use has its own range, so no world is both trained on
+and used to choose a setting or to measure one.
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+from typing import Sequence
+
+from nwm_core.data.gnm import GNM_RATE_HZ, rate_suffix
+
+SHARED_DATA = Path(__file__).resolve().parents[2].parent / "shared" / "data"
+GO_STANFORD = SHARED_DATA / "go_stanford"
+GO2 = SHARED_DATA / "go2"
+GO2_RATE_HZ = 10.0  # no timestamps: the recorder slept 0.1 s per frame
+
+GO_STANFORD_TRAIN = ("no1vc_10_1", "no1vc_7_0")
+GO_STANFORD_HELD_OUT = ("no1vc_9_1", "no1vc_10_0")
+# One early, one middle and one late run of the session, all turning (yaw ranges 1.6-2.4 rad).
+GO2_HELD_OUT = ("go2_20250717_174636", "go2_20250717_175423", "go2_20250717_180130")
+GO2_TRAIN = ("go2_20250717_175049", "go2_20250717_175151", "go2_20250717_175257", "go2_20250717_175701",
+             "go2_20250717_175819", "go2_20250717_175934", "go2_20250717_180032", "go2_20250717_180335",
+             "go2_20250717_180502", "go2_20250717_180609")
+
+# First seeds of the synthetic worlds of each use; a range is [first, first + count).
+TRAIN_SEED = 0  # training (the default recipe renders 200 worlds)
+SERVING_SEED = 900_000  # choosing the serving Euler steps and history length
+EVAL_SEED = 910_000  # `nwm eval`
+COUNTERFACTUAL_SEED = 920_000  # counterfactual evaluation and `nwm plan-eval`
+PROBE_SEED = 930_000  # `nwm probe`, the frozen linear motion probe
+
+
+def synth_source(count: int, first_seed: int, steps: int) -> str:
+    """Spec of `count` synthetic worlds of `steps` steps from `first_seed`."""
+    return f"synth:{count}@{first_seed}@{steps}"
+
+
+def gnm_source(folder: Path, names: Sequence[str] = (), rate_hz: float = GNM_RATE_HZ, optional: bool = True) -> str:
+    """Spec of a GNM dataset folder (all trajectories, or `names`) recorded at `rate_hz`."""
+    select = ":" + ",".join(names) if names else ""
+    return f"gnm{'?' if optional else ''}{rate_suffix(rate_hz)}:{folder}{select}"
+
+
+def train_sources() -> tuple[str, ...]:
+    """Training data: synthetic worlds from TRAIN_SEED and the training splits of go_stanford and Go2."""
+    return (synth_source(200, TRAIN_SEED, 64), gnm_source(GO_STANFORD, GO_STANFORD_TRAIN),
+            gnm_source(GO2, GO2_TRAIN, GO2_RATE_HZ))
+
+
+def eval_sources() -> tuple[str, ...]:
+    """`nwm eval`'s held-out data: unseen synthetic worlds and the held-out go_stanford and Go2 runs."""
+    return (synth_source(32, EVAL_SEED, 100), gnm_source(GO_STANFORD, GO_STANFORD_HELD_OUT),
+            gnm_source(GO2, GO2_HELD_OUT, GO2_RATE_HZ))
+
+
+def probe_sources() -> tuple[str, ...]:
+    """The motion probe's data: its own synthetic worlds and every real run (the probe trains nothing shared)."""
+    return (synth_source(24, PROBE_SEED, 64), gnm_source(GO_STANFORD), gnm_source(GO2, rate_hz=GO2_RATE_HZ))
