@@ -14,7 +14,8 @@ import numpy as np
 import torch
 from torch.utils.data import Dataset
 
-from nwm_core.data.trajectory import Trajectory, keep_long_enough, relative_pose
+from nwm_core.data.synth.counterfactual import CounterfactualRun, horizon_weights
+from nwm_core.data.trajectory import MIRROR, Trajectory, keep_long_enough, relative_pose
 from nwm_core.errors import DataError
 from nwm_core.representation.base import Representation
 
@@ -26,10 +27,17 @@ class SampleSpec:
     history: int = 4
     targets: int = 4
     max_horizon: int = 16
+    focus_horizon: int = 0  # > 0: horizons up to this many steps are drawn 4x as often (`horizon_weights`)
 
     def __post_init__(self) -> None:
         if self.history < 1 or self.targets < 1 or self.max_horizon < self.targets:
             raise DataError(f"invalid sample spec {self}: need history >= 1 and max_horizon >= targets >= 1")
+        if not 0 <= self.focus_horizon <= self.max_horizon:
+            raise DataError(f"invalid sample spec {self}: need 0 <= focus_horizon <= max_horizon")
+
+    @property
+    def horizon_weights(self) -> np.ndarray:
+        return horizon_weights(self.max_horizon, self.focus_horizon)
 
     @property
     def min_steps(self) -> int:
@@ -57,10 +65,61 @@ def encode_trajectory(trajectory: Trajectory, representation: Representation, ba
     """Encode every frame once, in batches, keeping the poses alongside."""
     if trajectory.frames is None:
         raise DataError(f"{trajectory.source}: has no frames to encode")
-    latents = torch.cat(
-        [representation.encode(trajectory.frames[i : i + batch_size]) for i in range(0, len(trajectory), batch_size)]
-    )
-    return EncodedTrajectory(trajectory.source, latents, trajectory.poses)
+    return EncodedTrajectory(trajectory.source, _encode_frames(trajectory.frames, representation, batch_size),
+                             trajectory.poses)
+
+
+def mirror_trajectory(trajectory: Trajectory) -> Trajectory:
+    """The trajectory of the left-right mirrored world: every frame flipped, y and yaw negated.
+
+    Relative poses of the mirrored poses are the mirrored actions (dx, -dy, -dtheta), so every
+    sample drawn from it is the exact mirror image of one drawn from the original.
+    """
+    frames = None if trajectory.frames is None else trajectory.frames[:, :, ::-1].copy()
+    return Trajectory(trajectory.source + "~mirror", trajectory.poses * MIRROR, trajectory.timestamps, frames)
+
+
+@dataclass(frozen=True)
+class EncodedCounterfactual:
+    """A `CounterfactualRun` encoded: path latents (T, C, 16, 16) and target latents (M, C, 16, 16)."""
+
+    name: str
+    latents: torch.Tensor
+    anchors: np.ndarray
+    actions: np.ndarray
+    horizons: np.ndarray
+    targets: torch.Tensor
+
+
+def _encode_frames(frames: np.ndarray, representation: Representation, batch_size: int = 64) -> torch.Tensor:
+    return torch.cat([representation.encode(frames[i : i + batch_size]) for i in range(0, len(frames), batch_size)])
+
+
+def encode_counterfactual(run: CounterfactualRun, representation: Representation) -> EncodedCounterfactual:
+    return EncodedCounterfactual(run.name, _encode_frames(run.frames, representation), run.anchors, run.actions,
+                                 run.horizons, _encode_frames(run.targets, representation))
+
+
+class CounterfactualSamples(Dataset):
+    """One item per counterfactual target, in `TrajectorySamples`' item layout with K = 1."""
+
+    def __init__(self, runs: Sequence[EncodedCounterfactual], history: int):
+        self.runs, self.history = list(runs), history
+        self.index = [(k, j) for k, run in enumerate(self.runs) for j in range(len(run.anchors))
+                      if run.anchors[j] >= history - 1]
+
+    def __len__(self) -> int:
+        return len(self.index)
+
+    def __getitem__(self, item: int) -> dict[str, torch.Tensor]:
+        k, j = self.index[item]
+        run, now = self.runs[k], int(self.runs[k].anchors[j])
+        return {
+            "history": run.latents[now - self.history + 1 : now + 1],
+            "targets": run.targets[j : j + 1],
+            "actions": torch.from_numpy(run.actions[j : j + 1].astype(np.float32)),
+            "horizons": torch.from_numpy(run.horizons[j : j + 1].astype(np.int64)),
+        }
 
 
 class TrajectorySamples(Dataset):
@@ -87,7 +146,8 @@ class TrajectorySamples(Dataset):
         k, now = self.index[item]
         trajectory, spec = self.trajectories[k], self.spec
         rng = np.random.default_rng((self.seed, item))
-        horizons = np.sort(rng.choice(np.arange(1, spec.max_horizon + 1), spec.targets, replace=False))
+        horizons = np.sort(rng.choice(np.arange(1, spec.max_horizon + 1), spec.targets, replace=False,
+                                      p=spec.horizon_weights))
         future = now + horizons
         return {
             "history": trajectory.latents[now - spec.history + 1 : now + 1],

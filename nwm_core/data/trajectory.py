@@ -101,6 +101,29 @@ def compose_pose(origin: np.ndarray, action: np.ndarray) -> np.ndarray:
     return np.stack([x, y, wrap_angle(origin[..., 2] + action[..., 2])], axis=-1)
 
 
+def arc_action(speed: np.ndarray, yaw_rate: np.ndarray, seconds: np.ndarray) -> np.ndarray:
+    """(..., 3) action of a unicycle driving at constant `speed` (m/s) and `yaw_rate` (rad/s) for `seconds`.
+
+    The exact arc: dtheta = w t, dx = v sin(w t) / w, dy = v (1 - cos(w t)) / w (a straight line as w -> 0).
+    """
+    speed, yaw_rate, seconds = np.broadcast_arrays(*(np.asarray(a, dtype=np.float64) for a in (speed, yaw_rate, seconds)))
+    turn = yaw_rate * seconds
+    small = np.abs(turn) < 1e-9
+    safe = np.where(small, 1.0, turn)
+    along = np.where(small, 1.0 - turn**2 / 6, np.sin(safe) / safe)  # sin(wt) / (wt)
+    across = np.where(small, turn / 2, (1 - np.cos(safe)) / safe)  # (1 - cos(wt)) / (wt)
+    distance = speed * seconds
+    return np.stack([distance * along, distance * across, turn], axis=-1)
+
+
+MIRROR = np.array([1.0, -1.0, -1.0])  # (dx, dy, dtheta) -> its mirror image
+
+
+def mirror_action(action: np.ndarray) -> np.ndarray:
+    """The action in the left-right mirrored world (frames flipped): dy and dtheta negated."""
+    return np.asarray(action) * MIRROR
+
+
 def latest_at_ticks(
     stamps_ns: Iterable[np.ndarray], step_ns: int = int(STEP_SECONDS * 1e9), jitter_ns: int = 1_000_000
 ) -> tuple[np.ndarray, list[np.ndarray]]:

@@ -12,6 +12,7 @@ from dataclasses import dataclass
 from nwm_core.errors import NwmError
 
 MIXERS = ("global_softmax", "cached_linear", "balanced_gdn")
+ANCHORS = ("last", "yaw_warp")
 
 # name -> sizes; the paper preset is CDiT-B/2 plus RAE's wide DDT head.
 PRESETS: dict[str, dict] = {
@@ -38,12 +39,18 @@ class ModelConfig:
     window: int = 8  # W / SWA tile size
     fourier_features: int = 64  # Gaussian Fourier frequencies per scalar condition
     fourier_scale: float = 1.0
+    anchor: str = "last"  # "last": the last frame's embedding; "yaw_warp": it turned by the action's dtheta
+    fov_degrees: float = 73.74  # horizontal field of view of a latent (the synthetic camera's 96-px crop)
     repa_dim: int = 0  # iREPA projection width; 0 = no iREPA branch
     repa_block: int | None = None  # target block whose output iREPA aligns; None = depth // 2
 
     def __post_init__(self):
         if self.mixer not in MIXERS:
             raise NwmError(f"ModelConfig.mixer must be one of {MIXERS}, got {self.mixer!r}")
+        if self.anchor not in ANCHORS:
+            raise NwmError(f"ModelConfig.anchor must be one of {ANCHORS}, got {self.anchor!r}")
+        if not 0 < self.fov_degrees < 180:
+            raise NwmError(f"ModelConfig.fov_degrees must be in (0, 180), got {self.fov_degrees}")
         if self.mixer == "balanced_gdn" and self.depth % 4:
             raise NwmError(f"balanced_gdn needs depth in groups of 4, got depth={self.depth}")
         for name, width, heads in (("width", self.width, self.heads), ("head_width", self.head_width, self.head_heads)):

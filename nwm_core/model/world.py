@@ -5,6 +5,13 @@
     x_t (N, C, 16, 16) + anchor(last history frame) --> target blocks (adaLN on c) --> z
     c = fuse(a, tau, t)                                 DDT head(x_t | z + c) --> v
 
+The anchor is where the action meets the picture. Through adaLN alone the action is one
+global vector, and moving content sideways must then be assembled from local 8 x 8 window
+moves: a tiny model learns to ignore it (left and right predict alike). With
+`anchor="yaw_warp"` the anchor is the last frame's embedding turned by the action's dtheta
+(`ops.warp`: columns resampled through the pinhole geometry), and the columns the turn
+brings into view get a learned `unseen` embedding; every candidate starts from its own view.
+
 The context stream sees no action, horizon or flow time, so everything computed from the
 history is reused by all candidates, Euler steps and horizons. It never mixes frames
 either: each frame's per-layer products depend on that frame alone, so sliding the window
@@ -23,6 +30,7 @@ from nwm_core.errors import RequestError
 from nwm_core.model.blocks import ContextBlock, DDTHead, target_block
 from nwm_core.model.config import ModelConfig
 from nwm_core.model.embed import ConditionEmbed, sincos_2d
+from nwm_core.ops.warp import yaw_warp, yaw_warp_matrix
 
 
 def _init_linear(module: nn.Module) -> None:
@@ -38,6 +46,7 @@ class WorldModel(nn.Module):
         dim = cfg.width
         self.embed = nn.Linear(cfg.latent_channels, dim)  # shared by both streams: one latent space
         self.anchor = nn.Linear(cfg.latent_channels, dim)
+        self.unseen = nn.Parameter(torch.zeros(dim)) if cfg.anchor == "yaw_warp" else None
         self.register_buffer("pos", sincos_2d(cfg.grid, dim), persistent=False)
         self.register_buffer("head_pos", sincos_2d(cfg.grid, cfg.head_width), persistent=False)
         self.cond = ConditionEmbed(dim, cfg.fourier_features, cfg.fourier_scale)
@@ -84,7 +93,17 @@ class WorldModel(nn.Module):
                     yield i, j, mixer
 
     def anchor_tokens(self, last: torch.Tensor) -> torch.Tensor:
+        """The last frame's embedding (B, P, D), as the cache keeps it: no action yet."""
         return self.anchor(self.as_tokens(last))
+
+    def query_anchor(self, anchor: torch.Tensor, action: torch.Tensor) -> torch.Tensor:
+        """The anchor each of the N candidates reads: (B, P, D) -> (B or N, P, D)."""
+        if self.unseen is None:
+            return anchor
+        grid = self.cfg.grid
+        matrix = yaw_warp_matrix(action[:, 2], grid, self.cfg.fov_degrees)  # (N, G, G)
+        seen = matrix.sum(-1)[:, None, :].expand(-1, grid, -1).flatten(1)  # (N, P): 1 where the old view reaches
+        return yaw_warp(anchor, matrix, grid) + (1 - seen)[..., None].to(anchor.dtype) * self.unseen
 
     def build_cache(self, history: torch.Tensor) -> HistoryCache:
         """Everything the target stream needs from `history` (B, H, C, G, G). Takes no a, tau or t."""
@@ -111,7 +130,7 @@ class WorldModel(nn.Module):
             raise ValueError("return_repa needs a model built with ModelConfig.repa_dim > 0")
         x_tokens = self.as_tokens(x_t)
         c = self.cond(action, horizon, t)
-        x = self.embed(x_tokens) + self.pos + anchor
+        x = self.embed(x_tokens) + self.pos + self.query_anchor(anchor, action)
         repa = None
         for i, block in enumerate(self.blocks):
             x = block(x, c[:, None], ctx=ctx, states=None if states is None else states[i])

@@ -15,20 +15,19 @@ import json
 from dataclasses import fields
 from pathlib import Path
 
+from nwm_core.data.splits import GO_STANFORD, GO_STANFORD_TRAIN
 from nwm_core.errors import NwmError
 from nwm_core.model.config import MIXERS, PRESETS, ModelConfig
 from nwm_core.trained_model import DEFAULT_CHECKPOINT
 from nwm_core.train.trainer import TrainConfig, train
 
 REPO = Path(__file__).resolve().parents[2]
-GO_STANFORD = REPO.parent / "shared" / "data" / "go_stanford"
-TRAIN_REAL = ("no1vc_10_1", "no1vc_7_0")  # no1vc_9_1 and no1vc_10_0 are held out for evaluation
 
 RECIPES: dict[str, dict] = {
     "default": dict(
         preset="tiny", mixer="cached_linear", representation="ae", out=DEFAULT_CHECKPOINT.with_suffix(""),
         state_dir=REPO / "out" / "default",
-        data=("synth:200@0@64", f"gnm?:{GO_STANFORD}:{','.join(TRAIN_REAL)}"),
+        data=("synth:200@0@64", f"gnm?:{GO_STANFORD}:{','.join(GO_STANFORD_TRAIN)}"),
         batch_size=8, steps=20_000, minutes=40.0, lr=2e-3, final_lr=2e-5, ema_decay=0.995, checkpoint_every=50, threads=2,
         tune_serving=True,
         note="CPU recipe: peak LR 2e-3 (10x the issue's 2e-4, same linear shape to peak/100) and EMA 0.995 because "
@@ -43,13 +42,15 @@ RECIPES: dict[str, dict] = {
 def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--recipe", choices=sorted(RECIPES), help="named settings (flags override them)")
     parser.add_argument("--data", action="append", metavar="SPEC",
-                        help="data source, repeatable: synth:COUNT[@SEED[@STEPS]], gnm:FOLDER[:traj,...], recon:PATH, "
-                             "bag:PATH; a '?' after the kind makes it optional")
+                        help="data source, repeatable: synth:COUNT[@SEED[@STEPS]], gnm[@HZ]:FOLDER[:traj,...], "
+                             "recon:PATH, bag:PATH; a '?' after the kind makes it optional; @HZ is the rate a GNM "
+                             "folder was recorded at (default 4), resampled to 4 Hz, e.g. gnm?@10:../shared/data/go2")
     parser.add_argument("--out", type=Path, help="checkpoint path without suffix")
     parser.add_argument("--preset", choices=sorted(PRESETS))
     parser.add_argument("--mixer", choices=MIXERS)
     parser.add_argument("--representation", help="pixel, ae, or an ae checkpoint path")
-    for name, kind in (("history", int), ("max-horizon", int), ("batch-size", int), ("steps", int), ("stop-at", int), ("minutes", float),
+    for name, kind in (("history", int), ("max-horizon", int), ("focus-horizon", int), ("counterfactual-worlds", int),
+                       ("counterfactual-first-seed", int), ("counterfactual-steps", int), ("counterfactual-per-anchor", int), ("batch-size", int), ("steps", int), ("stop-at", int), ("minutes", float),
                        ("lr", float), ("final-lr", float), ("weight-decay", float), ("ema-decay", float), ("seed", int),
                        ("repa-weight", float), ("checkpoint-every", int), ("log-every", int), ("threads", int)):
         parser.add_argument(f"--{name}", type=kind)
@@ -58,6 +59,10 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--device", help="cpu or cuda")
     parser.add_argument("--state-dir", type=Path, help="folder for the resume state and JSONL log (default: beside --out)")
     parser.add_argument("--repa", action="store_true", default=None, help="train the iREPA variant")
+    parser.add_argument("--mirror", action=argparse.BooleanOptionalAction, default=None,
+                        help="add each trajectory's left-right mirror image (frames flipped, dy and dtheta negated)")
+    parser.add_argument("--bf16", action=argparse.BooleanOptionalAction, default=None,
+                        help="bfloat16 autocast (on by itself on CUDA; on this CPU's AMX a step is ~1.7x faster)")
     parser.add_argument("--resume", action="store_true", default=None, help="continue from <out>.resume")
     parser.add_argument("--tune-serving", action=argparse.BooleanOptionalAction, default=None,
                         help="measure Euler steps / history length on held-out synthetic data and store the choice")

@@ -1,6 +1,6 @@
 """The flow-matching training loop on pre-encoded latents.
 
-Every frame is encoded once (`load_encoded`); a step draws its batch and its noise from
+Every frame is encoded once (`build_datasets`); a step draws its batch and its noise from
 (seed, step) alone, so a resumed run sees exactly the batches and noise an uninterrupted run
 would. AdamW (0.9, 0.999), clip 1.0, a linear LR over `progress` (the larger of the step
 fraction and the wall-clock fraction when a time budget is set), EMA weights saved as the
@@ -23,7 +23,9 @@ from torch.nn.parallel import DistributedDataParallel
 from tqdm import tqdm
 
 from nwm_core.checkpoint import checkpoint_paths
-from nwm_core.data.samples import InterleavedSamples, SampleSpec, TrajectorySamples
+from nwm_core.data.samples import (CounterfactualSamples, InterleavedSamples, SampleSpec, TrajectorySamples,
+                                   encode_counterfactual, encode_trajectory, mirror_trajectory)
+from nwm_core.data.synth.counterfactual import counterfactual_run
 from nwm_core.data.trajectory import STEP_SECONDS
 from nwm_core.errors import NwmError
 from nwm_core.flow import flow_matching_loss
@@ -33,7 +35,7 @@ from nwm_core.representation.autoencoder import BUILTIN_WEIGHTS
 from nwm_core.trained_model import SERVING_DEFAULTS, TrainedModel
 from nwm_core.train.distributed import World, close_world, init_world
 from nwm_core.train.schedule import EMA, linear_lr
-from nwm_core.train.sources import DataSource, load_encoded
+from nwm_core.train.sources import DataSource, load_trajectories
 from nwm_core.train.state import load_state, resume_path, save_state
 
 
@@ -46,6 +48,13 @@ class TrainConfig:
     representation: str = "ae"
     history: int = 4
     max_horizon: int = 16  # steps of 0.25 s
+    focus_horizon: int = 0  # > 0: horizons up to this many steps drawn 4x as often
+    mirror: bool = False  # add every trajectory's left-right mirror image (frames flipped, dy and dtheta negated)
+    counterfactual_worlds: int = 0  # synthetic worlds whose targets are views after actions drawn from a broad prior
+    counterfactual_first_seed: int = 1000
+    counterfactual_steps: int = 48  # path steps per counterfactual world
+    counterfactual_per_anchor: int = 2  # targets drawn at each path step
+    bf16: bool = False  # bfloat16 autocast on the CPU too (always on CUDA where supported)
     batch_size: int = 16  # global: split across DDP ranks
     steps: int = 1000
     minutes: float | None = None  # optimisation wall-clock budget; the LR schedule completes within it
@@ -102,12 +111,26 @@ def noise_generator(cfg: TrainConfig, step: int, world: World) -> torch.Generato
 
 
 def build_datasets(cfg: TrainConfig, representation) -> tuple[InterleavedSamples, dict]:
-    spec = SampleSpec(history=cfg.history, targets=1, max_horizon=cfg.max_horizon)
-    encoded = load_encoded([DataSource.parse(s) for s in cfg.data], representation)
-    per_dataset = {name: TrajectorySamples(trajs, spec, seed=cfg.seed) for name, trajs in encoded.items()}
-    summary = {name: {"trajectories": [t.name for t in d.trajectories] if name != "synthetic" else len(d.trajectories),
-                      "samples": len(d), "frames": sum(len(t) for t in d.trajectories)}
-               for name, d in per_dataset.items()}
+    """One dataset per data source, plus the counterfactual worlds; each weighs the same in a batch."""
+    spec = SampleSpec(history=cfg.history, targets=1, max_horizon=cfg.max_horizon, focus_horizon=cfg.focus_horizon)
+    loaded = load_trajectories([DataSource.parse(s) for s in cfg.data])
+    per_dataset, summary = {}, {}
+    for name, trajectories in loaded.items():
+        trajectories = trajectories + ([mirror_trajectory(t) for t in trajectories] if cfg.mirror else [])
+        samples = TrajectorySamples([encode_trajectory(t, representation) for t in trajectories], spec, seed=cfg.seed)
+        per_dataset[name] = samples
+        summary[name] = {"trajectories": [t.name for t in samples.trajectories] if name != "synthetic" else len(samples.trajectories),
+                         "samples": len(samples), "frames": sum(len(t) for t in samples.trajectories)}
+    if cfg.counterfactual_worlds:
+        runs = []
+        seeds = range(cfg.counterfactual_first_seed, cfg.counterfactual_first_seed + cfg.counterfactual_worlds)
+        for seed in tqdm(seeds, desc="counterfactual worlds", unit="world"):
+            run = counterfactual_run(seed, cfg.counterfactual_steps, cfg.counterfactual_per_anchor, cfg.history - 1,
+                                     spec.horizon_weights)
+            runs += [encode_counterfactual(r, representation) for r in ([run, run.mirrored()] if cfg.mirror else [run])]
+        per_dataset["counterfactual"] = CounterfactualSamples(runs, cfg.history)
+        summary["counterfactual"] = {"worlds": cfg.counterfactual_worlds, "runs": len(runs),
+                                     "samples": len(per_dataset["counterfactual"]), "seeds": [seeds.start, seeds.stop - 1]}
     return InterleavedSamples(list(per_dataset.values()), seed=cfg.seed), summary
 
 
@@ -140,7 +163,7 @@ def _train(cfg: TrainConfig, world: World, started: float) -> TrainedModel | Non
     if world.size > 1:
         loss_module = DistributedDataParallel(loss_module)
     autocast = torch.autocast(world.device.type, dtype=torch.bfloat16,
-                              enabled=world.device.type == "cuda" and torch.cuda.is_bf16_supported())
+                              enabled=cfg.bf16 or (world.device.type == "cuda" and torch.cuda.is_bf16_supported()))
     log_path = cfg.state_base.with_name(cfg.out.name + ".train.jsonl")
     if world.main:
         log_path.parent.mkdir(parents=True, exist_ok=True)

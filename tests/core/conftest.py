@@ -35,6 +35,8 @@ def one_thread():
     torch.set_num_threads(threads)
 
 
-@pytest.fixture(scope="module", params=MIXERS)
+@pytest.fixture(scope="module", params=[*MIXERS, "cached_linear+yaw_warp"])
 def model(request) -> WorldModel:
-    return make_model(request.param)
+    """Every mixer, and the action-warped anchor on the default mixer."""
+    mixer, _, anchor = request.param.partition("+")
+    return make_model(mixer, anchor=anchor or "last")

@@ -250,3 +250,22 @@ def test_irepa_branch_is_off_by_default_and_dropped_at_inference():
     v, projection = model.velocity(x, t, a, h, cache, return_repa=True)
     assert projection.shape == (2, 6, 16, 16)
     torch.testing.assert_close(model.velocity(x, t, a, h, cache), v)
+
+
+@torch.no_grad()
+def test_yaw_warp_anchor_turns_with_the_action_and_is_the_last_frame_without_a_turn():
+    model = make_model("cached_linear", anchor="yaw_warp")
+    cache = model.build_cache(latents(1, 2))
+    straight = torch.tensor([[0.5, 0.0, 0.0]])
+    torch.testing.assert_close(model.query_anchor(cache.anchor, straight), cache.anchor)
+    left, right = (model.query_anchor(cache.anchor, torch.tensor([[0.5, 0.0, s * 0.6]])) for s in (1, -1))
+    assert (left - right).abs().mean() > 0.1 * cache.anchor.abs().mean()
+    unseen = left.unflatten(1, (16, 16))[0, :, 0]  # the left edge after a left turn is new: every row reads `unseen`
+    torch.testing.assert_close(unseen, model.unseen.expand_as(unseen))
+
+
+def test_old_checkpoint_configs_keep_the_plain_anchor():
+    cfg = ModelConfig.from_dict({k: v for k, v in ModelConfig().to_dict().items() if k not in ("anchor", "fov_degrees")})
+    assert cfg.anchor == "last" and WorldModel(cfg).unseen is None
+    with pytest.raises(NwmError, match="anchor"):
+        ModelConfig(anchor="sideways")

@@ -2,6 +2,8 @@
 
 import itertools
 
+import numpy as np
+
 import pytest
 import torch
 import torch.nn.functional as F
@@ -168,3 +170,64 @@ def test_geometry_built_while_serving_still_trains():
     trainable = qkv.clone().requires_grad_(True)
     window_self_attention(trainable, heads=2, grid=(16, 16), window=8, shift=4).sum().backward()
     assert trainable.grad is not None and torch.isfinite(trainable.grad).all()
+
+
+def naive_yaw_warp(tokens, dtheta, grid, fov_degrees):
+    """Per new column: its bearing turned by dtheta, the old column position it falls on, linear interpolation."""
+    import math
+
+    focal = (grid / 2) / math.tan(math.radians(fov_degrees) / 2)
+    rows = tokens[0].unflatten(0, (grid, grid))  # (rows, cols, D)
+    out = torch.zeros_like(rows)
+    for col in range(grid):
+        bearing = math.atan((grid / 2 - col - 0.5) / focal) + dtheta
+        if abs(bearing) >= math.pi / 2:
+            continue
+        x = grid / 2 - focal * math.tan(bearing) - 0.5  # in column-centre units
+        for old in (math.floor(x), math.floor(x) + 1):
+            if 0 <= old < grid:
+                out[:, col] += max(0.0, 1 - abs(x - old)) * rows[:, old]
+    return out.flatten(0, 1)
+
+
+@pytest.mark.parametrize("degrees", [0.0, 7.0, -23.0, 64.0, -100.0])
+def test_yaw_warp_matches_a_loop(degrees):
+    from nwm_core.ops.warp import yaw_warp, yaw_warp_matrix
+
+    tokens = torch.randn(1, G * G, 5, generator=torch.Generator().manual_seed(3))
+    dtheta = torch.tensor([torch.pi * degrees / 180])
+    warped = yaw_warp(tokens, yaw_warp_matrix(dtheta, G, 73.74), G)[0]
+    torch.testing.assert_close(warped, naive_yaw_warp(tokens, float(dtheta), G, 73.74), rtol=1e-4, atol=1e-5)
+
+
+def test_yaw_warp_is_the_identity_without_a_turn_and_sees_less_the_more_it_turns():
+    from nwm_core.ops.warp import yaw_warp_matrix
+
+    matrix = yaw_warp_matrix(torch.tensor([0.0, 0.2, 0.6, -0.6, 2.0]), G, 73.74)
+    torch.testing.assert_close(matrix[0], torch.eye(G))
+    seen = matrix.sum(-1).sum(-1)  # columns of the old view still in sight
+    assert seen[0] == G and G > seen[1] > seen[2] > 0 and seen[4] == 0
+    torch.testing.assert_close(seen[2], seen[3])  # left and right lose the same amount
+    # a left turn keeps the old view's left part and moves it right; the new left side is all new
+    assert matrix[2, : G // 2 - 1].sum() == 0 and matrix[2, :, -4:].sum() == 0 and matrix[2, -1, : G // 2 + 1].sum() > 0.99
+
+
+def test_yaw_warp_of_a_rendered_view_predicts_the_turned_view():
+    """Pixel latents (space-to-depth, exact) of a synthetic camera: the warp by +dtheta matches the
+    view rendered after turning +dtheta on the columns still in sight, far better than the mirror turn."""
+    from nwm_core.data.synth.generate import synthetic_run
+    from nwm_core.data.synth.render import Renderer
+    from nwm_core.ops.warp import yaw_warp, yaw_warp_matrix
+    from nwm_core.representation import load_representation
+
+    pixel = load_representation("pixel")
+    world, poses = synthetic_run(920_001, 12)
+    for degrees in (10.0, -25.0):
+        turn = np.radians(degrees)
+        views = pixel.encode(Renderer(world).render(np.stack([poses[6], poses[6] + [0, 0, turn], poses[6] - [0, 0, turn]])))
+        tokens = views.flatten(-2).transpose(-1, -2)  # (3, P, C)
+        matrix = yaw_warp_matrix(torch.tensor([turn]), G, 73.74)
+        seen = matrix.sum(-1)[0] > 0.999
+        warped = yaw_warp(tokens[:1], matrix, G)[0].unflatten(0, (G, G))[:, seen]
+        error = lambda k: float((warped - tokens[k].unflatten(0, (G, G))[:, seen]).pow(2).mean())  # noqa: E731
+        assert error(1) < 0.5 * error(2), degrees

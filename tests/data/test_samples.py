@@ -76,3 +76,36 @@ def test_encode_trajectory_encodes_every_frame_once_in_batches():
     assert encoded.latents.shape == (10, 48, 16, 16)
     torch.testing.assert_close(encoded.latents, pixel.encode(run.frames))
     np.testing.assert_array_equal(encoded.poses, run.poses)
+
+
+def test_mirror_is_exact_flip_twice_is_identity_and_actions_mirror():
+    from nwm_core.data.samples import mirror_trajectory
+    from nwm_core.data.trajectory import mirror_action
+
+    run = synthetic_trajectory(3, 12)
+    mirrored = mirror_trajectory(run)
+    np.testing.assert_array_equal(mirrored.frames, run.frames[:, :, ::-1])
+    twice = mirror_trajectory(mirrored)
+    np.testing.assert_array_equal(twice.frames, run.frames)
+    np.testing.assert_allclose(twice.poses, run.poses)
+    pixel = PixelRepresentation()
+    spec = SampleSpec(history=2, targets=3, max_horizon=6)
+    original, flipped = (TrajectorySamples([encode_trajectory(t, pixel)], spec, seed=4) for t in (run, mirrored))
+    for item in range(len(original)):
+        a, b = original[item], flipped[item]
+        np.testing.assert_allclose(b["actions"], mirror_action(a["actions"].numpy()), atol=1e-6)
+        np.testing.assert_array_equal(b["horizons"], a["horizons"])
+        assert not torch.equal(a["targets"], b["targets"])
+    now = flipped.index[3][1]  # the mirrored sample sees the flipped camera frame of the same step
+    torch.testing.assert_close(flipped[3]["history"][-1], pixel.encode(np.ascontiguousarray(run.frames[now][None, :, ::-1]))[0])
+
+
+def test_focus_horizon_draws_near_horizons_four_times_as_often():
+    spec = SampleSpec(history=1, targets=1, max_horizon=16, focus_horizon=8)
+    weights = spec.horizon_weights
+    assert weights.sum() == pytest.approx(1.0) and weights[0] == pytest.approx(4 * weights[-1])
+    samples = TrajectorySamples([_encoded("a", 400)], spec, seed=0)
+    drawn = np.array([int(samples[i]["horizons"][0]) for i in range(len(samples))])
+    assert 0.7 < np.mean(drawn <= 8) < 0.9  # expected 0.8
+    with pytest.raises(Exception, match="focus_horizon"):
+        SampleSpec(max_horizon=4, targets=1, focus_horizon=5)

@@ -137,3 +137,30 @@ def test_long_real_paths_get_a_bounded_world_with_obstacles_near_the_path(shared
     nearest = np.min(np.linalg.norm(corners[:, None] - path[None], axis=-1), axis=1)
     assert nearest.max() < NEAR_PATH_METRES * np.sqrt(2) + 3  # placed around the path, where the camera looks
     assert nearest.min() > 1.0 - 1e-9  # and never on it
+
+
+def test_counterfactual_targets_are_the_rendered_views_of_free_actions_of_both_signs():
+    from nwm_core.data.synth.counterfactual import counterfactual_run, horizon_weights
+    from nwm_core.data.synth.generate import synthetic_run
+    from nwm_core.data.synth.paths import arc_is_free
+    from nwm_core.data.synth.render import Renderer
+    from nwm_core.data.trajectory import compose_pose
+
+    weights = horizon_weights(8, 4)
+    run = counterfactual_run(31, 16, 3, 1, weights)
+    again = counterfactual_run(31, 16, 3, 1, weights)
+    np.testing.assert_array_equal(run.targets, again.targets)  # a pure function of its arguments
+    world, poses = synthetic_run(31, 16)
+    np.testing.assert_allclose(run.poses, poses)
+    assert len(run.anchors) == 3 * 15 and run.anchors.min() == 1
+    np.testing.assert_array_equal(run.targets, Renderer(world).render(compose_pose(poses[run.anchors], run.actions)))
+    assert (run.actions[:, 2] > 0.2).any() and (run.actions[:, 2] < -0.2).any()  # left and right, not the path's
+    for anchor, (dx, dy, turn), horizon in zip(run.anchors, run.actions, run.horizons):
+        seconds, chord = horizon * 0.25, np.hypot(dx, dy)
+        if chord > 1e-6:  # the arc's speed from its chord: chord = 2 (v / w) sin(w t / 2)
+            speed = chord / seconds * (turn / 2 / np.sin(turn / 2) if abs(turn) > 1e-6 else 1.0)
+            assert arc_is_free(world, poses[anchor], speed, turn / seconds, seconds)
+    twice = run.mirrored().mirrored()
+    np.testing.assert_array_equal(twice.targets, run.targets)
+    np.testing.assert_allclose(twice.actions, run.actions)
+    np.testing.assert_allclose(run.mirrored().actions[:, 1:], -run.actions[:, 1:])

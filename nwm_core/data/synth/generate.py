@@ -6,7 +6,7 @@ import numpy as np
 
 from nwm_core.data.synth.paths import controller_path
 from nwm_core.data.synth.render import Camera, Renderer
-from nwm_core.data.synth.world import random_world
+from nwm_core.data.synth.world import World, random_world
 from nwm_core.data.trajectory import Trajectory, relative_pose, steady_timestamps
 
 RAY_SEGMENT_PAIRS = 2_000_000  # per render call: bounds the (frames x columns x segments) arrays to ~10 MB each
@@ -18,6 +18,16 @@ def render_along(renderer: Renderer, poses: np.ndarray) -> np.ndarray:
     return np.concatenate([renderer.render(poses[i : i + batch]) for i in range(0, len(poses), batch)])
 
 
+def synthetic_run(seed: int, steps: int) -> tuple[World, np.ndarray]:
+    """The world of `seed` and the controller's (steps, 3) path through it, as `synthetic_trajectory` draws them.
+
+    Counterfactual targets need the world itself: the view after any action is `Renderer(world).render`.
+    """
+    rng = np.random.default_rng(seed)
+    world = random_world(seed)
+    return world, controller_path(world, steps, rng)
+
+
 def synthetic_trajectory(seed: int, steps: int, camera: Camera = Camera(), odometry: np.ndarray | None = None) -> Trajectory:
     """One trajectory, a pure function of its arguments.
 
@@ -25,10 +35,8 @@ def synthetic_trajectory(seed: int, steps: int, camera: Camera = Camera(), odome
     (T, 3) real poses (first `steps` of them) drive the camera, re-based to start at the
     origin facing +x, and the world is generated around them keeping the path clear.
     """
-    rng = np.random.default_rng(seed)
     if odometry is None:
-        world = random_world(seed)
-        poses = controller_path(world, steps, rng)
+        world, poses = synthetic_run(seed, steps)
     else:
         poses = relative_pose(odometry[0], odometry[:steps])
         world = random_world(seed, keep_clear=poses[:, :2])

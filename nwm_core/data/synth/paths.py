@@ -6,7 +6,7 @@ import numpy as np
 
 from nwm_core.data.synth.render import cast_rays
 from nwm_core.data.synth.world import World
-from nwm_core.data.trajectory import wrap_angle
+from nwm_core.data.trajectory import arc_action, compose_pose, wrap_angle
 
 CLEARANCE_METRES = 0.6
 
@@ -67,3 +67,13 @@ def controller_path(
             pose = np.append(pose[:2], wrap_angle(pose[2] + (max_turn if left > right else -max_turn)))
             goal = random_free_point(world, rng)
     return poses
+
+
+def arc_is_free(world: World, origin: np.ndarray, speed: float, yaw_rate: float, seconds: float,
+                checks: int = 6, clearance: float = 0.3) -> bool:
+    """True when every one of `checks` evenly spaced points of the arc from `origin` is free.
+
+    A counterfactual target must be a view the robot could have reached, not one from inside a box.
+    """
+    points = compose_pose(origin, arc_action(speed, yaw_rate, np.linspace(seconds / checks, seconds, checks)))
+    return all(is_free(world, point[:2], clearance) for point in points)

@@ -1,0 +1,37 @@
+"""Yaw warp: the columns of a token grid resampled as a pinhole camera turning in place would see them.
+
+A turn by dtheta (positive = left) moves a direction at bearing phi in the old view to
+phi - dtheta in the new one. With G columns across a horizontal field of view F, column c
+(centre at c + 1/2) looks along phi(c) = atan((G/2 - c - 1/2) / f), f = (G/2) / tan(F/2).
+New column c' therefore shows old position x(c') = G/2 - f tan(phi(c') + dtheta), read by
+linear interpolation between old column centres; directions outside the old view (or behind
+the camera) read nothing. As a matrix A (N, G, G): new[c'] = sum_c A[c', c] old[c], and each
+row's sum is how much of that column was seen before (1 inside, 0 where the view is new).
+"""
+
+from __future__ import annotations
+
+import math
+
+import torch
+
+
+def yaw_warp_matrix(dtheta: torch.Tensor, grid: int, fov_degrees: float) -> torch.Tensor:
+    """(N,) turns in radians -> (N, G, G) column-resampling matrices (rows: new columns)."""
+    focal = (grid / 2) / math.tan(math.radians(fov_degrees) / 2)
+    centres = torch.arange(grid, dtype=torch.float32, device=dtheta.device) + 0.5
+    bearing = torch.atan((grid / 2 - centres) / focal)  # (G,)
+    source = bearing[None, :] + dtheta.float()[:, None]  # (N, G): old bearing seen by each new column
+    in_front = source.abs() < math.pi / 2
+    x = grid / 2 - focal * torch.tan(source.clamp(-1.5, 1.5))  # (N, G) old column position
+    weights = (1 - (x[..., None] - centres).abs()).clamp(min=0)  # (N, G', G) hat interpolation
+    return weights * in_front[..., None]
+
+
+def yaw_warp(tokens: torch.Tensor, matrix: torch.Tensor, grid: int) -> torch.Tensor:
+    """Row-major tokens (B, G*G, D) of one view, warped per candidate by matrix (N, G, G) -> (N, G*G, D).
+
+    B is 1 (broadcast to every candidate) or N.
+    """
+    rows = tokens.unflatten(1, (grid, grid))  # (B, rows, cols, D)
+    return torch.einsum("nkc,nrcd->nrkd", matrix.to(tokens.dtype), rows.expand(matrix.shape[0], -1, -1, -1)).flatten(1, 2)
