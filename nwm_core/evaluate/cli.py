@@ -1,6 +1,6 @@
 """`nwm eval`: evaluate one or more world-model checkpoints and write JSON, markdown and PNG grids.
 
-    nwm eval                                    # the embedded default on held-out synthetic + go_stanford
+    nwm eval                                    # the embedded default on held-out synthetic + go_stanford + Go2
     nwm eval --checkpoint a --checkpoint b --out docs/results/mixers   # side by side, with serving cost
 """
 
@@ -12,15 +12,15 @@ from pathlib import Path
 
 import torch
 
+from nwm_core.data.splits import eval_sources
 from nwm_core.evaluate.cost import serving_cost
+from nwm_core.evaluate.counterfactual import counterfactual, counterfactual_markdown
 from nwm_core.evaluate.protocol import load_eval_sets
 from nwm_core.evaluate.report import label, markdown, save_grids, summarise
 from nwm_core.evaluate.run import evaluate_model
 from nwm_core.trained_model import describe, load_trained_model
-from nwm_core.train.cli import GO_STANFORD
 
-EVAL_REAL = ("no1vc_9_1", "no1vc_10_0")  # never trained on
-DEFAULT_DATA = ("synth:32@910000@100", f"gnm?:{GO_STANFORD}:{','.join(EVAL_REAL)}")
+DEFAULT_DATA = eval_sources()
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
@@ -35,6 +35,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--seed", type=int, default=0)
     parser.add_argument("--threads", type=int, default=1, help="torch CPU threads")
     parser.add_argument("--grid-rows", type=int, default=4)
+    parser.add_argument("--counterfactual-worlds", type=int, default=24,
+                        help="held-out synthetic worlds for the action fan; the real mirror test runs beside it (0: neither)")
     parser.add_argument("--out", type=Path, default=Path("docs/results/default"), help="output folder")
 
 
@@ -60,8 +62,14 @@ def run(args: argparse.Namespace) -> int:
                                if not k.startswith("_") and k != "command"}
         folder = args.out / name if len(args.checkpoint or []) > 1 else args.out
         folder.mkdir(parents=True, exist_ok=True)
+        text = markdown(summary, f"{describe(trained)}; {euler} Euler steps, history {history}")
+        if args.counterfactual_worlds:
+            real = [s for s in sets if s.name != "synthetic"]
+            summary["counterfactual"] = counterfactual(trained, real, args.counterfactual_worlds, euler, history,
+                                                       args.seed, args.samples, folder)
+            text += "\n" + counterfactual_markdown(summary["counterfactual"])
         (folder / "eval.json").write_text(json.dumps(summary, indent=1) + "\n")
-        (folder / "eval.md").write_text(markdown(summary, f"{describe(trained)}; {euler} Euler steps, history {history}"))
+        (folder / "eval.md").write_text(text)
         save_grids(model_run, folder)
         results[name] = summary
         print((folder / "eval.md").read_text())

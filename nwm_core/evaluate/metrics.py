@@ -50,6 +50,21 @@ def latent_distance(predicted: torch.Tensor, truth: torch.Tensor) -> np.ndarray:
     return torch.stack([goal_distance(p[None], t)[0] for p, t in zip(predicted.float(), truth.float())]).double().numpy()
 
 
+def gradient_energy(images: np.ndarray) -> np.ndarray:
+    """Mean squared horizontal plus vertical pixel difference per image: how much detail (edges) it holds."""
+    x = images.astype(np.float64)
+    return (np.diff(x, axis=1) ** 2).mean(axis=(1, 2, 3)) + (np.diff(x, axis=2) ** 2).mean(axis=(1, 2, 3))
+
+
+def sharpness(predicted: np.ndarray, truth: np.ndarray) -> np.ndarray:
+    """Gradient energy of each prediction over its truth's: 1 is as sharp as the world, a blurred mean is far below.
+
+    Latent distance alone rewards blur (the mean of possible futures is nearest on average), so
+    serving choices are read beside this.
+    """
+    return gradient_energy(predicted) / np.maximum(gradient_energy(truth), 1e-9)
+
+
 def all_metrics(predicted_latents: torch.Tensor, true_latents: torch.Tensor, predicted_images: np.ndarray,
                 true_images: np.ndarray) -> dict[str, np.ndarray]:
     return {"latent_cos": latent_distance(predicted_latents, true_latents),

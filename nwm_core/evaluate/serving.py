@@ -13,12 +13,13 @@ import time
 import numpy as np
 import torch
 
+from nwm_core.data.splits import SERVING_SEED, synth_source
 from nwm_core.data.trajectory import STEP_SECONDS
 from nwm_core.evaluate.metrics import latent_distance
 from nwm_core.evaluate.protocol import choose_anchors, direct, load_eval_sets, make_batch
 from nwm_core.flow import sample
 
-HELD_OUT_SYNTHETIC = "synth:8@900000@48"  # seeds far from any training seed
+HELD_OUT_SYNTHETIC = synth_source(8, SERVING_SEED, 48)  # worlds of their own: not trained on, not evaluated on
 EULER_CHOICES, HISTORY_CHOICES, HORIZONS = (1, 2, 4, 8), (1, 2, 4, 8), (4, 8)
 
 

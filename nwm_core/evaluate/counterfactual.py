@@ -1,0 +1,347 @@
+"""Counterfactual actions: does a prediction change with the action the way the world would?
+
+Average errors reward a model that ignores the action (most futures are near the present), so
+here one history is asked about many actions. Synthetic fan: in held-out worlds, from one
+start pose and its rendered history, every action of `FAN` is predicted and scored against its
+own rendered truth. Discrimination: an action's prediction must be nearer (latent distance,
+the planner's score) its own truth than every other action's truth; a mirrored pair (left vs
+right at one yaw rate) must not be confused. Ties count as wrong, so copy-last-frame (the same
+prediction for every action) gets exactly one of each pair's two checks right: pair accuracy
+0.5, and at most one action per start right: fan accuracy <= 1 / len(FAN). Real mirror test:
+only one future exists, so at real starts that turn the true endpoint action competes with its
+mirror image (dx, -dy, -dtheta). Every condition of one start shares the flow noise, so
+predictions differ by the action alone. Intervals resample worlds / trajectories (episodes).
+The worlds are `splits.COUNTERFACTUAL_SEED` onwards, a range no training or tuning draws from.
+"""
+
+from __future__ import annotations
+
+import time
+from dataclasses import dataclass
+from itertools import islice
+from pathlib import Path
+from typing import Callable
+
+import cv2
+import numpy as np
+import torch
+
+from nwm_core.data.splits import COUNTERFACTUAL_SEED
+from nwm_core.data.synth.generate import render_along, synthetic_run
+from nwm_core.data.synth.paths import arc_is_free
+from nwm_core.data.synth.render import Camera, Renderer
+from nwm_core.data.synth.world import World
+from nwm_core.data.trajectory import STEP_SECONDS, arc_action, compose_pose, mirror_action, relative_pose
+from nwm_core.errors import DataError
+from nwm_core.evaluate.metrics import all_metrics, sharpness
+from nwm_core.evaluate.protocol import EvalSet
+from nwm_core.evaluate.report import METRICS, _fmt, _interval
+from nwm_core.flow import sample
+from nwm_core.planning.scoring import goal_distance
+from nwm_core.representation.base import centre_square
+
+PATH_STEPS = 48  # controller path per world; starts are drawn on it
+HORIZONS = (1.0, 2.0)
+MIN_TURN_DEGREES = {1.0: 8.0, 2.0: 15.0}  # real mirror test: |dtheta| of the true endpoint at each horizon
+
+# (history (1, H, C, G, G), actions (K, 3), horizon seconds) -> predicted latents (K, C, G, G)
+Predictor = Callable[[torch.Tensor, torch.Tensor, float], torch.Tensor]
+
+
+@dataclass(frozen=True)
+class FanAction:
+    """A unicycle command held for the whole horizon; its action is the exact arc it drives."""
+
+    name: str
+    speed: float  # m/s
+    yaw_degrees: float  # deg/s, positive turns left
+
+    def action(self, seconds: float) -> np.ndarray:  # (3,)
+        return arc_action(self.speed, np.radians(self.yaw_degrees), seconds)
+
+
+FAN_SPEED, ARC_YAW_RATES, SPIN_YAW_RATE = 0.75, (10, 20, 32), 32  # at 2 s the arcs turn +-20, 40, 64 degrees
+FAN = (FanAction("straight", FAN_SPEED, 0), FanAction("stop", 0, 0),
+       *(FanAction(f"{side}_{rate}", FAN_SPEED, sign * rate) for rate in ARC_YAW_RATES
+         for side, sign in (("left", 1), ("right", -1))),
+       FanAction("spin_left", 0, SPIN_YAW_RATE), FanAction("spin_right", 0, -SPIN_YAW_RATE))
+# mirrored pairs as (left index, right index) into FAN, named "left/right"
+PAIRS = {f"{FAN[i].name}/{FAN[j].name}": (i, j) for i in range(len(FAN)) for j in range(len(FAN))
+         if FAN[i].yaw_degrees > 0 and FAN[j].speed == FAN[i].speed and FAN[j].yaw_degrees == -FAN[i].yaw_degrees}
+
+
+def fan_actions(seconds: float) -> torch.Tensor:
+    return torch.as_tensor(np.stack([a.action(seconds) for a in FAN]), dtype=torch.float32)  # (K, 3)
+
+
+@dataclass
+class FanStart:
+    """One start on a held-out world's path: its history and, per horizon, every fan action's truth."""
+
+    episode: str  # the world, the bootstrap's resampling unit
+    world: World
+    pose: np.ndarray  # (3,) world pose of the last history frame
+    history: torch.Tensor  # (H, C, G, G)
+    image: np.ndarray  # (S, S, 3) the current view as the representation sees it
+    truth: dict[float, torch.Tensor]  # seconds -> (K, C, G, G)
+    truth_images: dict[float, np.ndarray]  # seconds -> (K, S, S, 3)
+
+
+def fan_starts(representation, worlds: int, history: int, horizons=HORIZONS, per_world: int = 2, seed: int = 0,
+               camera: Camera = Camera(), first_seed: int = COUNTERFACTUAL_SEED) -> list[FanStart]:
+    """Up to `per_world` starts per world, at seeded path indices where every fan action is collision free.
+
+    A truth from inside a box is no view the robot could reach, so such starts are skipped.
+    """
+    starts = []
+    for seed_ in range(first_seed, first_seed + worlds):
+        world, path = synthetic_run(seed_, PATH_STEPS)
+        order = np.random.default_rng([seed, seed_]).permutation(np.arange(history - 1, PATH_STEPS))
+        free = (now for now in order if all(arc_is_free(world, path[now], a.speed, np.radians(a.yaw_degrees), h)
+                                            for h in sorted(horizons, reverse=True) for a in FAN))
+        chosen = list(islice(free, per_world))
+        if not chosen:
+            continue
+        # per start one block of poses: its history, then the fan's targets horizon after horizon
+        poses = np.concatenate([np.concatenate([path[now - history + 1 : now + 1]] + [
+            compose_pose(path[now], fan_actions(h).double().numpy()) for h in horizons]) for now in chosen])
+        frames = render_along(Renderer(world, camera), poses)
+        latents, images = representation.encode(frames), centre_square(frames, representation.image_size)
+        block, k = history + len(horizons) * len(FAN), len(FAN)
+        for s, now in enumerate(chosen):
+            first = s * block + history
+            truths = {h: slice(first + i * k, first + (i + 1) * k) for i, h in enumerate(horizons)}
+            starts.append(FanStart(f"synth_{seed_}", world, path[now], latents[s * block : first], images[first - 1],
+                                   {h: latents[r] for h, r in truths.items()},
+                                   {h: images[r] for h, r in truths.items()}))
+    if not starts:
+        raise DataError(f"no start in {worlds} held-out worlds has every fan action collision free")
+    return starts
+
+
+def model_predictor(model, euler_steps: int, seed: int = 0) -> Predictor:
+    """The world model: one history cache per call, and the same seeded noise for every action."""
+
+    @torch.inference_mode()
+    def predict(history: torch.Tensor, actions: torch.Tensor, seconds: float) -> torch.Tensor:
+        cache, horizon = model.build_cache(history), torch.tensor([float(seconds)])
+        return torch.cat([sample(model, cache, action[None], horizon, euler_steps, torch.Generator().manual_seed(seed))
+                          for action in actions])
+
+    return predict
+
+
+def copy_last(history: torch.Tensor, actions: torch.Tensor, seconds: float) -> torch.Tensor:
+    """The baseline that ignores the action: the last history latent for every action."""
+    return history[:, -1].expand(len(actions), -1, -1, -1)
+
+
+def _cross(predicted: torch.Tensor, truth: torch.Tensor) -> np.ndarray:
+    """(K, K) latent distances d(predicted_i, truth_j)."""
+    return torch.stack([goal_distance(predicted, t) for t in truth], dim=1).double().numpy()
+
+
+@dataclass
+class FanScores:
+    """One predictor at one horizon: per start, the distances and metrics every summary needs."""
+
+    episodes: np.ndarray  # (S,) world of each start
+    cross: np.ndarray  # (S, K, K) d(P_i, T_j)
+    spread: np.ndarray  # (S, K, K) d(P_i, P_j)
+    metrics: dict[str, np.ndarray]  # metric -> (S, K), each prediction against its own truth
+    images: np.ndarray | None  # (S, K, S', S', 3) decoded predictions, when image metrics were asked for
+
+
+def score_fan(starts: list[FanStart], predict: Predictor, representation, seconds: float,
+              image_metrics: bool = True) -> FanScores:
+    """Predict every fan action from every start; without `image_metrics` nothing is decoded (accuracy only)."""
+    actions, rows = fan_actions(seconds), []
+    for start in starts:
+        predicted, truth = predict(start.history[None], actions, seconds), start.truth[seconds]
+        images = representation.decode(predicted) if image_metrics else None
+        metrics = all_metrics(predicted, truth, images, start.truth_images[seconds]) if image_metrics else {}
+        rows.append((_cross(predicted, truth), _cross(predicted, predicted), metrics, images))
+    cross, spread, metrics, images = zip(*rows)
+    return FanScores(np.array([s.episode for s in starts]), np.stack(cross), np.stack(spread),
+                     {k: np.stack([m[k] for m in metrics]) for k in metrics[0]},
+                     np.stack(images) if image_metrics else None)
+
+
+def _fan_correct(cross: np.ndarray) -> np.ndarray:
+    """(S, K): the prediction of action i is strictly nearer its own truth than every other truth."""
+    own = np.diagonal(cross, axis1=1, axis2=2)
+    others = np.where(np.eye(cross.shape[1], dtype=bool), np.inf, cross)
+    return (own < others.min(axis=2)).astype(np.float64)
+
+
+def _pair_correct(cross: np.ndarray, left: int, right: int) -> np.ndarray:
+    """(S, 2): left's prediction nearer left's truth than right's, and right's nearer right's than left's."""
+    return np.stack([cross[:, left, left] < cross[:, left, right], cross[:, right, right] < cross[:, right, left]],
+                    axis=1).astype(np.float64)
+
+
+def _off_diagonal_mean(distances: np.ndarray) -> float:
+    """Mean of d(i, j), i != j, over starts (S, K, K)."""
+    return float(distances[:, ~np.eye(distances.shape[1], dtype=bool)].mean())
+
+
+def _per_sample(values: np.ndarray, episodes: np.ndarray) -> dict:
+    """Interval of (S, M) per-start values, each start's episode repeated for its M values."""
+    return _interval(values.ravel(), np.repeat(episodes, values.shape[1]))
+
+
+def _accuracies(s: FanScores) -> dict:
+    """Fan and pooled pair accuracy with intervals, and the mean distance between predictions of the fan."""
+    pairs = np.concatenate([_pair_correct(s.cross, i, j) for i, j in PAIRS.values()], axis=1)
+    return {"fan_accuracy": _per_sample(_fan_correct(s.cross), s.episodes),
+            "pair_accuracy": _per_sample(pairs, s.episodes), "prediction_spread": _off_diagonal_mean(s.spread)}
+
+
+def summarise_fan(starts: list[FanStart], scores: dict[str, FanScores], seconds: float) -> dict:
+    """Accuracies of each predictor (method), its per-action metrics, and the gaps the fan can resolve."""
+    truth = np.stack([_cross(s.truth[seconds], s.truth[seconds]) for s in starts])  # (S, K, K)
+    summary = {"starts": len(starts), "episodes": len({s.episode for s in starts}),
+               "oracle": {"truth_spread": _off_diagonal_mean(truth),
+                          "pairs": {p: float(truth[:, i, j].mean()) for p, (i, j) in PAIRS.items()}}}
+    for method, s in scores.items():
+        summary[method] = {
+            **_accuracies(s),
+            "pairs": {p: {"accuracy": _per_sample(_pair_correct(s.cross, i, j), s.episodes),
+                          "prediction_distance": float(s.spread[:, i, j].mean())} for p, (i, j) in PAIRS.items()},
+            "actions": {a.name: {k: _interval(v[:, i], s.episodes) for k, v in s.metrics.items()}
+                        for i, a in enumerate(FAN)}}
+    return summary
+
+
+def save_fan_picture(starts: list[FanStart], predicted: np.ndarray, seconds: float, path: Path, scale: int = 2) -> Path:
+    """Per start, the current view then each action's truth (top row) and prediction (bottom row), labelled."""
+    gap = lambda img: np.pad(img, ((2, 2), (2, 2), (0, 0)), constant_values=255)  # noqa: E731
+    blank = np.full_like(starts[0].image, 255)
+    rows = [np.concatenate([gap(img) for img in row], axis=1) for s, images in zip(starts, predicted)
+            for row in ([s.image, *s.truth_images[seconds]], [blank, *images])]
+    image = np.concatenate(rows, axis=0).repeat(scale, 0).repeat(scale, 1)
+    header = np.full((44, image.shape[1], 3), 255, np.uint8)
+    text = lambda s, x, y: cv2.putText(header, s, (x, y), cv2.FONT_HERSHEY_SIMPLEX, 0.4, (0, 0, 0), 1)  # noqa: E731
+    text(f"@{seconds:g}s, per start: truths (top), predictions (bottom)", 4, 14)
+    tile = image.shape[1] // (len(FAN) + 1)
+    for i, name in enumerate(["now", *(a.name for a in FAN)]):
+        text(name, i * tile + 4, 36)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    cv2.imwrite(str(path), cv2.cvtColor(np.concatenate([header, image]), cv2.COLOR_RGB2BGR))
+    return path
+
+
+def mirror_test(eval_set: EvalSet, predict: Predictor, representation, history: int, seconds: float,
+                limit: int = 64, seed: int = 0) -> dict:
+    """True endpoint action vs its mirror at up to `limit` seeded starts that turn; gains > 0 favour the truth."""
+    steps, min_turn = int(round(seconds / STEP_SECONDS)), MIN_TURN_DEGREES[seconds]
+    turning = [(k, now) for k, t in enumerate(eval_set.trajectories) for now in range(history - 1, len(t) - steps)
+               if abs(np.degrees(relative_pose(t.poses[now], t.poses[now + steps])[2])) >= min_turn]
+    chosen = sorted(turning[i] for i in np.random.default_rng(seed).permutation(len(turning))[:limit])
+    gains = {"psnr_gain": [], "latent_gain": [], "true_wins": []}
+    for k, now in chosen:
+        t = eval_set.trajectories[k]
+        true = relative_pose(t.poses[now], t.poses[now + steps])
+        actions = torch.as_tensor(np.stack([true, mirror_action(true)]), dtype=torch.float32)
+        predicted = predict(t.latents[now - history + 1 : now + 1][None], actions, seconds)
+        m = all_metrics(predicted, t.latents[now + steps].expand_as(predicted), representation.decode(predicted),
+                        np.repeat(eval_set.images[k][now + steps][None], 2, axis=0))
+        for key, value in zip(gains, (m["psnr"][0] - m["psnr"][1], m["latent_cos"][1] - m["latent_cos"][0],
+                                      float(m["latent_cos"][0] < m["latent_cos"][1]))):
+            gains[key].append(value)
+    episodes = np.array([eval_set.trajectories[k].name for k, _ in chosen])
+    intervals = {k: _interval(np.array(v), episodes) for k, v in gains.items()} if chosen else {}
+    return {"n": len(chosen), "episodes": len(set(episodes)), "turning_starts": len(turning),
+            "min_turn_degrees": min_turn, **intervals}
+
+
+def counterfactual(trained, real_sets: list[EvalSet], worlds: int, euler_steps: int, history: int, seed: int = 0,
+                   limit: int = 64, out: Path | None = None, horizons=HORIZONS) -> dict:
+    """The `nwm eval` section: the fan with copy-last beside the model, the real mirror test, PNGs in `out`."""
+    started, representation = time.perf_counter(), trained.representation
+    predict = model_predictor(trained.model, euler_steps, seed)
+    starts = fan_starts(representation, worlds, history, horizons, seed=seed)
+    section = {"settings": {"worlds": worlds, "first_world_seed": COUNTERFACTUAL_SEED, "history": history,
+                            "euler_steps": euler_steps, "seed": seed, "ties": "count as wrong",
+                            "chance": {"fan": 1 / len(FAN), "pair": 0.5},
+                            "fan": [vars(a) for a in FAN]}, "fan": {}, "mirror": {}}
+    for h in horizons:
+        scores = {"model": score_fan(starts, predict, representation, h),
+                  "copy_last": score_fan(starts, copy_last, representation, h)}
+        section["fan"][f"{h:g}s"] = summarise_fan(starts, scores, h)
+        if out is not None:  # the first start of each of the first two worlds
+            shown = [i for i, s in enumerate(starts) if i == 0 or s.episode != starts[i - 1].episode][:2]
+            save_fan_picture([starts[i] for i in shown], scores["model"].images[shown], h,
+                             out / f"counterfactual_{h:g}s.png")
+    for eval_set in real_sets:
+        section["mirror"][eval_set.name] = {f"{h:g}s": mirror_test(eval_set, predict, representation, history, h,
+                                                                   limit, seed) for h in horizons}
+    section["seconds"] = round(time.perf_counter() - started, 1)
+    return section
+
+
+def counterfactual_accuracy(trained, worlds: int = 24, horizons=HORIZONS, euler_steps: int | None = None,
+                            history: int | None = None, seed: int = 0, first_seed: int = COUNTERFACTUAL_SEED,
+                            starts: list[FanStart] | None = None) -> dict:
+    """Compact fan summary for tuning and ablation tables: accuracies with intervals (pooled and per pair) and
+    the sharpness of the predictions (`metrics.sharpness`, mean over the fan); no real data.
+
+    Tuning passes `first_seed=splits.SERVING_SEED`: worlds of its own, never the evaluation's. `starts` reuses
+    rendered starts across calls (they depend on the history length only).
+    """
+    started = time.perf_counter()
+    euler_steps, history = euler_steps or trained.serving["euler_steps"], history or trained.serving["history_frames"]
+    starts = starts or fan_starts(trained.representation, worlds, history, horizons, seed=seed, first_seed=first_seed)
+    predict = model_predictor(trained.model, euler_steps, seed)
+    result = {"worlds": worlds, "first_world_seed": first_seed, "starts": len(starts), "euler_steps": euler_steps,
+              "history": history, "chance": {"fan": 1 / len(FAN), "pair": 0.5}}
+    for h in horizons:
+        s = score_fan(starts, predict, trained.representation, h)
+        truth_images = np.stack([start.truth_images[h] for start in starts])  # (S, K, S', S', 3)
+        result[f"{h:g}s"] = {**_accuracies(s),
+                             "sharpness": float(sharpness(s.images.reshape(-1, *s.images.shape[2:]),
+                                                          truth_images.reshape(-1, *truth_images.shape[2:])).mean()),
+                             "pairs": {p: _per_sample(_pair_correct(s.cross, i, j), s.episodes)
+                                       for p, (i, j) in PAIRS.items()}}
+    result["seconds"] = round(time.perf_counter() - started, 1)
+    return result
+
+
+def counterfactual_markdown(section: dict) -> str:
+    s = section["settings"]
+    lines = ["## Counterfactual actions", "",
+             f"Synthetic fan: {len(s['fan'])} actions from each start in {s['worlds']} held-out worlds (seeds "
+             f"{s['first_world_seed']}+); each prediction is scored against every action's rendered truth. Chance: fan "
+             f"{s['chance']['fan']:.3f}, pair {s['chance']['pair']:.1f}; ties count as wrong. d = latent distance; "
+             "episode (world) bootstrap 95% intervals.", ""]
+    for h, f in section["fan"].items():
+        model, last = f["model"], f["copy_last"]
+        lines += [f"### Fan @{h}: {f['starts']} starts in {f['episodes']} worlds", "",
+                  "| accuracy | model | copy-last | d(T_left, T_right) | d(P_left, P_right) model |",
+                  "|---|---|---|---|---|",
+                  f"| fan (every action) | {_fmt(model['fan_accuracy'], ci=True)} | "
+                  f"{_fmt(last['fan_accuracy'], ci=True)} | {f['oracle']['truth_spread']:.4f} (all pairs) | "
+                  f"{model['prediction_spread']:.4f} (all pairs) |",
+                  f"| mirrored pairs, pooled | {_fmt(model['pair_accuracy'], ci=True)} | "
+                  f"{_fmt(last['pair_accuracy'], ci=True)} | | |"]
+        lines += [f"| {p} | {_fmt(m['accuracy'], ci=True)} | {_fmt(last['pairs'][p]['accuracy'], ci=True)} | "
+                  f"{f['oracle']['pairs'][p]:.4f} | {m['prediction_distance']:.4f} |"
+                  for p, m in model["pairs"].items()]
+        lines += ["", "| action | latent cos: model | copy-last | PSNR: model | copy-last | SSIM: model | copy-last |",
+                  "|---|---|---|---|---|---|---|"]
+        lines += [f"| {a} | " + " | ".join(_fmt(method["actions"][a][k], 2 if k == "psnr" else 3)
+                                           for k in METRICS for method in (model, last)) + " |"
+                  for a in model["actions"]]
+        lines.append("")
+    if section["mirror"]:
+        lines += ["### Real mirror test: true endpoint action vs its mirror (dx, -dy, -dtheta), same noise", "",
+                  "| dataset | horizon | n (episodes) | turning starts | min turn | PSNR gain (true - mirror) | "
+                  "latent gain (mirror - true) | true action wins |", "|---|---|---|---|---|---|---|---|"]
+        for name, cells in section["mirror"].items():
+            for h, c in cells.items():
+                values = (f"{_fmt(c['psnr_gain'], 2, True)} | {_fmt(c['latent_gain'], 4, True)} | "
+                          f"{_fmt(c['true_wins'], ci=True)}" if c["n"] else "n/a | n/a | n/a")
+                lines.append(f"| {name} | {h} | {c['n']} ({c['episodes']}) | {c['turning_starts']} | "
+                             f"{c['min_turn_degrees']:g} deg | {values} |")
+        lines.append("")
+    return "\n".join(lines) + "\n"
