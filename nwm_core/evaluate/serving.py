@@ -1,9 +1,12 @@
-"""Serving defaults by measurement: Euler steps and history length on held-out synthetic trajectories.
+"""Serving defaults by measurement: Euler steps and history length on worlds of their own.
 
-Quality is the mean latent cosine distance at Direct@1s and Direct@2s; cost is the wall time
-of one planning-style query (32 candidates over one shared history cache). The choice is the
-cheapest Euler count within `tolerance` of the best quality, then the history length with
-the best quality at that count (the smaller one on a tie within `tolerance`).
+A serving setting is judged by what planning needs: that each action gets its own future.
+The primary measure is the counterfactual mirrored-pair accuracy (`evaluate.counterfactual`)
+at 1 s and 2 s on held-out tuning worlds (`splits.SERVING_SEED`, never the evaluation's), read
+beside the predictions' sharpness and the latent distance on held-out driven paths, because
+latent distance alone rewards blur. The choice is the cheapest Euler count within `tolerance`
+of the best pair accuracy, then the shortest history within `tolerance` of the best at that
+count. Cost is the wall time of one planning-style query (32 candidates over one history cache).
 """
 
 from __future__ import annotations
@@ -15,15 +18,18 @@ import torch
 
 from nwm_core.data.splits import SERVING_SEED, synth_source
 from nwm_core.data.trajectory import STEP_SECONDS
+from nwm_core.evaluate.counterfactual import counterfactual_accuracy, fan_starts
 from nwm_core.evaluate.metrics import latent_distance
 from nwm_core.evaluate.protocol import choose_anchors, direct, load_eval_sets, make_batch
 from nwm_core.flow import sample
 
 HELD_OUT_SYNTHETIC = synth_source(8, SERVING_SEED, 48)  # worlds of their own: not trained on, not evaluated on
-EULER_CHOICES, HISTORY_CHOICES, HORIZONS = (1, 2, 4, 8), (1, 2, 4, 8), (4, 8)
+EULER_CHOICES, HISTORY_CHOICES, HORIZONS = (1, 2, 4, 8), (1, 2, 4), (4, 8)
+TUNING_WORLDS = 12
 
 
-def _quality(model, eval_set, history: int, euler: int, limit: int, seed: int) -> float:
+def _latent_distance(model, eval_set, history: int, euler: int, limit: int, seed: int) -> float:
+    """Mean latent distance at Direct@1s and 2s on the driven paths."""
     anchors = choose_anchors(eval_set, max(HISTORY_CHOICES), list(HORIZONS), limit, seed)
     values = []
     for steps, chosen in anchors.chosen.items():
@@ -46,19 +52,35 @@ def query_ms(model, history: int, euler: int, candidates: int = 32, repeats: int
     return 1e3 * min(times)
 
 
-def tune_serving(trained, seed: int = 42, tolerance: float = 0.03, limit: int = 24) -> tuple[dict, dict]:
+def tune_serving(trained, seed: int = 42, tolerance: float = 0.02, limit: int = 24) -> tuple[dict, dict]:
     """(serving dict, the measurements behind it, including the seconds it took)."""
     started = time.perf_counter()
     model, train_history = trained.model, trained.training.get("arguments", {}).get("history", 4)
     eval_set = load_eval_sets([HELD_OUT_SYNTHETIC], trained.representation)[0]
-    euler = {e: {"latent_cos": _quality(model, eval_set, train_history, e, limit, seed),
-                 "query_ms_32_candidates": query_ms(model, train_history, e)} for e in EULER_CHOICES}
-    best = min(v["latent_cos"] for v in euler.values())
-    steps = min(e for e, v in euler.items() if v["latent_cos"] <= best * (1 + tolerance))
-    history = {h: _quality(model, eval_set, h, steps, limit, seed) for h in HISTORY_CHOICES}
-    best_h = min(history.values())
-    frames = min(h for h, v in history.items() if v <= best_h * (1 + tolerance / 3))
-    measurement = {"data": HELD_OUT_SYNTHETIC, "metric": "latent_cos at Direct@1s,2s", "tolerance": tolerance,
+    starts = {h: fan_starts(trained.representation, TUNING_WORLDS, h, seed=seed, first_seed=SERVING_SEED)
+              for h in sorted({train_history, *HISTORY_CHOICES})}
+
+    def measure(euler: int, history: int) -> dict:
+        fan = counterfactual_accuracy(trained, TUNING_WORLDS, euler_steps=euler, history=history, seed=seed,
+                                      first_seed=SERVING_SEED, starts=starts[history])
+        cells = [fan[f"{h:g}s"] for h in (1.0, 2.0)]
+        return {"pair_accuracy": float(np.mean([c["pair_accuracy"]["mean"] for c in cells])),
+                "fan_accuracy": float(np.mean([c["fan_accuracy"]["mean"] for c in cells])),
+                "sharpness": float(np.mean([c["sharpness"] for c in cells])),
+                "latent_cos": _latent_distance(model, eval_set, history, euler, limit, seed)}
+
+    euler = {e: {**measure(e, train_history), "query_ms_32_candidates": query_ms(model, train_history, e)}
+             for e in EULER_CHOICES}
+    best = max(v["pair_accuracy"] for v in euler.values())
+    steps = min(e for e, v in euler.items() if v["pair_accuracy"] >= best - tolerance)
+    history = {h: measure(steps, h) for h in HISTORY_CHOICES}
+    best_h = max(v["pair_accuracy"] for v in history.values())
+    frames = min(h for h, v in history.items() if v["pair_accuracy"] >= best_h - tolerance)
+    measurement = {"data": {"fan_worlds": [SERVING_SEED, SERVING_SEED + TUNING_WORLDS - 1], "paths": HELD_OUT_SYNTHETIC},
+                   "metric": "counterfactual pair accuracy at 1 s and 2 s (sharpness, fan accuracy and Direct@1s,2s "
+                             "latent_cos reported beside it)",
+                   "rule": f"cheapest Euler count within {tolerance} of the best pair accuracy, then the shortest "
+                           f"history within {tolerance}", "train_history": train_history,
                    "euler_steps": euler, "history_frames_at_chosen_steps": history,
                    "seconds": round(time.perf_counter() - started, 1)}
     return {**trained.serving, "euler_steps": steps, "history_frames": frames}, measurement

@@ -15,7 +15,7 @@ import json
 from dataclasses import fields
 from pathlib import Path
 
-from nwm_core.data.splits import GO_STANFORD, GO_STANFORD_TRAIN
+from nwm_core.data.splits import train_sources
 from nwm_core.errors import NwmError
 from nwm_core.model.config import MIXERS, PRESETS, ModelConfig
 from nwm_core.trained_model import DEFAULT_CHECKPOINT
@@ -26,15 +26,17 @@ REPO = Path(__file__).resolve().parents[2]
 RECIPES: dict[str, dict] = {
     "default": dict(
         preset="tiny", mixer="cached_linear", representation="ae", out=DEFAULT_CHECKPOINT.with_suffix(""),
-        state_dir=REPO / "out" / "default",
-        data=("synth:200@0@64", f"gnm?:{GO_STANFORD}:{','.join(GO_STANFORD_TRAIN)}"),
-        batch_size=8, steps=20_000, minutes=40.0, lr=2e-3, final_lr=2e-5, ema_decay=0.995, checkpoint_every=50, threads=2,
-        tune_serving=True,
-        note="CPU recipe: peak LR 2e-3 (10x the issue's 2e-4, same linear shape to peak/100) and EMA 0.995 because "
-             "40 minutes on a 2-core CPU allow only thousands of steps, not the paper's 100k+; "
-             "the schedule is driven by the wall-clock budget. Two torch threads: on the idle 2-core machine a step "
-             "took 0.41 s with 2 threads vs 0.77 s with 1; on a machine other jobs share, pass --threads 1 "
-             "(oversubscribed cores stall multi-threaded ops: 4-9 s a step with 2 threads vs 1.8 s with 1).",
+        state_dir=REPO / "out" / "default", overrides=["anchor=yaw_warp"],
+        data=train_sources(), mirror=True, counterfactual_worlds=400, focus_horizon=8, history=2,
+        batch_size=16, steps=50_000, minutes=85.0, lr=2e-3, final_lr=2e-5, ema_decay=0.995, checkpoint_every=100,
+        threads=2, bf16=True, tune_serving=True,
+        note="Action-faithful CPU recipe (issue 13, docs/results/ablations): the yaw-warped anchor, 400 counterfactual "
+             "worlds (targets rendered for actions drawn independently of the history), every trajectory and world "
+             "also mirrored, horizons up to 2 s four times likelier; synthetic paths, go_stanford and Go2 training "
+             "runs beside them, each dataset equal weight. Peak LR 2e-3 (10x the paper's 2e-4, same linear decay to "
+             "peak/100) and EMA 0.995 because 85 minutes on a 2-core CPU allow about ten thousand steps, not the "
+             "paper's 100k+; the schedule follows the wall-clock budget. bfloat16 autocast (AMX) and two threads; on "
+             "a machine other jobs share, pass --threads 1.",
     ),
 }
 
@@ -50,7 +52,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--mixer", choices=MIXERS)
     parser.add_argument("--representation", help="pixel, ae, or an ae checkpoint path")
     for name, kind in (("history", int), ("max-horizon", int), ("focus-horizon", int), ("counterfactual-worlds", int),
-                       ("counterfactual-first-seed", int), ("counterfactual-steps", int), ("counterfactual-per-anchor", int), ("batch-size", int), ("steps", int), ("stop-at", int), ("minutes", float),
+                       ("counterfactual-first-seed", int), ("counterfactual-steps", int), ("counterfactual-per-anchor", int),
+                       ("batch-size", int), ("steps", int), ("stop-at", int), ("minutes", float),
                        ("lr", float), ("final-lr", float), ("weight-decay", float), ("ema-decay", float), ("seed", int),
                        ("repa-weight", float), ("checkpoint-every", int), ("log-every", int), ("threads", int)):
         parser.add_argument(f"--{name}", type=kind)
@@ -62,7 +65,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--mirror", action=argparse.BooleanOptionalAction, default=None,
                         help="add each trajectory's left-right mirror image (frames flipped, dy and dtheta negated)")
     parser.add_argument("--bf16", action=argparse.BooleanOptionalAction, default=None,
-                        help="bfloat16 autocast (on by itself on CUDA; on this CPU's AMX a step is ~1.7x faster)")
+                        help="bfloat16 autocast (on by itself on CUDA; on this CPU's AMX a tiny-preset step is 1.1-1.2x faster)")
     parser.add_argument("--resume", action="store_true", default=None, help="continue from <out>.resume")
     parser.add_argument("--tune-serving", action=argparse.BooleanOptionalAction, default=None,
                         help="measure Euler steps / history length on held-out synthetic data and store the choice")
@@ -77,7 +80,8 @@ def resolve(args: argparse.Namespace) -> tuple[TrainConfig, bool]:
     if "out" not in merged or "data" not in merged:
         raise NwmError("nwm train needs --out and at least one --data (or a --recipe that sets them)")
     merged["data"] = tuple(merged["data"])
-    merged["overrides"] = dict(_override(text) for text in merged.get("overrides", []))
+    # --set FIELD=VALUE wins over the recipe's value of that field alone; the recipe's other fields stay
+    merged["overrides"] = dict(_override(text) for text in [*chosen.get("overrides", []), *(args.overrides or [])])
     known = {f.name for f in fields(TrainConfig)}
     return TrainConfig(**{k: v for k, v in merged.items() if k in known}), tune
 

@@ -80,7 +80,9 @@ def test_recipe_flags_override_the_recipe(tmp_path):
 
     argv = ["train", "--recipe", "default", "--minutes", "1", "--set", "width=64", "--out", str(tmp_path / "m")]
     cfg, tune = resolve(build_parser(argv).parse_args(argv))
-    assert cfg.minutes == 1 and cfg.overrides == {"width": 64} and cfg.recipe == "default" and tune
+    assert cfg.minutes == 1 and cfg.overrides == {"anchor": "yaw_warp", "width": 64} and cfg.recipe == "default" and tune
+    again = argv + ["--set", "anchor=last"]  # a flag wins over the recipe field by field
+    assert resolve(build_parser(again).parse_args(again))[0].overrides == {"anchor": "last", "width": 64}
     assert cfg.lr == 2e-3 and cfg.mixer == "cached_linear" and cfg.out == tmp_path / "m"
     with pytest.raises(NwmError, match="FIELD"):
         resolve(build_parser(argv).parse_args(argv + ["--set", "nonsense=1"]))
@@ -91,3 +93,15 @@ def test_the_irepa_variant_trains_and_its_checkpoint_loads(tiny_config):
     trained = train(cfg)
     assert trained.model.cfg.repa_dim == 48 and trained.model.repa is not None
     assert load_trained_model(cfg.out).model.cfg.repa_dim == 48
+
+
+def test_counterfactual_worlds_and_mirrors_join_as_datasets_and_train_in_bf16(tiny_config):
+    cfg = tiny_config(counterfactual_worlds=2, counterfactual_steps=12, mirror=True, focus_horizon=2, bf16=True,
+                      overrides={**tiny_config().overrides, "anchor": "yaw_warp"})
+    samples, summary = build_datasets(cfg, load_representation(cfg.representation))
+    assert summary["counterfactual"]["runs"] == 4  # two worlds, each also mirrored
+    assert summary["synthetic"]["trajectories"] == 4  # two trajectories and their mirror images
+    assert summary["counterfactual"]["samples"] == 4 * 11 * 2  # anchors 1..11, two targets each
+    trained = train(cfg)
+    assert trained.model.cfg.anchor == "yaw_warp" and trained.training["arguments"]["bf16"]
+    assert load_trained_model(cfg.out).model.unseen is not None

@@ -1,0 +1,30 @@
+"""Serving tuning: the rule picks what its own measurements say, on worlds of its own."""
+
+import torch
+
+import nwm_core.evaluate.serving as serving
+from nwm_core.data.splits import SERVING_SEED
+from nwm_core.model import ModelConfig, WorldModel
+from nwm_core.representation import load_representation
+from nwm_core.trained_model import TrainedModel
+
+
+def test_tune_serving_picks_the_cheapest_euler_count_and_shortest_history_near_the_best_pair_accuracy(monkeypatch):
+    monkeypatch.setattr(serving, "TUNING_WORLDS", 2)
+    monkeypatch.setattr(serving, "EULER_CHOICES", (1, 2))
+    monkeypatch.setattr(serving, "HISTORY_CHOICES", (1, 2))
+    torch.manual_seed(0)
+    pixel = load_representation("pixel")
+    model = WorldModel(ModelConfig.preset("tiny", latent_channels=pixel.channels, width=32, heads=2, head_width=32,
+                                          head_heads=2, anchor="yaw_warp")).eval()
+    trained = TrainedModel(model, pixel, "pixel", training={"arguments": {"history": 2}})
+    chosen, measured = serving.tune_serving(trained, tolerance=0.02, limit=4)
+    assert measured["data"]["fan_worlds"] == [SERVING_SEED, SERVING_SEED + 1]
+    euler = measured["euler_steps"]
+    best = max(v["pair_accuracy"] for v in euler.values())
+    assert chosen["euler_steps"] == min(e for e, v in euler.items() if v["pair_accuracy"] >= best - 0.02)
+    history = measured["history_frames_at_chosen_steps"]
+    best_h = max(v["pair_accuracy"] for v in history.values())
+    assert chosen["history_frames"] == min(h for h, v in history.items() if v["pair_accuracy"] >= best_h - 0.02)
+    for v in [*euler.values(), *history.values()]:
+        assert 0 <= v["pair_accuracy"] <= 1 and v["sharpness"] > 0 and v["latent_cos"] > 0
