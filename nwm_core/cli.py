@@ -22,6 +22,7 @@ COMMANDS: dict[str, tuple[str, str]] = {
     "eval": ("nwm_core.evaluate.cli", "evaluate a world model: Direct/Rollout@h, baselines, diagnostics"),
     "action-eval": ("nwm_core.evaluate.action_eval", "counterfactual action accuracy of checkpoints side by side (ablations)"),
     "plan-eval": ("nwm_core.planning.evaluate", "CEM toward real goal frames 2 s ahead: ATE/RPE vs random and constant-velocity baselines"),
+    "nav-eval": ("nwm_core.evaluate.navigation", "closed-loop navigation to goal images in held-out worlds: success, SPL vs baselines"),
     "probe": ("nwm_core.evaluate.probe", "frozen linear SE(2) motion probe: R² of (dx, dy, dtheta) from latent pairs"),
     "bench": ("nwm_core.bench.cli", "cost benchmarks: `nwm bench plan` times a CEM planning call per mode"),
 }

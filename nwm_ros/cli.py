@@ -15,6 +15,8 @@ from nwm_core.cli import COMMANDS, main as core_main
 COMMANDS.update({
     "bag": ("nwm_ros.bag_cli", "convert, replay, or run the model over recordings"),
     "demo": ("nwm_ros.demo", "replay the sample bag into nwm_node, predict candidates, plan; write pictures"),
+    "sim": ("nwm_ros.sim", "nwm_sim: a robot in a synthetic world (camera, odom, cmd_vel, ~/path, goal image)"),
+    "navigate": ("nwm_ros.navigate", "nwm_node + nwm_sim + nwm_follower in one process: drive to a goal image"),
 })
 BENCHMARKS["executor"] = ("nwm_ros.bench_executor", "messages an executor delivers at a fixed rate: stock rclpy vs ServingExecutor")
 

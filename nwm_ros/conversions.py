@@ -11,7 +11,7 @@ import math
 import numpy as np
 from builtin_interfaces.msg import Time
 from geometry_msgs.msg import PoseStamped
-from nav_msgs.msg import Path
+from nav_msgs.msg import Odometry, Path
 from sensor_msgs.msg import CompressedImage, Image
 
 from nwm_core.data.image_codecs import decode_jpeg, raw_image_to_rgb
@@ -65,14 +65,35 @@ def rgb_to_image(rgb: np.ndarray, stamp: Time, frame_id: str) -> Image:
     return image
 
 
+def planar_pose(pose, what: str = "odometry pose") -> np.ndarray:
+    """(x, y, yaw) of a geometry_msgs/Pose; a non-finite pose is rejected."""
+    p, q = pose.position, pose.orientation
+    yaw = math.atan2(2.0 * (q.w * q.z + q.x * q.y), 1.0 - 2.0 * (q.y * q.y + q.z * q.z))
+    planar = np.array([p.x, p.y, yaw], dtype=np.float64)
+    if not np.isfinite(planar).all() or not all(map(math.isfinite, (q.x, q.y, q.z, q.w))):
+        raise DataError(f"{what} is not finite: position ({p.x}, {p.y}), orientation ({q.x}, {q.y}, {q.z}, {q.w})")
+    return planar
+
+
 def odometry_pose(message) -> np.ndarray:
     """(x, y, yaw) of a nav_msgs/Odometry; a non-finite pose is rejected."""
-    p, q = message.pose.pose.position, message.pose.pose.orientation
-    yaw = math.atan2(2.0 * (q.w * q.z + q.x * q.y), 1.0 - 2.0 * (q.y * q.y + q.z * q.z))
-    pose = np.array([p.x, p.y, yaw], dtype=np.float64)
-    if not np.isfinite(pose).all() or not all(map(math.isfinite, (q.x, q.y, q.z, q.w))):
-        raise DataError(f"odometry pose is not finite: position ({p.x}, {p.y}), orientation ({q.x}, {q.y}, {q.z}, {q.w})")
-    return pose
+    return planar_pose(message.pose.pose)
+
+
+def path_poses(path: Path) -> np.ndarray:
+    """(K, 3) planar poses of a nav_msgs/Path; a non-finite pose is rejected."""
+    return np.array([planar_pose(p.pose, f"path pose {i}") for i, p in enumerate(path.poses)]).reshape(-1, 3)
+
+
+def planar_odometry(pose: np.ndarray, twist: np.ndarray, stamp: Time, frame_id: str = "odom",
+                    child_frame_id: str = "base_link") -> Odometry:
+    """nav_msgs/Odometry of a planar pose (x, y, yaw) and twist (speed, yaw rate) in the child frame."""
+    message = Odometry()
+    message.header.stamp, message.header.frame_id, message.child_frame_id = stamp, frame_id, child_frame_id
+    message.pose.pose.position.x, message.pose.pose.position.y = float(pose[0]), float(pose[1])
+    message.pose.pose.orientation.z, message.pose.pose.orientation.w = math.sin(pose[2] / 2), math.cos(pose[2] / 2)
+    message.twist.twist.linear.x, message.twist.twist.angular.z = float(twist[0]), float(twist[1])
+    return message
 
 
 def candidates_to_array(candidates: list[ActionSequence], max_candidates: int, max_steps: int) -> np.ndarray:

@@ -32,6 +32,7 @@ SERVING_SEED = 900_000  # choosing the serving Euler steps and history length
 EVAL_SEED = 910_000  # `nwm eval`
 COUNTERFACTUAL_SEED = 920_000  # counterfactual evaluation and `nwm plan-eval`
 PROBE_SEED = 930_000  # `nwm probe`, the frozen linear motion probe
+NAV_SEED = 940_000  # `nwm nav-eval`: closed-loop navigation episodes, one world and task per seed
 
 
 def synth_source(count: int, first_seed: int, steps: int) -> str:

@@ -18,5 +18,6 @@ def test_specs_are_optional_real_sources_and_disjoint_synthetic_seed_ranges():
     ranges = sorted((int(first), int(first) + int(count))
                     for count, first, _ in (s.where.split("@") for s in synthetic))
     assert all(end <= start for (_, end), (start, _) in zip(ranges, ranges[1:]))
-    seeds = [splits.TRAIN_SEED, splits.SERVING_SEED, splits.EVAL_SEED, splits.COUNTERFACTUAL_SEED, splits.PROBE_SEED]
+    seeds = [splits.TRAIN_SEED, splits.SERVING_SEED, splits.EVAL_SEED, splits.COUNTERFACTUAL_SEED, splits.PROBE_SEED,
+             splits.NAV_SEED]
     assert seeds == sorted(set(seeds))

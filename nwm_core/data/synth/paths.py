@@ -11,21 +11,31 @@ from nwm_core.data.trajectory import arc_action, compose_pose, wrap_angle
 CLEARANCE_METRES = 0.6
 
 
-def is_free(world: World, point: np.ndarray, clearance: float = CLEARANCE_METRES) -> bool:
-    """True when `point` is inside the arena, outside every box, and `clearance` from every wall.
+def free_points(world: World, points: np.ndarray, clearance: float = CLEARANCE_METRES, chunk: int = 256) -> np.ndarray:
+    """(N,) bool: each of the (N, 2) points is inside the arena, outside every box, and `clearance` from every wall.
 
     Inside/outside comes from the parity of wall crossings of a ray towards +x: inside the
-    arena alone gives one crossing, inside a box as well gives two.
+    arena alone gives one crossing, inside a box as well gives two. Vectorised (in chunks that
+    bound the points x rays x segments arrays) so a whole occupancy grid costs one call.
     """
-    distance, _, _ = cast_rays(world, point[None], np.linspace(-np.pi, np.pi, 16, endpoint=False)[None])
-    if distance.min() < clearance:
-        return False
+    points = np.atleast_2d(np.asarray(points, dtype=np.float64))
+    angles = np.linspace(-np.pi, np.pi, 16, endpoint=False)
     edge = world.ends - world.starts
-    with np.errstate(divide="ignore", invalid="ignore"):
-        t = (point[1] - world.starts[:, 1]) / edge[:, 1]
-        crossing_x = world.starts[:, 0] + t * edge[:, 0]
-    crossings = np.sum((t >= 0) & (t < 1) & (crossing_x > point[0]))
-    return bool(crossings % 2 == 1)
+    free = np.empty(len(points), dtype=bool)
+    for first in range(0, len(points), chunk):
+        part = points[first : first + chunk]
+        with np.errstate(divide="ignore", invalid="ignore", over="ignore"):  # texture coords of rays hitting nothing
+            distance, _, _ = cast_rays(world, part, np.broadcast_to(angles, (len(part), len(angles))))
+            t = (part[:, 1:2] - world.starts[:, 1]) / edge[:, 1]
+            crossing_x = world.starts[:, 0] + t * edge[:, 0]
+        crossings = np.sum((t >= 0) & (t < 1) & (crossing_x > part[:, 0:1]), axis=1)
+        free[first : first + chunk] = (distance.min(axis=1) >= clearance) & (crossings % 2 == 1)
+    return free
+
+
+def is_free(world: World, point: np.ndarray, clearance: float = CLEARANCE_METRES) -> bool:
+    """True when the (2,) `point` is free (see `free_points`)."""
+    return bool(free_points(world, point, clearance)[0])
 
 
 def random_free_point(world: World, rng: np.random.Generator) -> np.ndarray:
@@ -76,4 +86,4 @@ def arc_is_free(world: World, origin: np.ndarray, speed: float, yaw_rate: float,
     A counterfactual target must be a view the robot could have reached, not one from inside a box.
     """
     points = compose_pose(origin, arc_action(speed, yaw_rate, np.linspace(seconds / checks, seconds, checks)))
-    return all(is_free(world, point[:2], clearance) for point in points)
+    return bool(free_points(world, points[:, :2], clearance).all())

@@ -1,0 +1,387 @@
+"""`nwm nav-eval`: closed-loop navigation to a goal image in held-out synthetic worlds.
+
+    nwm nav-eval --episodes 50                              # embedded default, all four methods
+    nwm nav-eval --episodes 4 --methods cem,oracle --out out/nav
+
+Each episode is one world from `splits.NAV_SEED` on, a start and a goal pose 2-6 m away
+(in view or around a corner, `nwm_core.sim.tasks`); the goal image is the rendered view at
+the goal pose. The robot (`SimRobot`) runs at 20 Hz of simulated time, the camera enters the
+model's history at 4 Hz, and the planner re-plans every `--replan-period` s while the
+`PlanFollower` executes the first `--execute-steps` steps of the latest plan: the same
+Predictor, CEM and follower logic as `nwm navigate` through nwm_node, but in-process with the
+clock paused while the model computes, so results are deterministic and fast. The planner
+stops the episode (arrives) when standing still is predicted at least `--stop-margin` closer
+to the goal than its plan.
+
+Methods, all through the same loop: cem; random (CEM's own samples with random scores, and
+a stop candidate among them: what the model's scores add); constant_velocity (keeps the
+current twist: the robot starts at 0.5 m/s along its heading where that is free); oracle
+(steers along the shortest path to the known goal pose: an upper bound).
+Success = ending within 0.5 m and 30 degrees of the goal pose; "reached" = within them at
+any time; SPL = success x shortest / max(driven, shortest). Intervals are 95% bootstrap
+over episodes; episodes already in --out/episodes.jsonl are skipped (resumable).
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+from dataclasses import asdict, dataclass
+from pathlib import Path
+
+import numpy as np
+import torch
+from tqdm import tqdm
+
+from nwm_core.checkpoint import checkpoint_paths
+from nwm_core.data.splits import NAV_SEED
+from nwm_core.data.synth.paths import arc_is_free
+from nwm_core.data.synth.render import Camera
+from nwm_core.data.synth.world import World
+from nwm_core.data.trajectory import STEP_SECONDS
+from nwm_core.errors import DataError
+from nwm_core.evaluate.bootstrap import bootstrap_mean
+from nwm_core.planning import PRIORS, PlanConfig
+from nwm_core.planning.samplers import initial_knots, knots_to_steps, sample_knots
+from nwm_core.serving import Predictor
+from nwm_core.sim.follower import OracleSteering, PlanFollower
+from nwm_core.sim.robot import Limits, SimRobot
+from nwm_core.sim.tasks import NavigationTask, navigation_task, pose_error
+from nwm_core.trained_model import describe, load_trained_model
+
+METHODS = ("cem", "random", "constant_velocity", "oracle")
+START_SPEED = 0.5  # m/s along the start heading: what constant velocity keeps
+
+
+@dataclass(frozen=True)
+class NavSettings:
+    """One evaluation's loop, planner and success criteria; saved beside the results to guard resuming."""
+
+    time_limit_s: float = 30.0
+    control_dt: float = 0.05
+    replan_period_s: float = 1.0
+    execute_steps: int = 4
+    candidates: int = 120
+    top_k: int = 3
+    iterations: int = 1
+    euler_steps: int = 0  # 0 = the checkpoint's serving default
+    stop_margin: float = 0.0
+    success_m: float = 0.5
+    success_deg: float = 30.0
+    camera_width: int = 128
+    camera_height: int = 96
+
+    @property
+    def camera(self) -> Camera:
+        return Camera(width=self.camera_width, height=self.camera_height)
+
+
+class Replanning:
+    """Re-plans every `replan_period_s` of simulated time and follows the latest plan."""
+
+    uses_camera = False
+
+    def __init__(self, settings: NavSettings):
+        self.settings = settings
+        self.follower = PlanFollower(settings.execute_steps)
+        self.ticks_per_plan = max(1, round(settings.replan_period_s / settings.control_dt))
+        self.arrived, self.plan_calls, self.plan_s = False, 0, 0.0
+
+    def act(self, tick: int, robot: SimRobot, frame: np.ndarray | None) -> tuple[float, float, bool]:
+        now = tick * self.settings.control_dt
+        if frame is not None:
+            self.observe(now, robot, frame)
+        if tick % self.ticks_per_plan == 0:
+            self.plan_calls += 1
+            actions = self.replan()
+            if actions is None:
+                self.arrived = True
+                self.follower.stop()
+            else:
+                self.follower.accept(actions, now)
+        return (*self.follower.command(now), self.arrived)
+
+    def observe(self, now: float, robot: SimRobot, frame: np.ndarray) -> None:
+        """A camera frame, 4 times per simulated second; planners without a model ignore it."""
+
+    def replan(self) -> np.ndarray | None:
+        """Per-step actions (S, 3), or None to stop here (arrived)."""
+        raise NotImplementedError
+
+
+class CemPolicy(Replanning):
+    """CEM toward the goal image through the Predictor, exactly as nwm_node's plan_trajectory runs it."""
+
+    uses_camera = True
+
+    def __init__(self, predictor: Predictor, goal_rgb: np.ndarray, settings: NavSettings):
+        super().__init__(settings)
+        self.predictor, self.goal_rgb = predictor, goal_rgb
+
+    def observe(self, now: float, robot: SimRobot, frame: np.ndarray) -> None:
+        self.predictor.add_frame(frame, int(round(now * 1e9)), robot.pose)
+
+    def replan(self) -> np.ndarray | None:
+        s = self.settings
+        plan = self.predictor.plan(self.goal_rgb, num_candidates=s.candidates, top_k=s.top_k, iterations=s.iterations,
+                                   euler_steps=s.euler_steps or None)
+        stop = self.predictor.predict(np.zeros((1, len(plan.actions), 3)), euler_steps=s.euler_steps or None,
+                                      goal_rgb=self.goal_rgb, return_frames=False)
+        self.plan_s += (plan.compute_ms + stop.compute_ms) / 1e3
+        return None if stop.scores[0] <= plan.score - s.stop_margin else plan.actions
+
+
+class RandomPolicy(Replanning):
+    """CEM's samples (the Predictor's generator seed, so the very same candidates) ranked by random scores."""
+
+    def __init__(self, config: PlanConfig, seed: int, settings: NavSettings, generator_seed: int = 0):  # Predictor seed
+        super().__init__(settings)
+        self.config, self.generator_seed = config, generator_seed
+        self.rng = np.random.default_rng((seed, 1))
+
+    def replan(self) -> np.ndarray | None:
+        c = self.config
+        if self.rng.integers(c.candidates + 1) == c.candidates:  # the stop candidate ranked first
+            return None
+        generator = torch.Generator().manual_seed(self.generator_seed)
+        mean, std = initial_knots(c.prior, c.sampler)
+        for _ in range(c.iterations):
+            knots = sample_knots(mean, std, c.candidates, generator)
+            elite = torch.from_numpy(self.rng.permutation(c.candidates)[: c.top_k])
+            mean, std = knots[elite].mean(0), knots[elite].std(0, correction=0)
+        return knots_to_steps(mean[None], c.steps)[0].double().numpy()
+
+
+class ConstantVelocity:
+    """Keeps the current twist (zero once a wall has stopped it); never arrives."""
+
+    uses_camera = False
+    plan_calls, plan_s = 0, 0.0
+
+    def act(self, tick: int, robot: SimRobot, frame: np.ndarray | None) -> tuple[float, float, bool]:
+        return float(robot.twist[0]), float(robot.twist[1]), False
+
+
+class Oracle:
+    """`OracleSteering` along the shortest path to the known goal pose."""
+
+    uses_camera = False
+    plan_calls, plan_s = 0, 0.0
+
+    def __init__(self, task: NavigationTask, limits: Limits):
+        self.steering = OracleSteering(task.waypoints, task.goal, limits)
+
+    def act(self, tick: int, robot: SimRobot, frame: np.ndarray | None) -> tuple[float, float, bool]:
+        return self.steering.command(robot.pose)
+
+
+def start_robot(world: World, task: NavigationTask, settings: NavSettings, limits: Limits = Limits()) -> SimRobot:
+    """The robot at the task's start, already moving at START_SPEED where the straight second ahead is free."""
+    robot = SimRobot(world, task.start, limits, camera=settings.camera)
+    if arc_is_free(world, task.start, START_SPEED, 0.0, 1.0, clearance=robot.radius):
+        robot.twist[:] = START_SPEED, 0.0
+    return robot
+
+
+def run_episode(world: World, task: NavigationTask, policy, settings: NavSettings, method: str = "") -> dict:
+    """Drive one episode to arrival or the time limit; the record holds metrics and the 4 Hz poses."""
+    robot = start_robot(world, task, settings)
+    ticks_per_frame = max(1, round(STEP_SECONDS / settings.control_dt))
+
+    def within(pose: np.ndarray) -> bool:
+        metres, degrees = pose_error(pose, task.goal)
+        return metres <= settings.success_m and degrees <= settings.success_deg
+
+    poses, reached_s, arrived = [robot.pose.copy()], None, False
+    for tick in range(int(round(settings.time_limit_s / settings.control_dt))):
+        frame = robot.render() if policy.uses_camera and tick % ticks_per_frame == 0 else None
+        speed, yaw_rate, arrived = policy.act(tick, robot, frame)
+        if arrived:
+            break
+        robot.step(speed, yaw_rate, settings.control_dt)
+        if reached_s is None and within(robot.pose):
+            reached_s = robot.time_s
+        if (tick + 1) % ticks_per_frame == 0:
+            poses.append(robot.pose.copy())
+    final_m, final_deg = pose_error(robot.pose, task.goal)
+    success = within(robot.pose)
+    shortest = task.shortest_m
+    return {"method": method, "seed": task.seed, "in_view": task.in_view, "success": bool(success),
+            "reached": reached_s is not None, "time_to_goal_s": reached_s, "arrived": bool(arrived),
+            "duration_s": robot.time_s, "path_m": robot.distance_m, "shortest_m": shortest,
+            "spl": float(success) * shortest / max(robot.distance_m, shortest), "collisions": robot.collisions,
+            "final_m": final_m, "final_deg": final_deg, "plan_calls": policy.plan_calls, "plan_s": policy.plan_s,
+            "poses": np.round(np.array(poses + [robot.pose]), 4).tolist()}
+
+
+def make_policy(method: str, world: World, task: NavigationTask, settings: NavSettings, trained):
+    if method == "cem":
+        goal_rgb = start_robot(world, task, settings).renderer.render(task.goal)[0]
+        return CemPolicy(Predictor(trained), goal_rgb, settings)
+    if method == "random":
+        config = PlanConfig(candidates=settings.candidates, top_k=settings.top_k, iterations=settings.iterations,
+                            prior=PRIORS[trained.serving["action_prior"]])  # the prior the Predictor samples from
+        return RandomPolicy(config, task.seed, settings)
+    if method == "constant_velocity":
+        return ConstantVelocity()
+    return Oracle(task, Limits())
+
+
+# --- report --------------------------------------------------------------------------------------
+METRICS = ("success", "reached", "spl", "time_to_goal_s", "collisions", "final_m")
+LABELS = {"cem": "CEM", "random": "random-best CEM", "constant_velocity": "constant velocity", "oracle": "oracle"}
+
+
+def _interval(values, episodes) -> dict | None:
+    values = np.asarray(values, dtype=np.float64)
+    keep = np.isfinite(values)
+    if not keep.any():
+        return None
+    mean, low, high = bootstrap_mean(values[keep], np.asarray(episodes)[keep])
+    return {"mean": mean, "low": low, "high": high, "n": int(keep.sum())}
+
+
+def summarise(records: list[dict], methods: list[str]) -> dict:
+    """Per method: each metric's mean with its 95% episode bootstrap; paired CEM - baseline differences."""
+    by = {m: sorted((r for r in records if r["method"] == m), key=lambda r: r["seed"]) for m in methods}
+    value = lambda r, k: np.nan if r[k] is None else float(r[k])  # noqa: E731  (time to goal: reached only)
+    summary = {m: {"episodes": len(rs),
+                   **{k: _interval([value(r, k) for r in rs], [r["seed"] for r in rs]) for k in METRICS},
+                   "plan_s_per_call": sum(r["plan_s"] for r in rs) / max(1, sum(r["plan_calls"] for r in rs))}
+               for m, rs in by.items()}
+    paired = {}
+    if "cem" in by:
+        cem = {r["seed"]: r for r in by["cem"]}
+        for m in methods:
+            common = [r for r in by[m] if r["seed"] in cem and m != "cem"]
+            if common:
+                paired[f"cem_minus_{m}"] = {k: _interval([float(cem[r["seed"]][k]) - float(r[k]) for r in common],
+                                                         [r["seed"] for r in common]) for k in ("success", "spl")}
+    return {"methods": summary, "paired": paired}
+
+
+def markdown(report: dict) -> str:
+    f = lambda d, p=2: "–" if d is None else f"{d['mean']:.{p}f} [{d['low']:.{p}f}, {d['high']:.{p}f}]"  # noqa: E731
+    s = report["settings"]
+    lines = [f"# nwm nav-eval\n\n{report['model']}; {report['episodes']} episodes (seeds {NAV_SEED}+), "
+             f"{s['time_limit_s']:.0f} s limit, re-plan every {s['replan_period_s']} s executing {s['execute_steps']} "
+             f"steps, {s['candidates']} candidates, top-{s['top_k']}, {s['iterations']} CEM update(s), "
+             f"stop margin {s['stop_margin']}.\n",
+             f"Success = ending within {s['success_m']} m and {s['success_deg']:.0f}° of the goal pose; reached = "
+             "within them at any time; time to goal over reached episodes; collisions per episode. "
+             "Mean [95% bootstrap over episodes].\n",
+             "| method | episodes | success | reached | SPL | time to goal (s) | collisions | final distance (m) |",
+             "|---|---:|---:|---:|---:|---:|---:|---:|"]
+    for m, d in report["summary"]["methods"].items():
+        lines.append(f"| {LABELS[m]} | {d['episodes']} | {f(d['success'])} | {f(d['reached'])} | {f(d['spl'])} | "
+                     f"{f(d['time_to_goal_s'], 1)} | {f(d['collisions'])} | {f(d['final_m'])} |")
+    if report["summary"]["paired"]:
+        lines += ["", "Paired differences, CEM - method (positive: CEM better):", "",
+                  "| method | success | SPL |", "|---|---:|---:|"]
+        lines += [f"| {LABELS[k.removeprefix('cem_minus_')]} | {f(d['success'])} | {f(d['spl'])} |"
+                  for k, d in report["summary"]["paired"].items()]
+    return "\n".join(lines) + "\n"
+
+
+# --- command -------------------------------------------------------------------------------------
+def add_arguments(parser: argparse.ArgumentParser) -> None:
+    defaults = NavSettings()
+    parser.add_argument("--checkpoint", help="world-model checkpoint (default: the embedded one)")
+    parser.add_argument("--episodes", type=int, default=50, help=f"held-out worlds, seeds {NAV_SEED} on")
+    parser.add_argument("--methods", default=",".join(METHODS), help=f"comma-separated subset of {','.join(METHODS)}")
+    parser.add_argument("--time-limit", type=float, default=defaults.time_limit_s, help="seconds of simulated time")
+    parser.add_argument("--replan-period", type=float, default=defaults.replan_period_s, help="seconds between plans")
+    parser.add_argument("--execute-steps", type=int, default=defaults.execute_steps,
+                        help="0.25 s plan steps executed before the robot stands still waiting for a plan")
+    parser.add_argument("--candidates", type=int, default=defaults.candidates)
+    parser.add_argument("--top-k", type=int, default=defaults.top_k)
+    parser.add_argument("--iterations", type=int, default=defaults.iterations, help="CEM updates")
+    parser.add_argument("--euler-steps", type=int, default=0, help="0 = the checkpoint's serving value")
+    parser.add_argument("--stop-margin", type=float, default=defaults.stop_margin,
+                        help="arrive when standing still is predicted this much closer to the goal than the plan")
+    parser.add_argument("--gif-episodes", type=int, default=1, help="animated GIFs of the first N episodes' CEM run")
+    parser.add_argument("--threads", type=int, default=1, help="torch CPU threads")
+    parser.add_argument("--out", type=Path, default=Path("docs/results/nav_eval"), help="output folder")
+
+
+def _settings_and_methods(args) -> tuple[NavSettings, list[str]]:
+    methods = [m.strip() for m in args.methods.split(",") if m.strip()]
+    unknown = sorted(set(methods) - set(METHODS))
+    if unknown or not methods:
+        raise DataError(f"--methods: unknown {', '.join(unknown) or '(none given)'}; choose from {', '.join(METHODS)}")
+    if args.episodes < 1 or args.time_limit <= 0 or args.replan_period <= 0 or args.execute_steps < 1:
+        raise DataError("--episodes and --execute-steps must be at least 1; --time-limit and --replan-period positive")
+    settings = NavSettings(time_limit_s=args.time_limit, replan_period_s=args.replan_period,
+                           execute_steps=args.execute_steps,
+                           candidates=args.candidates, top_k=args.top_k, iterations=args.iterations,
+                           euler_steps=args.euler_steps, stop_margin=args.stop_margin)
+    PlanConfig(candidates=settings.candidates, top_k=settings.top_k, iterations=settings.iterations)  # validates them
+    return settings, methods
+
+
+def load_records(out: Path, identity: dict) -> list[dict]:
+    """Episodes already run with these settings; another run's folder is refused rather than mixed in."""
+    settings_file, records_file = out / "settings.json", out / "episodes.jsonl"
+    if settings_file.is_file():
+        saved = json.loads(settings_file.read_text())
+        if saved != identity:
+            changed = sorted(k for k in identity.keys() | saved.keys() if identity.get(k) != saved.get(k))
+            raise DataError(f"{out} holds a nav-eval run with other settings ({', '.join(changed)}); "
+                            "pass another --out or delete that folder")
+    out.mkdir(parents=True, exist_ok=True)
+    settings_file.write_text(json.dumps(identity, indent=1) + "\n")
+    if not records_file.is_file():
+        return []
+    return [json.loads(line) for line in records_file.read_text().splitlines() if line.strip()]
+
+
+def run(args: argparse.Namespace) -> int:
+    from nwm_core.evaluate.navigation_plot import episode_gif, plot_episode  # matplotlib only here
+
+    torch.set_num_threads(args.threads)
+    settings, methods = _settings_and_methods(args)
+    trained = load_trained_model(args.checkpoint) if {"cem", "random"} & set(methods) else None
+    model = describe(trained) if trained else "no model (baselines only)"
+    sha256 = json.loads(checkpoint_paths(trained.source)[1].read_text())["sha256"] if trained else None
+    identity = {"settings": asdict(settings), "checkpoint": trained.source if trained else None,
+                "checkpoint_sha256": sha256}
+    records = load_records(args.out, identity)
+    done = {(r["method"], r["seed"]) for r in records}
+    seeds = range(NAV_SEED, NAV_SEED + args.episodes)
+    todo = [(seed, m) for seed in seeds for m in methods if (m, seed) not in done]
+    print(f"nav-eval {model}: {args.episodes} episodes x {len(methods)} methods, {len(todo)} to run "
+          f"({len(done)} already in {args.out / 'episodes.jsonl'})", flush=True)
+    tasks: dict[int, tuple[World, NavigationTask]] = {}
+
+    def task_of(seed: int) -> tuple[World, NavigationTask]:
+        if seed not in tasks:
+            tasks[seed] = navigation_task(seed)
+        return tasks[seed]
+
+    with (args.out / "episodes.jsonl").open("a") as log:
+        for seed, method in tqdm(todo, desc="nav-eval", unit="episode"):
+            world, task = task_of(seed)
+            record = run_episode(world, task, make_policy(method, world, task, settings, trained), settings, method)
+            records.append(record)
+            log.write(json.dumps(record) + "\n")
+            log.flush()
+    records = [r for r in records if r["seed"] in seeds and r["method"] in methods]
+    fresh = {seed for seed, _ in todo}  # pictures of episodes run before are already drawn
+    for index, seed in enumerate(seeds):
+        picture = args.out / f"episode_{seed}.png"
+        if seed not in fresh and picture.is_file():
+            continue
+        world, task = task_of(seed)
+        episode = {r["method"]: r for r in records if r["seed"] == seed}
+        plot_episode(picture, world, task, episode, settings.camera)
+        if index < args.gif_episodes:
+            shown = "cem" if "cem" in episode else methods[0]
+            episode_gif(args.out / f"episode_{seed}_{shown}.gif", world, task, episode[shown], settings.camera)
+    report = {"model": model, "checkpoint": identity["checkpoint"], "episodes": args.episodes, "methods": methods,
+              "settings": asdict(settings), "first_seed": NAV_SEED,
+              "tasks": [task_of(s)[1].to_dict() for s in seeds],
+              "summary": summarise(records, methods)}
+    (args.out / "nav_eval.json").write_text(json.dumps(report, indent=1) + "\n")
+    (args.out / "nav_eval.md").write_text(markdown(report))
+    print((args.out / "nav_eval.md").read_text())
+    return 0
