@@ -14,6 +14,10 @@
   <depend>nav_msgs</depend>
   <depend>geometry_msgs</depend>
   <depend>diagnostic_msgs</depend>
+  <depend>rosgraph_msgs</depend>
+  <depend>rcl_interfaces</depend>
+  <depend>lifecycle_msgs</depend>
+  <depend>action_msgs</depend>
   <depend>nwm_msgs</depend>
 
   <exec_depend>python3-numpy</exec_depend>
@@ -22,6 +26,7 @@
   <exec_depend>python3-torch</exec_depend>
 
   <test_depend>python3-pytest</test_depend>
+  <test_depend>python3-yaml</test_depend>
 
   <export>
     <build_type>ament_python</build_type>

@@ -15,6 +15,7 @@ setup(
     data_files=[
         ("share/ament_index/resource_index/packages", [f"resource/{PACKAGE}"]),
         (f"share/{PACKAGE}", ["package.xml"]),
+        (f"share/{PACKAGE}/config", ["config/nwm_node.yaml"]),  # example parameters: --params-file
     ],
     install_requires=[],  # pinned in requirements.txt; ROS packages come from the workspace
     tests_require=["pytest"],
@@ -22,6 +23,8 @@ setup(
         "console_scripts": [
             "nwm = nwm_ros.cli:main",
             "nwm_node = nwm_ros.node:main",
+            "nwm_sim = nwm_ros.sim:main",
+            "nwm_follower = nwm_ros.follower:main",
         ],
     },
 )

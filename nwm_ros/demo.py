@@ -36,13 +36,17 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 
 
 def candidate_actions(truth: np.ndarray, count: int, seed: int = 0) -> np.ndarray:
-    """(count, S, 3): the true steps first, then straight / left / right / stop, then random spreads."""
+    """(count, S, 3): the true steps first, then straight / left / right / stop, then random spreads.
+
+    Left and right turn 0.1 rad a step (46 degrees over 2 s): enough to see the view swing
+    the right way while about half of the current view stays in sight.
+    """
     steps = len(truth)
     forward = max(float(np.linalg.norm(truth[:, :2], axis=1).mean()), 0.05)
     named = [truth,
              np.tile([forward, 0.0, 0.0], (steps, 1)),
-             np.tile([forward, 0.0, 0.25], (steps, 1)),
-             np.tile([forward, 0.0, -0.25], (steps, 1)),
+             np.tile([forward, 0.0, 0.1], (steps, 1)),
+             np.tile([forward, 0.0, -0.1], (steps, 1)),
              np.zeros((steps, 3))]
     rng = np.random.default_rng(seed)
     spread = [np.tile(rng.normal([forward, 0.0, 0.0], [0.5 * forward, 0.02, 0.2]), (steps, 1)) for _ in range(max(0, count - 5))]

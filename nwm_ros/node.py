@@ -1,9 +1,14 @@
 """`nwm_node`: a lifecycle node that keeps the history cache current and serves predictions.
 
 It is a thin shell over `nwm_core.serving.Predictor`: this file converts messages, declares
-parameters, and maps errors to replies. Configure loads the checkpoint; activate starts the
-subscriptions. The service and action exist from construction so that a request made before
-activation, or before the first frame, gets a clear "not ready" instead of silence.
+parameters, and maps errors to replies. Configure loads the checkpoint and creates the
+publishers and the diagnostics timer; activate creates the subscriptions; deactivate destroys
+them; cleanup drops the model. The service and action exist from construction so that a
+request made before activation, or before the first frame, gets a clear "not ready".
+
+Requests compute one at a time (one lock around every model call): a prediction that arrives
+during a plan waits for it, and a second plan goal while one is accepted is rejected. A plan
+checks for cancellation after every CEM iteration and then ends CANCELED.
 """
 
 from __future__ import annotations
@@ -12,17 +17,19 @@ import sys
 import threading
 import time
 from collections import deque
+from collections.abc import Callable
 
 import numpy as np
 import rclpy
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
 from nav_msgs.msg import Odometry, Path
-from rcl_interfaces.msg import FloatingPointRange, IntegerRange, ParameterDescriptor
+from rcl_interfaces.msg import FloatingPointRange, IntegerRange, ParameterDescriptor, SetParametersResult
 from rclpy.action import ActionServer, CancelResponse, GoalResponse
 from rclpy.callback_groups import MutuallyExclusiveCallbackGroup
 from rclpy.executors import ExternalShutdownException
 from rclpy.lifecycle import LifecycleNode, LifecycleState, TransitionCallbackReturn
-from rclpy.qos import qos_profile_sensor_data
+from rclpy.parameter import Parameter
+from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy, qos_profile_sensor_data
 from sensor_msgs.msg import CompressedImage, Image
 
 from nwm_core.errors import NwmError
@@ -34,6 +41,7 @@ from nwm_ros.conversions import (
     candidates_to_array,
     compressed_to_rgb,
     image_to_rgb,
+    STEP_DT,
     ns_to_stamp,
     odometry_pose,
     poses_to_path,
@@ -44,6 +52,11 @@ from nwm_ros.executor import ServingExecutor
 
 MODES = {PredictFutures.Request.MODE_DIRECT: "direct", PredictFutures.Request.MODE_ROLLOUT: "rollout"}
 IMAGE_TOPIC_TYPES = ("raw", "compressed", "both")
+ZERO_STAMP_POLICIES = ("reject", "receive_time")
+STEP_NS = int(STEP_DT * 1e9)
+# Best effort takes both best-effort and reliable publishers (a reliable subscription refuses the former).
+ODOMETRY_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=50, reliability=ReliabilityPolicy.BEST_EFFORT,
+                          durability=DurabilityPolicy.VOLATILE)
 
 
 def _int_param(description: str, low: int, high: int) -> ParameterDescriptor:
@@ -54,18 +67,37 @@ def _float_param(description: str, low: float, high: float) -> ParameterDescript
     return ParameterDescriptor(description=description, floating_point_range=[FloatingPointRange(from_value=low, to_value=high)])
 
 
+def _read_only(description: str) -> ParameterDescriptor:
+    return ParameterDescriptor(description=description, read_only=True)
+
+
 PARAMETERS = {
-    "checkpoint": ("", ParameterDescriptor(description="world-model checkpoint (.safetensors with its .json); empty = the embedded default", read_only=True)),
-    "device": ("cpu", ParameterDescriptor(description="torch device for the model, e.g. cpu or cuda:0", read_only=True)),
-    "history_frames": (0, _int_param("history frames kept in the cache; 0 = the checkpoint's serving default", 0, 128)),
+    "checkpoint": ("", _read_only("world-model checkpoint (.safetensors with its .json); empty = the embedded default")),
+    "device": ("cpu", _read_only("torch device for the model, e.g. cpu or cuda:0")),
+    "image_topic_type": ("both", _read_only("camera input: raw (image), compressed (image/compressed) or both")),
+    "autostart": (True, _read_only("configure and activate at start-up (false: wait for a lifecycle manager)")),
+    "history_frames": (0, _int_param("history frames kept in the cache; 0 = the checkpoint's serving default; "
+                                     "set while unconfigured (read at configure)", 0, 128)),
     "sample_rate_hz": (4.0, _float_param("rate at which camera frames enter the history (the model's 4 Hz)", 0.5, 30.0)),
     "euler_steps": (0, _int_param("Euler steps when a request says 0; 0 = the checkpoint's serving default", 0, 200)),
     "max_candidates": (256, _int_param("largest candidate batch a request may carry", 1, 4096)),
     "max_steps": (16, _int_param("most action steps per candidate", 1, 64)),
+    "max_iterations": (100, _int_param("most CEM iterations a plan goal may ask for", 1, 1000)),
     "max_image_bytes": (8 * 1024 * 1024, _int_param("largest image (raw or compressed, bytes) accepted on any input", 1024, 256 * 1024 * 1024)),
-    "image_topic_type": ("both", ParameterDescriptor(description="camera input: raw (image), compressed (image/compressed) or both", read_only=True)),
+    "base_frame": ("base_link", ParameterDescriptor(description="robot frame: odometry child_frame_id must match it (empty "
+                                                                "child_frame_id is taken as it); plans without odometry use it")),
+    "predicted_frame_id": ("", ParameterDescriptor(description="frame id of predicted images; empty = the camera's frame id")),
+    "zero_stamp": ("reject", ParameterDescriptor(description="inputs stamped 0 (unset): reject (counted; only the first "
+                                                             "message of a stream may be stamped 0) or receive_time (stamp "
+                                                             "them with the node clock on arrival)")),
+    "time_jump_threshold_s": (1.0, _float_param("an image or odometry stamp this far behind the newest one resets the "
+                                                "history (bag --loop, sim reset); smaller steps back are rejected", 0.01, 3600.0)),
     "diagnostics_period_s": (1.0, _float_param("period of /diagnostics messages", 0.1, 60.0)),
+    "rate_window_s": (5.0, _float_param("window of the input rates reported in /diagnostics", 0.5, 60.0)),
+    "stale_warn_s": (1.0, _float_param("diagnostics WARN when no frame entered the history for this long", 0.05, 600.0)),
+    "stale_error_s": (5.0, _float_param("diagnostics ERROR when no frame entered the history for this long", 0.1, 3600.0)),
 }
+CONFIGURE_TIME = {"history_frames"}  # settable only while unconfigured; everything not read-only applies at once
 
 
 class LatencyWindow:
@@ -87,35 +119,111 @@ class LatencyWindow:
         return float(p50), float(p95)
 
 
+class ArrivalWindow:
+    """Arrival times of one input, for a windowed rate and the age of the newest arrival."""
+
+    def __init__(self, size: int = 4096):
+        self._times: deque[float] = deque(maxlen=size)
+        self._lock = threading.Lock()
+
+    def add(self, now: float) -> None:
+        with self._lock:
+            self._times.append(now)
+
+    def rate_hz(self, now: float, window_s: float, since: float) -> float:
+        """Arrivals per second over the last `window_s` (or since `since`, if later)."""
+        start = max(now - window_s, since)
+        with self._lock:
+            count = sum(1 for t in self._times if start <= t <= now)
+        return count / max(now - start, 1e-3)
+
+    def age_s(self, now: float) -> float | None:
+        with self._lock:
+            return now - self._times[-1] if self._times else None
+
+    def clear(self) -> None:
+        with self._lock:
+            self._times.clear()
+
+
+class PlanCanceled(Exception):
+    """Raised between CEM iterations when the plan's goal is being canceled or the node deactivated."""
+
+
 class NwmNode(LifecycleNode):
     def __init__(self, **kwargs):
         super().__init__("nwm_node", **kwargs)
         for name, (default, descriptor) in PARAMETERS.items():
             self.declare_parameter(name, default, descriptor)
+        self.add_on_set_parameters_callback(self._check_parameters)
+        self.add_post_set_parameters_callback(self._apply_parameters)
         self.predictor: Predictor | None = None
         self.state_label = "unconfigured"
-        self.counters = {"images_received": 0, "frames_kept": 0, "images_rejected": 0, "odometry_received": 0,
-                         "odometry_rejected": 0, "requests": 0, "requests_failed": 0}
-        self.started_at = time.monotonic()
+        self.counters = {"images_received": 0, "frames_kept": 0, "images_skipped": 0, "images_rejected": 0,
+                         "odometry_received": 0, "odometry_rejected": 0, "requests": 0, "requests_failed": 0,
+                         "plans_canceled": 0, "plans_rejected_busy": 0, "history_resets": 0}
+        self.last_history_reset = ""
+        self.monotonic: Callable[[], float] = time.monotonic  # one clock for arrivals and diagnostics (tests move it)
+        self.active_since = self.monotonic()
         self.latency = LatencyWindow()
+        self.arrivals = {"image": ArrivalWindow(), "kept": ArrivalWindow(), "odometry": ArrivalWindow()}
         self.odometry = OdometryBuffer()
         self.odometry_frame = "odom"
         self.sampler = FrameSampler()
-        self._runtime_entities: list = []
+        self._input_subscriptions: list = []
+        self.plan_publisher = self.image_publisher = self.diagnostics_publisher = self.diagnostics_timer = None
+        self._warned_child_frame = False
 
-        # Requests take seconds and run one at a time (two cores gain nothing from concurrent
-        # model calls); camera, odometry and diagnostics have their own groups, so they keep
-        # flowing on the executor's other threads while a request computes.
+        # One request computes at a time (two cores gain nothing from concurrent model calls):
+        # `_compute` serialises the service and the action's execute (which rclpy runs as an
+        # executor task outside any callback group), and a second plan goal is rejected while one
+        # is accepted. The service and the action server have their own groups, so a cancel
+        # reaches the action server while a prediction waits; camera, odometry and diagnostics
+        # have theirs, so they keep flowing on the executor's other threads while a request computes.
+        self._compute = threading.Lock()
+        self._plan_slot = threading.Lock()
+        self._plan_busy = False
         self.input_group = MutuallyExclusiveCallbackGroup()
         self.request_group = MutuallyExclusiveCallbackGroup()
+        self.action_group = MutuallyExclusiveCallbackGroup()
         self.diagnostics_group = MutuallyExclusiveCallbackGroup()
         self.create_service(PredictFutures, "~/predict_futures", self.on_predict_futures, callback_group=self.request_group)
         self.plan_server = ActionServer(self, PlanTrajectory, "~/plan_trajectory", execute_callback=self.on_plan,
-                                        goal_callback=lambda _: GoalResponse.ACCEPT,
-                                        cancel_callback=lambda _: CancelResponse.ACCEPT, callback_group=self.request_group)
+                                        goal_callback=self._on_plan_goal,
+                                        cancel_callback=lambda _: CancelResponse.ACCEPT, callback_group=self.action_group)
 
     def param(self, name: str):
         return self.get_parameter(name).value
+
+    # --- parameters --------------------------------------------------------------------------
+    def _check_parameters(self, parameters: list[Parameter]) -> SetParametersResult:
+        """Refuse, with a reason, what cannot take effect now; ranges are checked by the descriptors."""
+        proposed = {name: self.param(name) for name in ("stale_warn_s", "stale_error_s")}
+        for parameter in parameters:
+            name, value = parameter.name, parameter.value
+            if name in CONFIGURE_TIME and self.state_label != "unconfigured":
+                return SetParametersResult(successful=False, reason=(
+                    f"{name} is read at configure and the node is {self.state_label}: deactivate and clean up the node, "
+                    f"set {name}, then configure it again"))
+            if name == "zero_stamp" and value not in ZERO_STAMP_POLICIES:
+                return SetParametersResult(successful=False, reason=f"zero_stamp must be one of {ZERO_STAMP_POLICIES}, got '{value}'")
+            if name in proposed:
+                proposed[name] = value
+        if proposed["stale_warn_s"] >= proposed["stale_error_s"]:
+            return SetParametersResult(successful=False, reason=(
+                f"stale_warn_s ({proposed['stale_warn_s']}) must be below stale_error_s ({proposed['stale_error_s']})"))
+        return SetParametersResult(successful=True)
+
+    def _apply_parameters(self, parameters: list[Parameter]) -> None:
+        """Apply accepted sets at once; the limits (max_*, frames, policies) are read on every use."""
+        for parameter in parameters:
+            name, value = parameter.name, parameter.value
+            if name == "sample_rate_hz":
+                self.sampler.rate_hz = value
+            elif name == "euler_steps" and self.predictor is not None:
+                self.predictor.set_default_euler_steps(value)
+            elif name == "diagnostics_period_s" and self.diagnostics_timer is not None:
+                self.diagnostics_timer.timer_period_ns = int(value * 1e9)
 
     # --- lifecycle ---------------------------------------------------------------------------
     def on_configure(self, state: LifecycleState) -> TransitionCallbackReturn:
@@ -130,32 +238,33 @@ class NwmNode(LifecycleNode):
             self.get_logger().error(f"configure failed: {error}")
             self.predictor, self.state_label = None, "unconfigured"
             return TransitionCallbackReturn.FAILURE
-        self.sampler = FrameSampler(rate_hz=self.param("sample_rate_hz"))
+        self._reset_inputs()
+        self.plan_publisher = self.create_lifecycle_publisher(Path, "~/plan", 10)
+        self.image_publisher = self.create_lifecycle_publisher(Image, "~/predicted_image", 10)
+        self.diagnostics_publisher = self.create_publisher(DiagnosticArray, "/diagnostics", 10)
+        self.diagnostics_timer = self.create_timer(self.param("diagnostics_period_s"), self.publish_diagnostics,
+                                                   callback_group=self.diagnostics_group)
         self.get_logger().info(f"configured: {self.predictor.describe()}")
         self.state_label = "inactive"
         return TransitionCallbackReturn.SUCCESS
 
     def on_activate(self, state: LifecycleState) -> TransitionCallbackReturn:
         kind = self.param("image_topic_type")
-        entities = self._runtime_entities
         if kind in ("raw", "both"):
-            entities.append(self.create_subscription(Image, "image", self.on_image, qos_profile_sensor_data, callback_group=self.input_group))
+            self._input_subscriptions.append(self.create_subscription(Image, "image", self.on_image, qos_profile_sensor_data,
+                                                                callback_group=self.input_group))
         if kind in ("compressed", "both"):
-            entities.append(self.create_subscription(CompressedImage, "image/compressed", self.on_compressed_image,
-                                                     qos_profile_sensor_data, callback_group=self.input_group))
-        entities.append(self.create_subscription(Odometry, "odom", self.on_odometry, 50, callback_group=self.input_group))
-        self.plan_publisher = self.create_publisher(Path, "~/plan", 10)
-        self.image_publisher = self.create_publisher(Image, "~/predicted_image", 10)
-        self.diagnostics_publisher = self.create_publisher(DiagnosticArray, "/diagnostics", 10)
-        entities += [self.plan_publisher, self.image_publisher, self.diagnostics_publisher]
-        entities.append(self.create_timer(self.param("diagnostics_period_s"), self.publish_diagnostics,
-                                          callback_group=self.diagnostics_group))
+            self._input_subscriptions.append(self.create_subscription(CompressedImage, self.compressed_topic(), self.on_compressed_image,
+                                                                qos_profile_sensor_data, callback_group=self.input_group))
+        self._input_subscriptions.append(self.create_subscription(Odometry, "odom", self.on_odometry, ODOMETRY_QOS,
+                                                            callback_group=self.input_group))
+        self.active_since = self.monotonic()
         self.state_label = "active"
-        return super().on_activate(state)
+        return super().on_activate(state)  # activates the lifecycle publishers
 
     def on_deactivate(self, state: LifecycleState) -> TransitionCallbackReturn:
-        self._destroy_runtime_entities()
-        self.state_label = "inactive"
+        self.state_label = "inactive"  # a running plan sees it and stops after its current iteration
+        self._destroy_subscriptions()
         return super().on_deactivate(state)
 
     def on_cleanup(self, state: LifecycleState) -> TransitionCallbackReturn:
@@ -168,12 +277,64 @@ class NwmNode(LifecycleNode):
         self.state_label = "finalized"
         return TransitionCallbackReturn.SUCCESS
 
+    def compressed_topic(self) -> str:
+        """`image/compressed` follows a remapped `image` (image_transport's layout) unless remapped itself."""
+        if self.resolve_topic_name("image/compressed") != self.resolve_topic_name("image/compressed", only_expand=True):
+            return self.resolve_topic_name("image/compressed")
+        return self.resolve_topic_name("image") + "/compressed"
+
+    def _destroy_subscriptions(self) -> None:
+        # through the node, so the executor drops them from its wait set (entity.destroy() alone left
+        # them there, and the next wait raised InvalidHandle and ended the process)
+        for subscription in self._input_subscriptions:
+            self.destroy_subscription(subscription)
+        self._input_subscriptions.clear()
+
     def _destroy_runtime_entities(self) -> None:
-        for entity in self._runtime_entities:
-            entity.destroy()
-        self._runtime_entities.clear()
+        self._destroy_subscriptions()
+        for publisher in (self.plan_publisher, self.image_publisher):
+            if publisher is not None:
+                self.destroy_lifecycle_publisher(publisher)
+        if self.diagnostics_publisher is not None:
+            self.destroy_publisher(self.diagnostics_publisher)
+        if self.diagnostics_timer is not None:
+            self.destroy_timer(self.diagnostics_timer)
+        self.plan_publisher = self.image_publisher = self.diagnostics_publisher = self.diagnostics_timer = None
 
     # --- inputs ------------------------------------------------------------------------------
+    def _reset_inputs(self) -> None:
+        self.sampler = FrameSampler(rate_hz=self.param("sample_rate_hz"))
+        self.odometry = OdometryBuffer()
+        for window in self.arrivals.values():
+            window.clear()
+
+    def _input_stamp(self, header, what: str, last_ns: int | None) -> int:
+        """The stamp of an input in ns. Stamp 0 is ROS's "unset": with zero_stamp:=receive_time it becomes the
+        receive time; otherwise it counts as a time only as the first message of a stream (a bag or a sim
+        starting at t = 0) and is rejected after that (a source that never stamps)."""
+        stamp_ns = stamp_to_ns(header.stamp)
+        if stamp_ns == 0:
+            if self.param("zero_stamp") == "receive_time":
+                return self.get_clock().now().nanoseconds
+            if last_ns is not None:
+                raise NwmError(f"{what} has header.stamp 0 (unset) after stamped input; stamp it at the source, "
+                               "or set zero_stamp:=receive_time")
+        return stamp_ns
+
+    def _check_time_jump(self, stamp_ns: int, last_ns: int | None, what: str) -> None:
+        """A stamp far behind the newest one (bag --loop, sim reset) starts a new history instead of freezing it."""
+        threshold_ns = int(self.param("time_jump_threshold_s") * 1e9)
+        if last_ns is None or stamp_ns >= last_ns - threshold_ns:
+            return
+        reason = (f"{what} stamp jumped back {(last_ns - stamp_ns) / 1e9:.3f} s "
+                  f"({last_ns / 1e9:.3f} -> {stamp_ns / 1e9:.3f} s, time_jump_threshold_s={self.param('time_jump_threshold_s')})")
+        if self.predictor is not None:
+            self.predictor.reset()
+        self._reset_inputs()
+        self.counters["history_resets"] += 1
+        self.last_history_reset = reason
+        self.get_logger().warning(f"history reset: {reason}")
+
     def on_image(self, message: Image) -> None:
         self._take_frame(message, lambda: image_to_rgb(message, self.param("max_image_bytes")))
 
@@ -183,9 +344,12 @@ class NwmNode(LifecycleNode):
     def _take_frame(self, message, decode) -> None:
         """Decode, sample to 4 Hz, pair with odometry, and add to the history once; reject bad frames."""
         self.counters["images_received"] += 1
-        stamp_ns = stamp_to_ns(message.header.stamp)
-        try:
-            if not self.sampler.offer(stamp_ns):  # both camera callbacks share one exclusive group
+        self.arrivals["image"].add(self.monotonic())
+        try:  # both camera callbacks and odometry share one exclusive group
+            stamp_ns = self._input_stamp(message.header, "image", self.sampler.last_stamp_ns)
+            self._check_time_jump(stamp_ns, self.sampler.last_stamp_ns, "image")
+            if not self.sampler.offer(stamp_ns):
+                self.counters["images_skipped"] += 1
                 return
             rgb = decode()
             pose = self.odometry.pose_at(stamp_ns)
@@ -195,15 +359,26 @@ class NwmNode(LifecycleNode):
             self.get_logger().warning(f"rejected image: {error}", throttle_duration_sec=1.0)
             return
         self.counters["frames_kept"] += 1
+        self.arrivals["kept"].add(self.monotonic())
 
     def on_odometry(self, message: Odometry) -> None:
         self.counters["odometry_received"] += 1
         try:
-            self.odometry.add(stamp_to_ns(message.header.stamp), odometry_pose(message))
+            stamp_ns = self._input_stamp(message.header, "odometry", self.odometry.last_stamp_ns)
+            base, child = self.param("base_frame").lstrip("/"), message.child_frame_id.lstrip("/")
+            if base and child and child != base:
+                raise NwmError(f"odometry child_frame_id '{message.child_frame_id}' is not base_frame '{base}' "
+                               "(set base_frame, or publish the odometry of the robot's base)")
+            if base and not child and not self._warned_child_frame:
+                self._warned_child_frame = True
+                self.get_logger().warning(f"odometry has no child_frame_id; taking it as base_frame '{base}'")
+            self._check_time_jump(stamp_ns, self.odometry.last_stamp_ns, "odometry")
+            self.odometry.add(stamp_ns, odometry_pose(message))
         except NwmError as error:
             self.counters["odometry_rejected"] += 1
             self.get_logger().warning(f"rejected odometry: {error}", throttle_duration_sec=1.0)
             return
+        self.arrivals["odometry"].add(self.monotonic())
         self.odometry_frame = message.header.frame_id or self.odometry_frame
 
     # --- requests ----------------------------------------------------------------------------
@@ -218,44 +393,79 @@ class NwmNode(LifecycleNode):
     def _decode_goal(self, image: Image):
         return None if image.height == 0 else image_to_rgb(image, self.param("max_image_bytes"), "goal image")
 
-    def _euler_steps(self, requested: int) -> int:
-        steps = requested or self.predictor.euler_steps
+    def _euler_steps(self, predictor: Predictor, requested: int) -> int:
+        steps = requested or predictor.euler_steps
         if not 1 <= steps <= 200:
             raise NwmError(f"euler_steps {steps} out of range 1..200")
         return steps
+
+    def _predicted_frame(self, rgb, history_stamp_ns: int, steps: int, camera_frame_id: str) -> Image:
+        """A predicted frame stamped with the time it shows (history stamp + its horizon)."""
+        return rgb_to_image(rgb, ns_to_stamp(history_stamp_ns + steps * STEP_NS),
+                            self.param("predicted_frame_id") or camera_frame_id)
 
     def on_predict_futures(self, request: PredictFutures.Request, response: PredictFutures.Response):
         started = time.perf_counter()
         self.counters["requests"] += 1
         try:
-            predictor = self._ready_predictor()
+            self._ready_predictor()  # answer "not ready" without waiting for a running plan
             if request.mode not in MODES:
                 raise NwmError(f"mode {request.mode} unknown (MODE_DIRECT=0, MODE_ROLLOUT=1)")
             actions = candidates_to_array(request.candidates, self.param("max_candidates"), self.param("max_steps"))
-            prediction = predictor.predict(actions, mode=MODES[request.mode], euler_steps=self._euler_steps(request.euler_steps),
-                                           goal_rgb=self._decode_goal(request.goal), return_frames=request.return_frames)
+            goal_rgb = self._decode_goal(request.goal)
+            with self._compute:  # waits for a running plan
+                predictor = self._ready_predictor()
+                prediction = predictor.predict(actions, mode=MODES[request.mode],
+                                               euler_steps=self._euler_steps(predictor, request.euler_steps),
+                                               goal_rgb=goal_rgb, return_frames=request.return_frames)
         except NwmError as error:
             self.counters["requests_failed"] += 1
             response.success, response.message = False, str(error)
             return response
-        stamp = ns_to_stamp(prediction.history_stamp_ns)
         response.success = True
         response.message = f"{len(actions)} candidates, {prediction.euler_steps} Euler steps, {MODES[request.mode]}"
-        response.frames = [rgb_to_image(frame, stamp, prediction.frame_id) for frame in (prediction.frames if request.return_frames else [])]
+        frames = prediction.frames if request.return_frames else []
+        response.frames = [self._predicted_frame(frame, prediction.history_stamp_ns, actions.shape[1], prediction.frame_id)
+                           for frame in frames]
         response.scores = [] if prediction.scores is None else prediction.scores.astype(np.float32).tolist()
         response.history_length = prediction.history_length
-        response.history_stamp = stamp
+        response.history_stamp = ns_to_stamp(prediction.history_stamp_ns)
         response.compute_ms = float(prediction.compute_ms)
         self.latency.add((time.perf_counter() - started) * 1e3)
         return response
 
+    def _on_plan_goal(self, goal) -> GoalResponse:
+        """One plan at a time: a goal while another is accepted is rejected (the client sees accepted=False)."""
+        with self._plan_slot:
+            if self._plan_busy:
+                self.counters["plans_rejected_busy"] += 1
+                self.get_logger().warning("rejected a plan goal: another plan is running (one at a time)")
+                return GoalResponse.REJECT
+            self._plan_busy = True
+        return GoalResponse.ACCEPT
+
     def on_plan(self, goal_handle):
+        try:
+            return self._plan(goal_handle)
+        finally:
+            with self._plan_slot:
+                self._plan_busy = False
+
+    def _plan(self, goal_handle):
         goal = goal_handle.request
         result = PlanTrajectory.Result()
         self.counters["requests"] += 1
         started = time.perf_counter()
+
+        def between_iterations(iteration: int, best: float) -> None:
+            if goal_handle.is_cancel_requested:
+                raise PlanCanceled(f"canceled after {iteration} of {goal.iterations or 1} iterations")
+            if self.state_label != "active":
+                raise NwmError(f"node {self.state_label} during planning; aborted after {iteration} iterations")
+            goal_handle.publish_feedback(PlanTrajectory.Feedback(iteration=iteration, best_score=float(best)))
+
         try:
-            predictor = self._ready_predictor()
+            self._ready_predictor()
             goal_rgb = self._decode_goal(goal.goal_image)
             if goal_rgb is None:
                 raise NwmError("goal_image is empty: planning needs a goal frame")
@@ -263,11 +473,23 @@ class NwmNode(LifecycleNode):
                 raise NwmError(f"num_candidates {goal.num_candidates} exceeds max_candidates={self.param('max_candidates')}")
             if goal.num_steps > self.param("max_steps"):
                 raise NwmError(f"num_steps {goal.num_steps} exceeds max_steps={self.param('max_steps')}")
-            plan = predictor.plan(goal_rgb, num_candidates=goal.num_candidates or None, num_steps=goal.num_steps or None,
-                                  top_k=goal.top_k or None, iterations=goal.iterations or None,
-                                  euler_steps=self._euler_steps(goal.euler_steps),
-                                  on_iteration=lambda i, best: goal_handle.publish_feedback(
-                                      PlanTrajectory.Feedback(iteration=i, best_score=float(best))))
+            if goal.iterations > self.param("max_iterations"):
+                raise NwmError(f"iterations {goal.iterations} exceeds max_iterations={self.param('max_iterations')}")
+            with self._compute:  # waits for a running prediction
+                if goal_handle.is_cancel_requested:
+                    raise PlanCanceled("canceled before planning started")
+                predictor = self._ready_predictor()
+                plan = predictor.plan(goal_rgb, num_candidates=goal.num_candidates or None, num_steps=goal.num_steps or None,
+                                      top_k=goal.top_k or None, iterations=goal.iterations or None,
+                                      euler_steps=self._euler_steps(predictor, goal.euler_steps),
+                                      on_iteration=between_iterations)
+            if goal_handle.is_cancel_requested:
+                raise PlanCanceled("canceled during the final prediction")
+        except PlanCanceled as canceled:
+            self.counters["plans_canceled"] += 1
+            goal_handle.canceled()
+            result.success, result.message = False, str(canceled)
+            return result
         except NwmError as error:
             self.counters["requests_failed"] += 1
             goal_handle.abort()
@@ -275,48 +497,102 @@ class NwmNode(LifecycleNode):
             return result
         stamp = ns_to_stamp(plan.history_stamp_ns)
         result.success, result.message = True, f"planned {len(plan.actions)} steps in {plan.compute_ms:.0f} ms"
-        result.path = poses_to_path(plan.poses, stamp, self.odometry_frame)
+        if plan.in_odometry_frame:
+            frame = self.odometry_frame
+        else:
+            frame = self.param("base_frame") or "base_link"
+            result.message += (f"; no odometry for the newest frame: the path is in '{frame}' "
+                               "(the robot at the history stamp), not the odometry frame")
+        result.path = poses_to_path(plan.poses, stamp, frame)
         result.actions = array_to_action_sequence(plan.actions)
         result.score = float(plan.score)
-        result.predicted_goal = rgb_to_image(plan.predicted_goal, stamp, plan.frame_id)
-        if self.state_label == "active":
-            self.plan_publisher.publish(result.path)
-            self.image_publisher.publish(result.predicted_goal)
+        result.predicted_goal = self._predicted_frame(plan.predicted_goal, plan.history_stamp_ns, len(plan.actions),
+                                                      plan.frame_id)
+        plan_publisher, image_publisher = self.plan_publisher, self.image_publisher
+        if self.state_label == "active" and plan_publisher is not None and image_publisher is not None:
+            plan_publisher.publish(result.path)
+            image_publisher.publish(result.predicted_goal)
         self.latency.add((time.perf_counter() - started) * 1e3)
         goal_handle.succeed()
         return result
 
     # --- diagnostics -------------------------------------------------------------------------
+    def _health(self, now: float) -> tuple[int, str]:
+        """Level and message, in the spirit of diagnostic_updater's frequency and timestamp checks."""
+        if self.state_label != "active":
+            return DiagnosticStatus.OK, f"{self.state_label}: not taking frames"
+        if not (self.predictor and self.predictor.history_length):
+            return DiagnosticStatus.WARN, "waiting for camera frames"
+        kept_age = self.arrivals["kept"].age_s(now)
+        image_age = self.arrivals["image"].age_s(now)
+        if kept_age is None:  # the history outlived a reset of the arrival windows: judge by time since activation
+            kept_age = now - self.active_since
+        for level, limit in ((DiagnosticStatus.ERROR, self.param("stale_error_s")), (DiagnosticStatus.WARN, self.param("stale_warn_s"))):
+            if kept_age > limit:
+                if image_age is None or image_age > limit:
+                    return level, f"camera silent for {kept_age:.1f} s: the history is stale"
+                return level, f"no frame entered the history for {kept_age:.1f} s: camera frames are rejected"
+        odometry_age = self.arrivals["odometry"].age_s(now)
+        if odometry_age is not None and odometry_age > self.param("stale_warn_s"):
+            return DiagnosticStatus.WARN, f"odometry silent for {odometry_age:.1f} s: new frames get no pose"
+        window = self.param("rate_window_s")
+        kept_rate = self.arrivals["kept"].rate_hz(now, window, self.active_since)
+        if now - self.active_since >= window and kept_rate < 0.5 * self.param("sample_rate_hz"):
+            return DiagnosticStatus.WARN, f"frames enter the history at {kept_rate:.2f} Hz, below sample_rate_hz={self.param('sample_rate_hz')}"
+        return DiagnosticStatus.OK, "serving"
+
     def diagnostics(self) -> DiagnosticStatus:
-        elapsed = max(time.monotonic() - self.started_at, 1e-9)
+        now = self.monotonic()
+        window = self.param("rate_window_s")
         p50, p95 = self.latency.percentiles()
+
+        def age(name: str) -> str:
+            value = self.arrivals[name].age_s(now)
+            return "nan" if value is None else f"{value:.2f}"
+
         values = {**self.counters,
-                  "image_rate_hz": f"{self.counters['images_received'] / elapsed:.2f}",
-                  "kept_rate_hz": f"{self.counters['frames_kept'] / elapsed:.2f}",
+                  "image_rate_hz": f"{self.arrivals['image'].rate_hz(now, window, self.active_since):.2f}",
+                  "kept_rate_hz": f"{self.arrivals['kept'].rate_hz(now, window, self.active_since):.2f}",
+                  "odometry_rate_hz": f"{self.arrivals['odometry'].rate_hz(now, window, self.active_since):.2f}",
+                  "rate_window_s": window,
+                  "image_age_s": age("image"), "kept_age_s": age("kept"), "odometry_age_s": age("odometry"),
                   "history_length": self.predictor.history_length if self.predictor else 0,
                   "cache_bytes": self.predictor.cache_nbytes() if self.predictor else 0,
+                  "last_history_reset": self.last_history_reset,
                   "latency_p50_ms": f"{p50:.1f}", "latency_p95_ms": f"{p95:.1f}", "state": self.state_label}
-        level = DiagnosticStatus.OK if self.predictor and self.predictor.history_length else DiagnosticStatus.WARN
-        return DiagnosticStatus(level=level, name="nwm_node: world model", hardware_id="nwm",
-                                message="serving" if level == DiagnosticStatus.OK else "waiting for camera frames",
+        level, message = self._health(now)
+        return DiagnosticStatus(level=level, name="nwm_node: world model", hardware_id="nwm", message=message,
                                 values=[KeyValue(key=k, value=str(v)) for k, v in values.items()])
 
     def publish_diagnostics(self) -> None:
+        publisher = self.diagnostics_publisher
+        if publisher is None:
+            return
         array = DiagnosticArray(status=[self.diagnostics()])
         array.header.stamp = self.get_clock().now().to_msg()
-        self.diagnostics_publisher.publish(array)
+        publisher.publish(array)
+
+
+def bring_up(node: NwmNode) -> bool:
+    """With `autostart` (the default) configure and activate; without it leave the node to a lifecycle
+    manager (Nav2's lifecycle_manager drives ~/change_state). False when a transition failed."""
+    if not node.param("autostart"):
+        node.get_logger().info("autostart is false: unconfigured, waiting for a lifecycle manager")
+        return True
+    if node.trigger_configure() != TransitionCallbackReturn.SUCCESS:
+        return False
+    return node.trigger_activate() == TransitionCallbackReturn.SUCCESS
 
 
 def main(args: list[str] | None = None) -> int:
-    """Run the node, configure and activate it, and spin until Ctrl-C."""
+    """Run the node, bring it up (configure and activate unless autostart is false), and spin until Ctrl-C."""
     rclpy.init(args=args)
     node = NwmNode()
     executor = ServingExecutor()
     executor.add_node(node)
     try:
-        if node.trigger_configure() != TransitionCallbackReturn.SUCCESS:
+        if not bring_up(node):
             return 1
-        node.trigger_activate()
         executor.spin()
     except (KeyboardInterrupt, ExternalShutdownException):
         pass

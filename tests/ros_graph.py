@@ -34,9 +34,10 @@ def camera_frame(index: int) -> np.ndarray:
     return rng.integers(0, 256, (48, 64, 3), dtype=np.uint8)
 
 
-def odometry(stamp_ns: int, x: float, yaw: float = 0.0) -> Odometry:
+def odometry(stamp_ns: int, x: float, yaw: float = 0.0, child_frame_id: str = "base_link") -> Odometry:
     message = Odometry()
     message.header.stamp, message.header.frame_id = ns_to_stamp(stamp_ns), "odom"
+    message.child_frame_id = child_frame_id
     message.pose.pose.position.x = x
     message.pose.pose.orientation.z, message.pose.pose.orientation.w = np.sin(yaw / 2), np.cos(yaw / 2)
     return message
@@ -54,17 +55,20 @@ def call(executor, client, request) -> PredictFutures.Response:
     return future.result()
 
 
-def stream(executor, node, client, count: int, start: int = 0, compressed: bool = False) -> None:
-    """Publish `count` frames 0.25 s apart with odometry, and wait until the node has taken them."""
+def stream(executor, node, client, count: int, start: int = 0, compressed: bool = False, base_ns: int = 10**9 * 100,
+           with_odometry: bool = True) -> None:
+    """Publish `count` frames 0.25 s apart from `base_ns` (with odometry unless told not to) and wait until the
+    node has taken them."""
     images = client.create_publisher(CompressedImage if compressed else Image, "image/compressed" if compressed else "image",
                                      qos_profile_sensor_data)
     odom = client.create_publisher(Odometry, "odom", 50)
     assert spin_until(executor, lambda: images.get_subscription_count() > 0 and odom.get_subscription_count() > 0)
     for i in range(start, start + count):
-        stamp_ns = 10**9 * 100 + i * STEP_NS
+        stamp_ns = base_ns + i * STEP_NS
         received, kept = node.counters["odometry_received"], node.counters["frames_kept"]
-        odom.publish(odometry(stamp_ns, 0.1 * i))
-        assert spin_until(executor, lambda: node.counters["odometry_received"] > received)
+        if with_odometry:
+            odom.publish(odometry(stamp_ns, 0.1 * i))
+            assert spin_until(executor, lambda: node.counters["odometry_received"] > received)
         if compressed:
             message = CompressedImage(format="jpeg", data=encode_jpeg(camera_frame(i)))
             message.header.stamp, message.header.frame_id = ns_to_stamp(stamp_ns), "camera"

@@ -42,6 +42,11 @@ class FrameSampler:
         self._next_due_ns = (self._next_due_ns if on_schedule else stamp_ns) + period_ns
         return True
 
+    @property
+    def last_stamp_ns(self) -> int | None:
+        """Stamp of the newest frame offered (kept or not), None before the first."""
+        return self._last_ns
+
 
 class OdometryBuffer:
     """The last few seconds of poses, queried by time."""
@@ -71,6 +76,11 @@ class OdometryBuffer:
         nearby = [i for i in (index - 1, index) if 0 <= i < len(self._stamps)]
         best = min(nearby, key=lambda i: abs(self._stamps[i] - stamp_ns))
         return self._poses[best].copy() if abs(self._stamps[best] - stamp_ns) <= self.max_gap_ns else None
+
+    @property
+    def last_stamp_ns(self) -> int | None:
+        """Stamp of the newest pose, None while empty."""
+        return self._stamps[-1] if self._stamps else None
 
     def __len__(self) -> int:
         return len(self._stamps)

@@ -31,6 +31,7 @@ class HistorySnapshot:
     pose: np.ndarray  # (3,) odometry pose of the newest frame
     frame_id: str
     frame_shape: tuple[int, int, int]  # (H, W, 3) of the camera; goals must match it
+    pose_known: bool = True  # False when the newest frame had no odometry: `pose` is then a stand-in
 
     def check_goal(self, goal_rgb: np.ndarray) -> None:
         """A goal from another camera (another size) would be cropped differently: refuse it."""
@@ -62,6 +63,7 @@ class Plan:
     frame_id: str
     compute_ms: float
     timings: dict
+    in_odometry_frame: bool = True  # False without odometry: poses are relative to the robot at the history stamp
 
 
 class Predictor:
@@ -100,11 +102,21 @@ class Predictor:
                 cache = self.model.build_cache(window)
             else:
                 cache = copy.copy(previous.cache).append(latent[None])
+            pose_known = pose is not None
             if pose is None:
                 pose = previous.pose if previous is not None else np.zeros(3)
             length = min(self.history_frames, (previous.length if previous else 0) + 1)
             self._snapshot = HistorySnapshot(cache, length, stamp_ns, np.asarray(pose, dtype=np.float64), frame_id,
-                                             rgb.shape)
+                                             rgb.shape, pose_known)
+
+    def reset(self) -> None:
+        """Forget the history (e.g. after time jumped back); the next frame starts a new window."""
+        with self._lock:
+            self._snapshot = None
+
+    def set_default_euler_steps(self, steps: int) -> None:
+        """Euler steps for requests that give none; 0 = the checkpoint's serving default."""
+        self.euler_steps = steps or self.trained.serving["euler_steps"]
 
     def snapshot(self) -> HistorySnapshot:
         with self._lock:
@@ -160,7 +172,10 @@ class Predictor:
                             iterations=iterations or defaults.iterations, steps=num_steps or defaults.steps,
                             euler_steps=euler_steps or self.euler_steps, mode=mode, prior=self.action_prior)
         result = plan(self.model, snapshot.cache, self.encode(goal_rgb), config, self._generator(), on_iteration)
-        to_world = lambda poses: compose_pose(snapshot.pose, poses)  # noqa: E731  relative (start frame) -> odom frame
+        # relative (start frame) -> odom frame; without odometry the poses stay in the robot's frame
+        origin = snapshot.pose if snapshot.pose_known else np.zeros(3)
+        to_world = lambda poses: compose_pose(origin, poses)  # noqa: E731
         return Plan(result.actions, to_world(result.poses), result.score,
                     self.representation.decode(result.predicted_goal_latent[None])[0], to_world(compose_steps(result.elites)),
-                    snapshot.stamp_ns, snapshot.frame_id, (time.perf_counter() - started) * 1e3, result.timings)
+                    snapshot.stamp_ns, snapshot.frame_id, (time.perf_counter() - started) * 1e3, result.timings,
+                    snapshot.pose_known)

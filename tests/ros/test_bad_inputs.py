@@ -30,6 +30,7 @@ from nwm_ros.executor import ServingExecutor
 from nwm_ros.node import NwmNode
 
 LATE = itertools.count(10**9 * 1000, 10**9)  # stamps after the streamed history, one second apart
+BACK_NS = 100_000_000  # "time going backwards": 0.1 s behind the newest stamp, below time_jump_threshold_s
 
 
 @pytest.fixture(scope="module")
@@ -70,25 +71,28 @@ def compressed(data: bytes, fmt: str = "jpeg") -> CompressedImage:
 
 JPEG = encode_jpeg(camera_frame(3))
 TOPIC_CASES = {
-    "wrong image encoding": lambda: ("image", image(encoding="yuv422")),
-    "step/size mismatch": lambda: ("image", image(step=64 * 3 + 8)),
-    "data shorter than step*height": lambda: ("image", image(data=bytes(100))),
-    "zero-size image": lambda: ("image", image(height=0, width=0, step=0, data=b"")),
-    "50 MB image": lambda: ("image", image(height=5000, width=3334, step=3334 * 3, data=bytes(5000 * 3334 * 3))),
-    "truncated JPEG": lambda: ("image/compressed", compressed(JPEG[: len(JPEG) // 2])),
-    "garbage compressed bytes": lambda: ("image/compressed", compressed(b"\x00not an image" * 10)),
-    "unsupported compressed format": lambda: ("image/compressed", compressed(JPEG, fmt="tiff")),
-    "NaN odometry": lambda: ("odom", odometry(next(LATE), float("nan"))),
-    "inf odometry": lambda: ("odom", odometry(next(LATE), float("inf"))),
-    "image time going backwards": lambda: ("image", rgb_to_image(camera_frame(6), ns_to_stamp(1), "camera")),
-    "odometry time going backwards": lambda: ("odom", odometry(1, 0.0)),
+    "wrong image encoding": lambda node: ("image", image(encoding="yuv422")),
+    "step/size mismatch": lambda node: ("image", image(step=64 * 3 + 8)),
+    "data shorter than step*height": lambda node: ("image", image(data=bytes(100))),
+    "zero-size image": lambda node: ("image", image(height=0, width=0, step=0, data=b"")),
+    "50 MB image": lambda node: ("image", image(height=5000, width=3334, step=3334 * 3, data=bytes(5000 * 3334 * 3))),
+    "truncated JPEG": lambda node: ("image/compressed", compressed(JPEG[: len(JPEG) // 2])),
+    "garbage compressed bytes": lambda node: ("image/compressed", compressed(b"\x00not an image" * 10)),
+    "unsupported compressed format": lambda node: ("image/compressed", compressed(JPEG, fmt="tiff")),
+    "NaN odometry": lambda node: ("odom", odometry(next(LATE), float("nan"))),
+    "inf odometry": lambda node: ("odom", odometry(next(LATE), float("inf"))),
+    "image stamped 0": lambda node: ("image", rgb_to_image(camera_frame(6), ns_to_stamp(0), "camera")),
+    "odometry stamped 0": lambda node: ("odom", odometry(0, 0.0)),
+    # a little back (within time_jump_threshold_s); further back is a jump that resets the history (test_node_contract)
+    "image time going backwards": lambda node: ("image", rgb_to_image(camera_frame(6), ns_to_stamp(node.sampler.last_stamp_ns - BACK_NS), "camera")),
+    "odometry time going backwards": lambda node: ("odom", odometry(node.odometry.last_stamp_ns - BACK_NS, 0.0)),
 }
 
 
 @pytest.mark.parametrize("case", TOPIC_CASES)
 def test_bad_topic_input_is_rejected_and_history_untouched(served, case):
     executor, node, client, service = served
-    topic, message = TOPIC_CASES[case]()
+    topic, message = TOPIC_CASES[case](node)
     publisher = client.create_publisher(type(message), topic, 50 if topic == "odom" else qos_profile_sensor_data)
     try:
         assert spin_until(executor, lambda: publisher.get_subscription_count() > 0)
@@ -137,6 +141,7 @@ def test_bad_request_gets_a_clear_failure_and_the_node_keeps_serving(served, cas
 ACTION_CASES = {
     "plan without a goal image": (dict(), "goal_image is empty"),
     "plan with too many candidates": (dict(goal_image=image(), num_candidates=5000), "max_candidates"),
+    "plan with too many iterations": (dict(goal_image=image(), num_candidates=4, iterations=5000), "max_iterations"),
     "plan with top_k above candidates": (dict(goal_image=image(), num_candidates=4, top_k=9), "top_k"),
     "plan with a goal of another size": (dict(goal_image=OTHER_CAMERA), "same camera"),
 }

@@ -1,0 +1,29 @@
+# Example parameters for nwm_node (installed to share/nwm/config/nwm_node.yaml).
+#   nwm_node --ros-args --params-file config/nwm_node.yaml
+#   ros2 run nwm nwm_node --ros-args --params-file $(ros2 pkg prefix nwm)/share/nwm/config/nwm_node.yaml
+# Every value here is the default; ranges and meanings are in the README's node section
+# (or `ros2 param describe /nwm_node <name>`).
+nwm_node:
+  ros__parameters:
+    # read-only: fixed for the life of the process
+    checkpoint: ""            # .safetensors with its .json; empty = the embedded default model
+    device: "cpu"             # torch device, e.g. cpu or cuda:0
+    image_topic_type: "both"  # raw (image), compressed (image/compressed) or both
+    autostart: true           # false: stay unconfigured until a lifecycle manager (Nav2) configures it
+    # read at configure: may be set only while the node is unconfigured
+    history_frames: 0         # 0 = the checkpoint's serving default
+    # apply at once when set at run time (ros2 param set /nwm_node <name> <value>)
+    sample_rate_hz: 4.0       # rate at which camera frames enter the history (the model's 4 Hz)
+    euler_steps: 0            # default for requests that give 0; 0 = the checkpoint's serving default
+    max_candidates: 256
+    max_steps: 16
+    max_iterations: 100
+    max_image_bytes: 8388608
+    base_frame: "base_link"   # odometry child_frame_id must match; frame of plans made without odometry
+    predicted_frame_id: ""    # frame id of predicted images; empty = the camera's frame id
+    zero_stamp: "reject"      # inputs stamped 0: reject (counted) or receive_time
+    time_jump_threshold_s: 1.0
+    diagnostics_period_s: 1.0
+    rate_window_s: 5.0
+    stale_warn_s: 1.0
+    stale_error_s: 5.0
