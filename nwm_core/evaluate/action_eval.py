@@ -56,7 +56,8 @@ def run(args: argparse.Namespace) -> int:
         print(f"action-eval {describe(trained)}", flush=True)
         result = counterfactual_accuracy(trained, args.worlds, euler_steps=args.euler_steps, history=args.history,
                                          seed=args.seed, first_seed=SPLITS[args.split])
-        results[Path(trained.source).stem] = {**result, "split": args.split, "train_steps": trained.training.get("step")}
+        name = Path(trained.source).stem if Path(trained.source).stem not in results else trained.source
+        results[name] = {**result, "split": args.split, "train_steps": trained.training.get("step")}
     text = (f"Counterfactual action accuracy on the {args.split} worlds (seeds {SPLITS[args.split]}+, {args.worlds} "
             f"worlds); pair accuracy pools the four mirrored pairs, per-pair columns name the left action "
             f"(yaw rate deg/s); chance: pair 0.5, fan 0.1; 95% world-bootstrap intervals.\n\n" + table(results))
