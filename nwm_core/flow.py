@@ -51,11 +51,17 @@ def sample(
     horizon: torch.Tensor,
     steps: int,
     generator: torch.Generator | None = None,
+    shared_noise: bool = False,
 ) -> torch.Tensor:
-    """Euler from noise at t = 1 to a latent at t = 0 for N = len(action) candidates -> (N, C, G, G)."""
+    """Euler from noise at t = 1 to a latent at t = 0 for N = len(action) candidates -> (N, C, G, G).
+
+    `shared_noise` starts every candidate from the same noise, so their predictions differ by the action
+    alone and a candidate's result does not depend on its row or on the others in the batch.
+    """
     cfg = model.cfg
     n = action.shape[0]
-    x = torch.randn((n, cfg.latent_channels, cfg.grid, cfg.grid), generator=generator, device=action.device)
+    x = torch.randn((1 if shared_noise else n, cfg.latent_channels, cfg.grid, cfg.grid), generator=generator,
+                    device=action.device).expand(n, -1, -1, -1).contiguous()
     dt = 1.0 / steps
     for i in range(steps):
         t = torch.full((n,), 1.0 - i * dt, device=action.device)
@@ -71,8 +77,9 @@ def rollout(
     step_seconds: float,
     euler_steps: int,
     generator: torch.Generator | None = None,
+    shared_noise: bool = False,
 ) -> torch.Tensor:
-    """Latents (N, C, G, G) after every step of `step_actions` (N, S, 3), one sample per step.
+    """Latents (N, C, G, G) after every step of `step_actions` (N, S, 3), one sample per step (see `sample`).
 
     `cache` holds one history shared by all N rows (batch 1: each row reads a stride-0 fork of
     it) or one history per row (batch N); either way it is left as it was.
@@ -81,7 +88,7 @@ def rollout(
     rows = cache.fork(n) if cache.batch == 1 else copy.copy(cache)  # append rebinds, never writes in place
     horizon = torch.full((n,), step_seconds, device=step_actions.device)
     for k in range(steps):
-        latent = sample(model, rows, step_actions[:, k], horizon, euler_steps, generator)
+        latent = sample(model, rows, step_actions[:, k], horizon, euler_steps, generator, shared_noise)
         if k + 1 < steps:  # the last prediction is the endpoint; nothing reads past it
             rows.append(latent)
     return latent

@@ -19,6 +19,7 @@ COMMANDS.update({
     "navigate": ("nwm_ros.navigate", "nwm_node + nwm_sim + nwm_follower in one process: drive to a goal image"),
 })
 BENCHMARKS["executor"] = ("nwm_ros.bench_executor", "messages an executor delivers at a fixed rate: stock rclpy vs ServingExecutor")
+BENCHMARKS["score-paths"] = ("nwm_ros.bench_score_paths", "latency of nwm_node's ~/score_paths per candidate path")
 
 
 def main(argv: list[str] | None = None) -> int:

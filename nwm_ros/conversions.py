@@ -80,9 +80,15 @@ def odometry_pose(message) -> np.ndarray:
     return planar_pose(message.pose.pose)
 
 
-def path_poses(path: Path) -> np.ndarray:
+def path_poses(path: Path, what: str = "path") -> np.ndarray:
     """(K, 3) planar poses of a nav_msgs/Path; a non-finite pose is rejected."""
-    return np.array([planar_pose(p.pose, f"path pose {i}") for i, p in enumerate(path.poses)]).reshape(-1, 3)
+    return np.array([planar_pose(p.pose, f"{what} pose {i}") for i, p in enumerate(path.poses)]).reshape(-1, 3)
+
+
+def path_stamps_s(path: Path) -> np.ndarray:
+    """(K,) stamps of a nav_msgs/Path's poses in seconds after the first one's (exact to the ns, unlike epoch s)."""
+    stamps_ns = np.array([stamp_to_ns(p.header.stamp) for p in path.poses], dtype=np.int64)
+    return (stamps_ns - stamps_ns[:1]) / 1e9
 
 
 def planar_odometry(pose: np.ndarray, twist: np.ndarray, stamp: Time, frame_id: str = "odom",

@@ -6,8 +6,8 @@ publishers and the diagnostics timer; activate creates the subscriptions; deacti
 them; cleanup drops the model. The service and action exist from construction so that a
 request made before activation, or before the first frame, gets a clear "not ready".
 
-Requests compute one at a time (one lock around every model call): a prediction that arrives
-during a plan waits for it, and a second plan goal while one is accepted is rejected. A plan
+Requests compute one at a time (one lock around every model call): a prediction or a path scoring
+that arrives during a plan waits for it, and a second plan goal while one is accepted is rejected. A plan
 checks for cancellation after every CEM iteration and then ends CANCELED.
 """
 
@@ -33,9 +33,10 @@ from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPo
 from sensor_msgs.msg import CompressedImage, Image
 
 from nwm_core.errors import NwmError
+from nwm_core.planning.paths import resample_path
 from nwm_core.serving import FrameSampler, OdometryBuffer, Predictor
 from nwm_msgs.action import PlanTrajectory
-from nwm_msgs.srv import PredictFutures
+from nwm_msgs.srv import PredictFutures, ScorePaths
 from nwm_ros.conversions import (
     array_to_action_sequence,
     candidates_to_array,
@@ -44,6 +45,8 @@ from nwm_ros.conversions import (
     STEP_DT,
     ns_to_stamp,
     odometry_pose,
+    path_poses,
+    path_stamps_s,
     poses_to_path,
     rgb_to_image,
     stamp_to_ns,
@@ -188,6 +191,7 @@ class NwmNode(LifecycleNode):
         self.action_group = MutuallyExclusiveCallbackGroup()
         self.diagnostics_group = MutuallyExclusiveCallbackGroup()
         self.create_service(PredictFutures, "~/predict_futures", self.on_predict_futures, callback_group=self.request_group)
+        self.create_service(ScorePaths, "~/score_paths", self.on_score_paths, callback_group=self.request_group)
         self.plan_server = ActionServer(self, PlanTrajectory, "~/plan_trajectory", execute_callback=self.on_plan,
                                         goal_callback=self._on_plan_goal,
                                         cancel_callback=lambda _: CancelResponse.ACCEPT, callback_group=self.action_group)
@@ -429,6 +433,58 @@ class NwmNode(LifecycleNode):
                            for frame in frames]
         response.scores = [] if prediction.scores is None else prediction.scores.astype(np.float32).tolist()
         response.history_length = prediction.history_length
+        response.history_stamp = ns_to_stamp(prediction.history_stamp_ns)
+        response.compute_ms = float(prediction.compute_ms)
+        self.latency.add((time.perf_counter() - started) * 1e3)
+        return response
+
+    def _path_in_odometry_frame(self, index: int, path: Path) -> bool:
+        """True for a path in the odometry frame, False for one in base_frame; without TF nothing else is accepted."""
+        odometry_frame, base = self.odometry_frame.lstrip("/"), self.param("base_frame").lstrip("/")
+        frame = path.header.frame_id.lstrip("/")
+        stray = next((p.header.frame_id for p in path.poses if p.header.frame_id.lstrip("/") not in ("", frame)), None)
+        if stray is not None:
+            raise NwmError(f"path {index} is in frame '{path.header.frame_id}' but one of its poses is in '{stray}'")
+        if not frame or frame not in (odometry_frame, base):
+            raise NwmError(f"path {index} is in frame '{path.header.frame_id}'; accepted are '{odometry_frame}' (the "
+                           f"odometry frame) and '{base}' (base_frame: the robot at the history stamp). The node has "
+                           "no TF: transform the path into one of them first")
+        return frame == odometry_frame
+
+    def on_score_paths(self, request: ScorePaths.Request, response: ScorePaths.Response):
+        """Resample each path to 0.25 s steps (outside the lock: it is cheap) and score all in one direct prediction."""
+        started = time.perf_counter()
+        self.counters["requests"] += 1
+        try:
+            self._ready_predictor()  # answer "not ready" without waiting for a running plan
+            if not request.paths:
+                raise NwmError("no paths: send at least one nav_msgs/Path")
+            if len(request.paths) > self.param("max_candidates"):
+                raise NwmError(f"{len(request.paths)} paths exceeds max_candidates={self.param('max_candidates')}")
+            goal_rgb = self._decode_goal(request.goal)
+            if goal_rgb is None and not request.return_frames:
+                raise NwmError("nothing to return: send a goal image to score the paths against, or set return_frames")
+            in_odometry_frame = [self._path_in_odometry_frame(i, path) for i, path in enumerate(request.paths)]
+            paths = [resample_path(path_poses(path, f"path {i}"), path_stamps_s(path), request.speed,
+                                   self.param("max_steps"), what=f"path {i}") for i, path in enumerate(request.paths)]
+            with self._compute:  # waits for a running plan or prediction
+                predictor = self._ready_predictor()
+                prediction = predictor.predict_paths(paths, in_odometry_frame,
+                                                     self._euler_steps(predictor, request.euler_steps), goal_rgb,
+                                                     request.return_frames)
+        except NwmError as error:
+            self.counters["requests_failed"] += 1
+            response.success, response.message = False, str(error)
+            return response
+        steps = sorted({len(path) for path in paths})
+        counts = f"{steps[0]}" if len(steps) == 1 else f"{steps[0]}..{steps[-1]}"
+        response.success = True
+        response.message = (f"{len(paths)} paths of {counts} steps, predicted at {steps[-1] * STEP_DT:g} s, "
+                            f"{prediction.euler_steps} Euler steps, direct")
+        frames = prediction.frames if request.return_frames else []
+        response.frames = [self._predicted_frame(frame, prediction.history_stamp_ns, steps[-1], prediction.frame_id)
+                           for frame in frames]
+        response.scores = [] if prediction.scores is None else prediction.scores.astype(np.float32).tolist()
         response.history_stamp = ns_to_stamp(prediction.history_stamp_ns)
         response.compute_ms = float(prediction.compute_ms)
         self.latency.add((time.perf_counter() - started) * 1e3)

@@ -7,12 +7,15 @@ import time
 
 import numpy as np
 from nav_msgs.msg import Odometry
+from rclpy.action import ActionClient
 from rclpy.executors import SingleThreadedExecutor
+from rclpy.lifecycle import TransitionCallbackReturn
 from rclpy.node import Node
 from rclpy.qos import qos_profile_sensor_data
 from sensor_msgs.msg import CompressedImage, Image
 
 from nwm_core.data.image_codecs import encode_jpeg
+from nwm_msgs.action import PlanTrajectory
 from nwm_msgs.msg import ActionSequence, PlanarAction
 from nwm_msgs.srv import PredictFutures
 from nwm_ros.conversions import ns_to_stamp, rgb_to_image
@@ -76,6 +79,51 @@ def stream(executor, node, client, count: int, start: int = 0, compressed: bool 
             message = rgb_to_image(camera_frame(i), ns_to_stamp(stamp_ns), "camera")
         images.publish(message)
         assert spin_until(executor, lambda: node.counters["frames_kept"] > kept), f"frame {i} never entered the history"
+
+
+def activate(node) -> None:
+    assert node.trigger_configure() == TransitionCallbackReturn.SUCCESS
+    assert node.trigger_activate() == TransitionCallbackReturn.SUCCESS
+
+
+def goal_image() -> Image:
+    return rgb_to_image(camera_frame(99), ns_to_stamp(0), "camera")
+
+
+def send_plan(executor, action: ActionClient, feedback=None, **fields):
+    """Send a PlanTrajectory goal; returns its goal handle (accepted or not)."""
+    assert action.wait_for_server(timeout_sec=TIMEOUT_S)
+    sent = action.send_goal_async(PlanTrajectory.Goal(**fields), feedback_callback=feedback)
+    executor.spin_until_future_complete(sent, timeout_sec=TIMEOUT_S)
+    assert sent.done(), "the goal was neither accepted nor rejected"
+    return sent.result()
+
+
+def wait_result(executor, handle):
+    future = handle.get_result_async()
+    executor.spin_until_future_complete(future, timeout_sec=TIMEOUT_S)
+    assert future.done(), "no plan result within the timeout"
+    return future.result()
+
+
+class ComputeProbe:
+    """Wraps predictor methods and records the most calls that ran at once (the node's one-at-a-time policy)."""
+
+    def __init__(self):
+        self.running = self.peak = 0
+        self._lock = threading.Lock()
+
+    def wrap(self, method):
+        def tracked(*args, **kwargs):
+            with self._lock:
+                self.running += 1
+                self.peak = max(self.peak, self.running)
+            try:
+                return method(*args, **kwargs)
+            finally:
+                with self._lock:
+                    self.running -= 1
+        return tracked
 
 
 class Camera30Hz:

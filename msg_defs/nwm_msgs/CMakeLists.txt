@@ -12,6 +12,7 @@ rosidl_generate_interfaces(${PROJECT_NAME}
   "msg/PlanarAction.msg"
   "msg/ActionSequence.msg"
   "srv/PredictFutures.srv"
+  "srv/ScorePaths.srv"
   "action/PlanTrajectory.action"
   DEPENDENCIES builtin_interfaces sensor_msgs nav_msgs action_msgs
 )

@@ -3,7 +3,7 @@
 <package format="3">
   <name>nwm_msgs</name>
   <version>0.1.0</version>
-  <description>Interfaces of the nwm navigation world model node: candidate actions, PredictFutures, PlanTrajectory.</description>
+  <description>Interfaces of the nwm navigation world model node: candidate actions, PredictFutures, ScorePaths, PlanTrajectory.</description>
   <maintainer email="nwm@example.org">nwm maintainers</maintainer>
   <license>Apache-2.0</license>
 

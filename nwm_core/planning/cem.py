@@ -72,17 +72,18 @@ class PlanResult:
 
 
 def predict(model, cache, actions: torch.Tensor, mode: str, euler_steps: int, generator: torch.Generator,
-            step_seconds: float = STEP_SECONDS) -> torch.Tensor:
+            step_seconds: float = STEP_SECONDS, shared_noise: bool = False) -> torch.Tensor:
     """Predicted latents (N, C, 16, 16) at the end of each action sequence (N, T, 3).
 
     `cache` holds one history (B = 1) and is left as it was: rollout works on forks of it.
+    `shared_noise`: every candidate starts from the same flow noise (see `flow.sample`).
     """
     n, steps, _ = actions.shape
     if mode == "direct":
         endpoint = torch.as_tensor(compose_steps(actions.cpu())[:, -1], dtype=actions.dtype, device=actions.device)
         horizon = torch.full((n,), steps * step_seconds, device=actions.device)
-        return flow.sample(model, cache, endpoint, horizon, euler_steps, generator)
-    return flow.rollout(model, cache, actions, step_seconds, euler_steps, generator)
+        return flow.sample(model, cache, endpoint, horizon, euler_steps, generator, shared_noise)
+    return flow.rollout(model, cache, actions, step_seconds, euler_steps, generator, shared_noise)
 
 
 @torch.inference_mode()

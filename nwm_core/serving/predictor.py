@@ -20,6 +20,7 @@ import torch
 from nwm_core.data.trajectory import STEP_SECONDS, compose_pose
 from nwm_core.errors import RequestError
 from nwm_core.planning import PRIORS, PlanConfig, compose_steps, goal_distance, plan, predict
+from nwm_core.planning.paths import path_step_actions
 from nwm_core.trained_model import TrainedModel, describe, load_trained_model
 
 
@@ -139,25 +140,43 @@ class Predictor:
 
     @torch.inference_mode()
     def predict(self, actions: np.ndarray, mode: str = "direct", euler_steps: int | None = None,
-                goal_rgb: np.ndarray | None = None, return_frames: bool = True) -> Prediction:
-        """Predicted endpoint latents for candidates (N, S, 3) of 0.25 s steps from the current history."""
+                goal_rgb: np.ndarray | None = None, return_frames: bool = True, snapshot: HistorySnapshot | None = None,
+                shared_noise: bool = False) -> Prediction:
+        """Predicted endpoint latents for candidates (N, S, 3) of 0.25 s steps from the current history (or from
+        `snapshot`, when the actions were made relative to its pose)."""
         started = time.perf_counter()
         actions = np.asarray(actions, dtype=np.float32)
         if actions.ndim != 3 or actions.shape[-1] != 3 or 0 in actions.shape:
             raise RequestError(f"actions must be (N, S, 3) with N, S >= 1, got {actions.shape}")
         if not np.isfinite(actions).all():
             raise RequestError("actions contain NaN or inf")
-        snapshot = self.snapshot()
+        snapshot = snapshot or self.snapshot()
         if goal_rgb is not None:
             snapshot.check_goal(goal_rgb)
         goal = None if goal_rgb is None else self.encode(goal_rgb)
         steps = euler_steps or self.euler_steps
         latents = predict(self.model, snapshot.cache, torch.from_numpy(actions).to(self.device), mode, steps,
-                          self._generator(), STEP_SECONDS)
+                          self._generator(), STEP_SECONDS, shared_noise)
         frames = self.representation.decode(latents) if return_frames else None
         scores = None if goal is None else goal_distance(latents, goal).cpu().numpy()
         return Prediction(latents, frames, scores, steps, snapshot.length, snapshot.stamp_ns, snapshot.frame_id,
                           (time.perf_counter() - started) * 1e3)
+
+    def predict_paths(self, paths: list[np.ndarray], in_odometry_frame: list[bool], euler_steps: int | None = None,
+                      goal_rgb: np.ndarray | None = None, return_frames: bool = True) -> Prediction:
+        """Direct-mode predictions for paths resampled to 0.25 s steps ((S_i, 3) poses each, `resample_path`).
+
+        Odometry-frame paths start from the newest frame's odometry pose and robot-frame ones from the origin; the
+        snapshot is taken once, so the pose and the history the actions are relative to belong together. Every path
+        gets the same flow noise: its score depends on the path alone, not on its row or the other paths.
+        """
+        snapshot = self.snapshot()
+        if not snapshot.pose_known and any(in_odometry_frame):
+            raise RequestError(f"path {in_odometry_frame.index(True)} is in the odometry frame, but the newest history "
+                               "frame has no odometry pose: publish odometry, or send paths in the robot frame")
+        origins = np.where(np.asarray(in_odometry_frame, dtype=bool)[:, None], snapshot.pose, 0.0)
+        return self.predict(path_step_actions(origins, paths), "direct", euler_steps, goal_rgb, return_frames,
+                            snapshot=snapshot, shared_noise=True)
 
     @torch.inference_mode()
     def plan(self, goal_rgb: np.ndarray, num_candidates: int | None = None, num_steps: int | None = None,

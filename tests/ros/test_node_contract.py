@@ -8,7 +8,6 @@ parameter services from a client node) on its own Context and domain id (see con
 from __future__ import annotations
 
 import ast
-import threading
 import time
 import xml.etree.ElementTree as ET
 from pathlib import Path
@@ -26,7 +25,21 @@ from rclpy.node import Node
 from rclpy.parameter import Parameter
 from rclpy.parameter_client import AsyncParameterClient
 from rclpy.qos import QoSProfile, qos_profile_sensor_data
-from ros_graph import STEP_NS, TIMEOUT_S, call, camera_frame, candidates, odometry, spin_until, stream
+from ros_graph import (
+    STEP_NS,
+    TIMEOUT_S,
+    ComputeProbe,
+    activate,
+    call,
+    camera_frame,
+    candidates,
+    goal_image,
+    odometry,
+    send_plan,
+    spin_until,
+    stream,
+    wait_result,
+)
 from sensor_msgs.msg import Image
 
 from nwm_msgs.action import PlanTrajectory
@@ -38,31 +51,6 @@ from nwm_ros.node import NwmNode
 ROOT = Path(__file__).resolve().parents[2]
 QUICK_S = 5.0  # how long to wait for something that must not happen, or that happens at once when it works
 BASE_NS = 10**9 * 100  # ros_graph.stream's first stamp
-
-
-def activate(node) -> None:
-    assert node.trigger_configure() == TransitionCallbackReturn.SUCCESS
-    assert node.trigger_activate() == TransitionCallbackReturn.SUCCESS
-
-
-def goal_image():
-    return rgb_to_image(camera_frame(99), ns_to_stamp(0), "camera")
-
-
-def send_plan(executor, action: ActionClient, feedback=None, **fields):
-    """Send a PlanTrajectory goal; returns its goal handle (accepted or not)."""
-    assert action.wait_for_server(timeout_sec=TIMEOUT_S)
-    sent = action.send_goal_async(PlanTrajectory.Goal(**fields), feedback_callback=feedback)
-    executor.spin_until_future_complete(sent, timeout_sec=TIMEOUT_S)
-    assert sent.done(), "the goal was neither accepted nor rejected"
-    return sent.result()
-
-
-def wait_result(executor, handle):
-    future = handle.get_result_async()
-    executor.spin_until_future_complete(future, timeout_sec=TIMEOUT_S)
-    assert future.done(), "no plan result within the timeout"
-    return future.result()
 
 
 # --- 1: lifecycle ---------------------------------------------------------------------------------
@@ -156,23 +144,10 @@ def test_requests_compute_one_at_a_time_and_a_second_plan_is_rejected(graph):
     executor, node, client_node = graph
     activate(node)
     stream(executor, node, client_node, 2)
-    running, peak, lock = [0], [0], threading.Lock()
-
-    def one_at_a_time(method):
-        def tracked(*args, **kwargs):
-            with lock:
-                running[0] += 1
-                peak[0] = max(peak[0], running[0])
-            try:
-                return method(*args, **kwargs)
-            finally:
-                with lock:
-                    running[0] -= 1
-        return tracked
-
+    probe = ComputeProbe()
     assert node.set_parameters([Parameter("max_iterations", value=20)])[0].successful
-    node.predictor.predict = one_at_a_time(node.predictor.predict)
-    node.predictor.plan = one_at_a_time(node.predictor.plan)
+    node.predictor.predict = probe.wrap(node.predictor.predict)
+    node.predictor.plan = probe.wrap(node.predictor.plan)
     service = client_node.create_client(PredictFutures, "/nwm_node/predict_futures")
     assert service.wait_for_service(timeout_sec=TIMEOUT_S)
     action = ActionClient(client_node, PlanTrajectory, "/nwm_node/plan_trajectory")
@@ -188,7 +163,7 @@ def test_requests_compute_one_at_a_time_and_a_second_plan_is_rejected(graph):
     executor.spin_until_future_complete(second, timeout_sec=TIMEOUT_S)
     assert prediction.result().success, prediction.result().message  # it waited its turn ...
     assert not second.result().accepted  # ... a second plan while one runs is refused
-    assert peak[0] == 1, "two requests computed at the same time"
+    assert probe.peak == 1, "two requests computed at the same time"
 
 
 # --- 4: parameters --------------------------------------------------------------------------------
