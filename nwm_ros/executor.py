@@ -8,11 +8,15 @@ upstream by #1547 after this release). The node lost most camera frames to it: a
 queue of 5 overflows long before the executor comes back.
 
 `ServingExecutor` submits a handler once and, when it is yielded again while still queued,
-waits for a pool thread to start it instead. Everything else is rclpy's own executor.
+waits for a pool thread to start it instead. Its `shutdown` also waits for the callbacks still
+running in the pool, as rclpy documents but 7.1.6 skips (its wait sits behind the flag it has just
+set): destroying a node under a running callback aborted the process at exit. Everything else is
+rclpy's own executor.
 """
 
 from __future__ import annotations
 
+import concurrent.futures
 import threading
 
 from rclpy.executors import (
@@ -31,6 +35,14 @@ class ServingExecutor(MultiThreadedExecutor):
         super().__init__(num_threads=num_threads, context=context)
         self._queued: set = set()  # handlers submitted to the pool that no pool thread has started
         self._queued_changed = threading.Condition()
+        self._running: set[concurrent.futures.Future] = set()  # pool work not yet finished
+
+    def shutdown(self, timeout_sec: float | None = None) -> bool:
+        """Stop taking callbacks, then wait up to `timeout_sec` (None: forever) for the running ones."""
+        stopped = super().shutdown(timeout_sec)
+        pending = [f for f in list(self._running) if not f.done()]
+        timeout = None if timeout_sec is None or timeout_sec < 0 else timeout_sec
+        return stopped and not concurrent.futures.wait(pending, timeout=timeout).not_done
 
     def _start(self, handler) -> None:
         with self._queued_changed:
@@ -48,7 +60,9 @@ class ServingExecutor(MultiThreadedExecutor):
                 self._queued_changed.wait_for(lambda: handler not in self._queued, timeout=QUEUED_WAIT_S)
                 return
             self._queued.add(handler)
-        self._executor.submit(self._start, handler)
+        work = self._executor.submit(self._start, handler)
+        self._running.add(work)
+        work.add_done_callback(self._running.discard)
         self._futures.append(handler)
         for future in self._futures[:]:
             if future.done():

@@ -348,7 +348,9 @@ def test_odometry_of_another_child_frame_is_rejected(graph):
     for count, child in ((2, "base_link"), (3, "")):  # unset: taken as base_frame (best effort: one at a time)
         odom.publish(odometry(BASE_NS + count, 0.5, child_frame_id=child))
         assert spin_until(executor, lambda: node.counters["odometry_received"] == count)
-    assert node.counters["odometry_rejected"] == 1 and len(node.odometry) == 2
+    # the counter ticks as a callback starts; wait for the pool thread to finish storing the pose
+    assert spin_until(executor, lambda: len(node.odometry) == 2, timeout_s=QUICK_S)
+    assert node.counters["odometry_rejected"] == 1
 
 
 def test_predicted_frames_carry_the_time_they_predict_and_a_settable_frame_id(graph):
