@@ -18,7 +18,9 @@ from __future__ import annotations
 
 import concurrent.futures
 import threading
+from typing import Callable
 
+import rclpy
 from rclpy.executors import (
     ConditionReachedException,
     ExternalShutdownException,
@@ -68,3 +70,27 @@ class ServingExecutor(MultiThreadedExecutor):
             if future.done():
                 self._futures.remove(future)
                 future.result()  # raise what a callback raised, as rclpy does
+
+
+def run_node(make_node: Callable[[], object], args: list[str] | None = None,
+             start: Callable[[object], bool] = lambda node: True) -> int:
+    """The one `main` of every nwm node: init, spin on a ServingExecutor until Ctrl-C, tear down in order.
+
+    `start` runs before spinning (the lifecycle bring-up); False ends with exit code 1.
+    """
+    rclpy.init(args=args)
+    executor, node = ServingExecutor(), None
+    try:
+        node = make_node()
+        executor.add_node(node)
+        if not start(node):
+            return 1
+        executor.spin()
+    except (KeyboardInterrupt, ExternalShutdownException):
+        pass
+    finally:
+        executor.shutdown(timeout_sec=1.0)
+        if node is not None:
+            node.destroy_node()
+        rclpy.try_shutdown()
+    return 0

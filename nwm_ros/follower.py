@@ -19,10 +19,8 @@ import sys
 import threading
 
 import numpy as np
-import rclpy
 from geometry_msgs.msg import Twist
 from rclpy.action import ActionClient
-from rclpy.executors import ExternalShutdownException
 from rclpy.node import Node
 from sensor_msgs.msg import Image
 
@@ -30,7 +28,7 @@ from nwm_core.sim.follower import PlanFollower
 from nwm_msgs.action import PlanTrajectory
 from nwm_msgs.srv import PredictFutures
 from nwm_ros.conversions import array_to_action_sequence
-from nwm_ros.executor import ServingExecutor
+from nwm_ros.executor import run_node
 from nwm_ros.parameters import float_range, int_range, read_only
 from nwm_ros.sim import LATCHED
 
@@ -141,19 +139,7 @@ class FollowerNode(Node):
 
 def main(args: list[str] | None = None) -> int:
     """Run nwm_follower until Ctrl-C."""
-    rclpy.init(args=args)
-    node = FollowerNode()
-    executor = ServingExecutor()
-    executor.add_node(node)
-    try:
-        executor.spin()
-    except (KeyboardInterrupt, ExternalShutdownException):
-        pass
-    finally:
-        executor.shutdown(timeout_sec=1.0)
-        node.destroy_node()
-        rclpy.try_shutdown()
-    return 0
+    return run_node(FollowerNode, args)
 
 
 if __name__ == "__main__":

@@ -20,13 +20,11 @@ from collections import deque
 from collections.abc import Callable
 
 import numpy as np
-import rclpy
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
 from nav_msgs.msg import Odometry, Path
 from rcl_interfaces.msg import FloatingPointRange, IntegerRange, ParameterDescriptor, SetParametersResult
 from rclpy.action import ActionServer, CancelResponse, GoalResponse
 from rclpy.callback_groups import MutuallyExclusiveCallbackGroup
-from rclpy.executors import ExternalShutdownException
 from rclpy.lifecycle import LifecycleNode, LifecycleState, TransitionCallbackReturn
 from rclpy.parameter import Parameter
 from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy, qos_profile_sensor_data
@@ -51,7 +49,7 @@ from nwm_ros.conversions import (
     rgb_to_image,
     stamp_to_ns,
 )
-from nwm_ros.executor import ServingExecutor
+from nwm_ros.executor import run_node
 
 MODES = {PredictFutures.Request.MODE_DIRECT: "direct", PredictFutures.Request.MODE_ROLLOUT: "rollout"}
 IMAGE_TOPIC_TYPES = ("raw", "compressed", "both")
@@ -642,21 +640,7 @@ def bring_up(node: NwmNode) -> bool:
 
 def main(args: list[str] | None = None) -> int:
     """Run the node, bring it up (configure and activate unless autostart is false), and spin until Ctrl-C."""
-    rclpy.init(args=args)
-    node = NwmNode()
-    executor = ServingExecutor()
-    executor.add_node(node)
-    try:
-        if not bring_up(node):
-            return 1
-        executor.spin()
-    except (KeyboardInterrupt, ExternalShutdownException):
-        pass
-    finally:
-        executor.shutdown(timeout_sec=1.0)
-        node.destroy_node()
-        rclpy.try_shutdown()
-    return 0
+    return run_node(NwmNode, args, start=bring_up)
 
 
 if __name__ == "__main__":

@@ -17,10 +17,8 @@ import argparse
 import sys
 
 import numpy as np
-import rclpy
 from geometry_msgs.msg import Twist
 from nav_msgs.msg import Odometry, Path
-from rclpy.executors import ExternalShutdownException
 from rclpy.node import Node
 from rclpy.parameter import Parameter
 from rclpy.qos import DurabilityPolicy, QoSProfile, qos_profile_sensor_data
@@ -35,7 +33,7 @@ from nwm_core.sim.follower import PlanFollower, path_actions
 from nwm_core.sim.robot import ROBOT_RADIUS, Limits, SimRobot
 from nwm_core.sim.tasks import navigation_task
 from nwm_ros.conversions import ns_to_stamp, path_poses, planar_odometry, rgb_to_image
-from nwm_ros.executor import ServingExecutor
+from nwm_ros.executor import run_node
 from nwm_ros.parameters import float_range, int_range, read_only
 
 LATCHED = QoSProfile(depth=1, durability=DurabilityPolicy.TRANSIENT_LOCAL)  # a late follower still gets the goal
@@ -172,21 +170,7 @@ def run(args: argparse.Namespace) -> int:
 
 def main(args: list[str] | None = None) -> int:
     """Run nwm_sim until Ctrl-C."""
-    rclpy.init(args=args)
-    executor = ServingExecutor()
-    node = None
-    try:
-        node = SimNode()
-        executor.add_node(node)
-        executor.spin()
-    except (KeyboardInterrupt, ExternalShutdownException):
-        pass
-    finally:
-        executor.shutdown(timeout_sec=1.0)
-        if node is not None:
-            node.destroy_node()
-        rclpy.try_shutdown()
-    return 0
+    return run_node(SimNode, args)
 
 
 if __name__ == "__main__":
