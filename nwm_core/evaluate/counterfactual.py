@@ -124,9 +124,9 @@ def model_predictor(model, euler_steps: int, seed: int = 0) -> Predictor:
 
     @torch.inference_mode()
     def predict(history: torch.Tensor, actions: torch.Tensor, seconds: float) -> torch.Tensor:
-        cache, horizon = model.build_cache(history), torch.tensor([float(seconds)])
-        return torch.cat([sample(model, cache, action[None], horizon, euler_steps, torch.Generator().manual_seed(seed))
-                          for action in actions])
+        horizon = torch.full((len(actions),), float(seconds))
+        return sample(model, model.build_cache(history), actions, horizon, euler_steps,
+                      torch.Generator().manual_seed(seed), shared_noise=True)
 
     return predict
 
