@@ -5,11 +5,8 @@ from __future__ import annotations
 import torch
 from torch import nn
 
+from nwm_core.model.layers import MLP, Linear
 from nwm_core.model.mixers import Attention, make_mixer
-
-
-def mlp(dim: int, ratio: float) -> nn.Sequential:
-    return nn.Sequential(nn.Linear(dim, int(dim * ratio)), nn.GELU(approximate="tanh"), nn.Linear(int(dim * ratio), dim))
 
 
 class ContextBlock(nn.Module):
@@ -18,7 +15,7 @@ class ContextBlock(nn.Module):
     def __init__(self, dim: int, heads: int, mlp_ratio: float):
         super().__init__()
         self.norm1, self.norm2 = nn.LayerNorm(dim), nn.LayerNorm(dim)
-        self.attn, self.mlp = Attention(dim, heads, "full"), mlp(dim, mlp_ratio)
+        self.attn, self.mlp = Attention(dim, heads, "full"), MLP(dim, mlp_ratio)
 
     def forward(self, x: torch.Tensor) -> torch.Tensor:  # (frames, P, D)
         x = x + self.attn(self.norm1(x))
@@ -35,9 +32,9 @@ class AdaBlock(nn.Module):
     def __init__(self, dim: int, mixers: list[nn.Module], mlp_ratio: float):
         super().__init__()
         self.mixers = nn.ModuleList(mixers)
-        self.mlp = mlp(dim, mlp_ratio)
+        self.mlp = MLP(dim, mlp_ratio)
         self.norms = nn.ModuleList(nn.LayerNorm(dim, elementwise_affine=False) for _ in range(len(mixers) + 1))
-        self.ada = nn.Sequential(nn.SiLU(), nn.Linear(dim, 3 * (len(mixers) + 1) * dim))
+        self.ada = nn.Sequential(nn.SiLU(), Linear(dim, 3 * (len(mixers) + 1) * dim))
         nn.init.zeros_(self.ada[1].weight)
         nn.init.zeros_(self.ada[1].bias)
 
@@ -67,14 +64,14 @@ class DDTHead(nn.Module):
     def __init__(self, cfg):
         super().__init__()
         dim = cfg.head_width
-        self.inp = nn.Linear(cfg.latent_channels, dim)
-        self.cond = nn.Linear(cfg.width, dim)
+        self.inp = Linear(cfg.latent_channels, dim)
+        self.cond = Linear(cfg.width, dim)
         self.blocks = nn.ModuleList(
             AdaBlock(dim, [Attention(dim, cfg.head_heads, "full")], cfg.mlp_ratio) for _ in range(cfg.head_depth)
         )
         self.norm = nn.LayerNorm(dim, elementwise_affine=False)
-        self.ada = nn.Sequential(nn.SiLU(), nn.Linear(dim, 2 * dim))
-        self.out = nn.Linear(dim, cfg.latent_channels)
+        self.ada = nn.Sequential(nn.SiLU(), Linear(dim, 2 * dim))
+        self.out = Linear(dim, cfg.latent_channels)
         for layer in (self.ada[1], self.out):
             nn.init.zeros_(layer.weight)
             nn.init.zeros_(layer.bias)

@@ -7,6 +7,8 @@ import math
 import torch
 from torch import nn
 
+from nwm_core.model.layers import Linear
+
 
 class FourierEmbed(nn.Module):
     """Scalar -> [cos 2 pi w s, sin 2 pi w s] with fixed w ~ N(0, scale^2) -> MLP.
@@ -19,11 +21,11 @@ class FourierEmbed(nn.Module):
         super().__init__()
         generator = torch.Generator().manual_seed(seed)
         self.register_buffer("freqs", torch.randn(features, generator=generator, device="cpu") * scale)
-        self.mlp = nn.Sequential(nn.Linear(2 * features, dim), nn.SiLU(), nn.Linear(dim, dim))
+        self.mlp = nn.Sequential(Linear(2 * features, dim), nn.SiLU(), Linear(dim, dim))
 
     def forward(self, s: torch.Tensor) -> torch.Tensor:  # (N,) -> (N, dim)
-        angles = 2 * math.pi * s[:, None].float() * self.freqs.to(s.device)
-        return self.mlp(torch.cat([angles.cos(), angles.sin()], -1))
+        angles = 2 * math.pi * s[:, None].float() * self.freqs.to(s.device)  # float32 even in bf16 serving
+        return self.mlp(torch.cat([angles.cos(), angles.sin()], -1).to(self.mlp[0].weight.dtype))
 
 
 class ConditionEmbed(nn.Module):
@@ -36,7 +38,7 @@ class ConditionEmbed(nn.Module):
     def __init__(self, dim: int, features: int, scale: float):
         super().__init__()
         self.scalars = nn.ModuleList(FourierEmbed(features, dim, scale, seed) for seed in range(5))
-        self.fuse = nn.Sequential(nn.SiLU(), nn.Linear(5 * dim, dim))
+        self.fuse = nn.Sequential(nn.SiLU(), Linear(5 * dim, dim))
 
     def forward(self, action: torch.Tensor, horizon: torch.Tensor, t: torch.Tensor) -> torch.Tensor:
         scalars = (action[:, 0], action[:, 1], action[:, 2], horizon, t)

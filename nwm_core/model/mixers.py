@@ -19,6 +19,7 @@ import torch.nn.functional as F
 from torch import nn
 
 from nwm_core.model.embed import Rope2d
+from nwm_core.model.layers import Linear
 from nwm_core.ops import (
     attention_lse,
     gdn_scan,
@@ -54,7 +55,7 @@ class Attention(nn.Module):
     def __init__(self, dim: int, heads: int, kind: str = "full", grid: int = 16, window: int = 8):
         super().__init__()
         self.heads, self.kind, self.grid, self.window = heads, kind, (grid, grid), window
-        self.qkv, self.proj = nn.Linear(dim, 3 * dim), nn.Linear(dim, dim)
+        self.qkv, self.proj = Linear(dim, 3 * dim), Linear(dim, dim)
 
     def forward(self, x, ctx=None, state=None):
         if self.kind != "full":
@@ -71,8 +72,8 @@ class HistoryMixer(nn.Module):
         super().__init__()
         self.heads = heads
         self.ctx_norm = nn.LayerNorm(dim)
-        self.ctx_kv = nn.Linear(dim, 2 * dim)
-        self.proj = nn.Linear(dim, dim)
+        self.ctx_kv = Linear(dim, 2 * dim)
+        self.proj = Linear(dim, dim)
 
     def history_kv(self, ctx: torch.Tensor) -> list[torch.Tensor]:
         """ctx (B, H, P, D) -> k, v (B, heads, H, P, d)."""
@@ -88,7 +89,7 @@ class JointAttention(HistoryMixer):
 
     def __init__(self, dim: int, heads: int):
         super().__init__(dim, heads)
-        self.qkv = nn.Linear(dim, 3 * dim)
+        self.qkv = Linear(dim, 3 * dim)
 
     def state(self, products):
         return {name: t.flatten(2, 3) for name, t in products.items()}  # (B, heads, H*P, d), a view
@@ -119,7 +120,7 @@ class LinearCross(HistoryMixer):
 
     def __init__(self, dim: int, heads: int):
         super().__init__(dim, heads)
-        self.q = nn.Linear(dim, dim)
+        self.q = Linear(dim, dim)
 
     def products(self, ctx):
         M, u = linear_summary(*self.history_kv(ctx))  # (B, heads, H, d, d), (B, heads, H, d)
@@ -149,7 +150,7 @@ class WindowCross(HistoryMixer):
     def __init__(self, dim: int, heads: int, grid: int, window: int):
         super().__init__(dim, heads)
         self.grid, self.window, self.shift = (grid, grid), window, window // 2
-        self.q = nn.Linear(dim, dim)
+        self.q = Linear(dim, dim)
 
     def state(self, products):
         """Per cell size: the cells' tokens in every frame, {k, v: [(B, heads*cells, H*size, d)]}, cut once."""
@@ -203,8 +204,8 @@ class GatedDeltaNet(nn.Module):
         super().__init__()
         self.heads, self.tokens = heads, grid * grid
         self.ctx_norm = nn.LayerNorm(dim)
-        self.qkv, self.proj = nn.Linear(dim, 3 * dim), nn.Linear(dim, dim)
-        self.beta, self.alpha = nn.Linear(dim, heads), nn.Linear(dim, heads)
+        self.qkv, self.proj = Linear(dim, 3 * dim), Linear(dim, dim)
+        self.beta, self.alpha = Linear(dim, heads), Linear(dim, heads)
         self.rope = Rope2d(grid, dim // heads)
 
     def features(self, x: torch.Tensor) -> dict[str, torch.Tensor]:

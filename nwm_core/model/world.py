@@ -30,6 +30,7 @@ from nwm_core.errors import RequestError
 from nwm_core.model.blocks import ContextBlock, DDTHead, target_block
 from nwm_core.model.config import ModelConfig
 from nwm_core.model.embed import ConditionEmbed, sincos_2d
+from nwm_core.model.layers import Linear
 from nwm_core.ops.warp import yaw_warp, yaw_warp_matrix
 
 
@@ -44,8 +45,8 @@ class WorldModel(nn.Module):
         super().__init__()
         self.cfg = cfg
         dim = cfg.width
-        self.embed = nn.Linear(cfg.latent_channels, dim)  # shared by both streams: one latent space
-        self.anchor = nn.Linear(cfg.latent_channels, dim)
+        self.embed = Linear(cfg.latent_channels, dim)  # shared by both streams: one latent space
+        self.anchor = Linear(cfg.latent_channels, dim)
         self.unseen = nn.Parameter(torch.zeros(dim)) if cfg.anchor == "yaw_warp" else None
         self.register_buffer("pos", sincos_2d(cfg.grid, dim), persistent=False)
         self.register_buffer("head_pos", sincos_2d(cfg.grid, cfg.head_width), persistent=False)
@@ -73,9 +74,14 @@ class WorldModel(nn.Module):
 
     # -- history ---------------------------------------------------------------------------
 
+    @property
+    def dtype(self) -> torch.dtype:
+        """The weights' dtype: float32, or bfloat16 for a serving copy (`model.precision`)."""
+        return self.embed.weight.dtype
+
     def as_tokens(self, latents: torch.Tensor) -> torch.Tensor:
-        """(..., C, G, G) -> (..., P, C) row-major tokens."""
-        return latents.flatten(-2).transpose(-1, -2)
+        """(..., C, G, G) -> (..., P, C) row-major tokens, in the weights' dtype."""
+        return latents.flatten(-2).transpose(-1, -2).to(self.dtype)
 
     def context(self, history: torch.Tensor) -> torch.Tensor:
         """history (B, H, C, G, G) -> ctx (B, H, P, D); frames are processed independently."""
@@ -137,7 +143,7 @@ class WorldModel(nn.Module):
             if return_repa and i == self.repa_block:
                 repa = self.repa(x.transpose(1, 2).unflatten(-1, x_t.shape[-2:]))
         v = self.head(x_tokens, self.norm(x), c, self.head_pos)
-        v = v.transpose(1, 2).reshape(x_t.shape)
+        v = v.transpose(1, 2).reshape(x_t.shape).to(x_t.dtype)  # the sampler integrates in x_t's dtype
         return (v, repa) if return_repa else v
 
     # -- checks ----------------------------------------------------------------------------

@@ -26,8 +26,8 @@ def attention_lse(q: torch.Tensor, k: torch.Tensor, v: torch.Tensor) -> tuple[to
 
 def merge_attention(parts: list[tuple[torch.Tensor, torch.Tensor]]) -> torch.Tensor:
     """Combine attention over disjoint key sets into attention over their union."""
-    lse = torch.stack([lse for _, lse in parts]).logsumexp(0)
-    return sum(out * (part_lse - lse).exp()[..., None] for out, part_lse in parts)
+    lse = torch.stack([lse for _, lse in parts]).logsumexp(0)  # float32 even for bfloat16 outputs
+    return sum(out * (part_lse - lse).exp()[..., None] for out, part_lse in parts).to(parts[0][0].dtype)
 
 
 def sdpa(q: torch.Tensor, k: torch.Tensor, v: torch.Tensor, mask: torch.Tensor | None = None) -> torch.Tensor:

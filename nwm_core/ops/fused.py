@@ -1,0 +1,33 @@
+"""Dense layers with bias and activation in one oneDNN call, for the bfloat16 query path on CPU.
+
+At 120 candidates a layer's activation is 30720 tokens x 128-1152 features. `addmm` first
+copies the broadcast bias into the output and then accumulates the product into it, and a
+tanh-GELU is a further pass over the MLP's hidden activation costing about 4x the matmul
+that produced it. oneDNN applies bias and GELU in the matmul's epilogue while each tile is
+still in cache (the fusion inductor emits for the same pattern). Other dtypes and devices,
+training (autograd), and builds without oneDNN take the plain path, so float32 serving and
+training stay bit-identical to `F.linear`.
+"""
+
+from __future__ import annotations
+
+import torch
+import torch.nn.functional as F
+
+_ONEDNN = torch.backends.mkldnn.is_available() and hasattr(torch.ops.mkldnn, "_linear_pointwise")
+ACTIVATIONS = ("none", "gelu")  # gelu = the tanh approximation
+
+
+def fusable(x: torch.Tensor, weight: torch.Tensor) -> bool:
+    return (_ONEDNN and x.device.type == "cpu" and x.dtype == weight.dtype == torch.bfloat16
+            and not torch.is_grad_enabled())
+
+
+def linear(x: torch.Tensor, weight: torch.Tensor, bias: torch.Tensor | None, activation: str = "none") -> torch.Tensor:
+    """activation(x W^T + b) for x (..., D_in), W (D_out, D_in) -> (..., D_out)."""
+    if activation not in ACTIVATIONS:
+        raise ValueError(f"activation must be one of {ACTIVATIONS}, got {activation!r}")
+    if fusable(x, weight):
+        return torch.ops.mkldnn._linear_pointwise(x, weight, bias, activation, [], "tanh" if activation == "gelu" else "")
+    out = F.linear(x, weight, bias)
+    return F.gelu(out, approximate="tanh") if activation == "gelu" else out
