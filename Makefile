@@ -1,11 +1,15 @@
 # One entry point. Every target runs the idempotent setup first (seconds when nothing changed).
-.PHONY: setup test test-fast demo clean
+.PHONY: setup lint test test-fast demo clean
 
 VENV := .venv
 export ROS_AUTOMATIC_DISCOVERY_RANGE := LOCALHOST
 
 setup:
 	@bash scripts/setup.sh
+
+# ruff with the rule set in ruff.toml (.ci/run runs this before the tests).
+lint: setup
+	@$(VENV)/bin/ruff check .
 
 # The full suite, as CI runs it; the pytest summary is the last line printed.
 test: setup

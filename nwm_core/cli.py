@@ -11,29 +11,33 @@ from __future__ import annotations
 import argparse
 import importlib
 import sys
+from collections.abc import Mapping
 
 from nwm_core.errors import NwmError
 
-# name -> (module, one-line help). Later features add their line here.
+# name -> (module, one-line help). nwm_ros.cli passes a larger table of its own; this one stays ROS-free.
 COMMANDS: dict[str, tuple[str, str]] = {
-    "data": ("nwm_core.data.commands", "dataset tools: synthesise trajectories"),
-    "train-ae": ("nwm_core.representation.train_ae", "train the built-in `ae` autoencoder representation"),
+    "data": ("nwm_core.train.data_cli", "dataset tools: synthesise trajectories"),
+    "train-ae": ("nwm_core.train.ae", "train the built-in `ae` autoencoder representation"),
     "train": ("nwm_core.train.cli", "train a world model (flow matching; recipes, resume, DDP under torchrun)"),
     "eval": ("nwm_core.evaluate.cli", "evaluate a world model: Direct/Rollout@h, baselines, diagnostics"),
-    "action-eval": ("nwm_core.evaluate.action_eval", "counterfactual action accuracy of checkpoints side by side (ablations)"),
-    "plan-eval": ("nwm_core.planning.evaluate", "CEM toward real goal frames 2 s ahead: ATE/RPE vs random and constant-velocity baselines"),
-    "nav-eval": ("nwm_core.evaluate.navigation", "closed-loop navigation to goal images in held-out worlds: success, SPL vs baselines"),
+    "action-eval": ("nwm_core.evaluate.action_eval",
+        "counterfactual action accuracy of checkpoints side by side (ablations)"),
+    "plan-eval": ("nwm_core.evaluate.plan",
+        "CEM toward real goal frames 2 s ahead: ATE/RPE vs random and constant-velocity baselines"),
+    "nav-eval": ("nwm_core.evaluate.navigation",
+        "closed-loop navigation to goal images in held-out worlds: success, SPL vs baselines"),
     "probe": ("nwm_core.evaluate.probe", "frozen linear SE(2) motion probe: R² of (dx, dy, dtheta) from latent pairs"),
     "bench": ("nwm_core.bench.cli", "cost benchmarks: `nwm bench plan` times a CEM planning call per mode"),
 }
 
 
-def build_parser(argv: list[str]) -> argparse.ArgumentParser:
+def build_parser(argv: list[str], commands: Mapping[str, tuple[str, str]] = COMMANDS) -> argparse.ArgumentParser:
     """Every command is listed, but only the one being run is imported (keeps `nwm --help` instant)."""
     parser = argparse.ArgumentParser(prog="nwm", description="nwm: a navigation world model")
     sub = parser.add_subparsers(dest="command", metavar="COMMAND")
     chosen = next((word for word in argv if not word.startswith("-")), None)
-    for name, (module_name, help_text) in COMMANDS.items():
+    for name, (module_name, help_text) in commands.items():
         command = sub.add_parser(name, help=help_text, description=help_text)
         if name == chosen:
             module = importlib.import_module(module_name)
@@ -42,9 +46,9 @@ def build_parser(argv: list[str]) -> argparse.ArgumentParser:
     return parser
 
 
-def main(argv: list[str] | None = None) -> int:
+def main(argv: list[str] | None = None, commands: Mapping[str, tuple[str, str]] = COMMANDS) -> int:
     argv = sys.argv[1:] if argv is None else argv
-    parser = build_parser(argv)
+    parser = build_parser(argv, commands)
     args = parser.parse_args(argv)
     if not getattr(args, "_run", None):
         parser.print_help()

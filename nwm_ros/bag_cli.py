@@ -20,7 +20,7 @@ from tqdm import tqdm
 
 from nwm_core.data.rosbag import write_bag_trajectory
 from nwm_core.data.sources import read_trajectory
-from nwm_core.data.trajectory import relative_pose
+from nwm_core.data.trajectory import STEP_SECONDS, relative_pose
 from nwm_core.errors import DataError
 
 IMAGE_TOPIC, ODOMETRY_TOPIC = "/image/compressed", "/odom"
@@ -48,7 +48,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     predict = sub.add_parser("predict", help="run the world model over a recording offline, without ROS")
     predict.add_argument("bag", type=Path, help="bag, GNM folder or RECON file")
     predict.add_argument("--checkpoint", help="world-model checkpoint (default: the embedded model)")
-    predict.add_argument("--horizon", type=int, default=4, help="steps (0.25 s) ahead to predict (default 4 = 1 s)")
+    predict.add_argument("--horizon", type=int, default=4,
+                         help=f"steps ({STEP_SECONDS:g} s) ahead to predict (default 4 = {4 * STEP_SECONDS:g} s)")
     predict.add_argument("--every", type=int, default=4, help="predict at every N-th step")
     predict.add_argument("--euler-steps", type=int, default=0, help="0 = the checkpoint's default")
     predict.add_argument("--out", type=Path, default=Path("out/bag_predict"), help="folder for the PNG strip")
@@ -120,7 +121,7 @@ def run_predict(args: argparse.Namespace) -> int:
     predictor = Predictor.load(args.checkpoint, euler_steps=args.euler_steps or None)
     rows, model_distance, copy_distance = [], [], []
     steps = range(len(trajectory) - args.horizon)
-    for i in tqdm(steps, desc=f"predicting {args.horizon * 0.25:g} s ahead", unit="step"):
+    for i in tqdm(steps, desc=f"predicting {args.horizon * STEP_SECONDS:g} s ahead", unit="step"):
         predictor.add_frame(trajectory.frames[i], int(trajectory.timestamps[i] * 1e9), trajectory.poses[i])
         if i % args.every:
             continue
@@ -136,7 +137,7 @@ def run_predict(args: argparse.Namespace) -> int:
     args.out.mkdir(parents=True, exist_ok=True)
     strip = args.out / "predictions.png"
     cv2.imwrite(str(strip), cv2.cvtColor(np.concatenate(rows[:8], 0), cv2.COLOR_RGB2BGR))
-    print(f"{len(model_distance)} predictions {args.horizon * 0.25:g} s ahead over {args.bag}")
+    print(f"{len(model_distance)} predictions {args.horizon * STEP_SECONDS:g} s ahead over {args.bag}")
     print(f"latent cosine distance: model {np.mean(model_distance):.4f}, copy-last-frame {np.mean(copy_distance):.4f}")
     print(f"columns: now | predicted | truth -> {strip}")
     return 0

@@ -15,10 +15,11 @@ from nav_msgs.msg import Odometry, Path
 from sensor_msgs.msg import CompressedImage, Image
 
 from nwm_core.data.image_codecs import decode_jpeg, raw_image_to_rgb
+from nwm_core.data.trajectory import STEP_SECONDS
 from nwm_core.errors import DataError, RequestError
 from nwm_msgs.msg import ActionSequence, PlanarAction
 
-STEP_DT = 0.25  # seconds per action step the model was trained on
+STEP_DT = STEP_SECONDS  # seconds per action step the model was trained on (ActionSequence.step_dt)
 
 
 def stamp_to_ns(stamp: Time) -> int:

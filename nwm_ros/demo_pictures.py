@@ -10,6 +10,7 @@ matplotlib.use("Agg")
 import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
 
+from nwm_core.data.trajectory import STEP_SECONDS  # noqa: E402
 from nwm_core.representation.base import centre_square  # noqa: E402
 
 
@@ -24,7 +25,7 @@ def save_history(path: Path, frames: np.ndarray) -> Path:
     figure, axes = plt.subplots(1, len(frames), figsize=(1.9 * len(frames), 1.9))
     for index, (axis, frame) in enumerate(zip(axes, frames)):
         axis.imshow(frame)
-        axis.set_title(f"t - {(len(frames) - 1 - index) * 0.25:g} s" if index < len(frames) - 1 else "now", fontsize=9)
+        axis.set_title(f"t - {(len(frames) - 1 - index) * STEP_SECONDS:g} s" if index < len(frames) - 1 else "now", fontsize=9)
         axis.axis("off")
     figure.suptitle("history (camera, 4 Hz)", fontsize=10, y=1.08)
     return _save(figure, path)

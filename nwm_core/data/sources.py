@@ -1,16 +1,39 @@
-"""One entry for "read this recording, whatever its format" (CLI tools, bag conversion, training)."""
+"""Recordings and datasets, whatever their format: the one place that tells GNM, RECON and bags apart.
+
+`source_format` / `read_trajectory` read one recording (CLI tools, bag conversion); a `DataSource`
+names one dataset for training and evaluation as a `KIND[?][@HZ]:WHERE[:SELECT]` spec:
+
+    synth:COUNT[@FIRST_SEED[@STEPS]]   trajectories rendered on the fly by the project's renderer
+    gnm[@HZ]:FOLDER[:traj,traj]        GNM/NWM folders (also `nwm data synth --format gnm` output)
+    recon:FILE_OR_FOLDER               RECON HDF5 file(s)
+    bag:BAG_OR_FOLDER                  rosbag2 / ROS 1 bag(s)
+
+A `?` after the kind (`gnm?:...`) marks a source optional: if its files are missing it is
+skipped with a message instead of failing, so a recipe that names the workspace's real data
+still runs on a plain clone. GNM folders have no timestamps, so `@HZ` gives the rate they were
+recorded at (default 4; `gnm?@10:../shared/data/go2` for the ~10 Hz Go2) and they are resampled
+to 4 Hz; recon files are 4 Hz, bags carry timestamps and synth renders at 4 Hz, so only gnm takes
+a rate. Each source is one dataset for per-dataset weighting and metrics.
+"""
 
 from __future__ import annotations
 
+import sys
+from dataclasses import dataclass
 from pathlib import Path
 
-from nwm_core.data.gnm import POSES_FILE, read_gnm_trajectory
+from nwm_core.data.gnm import GNM_RATE_HZ, POSES_FILE, check_rate_hz, rate_suffix, read_gnm_dataset, read_gnm_trajectory
 from nwm_core.data.recon import read_recon_trajectory
 from nwm_core.data.rosbag import read_bag_trajectory
+from nwm_core.data.samples import EncodedTrajectory, encode_trajectory
+from nwm_core.data.synth.generate import synthetic_trajectory
 from nwm_core.data.trajectory import Trajectory
 from nwm_core.errors import DataError
+from nwm_core.representation.base import Representation
 
+KINDS = ("synth", "gnm", "recon", "bag")
 RECON_SUFFIXES = (".h5", ".hdf5")
+BAG_SUFFIXES = (".bag", ".mcap", ".db3")
 
 
 def source_format(path: Path) -> str:
@@ -20,7 +43,7 @@ def source_format(path: Path) -> str:
         return "gnm"
     if path.suffix in RECON_SUFFIXES and path.is_file():
         return "recon"
-    if (path.is_file() and path.suffix in (".bag", ".mcap", ".db3")) or (path.is_dir() and (path / "metadata.yaml").is_file()):
+    if (path.is_file() and path.suffix in BAG_SUFFIXES) or (path.is_dir() and (path / "metadata.yaml").is_file()):
         return "bag"
     if not path.exists():
         raise DataError(f"{path}: not found")
@@ -36,3 +59,89 @@ def read_trajectory(path: Path, image_topic: str | None = None, odometry_topic: 
     if kind == "recon":
         return read_recon_trajectory(Path(path))
     return read_bag_trajectory(Path(path), image_topic, odometry_topic)
+
+
+@dataclass(frozen=True)
+class DataSource:
+    kind: str
+    where: str
+    select: tuple[str, ...] = ()
+    optional: bool = False
+    rate_hz: float = GNM_RATE_HZ  # the frame rate the source was recorded at (gnm only)
+
+    @classmethod
+    def parse(cls, spec: str) -> DataSource:
+        head, _, rest = spec.partition(":")
+        head, has_rate, rate = head.partition("@")
+        optional = head.endswith("?")
+        kind = head.removesuffix("?")
+        if kind not in KINDS or not rest:
+            raise DataError(f"data source {spec!r}: expected KIND[?][@HZ]:WHERE[:SELECT] "
+                            f"with KIND in {', '.join(KINDS)}")
+        if has_rate and kind != "gnm":
+            raise DataError(f"data source {spec!r}: only gnm takes a frame rate (@HZ); {kind} is read at its own rate")
+        try:
+            rate_hz = check_rate_hz(rate) if has_rate else GNM_RATE_HZ
+        except DataError as error:
+            raise DataError(f"data source {spec!r}: {error}") from None
+        where, _, select = rest.partition(":")
+        return cls(kind, where, tuple(s for s in select.split(",") if s), optional, rate_hz)
+
+    @property
+    def name(self) -> str:
+        return "synthetic" if self.kind == "synth" else Path(self.where).name
+
+    def spec(self) -> str:
+        select = ":" + ",".join(self.select) if self.select else ""
+        return f"{self.kind}{'?' if self.optional else ''}{rate_suffix(self.rate_hz)}:{self.where}{select}"
+
+    def trajectories(self) -> list[Trajectory]:
+        if self.kind == "synth":
+            return self._synthetic()
+        path = Path(self.where)
+        if not path.exists():
+            raise DataError(f"data source {self.spec()}: {path} not found")
+        if self.kind == "gnm":
+            if self.select:
+                return [read_gnm_trajectory(path / name, rate_hz=self.rate_hz) for name in self.select]
+            if (path / POSES_FILE).is_file():
+                return [read_gnm_trajectory(path, rate_hz=self.rate_hz)]
+            return read_gnm_dataset(path, rate_hz=self.rate_hz)
+        if self.kind == "recon":
+            files = sorted(path.glob("*.h5")) + sorted(path.glob("*.hdf5")) if path.is_dir() else [path]
+            return [read_recon_trajectory(file) for file in files]
+        bags = [path] if path.suffix in BAG_SUFFIXES or (path / "metadata.yaml").is_file() else sorted(
+            p for p in path.iterdir() if p.suffix == ".bag" or (p / "metadata.yaml").is_file())
+        return [read_bag_trajectory(bag) for bag in bags]
+
+    def _synthetic(self) -> list[Trajectory]:
+        try:
+            count, first_seed, steps = ([int(x) for x in self.where.split("@")] + [0, 100])[:3]
+        except ValueError:
+            raise DataError(f"data source {self.spec()}: synth takes COUNT[@FIRST_SEED[@STEPS]]") from None
+        if count < 1 or steps < 2:
+            raise DataError(f"data source {self.spec()}: need COUNT >= 1 and STEPS >= 2")
+        return [synthetic_trajectory(first_seed + i, steps) for i in range(count)]
+
+
+def load_trajectories(sources: list[DataSource]) -> dict[str, list[Trajectory]]:
+    """{dataset name: trajectories}; optional sources whose files are missing are skipped with a message."""
+    datasets: dict[str, list[Trajectory]] = {}
+    for source in sources:
+        try:
+            trajectories = source.trajectories()
+        except DataError as error:
+            if not source.optional:
+                raise
+            print(f"skipping optional data source {source.spec()}: {error}", file=sys.stderr)
+            continue
+        datasets.setdefault(source.name, []).extend(trajectories)
+    if not datasets:
+        raise DataError("no data: every data source was skipped")
+    return datasets
+
+
+def load_encoded(sources: list[DataSource], representation: Representation) -> dict[str, list[EncodedTrajectory]]:
+    """{dataset name: its trajectories, every frame encoded once}."""
+    return {name: [encode_trajectory(t, representation) for t in trajectories]
+            for name, trajectories in load_trajectories(sources).items()}

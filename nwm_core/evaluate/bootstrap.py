@@ -22,3 +22,9 @@ def bootstrap_mean(values: np.ndarray, episodes: np.ndarray, draws: int = 2000, 
     tail = (1 - level) / 2 * 100
     low, high = np.percentile(means, [tail, 100 - tail])
     return float(values.mean()), float(low), float(high)
+
+
+def interval(values: np.ndarray, episodes: np.ndarray, seed: int = 0) -> dict:
+    """{"mean", "low", "high"}: `bootstrap_mean` as the reports store it."""
+    mean, low, high = bootstrap_mean(values, episodes, seed=seed)
+    return {"mean": mean, "low": low, "high": high}

@@ -33,9 +33,10 @@ from nwm_core.data.synth.render import Camera, Renderer
 from nwm_core.data.synth.world import World
 from nwm_core.data.trajectory import STEP_SECONDS, arc_action, compose_pose, mirror_action, relative_pose
 from nwm_core.errors import DataError
+from nwm_core.evaluate.bootstrap import interval
 from nwm_core.evaluate.metrics import all_metrics, sharpness
 from nwm_core.evaluate.protocol import EvalSet
-from nwm_core.evaluate.report import METRICS, _fmt, _interval
+from nwm_core.evaluate.report import METRICS, _fmt
 from nwm_core.flow import sample
 from nwm_core.planning.scoring import goal_distance
 from nwm_core.representation.base import centre_square
@@ -187,7 +188,7 @@ def _off_diagonal_mean(distances: np.ndarray) -> float:
 
 def _per_sample(values: np.ndarray, episodes: np.ndarray) -> dict:
     """Interval of (S, M) per-start values, each start's episode repeated for its M values."""
-    return _interval(values.ravel(), np.repeat(episodes, values.shape[1]))
+    return interval(values.ravel(), np.repeat(episodes, values.shape[1]))
 
 
 def _accuracies(s: FanScores) -> dict:
@@ -208,7 +209,7 @@ def summarise_fan(starts: list[FanStart], scores: dict[str, FanScores], seconds:
             **_accuracies(s),
             "pairs": {p: {"accuracy": _per_sample(_pair_correct(s.cross, i, j), s.episodes),
                           "prediction_distance": float(s.spread[:, i, j].mean())} for p, (i, j) in PAIRS.items()},
-            "actions": {a.name: {k: _interval(v[:, i], s.episodes) for k, v in s.metrics.items()}
+            "actions": {a.name: {k: interval(v[:, i], s.episodes) for k, v in s.metrics.items()}
                         for i, a in enumerate(FAN)}}
     return summary
 
@@ -250,7 +251,7 @@ def mirror_test(eval_set: EvalSet, predict: Predictor, representation, history: 
                                       float(m["latent_cos"][0] < m["latent_cos"][1]))):
             gains[key].append(value)
     episodes = np.array([eval_set.trajectories[k].name for k, _ in chosen])
-    intervals = {k: _interval(np.array(v), episodes) for k, v in gains.items()} if chosen else {}
+    intervals = {k: interval(np.array(v), episodes) for k, v in gains.items()} if chosen else {}
     return {"n": len(chosen), "episodes": len(set(episodes)), "turning_starts": len(turning),
             "min_turn_degrees": min_turn, **intervals}
 

@@ -28,7 +28,7 @@ from nwm_core.data.splits import probe_sources
 from nwm_core.data.trajectory import STEP_SECONDS, relative_pose
 from nwm_core.errors import DataError, NwmError
 from nwm_core.representation import load_representation
-from nwm_core.train.sources import DataSource, load_encoded
+from nwm_core.data.sources import DataSource, load_encoded
 
 TARGETS = ("dx", "dy", "dtheta")
 LAMBDAS = 10.0 ** np.arange(-4, 6.01, 0.5)  # ridge strengths relative to the mean kernel diagonal; the top ones

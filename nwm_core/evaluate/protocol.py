@@ -18,7 +18,7 @@ from nwm_core.data.samples import EncodedTrajectory, encode_trajectory
 from nwm_core.data.trajectory import STEP_SECONDS, relative_pose
 from nwm_core.flow import rollout as flow_rollout, sample
 from nwm_core.representation.base import centre_square
-from nwm_core.train.sources import DataSource, load_trajectories
+from nwm_core.data.sources import DataSource, load_trajectories
 
 
 @dataclass

@@ -12,16 +12,11 @@ from pathlib import Path
 import cv2
 import numpy as np
 
-from nwm_core.evaluate.bootstrap import bootstrap_mean
+from nwm_core.evaluate.bootstrap import interval
 from nwm_core.evaluate.metrics import HIGHER_IS_BETTER
 from nwm_core.evaluate.run import CORRUPTIONS, METHODS, ModelRun
 
 METRICS = tuple(HIGHER_IS_BETTER)
-
-
-def _interval(values, episodes, seed=0) -> dict:
-    mean, low, high = bootstrap_mean(values, episodes, seed=seed)
-    return {"mean": mean, "low": low, "high": high}
 
 
 def _gain(model: np.ndarray, baseline: np.ndarray, metric: str) -> np.ndarray:
@@ -39,8 +34,8 @@ def summarise(run: ModelRun, avg4_horizons: tuple[float, float]) -> dict:
         m = cell.metrics
         entry["cells"][label(mode, h)] = {
             "n": len(cell.episodes), "episodes": len(set(cell.episodes)),
-            **{method: {k: _interval(m[method][k], cell.episodes) for k in METRICS} for method in METHODS},
-            **{f"gain_vs_{b}": {k: _interval(_gain(m["model"][k], m[b][k], k), cell.episodes) for k in METRICS}
+            **{method: {k: interval(m[method][k], cell.episodes) for k in METRICS} for method in METHODS},
+            **{f"gain_vs_{b}": {k: interval(_gain(m["model"][k], m[b][k], k), cell.episodes) for k in METRICS}
                for b in ("copy_last", "zero_action")},
         }
     for name, entry in datasets.items():
@@ -70,7 +65,7 @@ def _diagnostics(run: ModelRun, name: str) -> dict:
     episodes = np.concatenate([c.episodes for c in cells])
     increase = lambda corruption, k: np.concatenate(  # noqa: E731  (model better than corrupted = error increase)
         [_gain(c.metrics["model"][k], c.metrics[corruption][k], k) for c in cells])
-    return {corruption: {k: _interval(increase(corruption, k), episodes) for k in METRICS} for corruption in CORRUPTIONS}
+    return {corruption: {k: interval(increase(corruption, k), episodes) for k in METRICS} for corruption in CORRUPTIONS}
 
 
 def _fmt(d: dict, digits: int = 3, ci: bool = False) -> str:

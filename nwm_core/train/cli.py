@@ -1,11 +1,11 @@
-"""`nwm train`: flags over a named recipe over the issue's defaults.
+"""`nwm train`: flags over a named recipe over `TrainConfig`'s defaults.
 
     nwm train --recipe default          # the embedded default model, ~45 CPU minutes
     nwm train --data synth:50 --steps 200 --out runs/try
     torchrun --nproc_per_node 2 -m nwm_core.cli train ...   # DDP
 
 A flag given on the command line wins over the recipe, which wins over `TrainConfig`'s
-defaults (the issue's schedule: LR 2e-4 -> 2e-6, EMA 0.9999, seed 42).
+defaults (LR 2e-4 -> 2e-6, EMA 0.9999, seed 42).
 """
 
 from __future__ import annotations

@@ -35,7 +35,7 @@ from nwm_core.representation.autoencoder import BUILTIN_WEIGHTS
 from nwm_core.trained_model import SERVING_DEFAULTS, TrainedModel
 from nwm_core.train.distributed import World, close_world, init_world
 from nwm_core.train.schedule import EMA, linear_lr
-from nwm_core.train.sources import DataSource, load_trajectories
+from nwm_core.data.sources import DataSource, load_trajectories
 from nwm_core.train.state import load_state, resume_path, save_state
 
 

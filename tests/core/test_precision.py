@@ -2,8 +2,8 @@
 
 The bound: a bfloat16 velocity of the tiny models (every weight perturbed) is within 2% of the
 float32 one in relative L2 norm. bfloat16 keeps 8 mantissa bits (relative rounding 2^-9 = 0.2%
-per value); layers of rounded activations compound, so 2% leaves
-room for the data (measured 1.1-1.3% on every mixer at 3 and 32 frames), not for a wrong path (a wrong path errs by 100%).
+per value); layers of rounded activations compound (measured: 1.1-1.3% on every mixer at 3 and
+32 frames), so 2% leaves room for the data but not for a wrong path, which errs by 100%.
 """
 
 import pytest
@@ -84,7 +84,8 @@ def test_bfloat16_cache_append_equals_a_rebuild(model):
     with torch.inference_mode():
         slid = cast.build_cache(frames[:, :3]).append(frames[:, 3])
         rebuilt = cast.build_cache(frames[:, 1:])
-        assert torch.equal(cast.velocity(x_t, t, action, horizon, slid), cast.velocity(x_t, t, action, horizon, rebuilt))
+        query = (x_t, t, action, horizon)
+        assert torch.equal(cast.velocity(*query, slid), cast.velocity(*query, rebuilt))
 
 
 def test_dtype_names_resolve_and_auto_follows_the_hardware():

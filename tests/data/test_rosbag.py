@@ -99,7 +99,9 @@ def _image_and_odometry(run, image_stamps_ns, encode_image):
 
 
 def test_raw_images_are_read_from_a_bag(tmp_path, run):
-    bgr = lambda frame: _raw_image("bgr8", np.ascontiguousarray(frame[..., ::-1]))
+    def bgr(frame):
+        return _raw_image("bgr8", np.ascontiguousarray(frame[..., ::-1]))
+
     path = _write_mcap(tmp_path / "raw", _image_and_odometry(run, run.timestamps * 1e9, bgr))
     back = read_bag_trajectory(path)
     np.testing.assert_array_equal(back.frames, run.frames)  # raw images are lossless
@@ -109,7 +111,9 @@ def test_raw_images_are_read_from_a_bag(tmp_path, run):
 def test_non_monotonic_stamps_name_topic_and_message(tmp_path, run):
     stamps = run.timestamps * 1e9
     stamps[4] = stamps[2]  # camera clock jumps back at message 4
-    rgb = lambda frame: _raw_image("rgb8", frame)
+    def rgb(frame):
+        return _raw_image("rgb8", frame)
+
     path = _write_mcap(tmp_path / "backwards", _image_and_odometry(run, stamps, rgb))
     with pytest.raises(DataError, match=r"backwards: /image_raw stamps not increasing at message 4"):
         read_bag_trajectory(path)

@@ -34,7 +34,9 @@ def test_sample_holds_history_then_targets_with_relative_actions():
 
 def test_samples_are_deterministic_by_seed():
     trajectories = [_encoded("a", 40)]
-    horizons = lambda seed: [TrajectorySamples(trajectories, seed=seed)[i]["horizons"].tolist() for i in range(10)]
+    def horizons(seed):
+        return [TrajectorySamples(trajectories, seed=seed)[i]["horizons"].tolist() for i in range(10)]
+
     assert horizons(5) == horizons(5)
     assert horizons(5) != horizons(6)
 

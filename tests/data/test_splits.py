@@ -1,5 +1,5 @@
 from nwm_core.data import splits
-from nwm_core.train.sources import DataSource
+from nwm_core.data.sources import DataSource
 
 
 def test_train_and_held_out_names_partition_each_real_dataset(shared_data):

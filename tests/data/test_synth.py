@@ -36,7 +36,9 @@ def test_moving_forward_along_a_corridor_enlarges_the_landmark(corridor):
     far, near = _landmark_pixels(corridor, [0, 0, 0]), _landmark_pixels(corridor, [6, 0, 0])
     assert far.sum() > 0
     assert near.sum() > 3 * far.sum()  # 10 m -> 4 m away: about (10/4)^2 times the area
-    columns = lambda mask: np.flatnonzero(mask.any(axis=0))
+    def columns(mask):
+        return np.flatnonzero(mask.any(axis=0))
+
     assert abs(columns(far).mean() - 63.5) < 2 and abs(columns(near).mean() - 63.5) < 2  # straight ahead, centred
 
 

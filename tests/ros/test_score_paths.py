@@ -1,4 +1,4 @@
-"""`~/score_paths` (issue 17), launch-free: Nav2-style paths scored index-aligned, timed by stamps or a speed, in the
+"""`~/score_paths`, launch-free: Nav2-style paths scored index-aligned, timed by stamps or a speed, in the
 odometry or the robot frame, bad requests refused with a reason, one model call at a time.
 
 The node has two frames of history from `ros_graph.stream`: odometry x = 0.1 m a frame, so the robot is at

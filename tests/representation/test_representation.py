@@ -11,7 +11,7 @@ from nwm_core.errors import CheckpointError, RequestError
 from nwm_core.representation import load_representation
 from nwm_core.representation.autoencoder import BUILTIN_WEIGHTS, ConvAutoencoder
 from nwm_core.representation.base import centre_square
-from nwm_core.representation.train_ae import reconstruction_psnr
+from nwm_core.train.ae import reconstruction_psnr
 
 
 def test_pixel_is_exactly_invertible_space_to_depth():

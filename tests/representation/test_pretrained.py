@@ -55,7 +55,9 @@ def test_dinov2_drops_cls_and_registers_and_uses_a_non_affine_norm(dinov2_folder
     model = transformers.Dinov2WithRegistersModel.from_pretrained(dinov2_folder, local_files_only=True).eval()
     with torch.no_grad():
         output = model(pixel_values=_normalised(frames, 224), output_hidden_states=True)
-    as_grid = lambda tokens: tokens.transpose(1, 2).reshape(2, 32, 16, 16)
+    def as_grid(tokens):
+        return tokens.transpose(1, 2).reshape(2, 32, 16, 16)
+
     torch.testing.assert_close(latents, as_grid(F.layer_norm(output.hidden_states[-1][:, 5:], (32,), eps=model.config.layer_norm_eps)), atol=1e-5, rtol=1e-5)
     assert not torch.allclose(latents, as_grid(output.last_hidden_state[:, 5:]), atol=1e-2)  # not the affine norm
     tokens = latents.flatten(2)

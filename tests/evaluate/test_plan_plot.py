@@ -6,7 +6,7 @@ import numpy as np
 from matplotlib.image import imread
 
 from nwm_core.planning import compose_steps
-from nwm_core.planning.plot import plot_plan
+from nwm_core.evaluate.plan_plot import plot_plan
 
 
 def test_plot_plan_writes_png(tmp_path):

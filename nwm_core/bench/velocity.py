@@ -1,6 +1,6 @@
-"""Cached vs uncached `velocity`, side by side in one process (not a test; run it by hand).
+"""`nwm bench velocity`: cached vs uncached `velocity`, side by side in one process.
 
-    .venv/bin/python tests/core/bench_velocity.py [--preset small] [--candidates 32] [--history 8 64]
+    nwm bench velocity [--preset small] [--candidates 32] [--history 8 64]
 
 Weights are random (timing does not depend on them). Cached = one `velocity` call on a
 prebuilt cache (the per-Euler-step cost in planning); uncached recomputes the history in
@@ -9,7 +9,8 @@ interleaved (build, cached, uncached, build, ...) so that other load on the mach
 all three alike.
 """
 
-import argparse
+from __future__ import annotations
+
 import statistics
 import time
 
@@ -35,18 +36,21 @@ def interleaved_medians(fns: dict, repeats: int) -> dict:
     return {name: statistics.median(ts) for name, ts in times.items()}
 
 
-@torch.no_grad()
-def main() -> None:
-    parser = argparse.ArgumentParser()
+def add_arguments(parser) -> None:
     parser.add_argument("--preset", default="small")
     parser.add_argument("--candidates", type=int, default=32)
     parser.add_argument("--history", type=int, nargs="+", default=[8, 64])
     parser.add_argument("--latent-channels", type=int, default=48)
     parser.add_argument("--repeats", type=int, default=3)
     parser.add_argument("--mixers", nargs="+", default=list(MIXERS), choices=MIXERS)
-    args = parser.parse_args()
-    print(f"torch {torch.__version__}, {torch.get_num_threads()} threads, preset {args.preset}, N={args.candidates}")
-    print(f"{'mixer':15} {'H':>4} {'build ms':>9} {'cached ms':>10} {'uncached ms':>12} {'speed-up':>9} {'cache MB':>9}")
+
+
+@torch.no_grad()
+def run(args) -> int:
+    print(f"torch {torch.__version__}, {torch.get_num_threads()} threads, "
+          f"preset {args.preset}, N={args.candidates}")
+    print(f"{'mixer':15} {'H':>4} {'build ms':>9} {'cached ms':>10} {'uncached ms':>12} "
+          f"{'speed-up':>9} {'cache MB':>9}")
     for mixer in args.mixers:
         torch.manual_seed(0)
         model = WorldModel(ModelConfig.preset(args.preset, mixer=mixer, latent_channels=args.latent_channels)).eval()
@@ -69,7 +73,4 @@ def main() -> None:
                 f" {uncached / cached:8.1f}x {cache.nbytes() / 2**20:9.1f}",
                 flush=True,
             )
-
-
-if __name__ == "__main__":
-    main()
+    return 0

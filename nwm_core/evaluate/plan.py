@@ -30,14 +30,14 @@ import torch
 from tqdm import tqdm
 
 from nwm_core.data.splits import COUNTERFACTUAL_SEED, GO_STANFORD, GO_STANFORD_HELD_OUT, synth_source
-from nwm_core.data.trajectory import relative_pose
+from nwm_core.data.trajectory import STEP_SECONDS, relative_pose
 from nwm_core.errors import DataError
-from nwm_core.evaluate.bootstrap import bootstrap_mean
+from nwm_core.evaluate.bootstrap import interval
 from nwm_core.evaluate.protocol import EvalSet, load_eval_sets
 from nwm_core.planning import KNOTS, MODES, PRIORS, PlanConfig, ate, compose_steps, plan_from_history, rpe
 from nwm_core.trained_model import describe, load_trained_model
 
-HORIZON_STEPS = 8  # 2 s of 0.25 s steps: the goal and the planned path
+HORIZON_STEPS = round(2.0 / STEP_SECONDS)  # 2 s ahead (8 steps): the goal and the planned path
 METHODS = ("cem", "random", "constant_velocity", "unscored_mean")
 DATASETS = ("synthetic", "go_stanford")
 DEFAULT_GO_STANFORD = GO_STANFORD / GO_STANFORD_HELD_OUT[0]
@@ -115,24 +115,19 @@ def evaluate_set(trained, eval_set: EvalSet, config: PlanConfig, history: int, s
     return run
 
 
-def _interval(values, episodes) -> dict:
-    mean, low, high = bootstrap_mean(values, episodes)
-    return {"mean": mean, "low": low, "high": high}
-
-
 def summarise(run: DatasetRun) -> dict:
     """Means with intervals per method and metric, and the paired ATE differences to CEM."""
     by_start, by_trajectory = np.arange(len(run.starts)), np.array(run.episodes)
     m = {method: {k: np.array(v) for k, v in metrics.items()} for method, metrics in run.metrics.items()}
-    methods = {method: {k: _interval(v, by_start) for k, v in metrics.items() if np.isfinite(v).all()}
+    methods = {method: {k: interval(v, by_start) for k, v in metrics.items() if np.isfinite(v).all()}
                for method, metrics in m.items()}
-    gains = {f"{b}_minus_cem_ate": {"by_start": _interval(m[b]["ate"] - m["cem"]["ate"], by_start),
-                                    "by_trajectory": _interval(m[b]["ate"] - m["cem"]["ate"], by_trajectory)}
+    gains = {f"{b}_minus_cem_ate": {"by_start": interval(m[b]["ate"] - m["cem"]["ate"], by_start),
+                                    "by_trajectory": interval(m[b]["ate"] - m["cem"]["ate"], by_trajectory)}
              for b in METHODS[1:]}
     return {"trajectories": len(set(run.episodes)), "starts": len(run.starts), "prior": run.prior,
             "skipped_trajectories": {"count": len(run.skipped), "names": run.skipped},
             "methods": methods, **gains,
-            "score_ate_rank_correlation": _interval(np.array(run.score_ate_rank_correlation), by_start),
+            "score_ate_rank_correlation": interval(np.array(run.score_ate_rank_correlation), by_start),
             "plan_call_s": {"mean": float(np.mean(run.call_s)), "median": float(np.median(run.call_s))},
             "per_start": [{"trajectory": e, "start": s, **{f"{method}_{k}": m[method][k][i] for method in METHODS
                                                            for k in ("ate", "rpe")}}
@@ -185,7 +180,7 @@ def markdown(report: dict) -> str:
 
 def draw(trained, run: DatasetRun, eval_set: EvalSet, path: Path) -> dict:
     """The start whose CEM ATE is nearest the dataset's median: a typical case, not the best one."""
-    from nwm_core.planning.plot import plot_plan  # matplotlib only for those who draw
+    from nwm_core.evaluate.plan_plot import plot_plan  # matplotlib only for those who draw
 
     errors = np.array(run.metrics["cem"]["ate"])
     i = int(np.abs(errors - np.median(errors)).argmin())

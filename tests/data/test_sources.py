@@ -6,7 +6,7 @@ import pytest
 from nwm_core.data.gnm import write_gnm_trajectory
 from nwm_core.data.trajectory import Trajectory, steady_timestamps
 from nwm_core.errors import DataError
-from nwm_core.train.sources import DataSource, load_trajectories
+from nwm_core.data.sources import DataSource, load_trajectories
 
 
 def test_specs_parse_with_selection_and_optional_marker():

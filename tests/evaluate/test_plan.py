@@ -14,7 +14,7 @@ from nwm_core.data.samples import EncodedTrajectory
 from nwm_core.data.trajectory import compose_pose
 from nwm_core.evaluate.protocol import EvalSet
 from nwm_core.planning import PlanConfig
-from nwm_core.planning import evaluate as plan_eval
+from nwm_core.evaluate import plan as plan_eval
 from nwm_core.trained_model import load_trained_model
 
 TINY = ["--candidates", "4", "--top-k", "2", "--euler-steps", "1"]

@@ -1,0 +1,115 @@
+"""`nwm bench serving`: what the node's two requests cost, float32 and bfloat16 side by side.
+
+    nwm bench serving                                    # the embedded default, 120 candidates
+    nwm bench serving --json docs/bench/serving.json
+
+Requests as the node serves them: a `Predictor` over a full history window of the serving
+length; predict = 120 candidates of 8 steps in direct mode with the serving Euler steps and
+no frames decoded; plan = one CEM call (120 candidates, top-3, 1 update) toward a goal frame.
+The dtypes alternate within every repeat, so both see the same machine load, and the
+reported ratio is of medians from this one run. The predicted latents of the two dtypes
+come from the same noise; their relative difference is reported beside the times.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import platform
+import time
+from pathlib import Path
+
+import numpy as np
+import torch
+from tqdm import tqdm
+
+from nwm_core.model.precision import DTYPES
+from nwm_core.serving import Predictor
+from nwm_core.trained_model import describe, load_trained_model
+
+REQUESTS = ("predict", "plan")
+
+
+def add_arguments(parser) -> None:
+    parser.add_argument("--checkpoint", help="world model to serve (default: the embedded one)")
+    parser.add_argument("--dtypes", nargs="+", default=list(DTYPES), choices=list(DTYPES))
+    parser.add_argument("--candidates", type=int, default=120)
+    parser.add_argument("--steps", type=int, default=8, help="0.25 s action steps per candidate")
+    parser.add_argument("--repeats", type=int, default=7)
+    parser.add_argument("--threads", type=int, help="torch threads (default: torch's choice)")
+    parser.add_argument("--seed", type=int, default=0)
+    parser.add_argument("--json", type=Path, help="also write the figures here")
+
+
+def _requests(predictor: Predictor, args, frame: np.ndarray, actions: np.ndarray):
+    """The two timed calls; each returns the latents it predicted (for the precision comparison)."""
+    return {
+        "predict": lambda: predictor.predict(actions, "direct", return_frames=False, shared_noise=True).latents,
+        "plan": lambda: predictor.plan(frame, num_candidates=args.candidates, top_k=3, iterations=1).predicted_goal,
+    }
+
+
+def measure(args) -> dict:
+    if args.threads:
+        torch.set_num_threads(args.threads)
+    trained = load_trained_model(args.checkpoint)
+    rng = np.random.default_rng(args.seed)
+    size = trained.representation.image_size
+    frames = rng.integers(0, 256, (trained.serving["history_frames"] + 1, size, size, 3), dtype=np.uint8)
+    actions = (rng.normal(size=(args.candidates, args.steps, 3)) * [0.15, 0.05, 0.1]).astype(np.float32)
+    predictors, calls = {}, {}
+    for name in args.dtypes:
+        predictor = Predictor(trained, dtype=name, seed=args.seed)
+        for i, frame in enumerate(frames[:-1]):
+            predictor.add_frame(frame, i * 250_000_000, np.zeros(3))
+        predictors[name], calls[name] = predictor, _requests(predictor, args, frames[-1], actions)
+        for call in calls[name].values():  # warm-up: one-off allocations and oneDNN primitive creation
+            call()
+    seconds = {(name, request): [] for name in args.dtypes for request in REQUESTS}
+    for _ in tqdm(range(args.repeats), desc="bench serving", unit="repeat"):
+        for request in REQUESTS:
+            for name in args.dtypes:
+                started = time.perf_counter()
+                calls[name][request]()
+                seconds[name, request].append(time.perf_counter() - started)
+    rows = [{"dtype": name, "request": request, "median_s": float(np.median(seconds[name, request])),
+             "min_s": float(np.min(seconds[name, request])), "repeats": args.repeats}
+            for request in REQUESTS for name in args.dtypes]
+    reference = args.dtypes[0]
+    for row in rows:
+        row["speedup_vs_" + reference] = next(r["median_s"] for r in rows if r["dtype"] == reference
+                                              and r["request"] == row["request"]) / row["median_s"]
+    outputs = {name: calls[name]["predict"]().float() for name in args.dtypes}
+    difference = {name: float((outputs[name] - outputs[reference]).norm() / outputs[reference].norm())
+                  for name in args.dtypes}
+    return {
+        "model": describe(trained), "serving": trained.serving, "candidates": args.candidates, "steps": args.steps,
+        "rows": rows, "relative_difference_vs_" + reference: difference,
+        "machine": {"cpu_count": os.cpu_count(), "threads": torch.get_num_threads(), "torch": torch.__version__,
+                    "platform": platform.platform()},
+    }
+
+
+def markdown(report: dict) -> str:
+    reference = report["rows"][0]["dtype"]
+    lines = [f"{report['model']}; history {report['serving']['history_frames']}, Euler "
+             f"{report['serving']['euler_steps']}; {report['candidates']} candidates x {report['steps']} steps, "
+             f"{report['machine']['threads']} threads, median of {report['rows'][0]['repeats']}", "",
+             f"| request | dtype | median (s) | min (s) | speed-up vs {reference} | latent difference vs {reference} |",
+             "|---|---|---:|---:|---:|---:|"]
+    difference = report["relative_difference_vs_" + reference]
+    for row in report["rows"]:
+        latent = f"{difference[row['dtype']]:.2%}" if row["request"] == "predict" else ""
+        lines.append(f"| {row['request']} | {row['dtype']} | {row['median_s']:.3f} | {row['min_s']:.3f} | "
+                     f"{row['speedup_vs_' + reference]:.2f}x | {latent} |")
+    return "\n".join(lines)
+
+
+def run(args) -> int:
+    report = measure(args)
+    print(markdown(report))
+    if args.json:
+        args.json.parent.mkdir(parents=True, exist_ok=True)
+        args.json.write_text(json.dumps(report, indent=2) + "\n")
+        print(f"\nwrote {args.json}")
+    return 0
