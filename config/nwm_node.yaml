@@ -12,6 +12,7 @@ nwm_node:
     autostart: true           # false: stay unconfigured until a lifecycle manager (Nav2) configures it
     # read at configure: may be set only while the node is unconfigured
     history_frames: 0         # 0 = the checkpoint's serving default
+    dtype: "auto"             # auto (bfloat16 on AMX / AVX512-BF16 CPUs and bf16 GPUs, else float32), float32, bfloat16
     # apply at once when set at run time (ros2 param set /nwm_node <name> <value>)
     sample_rate_hz: 4.0       # rate at which camera frames enter the history (the model's 4 Hz)
     euler_steps: 0            # default for requests that give 0; 0 = the checkpoint's serving default

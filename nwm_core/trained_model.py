@@ -11,13 +11,14 @@ sidecar, sha256-verified); the sidecar's config is
 
 from __future__ import annotations
 
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from pathlib import Path
 
 
 from nwm_core.checkpoint import checkpoint_paths, load_into, read_checkpoint, save_checkpoint
 from nwm_core.errors import CheckpointError, NwmError
 from nwm_core.model import ModelConfig, WorldModel
+from nwm_core.model.precision import inference_copy, resolve_dtype
 from nwm_core.representation import Representation, load_representation
 
 KIND = "nwm-world-model"
@@ -34,6 +35,12 @@ class TrainedModel:
     serving: dict = field(default_factory=lambda: dict(SERVING_DEFAULTS))
     training: dict = field(default_factory=dict)
     source: str = ""
+
+    def in_dtype(self, dtype: str) -> TrainedModel:
+        """This model for inference in 'float32', 'bfloat16' or 'auto' (`model.precision.resolve_dtype`);
+        itself when nothing changes. Evaluation and benchmarks use it to measure what the node serves."""
+        cast = inference_copy(self.model, resolve_dtype(dtype, self.model.embed.weight.device))
+        return self if cast is self.model else replace(self, model=cast)
 
     def save(self, path: str | Path) -> Path:
         config = {"kind": KIND, "model": self.model.cfg.to_dict(), "representation": self.representation_name,

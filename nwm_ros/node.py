@@ -31,6 +31,7 @@ from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPo
 from sensor_msgs.msg import CompressedImage, Image
 
 from nwm_core.errors import NwmError
+from nwm_core.model.precision import CHOICES as DTYPE_CHOICES
 from nwm_core.planning.paths import resample_path
 from nwm_core.serving import FrameSampler, OdometryBuffer, Predictor
 from nwm_msgs.action import PlanTrajectory
@@ -79,6 +80,9 @@ PARAMETERS = {
     "autostart": (True, _read_only("configure and activate at start-up (false: wait for a lifecycle manager)")),
     "history_frames": (0, _int_param("history frames kept in the cache; 0 = the checkpoint's serving default; "
                                      "set while unconfigured (read at configure)", 0, 128)),
+    "dtype": ("auto", ParameterDescriptor(description="model precision: auto (bfloat16 where the hardware runs it natively: "
+                                                      "AMX / AVX512-BF16 CPUs, bf16 CUDA GPUs; else float32), float32 or "
+                                                      "bfloat16; set while unconfigured (read at configure)")),
     "sample_rate_hz": (4.0, _float_param("rate at which camera frames enter the history (the model's 4 Hz)", 0.5, 30.0)),
     "euler_steps": (0, _int_param("Euler steps when a request says 0; 0 = the checkpoint's serving default", 0, 200)),
     "max_candidates": (256, _int_param("largest candidate batch a request may carry", 1, 4096)),
@@ -98,7 +102,7 @@ PARAMETERS = {
     "stale_warn_s": (1.0, _float_param("diagnostics WARN when no frame entered the history for this long", 0.05, 600.0)),
     "stale_error_s": (5.0, _float_param("diagnostics ERROR when no frame entered the history for this long", 0.1, 3600.0)),
 }
-CONFIGURE_TIME = {"history_frames"}  # settable only while unconfigured; everything not read-only applies at once
+CONFIGURE_TIME = {"history_frames", "dtype"}  # settable only while unconfigured; everything not read-only applies at once
 
 
 class LatencyWindow:
@@ -170,6 +174,7 @@ class NwmNode(LifecycleNode):
         self.arrivals = {"image": ArrivalWindow(), "kept": ArrivalWindow(), "odometry": ArrivalWindow()}
         self.odometry = OdometryBuffer()
         self.odometry_frame = "odom"
+        self.odometry_twist: tuple[float, float] | None = None  # (speed, yaw rate) of the newest odometry: CEM's centre
         self.sampler = FrameSampler()
         self._input_subscriptions: list = []
         self.plan_publisher = self.image_publisher = self.diagnostics_publisher = self.diagnostics_timer = None
@@ -207,6 +212,8 @@ class NwmNode(LifecycleNode):
                 return SetParametersResult(successful=False, reason=(
                     f"{name} is read at configure and the node is {self.state_label}: deactivate and clean up the node, "
                     f"set {name}, then configure it again"))
+            if name == "dtype" and value not in DTYPE_CHOICES:
+                return SetParametersResult(successful=False, reason=f"dtype must be one of {DTYPE_CHOICES}, got '{value}'")
             if name == "zero_stamp" and value not in ZERO_STAMP_POLICIES:
                 return SetParametersResult(successful=False, reason=f"zero_stamp must be one of {ZERO_STAMP_POLICIES}, got '{value}'")
             if name in proposed:
@@ -235,7 +242,7 @@ class NwmNode(LifecycleNode):
                 raise NwmError(f"image_topic_type must be one of {IMAGE_TOPIC_TYPES}, got '{self.param('image_topic_type')}'")
             self.predictor = Predictor.load(self.param("checkpoint") or None, device=self.param("device"),
                                             history_frames=self.param("history_frames"),
-                                            euler_steps=self.param("euler_steps"))
+                                            euler_steps=self.param("euler_steps"), dtype=self.param("dtype"))
         except NwmError as error:
             self.get_logger().error(f"configure failed: {error}")
             self.predictor, self.state_label = None, "unconfigured"
@@ -376,6 +383,7 @@ class NwmNode(LifecycleNode):
                 self.get_logger().warning(f"odometry has no child_frame_id; taking it as base_frame '{base}'")
             self._check_time_jump(stamp_ns, self.odometry.last_stamp_ns, "odometry")
             self.odometry.add(stamp_ns, odometry_pose(message))
+            self.odometry_twist = (message.twist.twist.linear.x, message.twist.twist.angular.z)  # in child_frame_id
         except NwmError as error:
             self.counters["odometry_rejected"] += 1
             self.get_logger().warning(f"rejected odometry: {error}", throttle_duration_sec=1.0)
@@ -536,7 +544,7 @@ class NwmNode(LifecycleNode):
                 plan = predictor.plan(goal_rgb, num_candidates=goal.num_candidates or None, num_steps=goal.num_steps or None,
                                       top_k=goal.top_k or None, iterations=goal.iterations or None,
                                       euler_steps=self._euler_steps(predictor, goal.euler_steps),
-                                      on_iteration=between_iterations)
+                                      on_iteration=between_iterations, velocity=self.odometry_twist)
             if goal_handle.is_cancel_requested:
                 raise PlanCanceled("canceled during the final prediction")
         except PlanCanceled as canceled:

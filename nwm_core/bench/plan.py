@@ -18,6 +18,7 @@ from pathlib import Path
 import torch
 
 from nwm_core.model import MIXERS, PRESETS, ModelConfig, WorldModel
+from nwm_core.model.precision import CHOICES, inference_copy, resolve_dtype
 from nwm_core.planning import KNOTS, MODES, PlanConfig, plan_from_history
 from nwm_core.trained_model import describe, load_trained_model
 
@@ -37,6 +38,7 @@ def add_arguments(parser) -> None:
     parser.add_argument("--sampler", default="curve", choices=list(KNOTS))
     parser.add_argument("--modes", nargs="+", default=list(MODES), choices=MODES)
     parser.add_argument("--seed", type=int, default=0)
+    parser.add_argument("--dtype", default="float32", choices=CHOICES, help="model precision (nwm_node's default: auto)")
     parser.add_argument("--json", type=Path, help="also write the figures here")
 
 
@@ -48,7 +50,7 @@ def run(args) -> int:
     else:
         model = WorldModel(ModelConfig.preset(args.preset, mixer=args.mixer, latent_channels=args.latent_channels)).eval()
         args.history = args.history or 8
-    cfg = model.cfg
+    model, cfg = inference_copy(model, resolve_dtype(args.dtype)), model.cfg
     history = torch.randn(args.history, cfg.latent_channels, cfg.grid, cfg.grid)
     goal = torch.randn(cfg.latent_channels, cfg.grid, cfg.grid)
     rows = []
@@ -63,7 +65,7 @@ def run(args) -> int:
 
     what = describe(trained) if args.checkpoint else f"preset {args.preset}, mixer {args.mixer}"
     print(f"plan call: {what}, C={cfg.latent_channels}, H={args.history}, "
-          f"{args.candidates} candidates x {args.iterations} update(s), Euler-{args.euler_steps}, "
+          f"{args.candidates} candidates x {args.iterations} update(s), Euler-{args.euler_steps}, {model.dtype}, "
           f"{torch.get_num_threads()} threads\n")
     print("| mode | cache build (s) | sampling (s) | scoring (s) | total (s) |")
     print("|---|---:|---:|---:|---:|")

@@ -156,12 +156,13 @@ def _cell(spec: dict, ready) -> dict:
 
     from nwm_core.flow import sample
     from nwm_core.model import ModelConfig, WorldModel
+    from nwm_core.model.precision import inference_copy
 
     device, dtype = torch.device(spec["device"]), getattr(torch, spec["dtype"])
     cuda = device.type == "cuda"
     torch.manual_seed(spec["seed"])
     cfg = ModelConfig.from_dict(spec["model"])
-    model = WorldModel(cfg).to(device).eval()
+    model = inference_copy(WorldModel(cfg).to(device).eval(), dtype)  # bfloat16: the serving copy, as Predictor
     recompute = spec["mixer"] == "global_softmax_recompute"
     runner = _Recompute(model) if recompute else model
     n, frames, steps = spec["queries"], spec["frames"], spec["euler_steps"]
@@ -172,20 +173,16 @@ def _cell(spec: dict, ready) -> dict:
         if cuda:
             torch.cuda.synchronize(device)
 
-    # bfloat16 = autocast over float32 weights, the usual mixed-precision inference
-    autocast = torch.autocast(device.type, dtype=dtype, enabled=dtype != torch.float32)
-
-    @torch.no_grad()
+    @torch.inference_mode()
     def call(queries: int, euler_steps: int) -> tuple[float, float]:
-        with autocast:
-            sync()
-            start = time.perf_counter()
-            cache = history if recompute else model.build_cache(history)
-            sync()
-            built = time.perf_counter()
-            generator = torch.Generator(device).manual_seed(0)
-            sample(runner, cache, action[:queries], horizon[:queries], euler_steps, generator)
-            sync()
+        sync()
+        start = time.perf_counter()
+        cache = history if recompute else model.build_cache(history)
+        sync()
+        built = time.perf_counter()
+        generator = torch.Generator(device).manual_seed(0)
+        sample(runner, cache, action[:queries], horizon[:queries], euler_steps, generator)
+        sync()
         return built - start, time.perf_counter() - built
 
     call(1, 1)  # warm-up: kernels, allocator, lazily built masks
@@ -390,7 +387,12 @@ def _median(values: list[float]) -> float | None:
 
 
 def targets(records: list[dict]) -> list[dict]:
-    """The issue's targets, from the records of one run: (name, value, bound, met, lower_bound).
+    """The scaling targets, from the records of one run: (name, value, bound, met, lower_bound).
+
+    Cached-Linear flat in frames (latency and memory within 10%), recompute >= 7.2x cached at 64
+    frames, Balanced GDN within 25% from the fewest to the most frames, one query no slower than
+    Global-Softmax's, and the query path at >= 50% of the dense float32 matmul rate (>= 40% of
+    the bfloat16 one, whose peak is 4-6x higher on AMX).
 
     A `>=` target whose slower cell timed out is judged on the lower bound timeout / other latency:
     met when that bound already clears it, undecided otherwise.
@@ -398,7 +400,11 @@ def targets(records: list[dict]) -> list[dict]:
     many = max(r["queries"] for r in records)
     frames = sorted({r["frames"] for r in records})
     lo, hi = frames[0], frames[-1]
-    at = lambda mixer, f, q=many: _find(records, mixer, q, f)  # noqa: E731
+    fraction_bound = 0.40 if records[0].get("dtype") == "bfloat16" else 0.50
+
+    def at(mixer, f, q=many):
+        return _find(records, mixer, q, f)
+
     rows = [
         (f"cached_linear latency {hi}/{lo} frames", _ratio(at("cached_linear", hi), at("cached_linear", lo)), "<=", 1.10),
         (f"cached_linear peak memory {hi}/{lo} frames",
@@ -412,7 +418,8 @@ def targets(records: list[dict]) -> list[dict]:
          _ratio(at("cached_linear", lo, 1), at("global_softmax", lo, 1)), "<=", 1.10),
         (f"cached_linear query path / dense matmul at {many} queries (median cell)", _median(
             [r["matmul_fraction"] for r in records
-             if r["mixer"] == "cached_linear" and r["queries"] == many and r.get("matmul_fraction")]), ">=", 0.50),
+             if r["mixer"] == "cached_linear" and r["queries"] == many and r.get("matmul_fraction")]), ">=",
+         fraction_bound),
     ]
     out = []
     for name, value, op, bound in rows:

@@ -3,15 +3,20 @@
     nwm nav-eval --episodes 50                              # embedded default, all four methods
     nwm nav-eval --episodes 4 --methods cem,oracle --out out/nav
 
-Each episode is one world from `splits.NAV_SEED` on, a start and a goal pose 2-6 m away
+Each episode is one world from `splits.NAV_SEED` on (`--split test`, held out: never tune on
+it) or from `splits.NAV_TUNING_SEED` on (`--split tuning`, for choosing settings), a start and a goal pose 2-6 m away
 (in view or around a corner, `nwm_core.sim.tasks`); the goal image is the rendered view at
 the goal pose. The robot (`SimRobot`) runs at 20 Hz of simulated time, the camera enters the
 model's history at 4 Hz, and the planner re-plans every `--replan-period` s while the
 `PlanFollower` executes the first `--execute-steps` steps of the latest plan: the same
 Predictor, CEM and follower logic as `nwm navigate` through nwm_node, but in-process with the
-clock paused while the model computes, so results are deterministic and fast. The planner
-stops the episode (arrives) when standing still is predicted at least `--stop-margin` closer
-to the goal than its plan.
+clock paused while the model computes, so results are deterministic and fast. CEM's samples are
+centred on the robot's odometry twist (half; half on the prior), and keeping it and standing still are always among its
+candidates. The planner stops the episode (arrives) when the camera's current view is within
+`--stop-threshold` of the goal image by CEM's goal score, or when standing still scores at least
+`--stop-margin` better (lower) than its plan. The threshold is the rule that works: the model's
+prediction of standing still is a sharp copy of the view while its predictions of motion are
+smoother, so by the pooled score standing still loses near the goal and can win far from it.
 
 Methods, all through the same loop: cem; random (CEM's own samples with random scores, and
 a stop candidate among them: what the model's scores add); constant_velocity (keeps the
@@ -34,15 +39,17 @@ import torch
 from tqdm import tqdm
 
 from nwm_core.checkpoint import checkpoint_paths
-from nwm_core.data.splits import NAV_SEED
+from nwm_core.data.splits import NAV_SEED, NAV_TUNING_SEED
 from nwm_core.data.synth.paths import arc_is_free
 from nwm_core.data.synth.render import Camera
 from nwm_core.data.synth.world import World
 from nwm_core.data.trajectory import STEP_SECONDS
 from nwm_core.errors import DataError
 from nwm_core.evaluate.bootstrap import bootstrap_mean
-from nwm_core.planning import PRIORS, PlanConfig
-from nwm_core.planning.samplers import initial_knots, knots_to_steps, sample_knots
+from nwm_core.planning import PRIORS, PlanConfig, pooled_goal_distance
+from nwm_core.planning.samplers import (
+    first_round_knots, fixed_knots, initial_knots, knots_to_steps, sample_knots, velocity_step,
+)
 from nwm_core.serving import Predictor
 from nwm_core.sim.follower import OracleSteering, PlanFollower
 from nwm_core.sim.robot import Limits, SimRobot
@@ -50,6 +57,7 @@ from nwm_core.sim.tasks import NavigationTask, navigation_task, pose_error
 from nwm_core.trained_model import describe, load_trained_model
 
 METHODS = ("cem", "random", "constant_velocity", "oracle")
+SPLITS = {"test": NAV_SEED, "tuning": NAV_TUNING_SEED}  # first seed of each split's episodes
 START_SPEED = 0.5  # m/s along the start heading: what constant velocity keeps
 
 
@@ -65,7 +73,8 @@ class NavSettings:
     top_k: int = 3
     iterations: int = 1
     euler_steps: int = 0  # 0 = the checkpoint's serving default
-    stop_margin: float = 0.0
+    stop_margin: float = 0.1
+    stop_threshold: float = 0.06  # goal score of the current view (pooled 4 x 4 and 2 x 2, see planning.cem)
     success_m: float = 0.5
     success_deg: float = 30.0
     camera_width: int = 128
@@ -93,7 +102,7 @@ class Replanning:
             self.observe(now, robot, frame)
         if tick % self.ticks_per_plan == 0:
             self.plan_calls += 1
-            actions = self.replan()
+            actions = self.replan(robot)
             if actions is None:
                 self.arrived = True
                 self.follower.stop()
@@ -104,8 +113,8 @@ class Replanning:
     def observe(self, now: float, robot: SimRobot, frame: np.ndarray) -> None:
         """A camera frame, 4 times per simulated second; planners without a model ignore it."""
 
-    def replan(self) -> np.ndarray | None:
-        """Per-step actions (S, 3), or None to stop here (arrived)."""
+    def replan(self, robot: SimRobot) -> np.ndarray | None:
+        """Per-step actions (S, 3), or None to stop here (arrived); `robot.twist` is what odometry reports."""
         raise NotImplementedError
 
 
@@ -117,37 +126,59 @@ class CemPolicy(Replanning):
     def __init__(self, predictor: Predictor, goal_rgb: np.ndarray, settings: NavSettings):
         super().__init__(settings)
         self.predictor, self.goal_rgb = predictor, goal_rgb
+        self.goal_latent = predictor.encode(goal_rgb)
+        self.view_score = float("inf")  # goal score of the newest camera frame
 
     def observe(self, now: float, robot: SimRobot, frame: np.ndarray) -> None:
         self.predictor.add_frame(frame, int(round(now * 1e9)), robot.pose)
+        pools = PlanConfig().goal_pools
+        self.view_score = pooled_goal_distance(self.predictor.encode(frame)[None], self.goal_latent, pools).item()
 
-    def replan(self) -> np.ndarray | None:
+    def replan(self, robot: SimRobot) -> np.ndarray | None:
         s = self.settings
+        if self.view_score <= s.stop_threshold:
+            return None
         plan = self.predictor.plan(self.goal_rgb, num_candidates=s.candidates, top_k=s.top_k, iterations=s.iterations,
-                                   euler_steps=s.euler_steps or None)
-        stop = self.predictor.predict(np.zeros((1, len(plan.actions), 3)), euler_steps=s.euler_steps or None,
-                                      goal_rgb=self.goal_rgb, return_frames=False)
-        self.plan_s += (plan.compute_ms + stop.compute_ms) / 1e3
-        return None if stop.scores[0] <= plan.score - s.stop_margin else plan.actions
+                                   euler_steps=s.euler_steps or None, velocity=tuple(robot.twist))
+        self.plan_s += plan.compute_ms / 1e3
+        return None if plan.stop_score <= plan.score - s.stop_margin else plan.actions
 
 
 class RandomPolicy(Replanning):
-    """CEM's samples (the Predictor's generator seed, so the very same candidates) ranked by random scores."""
+    """CEM's candidates (the Predictor's generator seed, so the very same samples, and the same keep and stop
+    candidates) ranked by random scores; it arrives when the stop candidate is ranked first, or by CEM's view
+    threshold when given the encoder and goal (so CEM and this baseline differ only in the model's scores)."""
 
-    def __init__(self, config: PlanConfig, seed: int, settings: NavSettings, generator_seed: int = 0):  # Predictor seed
+    def __init__(self, config: PlanConfig, seed: int, settings: NavSettings, generator_seed: int = 0,  # Predictor's
+                 encode=None, goal_rgb: np.ndarray | None = None):
         super().__init__(settings)
         self.config, self.generator_seed = config, generator_seed
         self.rng = np.random.default_rng((seed, 1))
+        self.encode, self.uses_camera = encode, encode is not None
+        self.goal_latent = encode(goal_rgb[None])[0] if self.uses_camera else None
+        self.view_score = float("inf")
 
-    def replan(self) -> np.ndarray | None:
-        c = self.config
-        if self.rng.integers(c.candidates + 1) == c.candidates:  # the stop candidate ranked first
+    def observe(self, now: float, robot: SimRobot, frame: np.ndarray) -> None:
+        latent = self.encode(frame[None])
+        self.view_score = pooled_goal_distance(latent, self.goal_latent, self.config.goal_pools).item()
+
+    def replan(self, robot: SimRobot) -> np.ndarray | None:
+        c, velocity = self.config, tuple(robot.twist)
+        if self.view_score <= self.settings.stop_threshold:
             return None
         generator = torch.Generator().manual_seed(self.generator_seed)
-        mean, std = initial_knots(c.prior, c.sampler)
-        for _ in range(c.iterations):
-            knots = sample_knots(mean, std, c.candidates, generator)
-            elite = torch.from_numpy(self.rng.permutation(c.candidates)[: c.top_k])
+        fixed = fixed_knots(velocity_step(velocity, c.step_seconds), c.sampler)  # keep, stop: CEM's last two rows
+        fixed = fixed if c.candidates > 2 else fixed[:0]  # as `plan`: too few candidates for them
+        mean, std = initial_knots(c.prior, c.sampler)  # refit after every round, as in `plan`
+        for iteration in range(c.iterations):
+            n = c.candidates - len(fixed)
+            samples = (first_round_knots(c.prior, c.sampler, n, generator, velocity, c.step_seconds) if iteration == 0
+                       else sample_knots(mean, std, n, generator))
+            knots = torch.cat([samples, fixed])
+            order = torch.from_numpy(self.rng.permutation(c.candidates))
+            if len(fixed) and order[0] == c.candidates - 1:  # the stop candidate ranked first
+                return None
+            elite = order[: c.top_k]
             mean, std = knots[elite].mean(0), knots[elite].std(0, correction=0)
         return knots_to_steps(mean[None], c.steps)[0].double().numpy()
 
@@ -221,7 +252,8 @@ def make_policy(method: str, world: World, task: NavigationTask, settings: NavSe
     if method == "random":
         config = PlanConfig(candidates=settings.candidates, top_k=settings.top_k, iterations=settings.iterations,
                             prior=PRIORS[trained.serving["action_prior"]])  # the prior the Predictor samples from
-        return RandomPolicy(config, task.seed, settings)
+        goal_rgb = start_robot(world, task, settings).renderer.render(task.goal)[0]
+        return RandomPolicy(config, task.seed, settings, encode=trained.representation.encode, goal_rgb=goal_rgb)
     if method == "constant_velocity":
         return ConstantVelocity()
     return Oracle(task, Limits())
@@ -263,10 +295,11 @@ def summarise(records: list[dict], methods: list[str]) -> dict:
 def markdown(report: dict) -> str:
     f = lambda d, p=2: "–" if d is None else f"{d['mean']:.{p}f} [{d['low']:.{p}f}, {d['high']:.{p}f}]"  # noqa: E731
     s = report["settings"]
-    lines = [f"# nwm nav-eval\n\n{report['model']}; {report['episodes']} episodes (seeds {NAV_SEED}+), "
+    lines = [f"# nwm nav-eval\n\n{report['model']}; {report['episodes']} {report['split']} episodes "
+             f"(seeds {report['first_seed']}+), "
              f"{s['time_limit_s']:.0f} s limit, re-plan every {s['replan_period_s']} s executing {s['execute_steps']} "
              f"steps, {s['candidates']} candidates, top-{s['top_k']}, {s['iterations']} CEM update(s), "
-             f"stop margin {s['stop_margin']}.\n",
+             f"stop margin {s['stop_margin']}, stop threshold {s['stop_threshold']}.\n",
              f"Success = ending within {s['success_m']} m and {s['success_deg']:.0f}° of the goal pose; reached = "
              "within them at any time; time to goal over reached episodes; collisions per episode. "
              "Mean [95% bootstrap over episodes].\n",
@@ -287,7 +320,10 @@ def markdown(report: dict) -> str:
 def add_arguments(parser: argparse.ArgumentParser) -> None:
     defaults = NavSettings()
     parser.add_argument("--checkpoint", help="world-model checkpoint (default: the embedded one)")
-    parser.add_argument("--episodes", type=int, default=50, help=f"held-out worlds, seeds {NAV_SEED} on")
+    parser.add_argument("--episodes", type=int, default=50, help="worlds of the split, from its first seed on")
+    parser.add_argument("--split", choices=tuple(SPLITS), default="test",
+                        help=f"test: the held-out episodes, seeds {NAV_SEED} on (report these, never tune on them); "
+                             f"tuning: seeds {NAV_TUNING_SEED} on, for choosing settings")
     parser.add_argument("--methods", default=",".join(METHODS), help=f"comma-separated subset of {','.join(METHODS)}")
     parser.add_argument("--time-limit", type=float, default=defaults.time_limit_s, help="seconds of simulated time")
     parser.add_argument("--replan-period", type=float, default=defaults.replan_period_s, help="seconds between plans")
@@ -299,6 +335,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--euler-steps", type=int, default=0, help="0 = the checkpoint's serving value")
     parser.add_argument("--stop-margin", type=float, default=defaults.stop_margin,
                         help="arrive when standing still is predicted this much closer to the goal than the plan")
+    parser.add_argument("--stop-threshold", type=float, default=defaults.stop_threshold,
+                        help="arrive when the current view's goal score is at most this (CEM's pooled score)")
     parser.add_argument("--gif-episodes", type=int, default=1, help="animated GIFs of the first N episodes' CEM run")
     parser.add_argument("--threads", type=int, default=1, help="torch CPU threads")
     parser.add_argument("--out", type=Path, default=Path("docs/results/nav_eval"), help="output folder")
@@ -314,7 +352,8 @@ def _settings_and_methods(args) -> tuple[NavSettings, list[str]]:
     settings = NavSettings(time_limit_s=args.time_limit, replan_period_s=args.replan_period,
                            execute_steps=args.execute_steps,
                            candidates=args.candidates, top_k=args.top_k, iterations=args.iterations,
-                           euler_steps=args.euler_steps, stop_margin=args.stop_margin)
+                           euler_steps=args.euler_steps, stop_margin=args.stop_margin,
+                           stop_threshold=args.stop_threshold)
     PlanConfig(candidates=settings.candidates, top_k=settings.top_k, iterations=settings.iterations)  # validates them
     return settings, methods
 
@@ -343,11 +382,12 @@ def run(args: argparse.Namespace) -> int:
     trained = load_trained_model(args.checkpoint) if {"cem", "random"} & set(methods) else None
     model = describe(trained) if trained else "no model (baselines only)"
     sha256 = json.loads(checkpoint_paths(trained.source)[1].read_text())["sha256"] if trained else None
-    identity = {"settings": asdict(settings), "checkpoint": trained.source if trained else None,
+    identity = {"settings": asdict(settings), "split": args.split, "checkpoint": trained.source if trained else None,
                 "checkpoint_sha256": sha256}
     records = load_records(args.out, identity)
     done = {(r["method"], r["seed"]) for r in records}
-    seeds = range(NAV_SEED, NAV_SEED + args.episodes)
+    first_seed = SPLITS[args.split]
+    seeds = range(first_seed, first_seed + args.episodes)
     todo = [(seed, m) for seed in seeds for m in methods if (m, seed) not in done]
     print(f"nav-eval {model}: {args.episodes} episodes x {len(methods)} methods, {len(todo)} to run "
           f"({len(done)} already in {args.out / 'episodes.jsonl'})", flush=True)
@@ -378,7 +418,7 @@ def run(args: argparse.Namespace) -> int:
             shown = "cem" if "cem" in episode else methods[0]
             episode_gif(args.out / f"episode_{seed}_{shown}.gif", world, task, episode[shown], settings.camera)
     report = {"model": model, "checkpoint": identity["checkpoint"], "episodes": args.episodes, "methods": methods,
-              "settings": asdict(settings), "first_seed": NAV_SEED,
+              "settings": asdict(settings), "split": args.split, "first_seed": first_seed,
               "tasks": [task_of(s)[1].to_dict() for s in seeds],
               "summary": summarise(records, methods)}
     (args.out / "nav_eval.json").write_text(json.dumps(report, indent=1) + "\n")

@@ -4,6 +4,16 @@ The history is encoded once (`model.build_cache`), before planning; each CEM rou
 candidates, predicts the frame each one ends at, scores it against the goal latent and refits
 the sampling Gaussian on the top-k. The plan is the final mean, as in NWM's protocol.
 
+Closed loop needs three things the open-loop protocol does not (measured in `nwm nav-eval`):
+- the robot's current twist: half the first samples are centred on the step it drives (the rest
+  on the prior's mean step, so a robot at rest still considers driving on), and keeping
+  that motion and standing still are candidates in every round (`samplers.fixed_knots`), so a
+  plan never scores worse than either and the caller can stop when standing still wins;
+- a goal score that is smooth in the pose: token-wise 1 - cos is near 0 only at the exact goal
+  pose and as large 0.25 m or 15 degrees off as 5 m away (the floor's checkerboard and wall
+  textures alias), so the score compares the latents average-pooled to coarse grids
+  (`goal_pools`: 4 x 4 and 2 x 2 cells by default), which fall off steadily with distance and yaw.
+
 Prediction modes (`predict`):
 - direct: one prediction of the endpoint, the 8 steps composed in SE(2), at horizon 2 s;
 - rollout: 8 predictions of 0.25 s, each candidate extending its own fork of the cache with its
@@ -18,12 +28,16 @@ from typing import Callable
 
 import numpy as np
 import torch
+import torch.nn.functional as F
 
 from nwm_core import flow
 from nwm_core.data.trajectory import STEP_SECONDS
 from nwm_core.errors import RequestError
 from nwm_core.planning.poses import compose_steps
-from nwm_core.planning.samplers import KNOTS, PRIORS, ActionPrior, initial_knots, knots_to_steps, sample_knots
+from nwm_core.planning.samplers import (
+    KNOTS, PRIORS, ActionPrior, first_round_knots, fixed_knots, initial_knots, knots_to_steps, sample_knots,
+    velocity_step,
+)
 from nwm_core.planning.scoring import goal_distance
 
 MODES = ("direct", "rollout")
@@ -42,6 +56,8 @@ class PlanConfig:
     sampler: str = "curve"  # see samplers.KNOTS
     mode: str = "direct"  # see MODES
     prior: ActionPrior = PRIORS["go_stanford"]
+    # token pooling of the goal score: each k pools k x k tokens (1 = token-wise); the score is the mean over them
+    goal_pools: tuple[int, ...] = (4, 8)
 
     def __post_init__(self) -> None:
         if not 1 <= self.top_k <= self.candidates:
@@ -55,6 +71,8 @@ class PlanConfig:
             raise RequestError(f"unknown sampler {self.sampler!r}; choose one of: {', '.join(KNOTS)}")
         if self.mode not in MODES:
             raise RequestError(f"unknown mode {self.mode!r}; choose one of: {', '.join(MODES)}")
+        if not self.goal_pools or any(k < 1 or 16 % k for k in self.goal_pools):
+            raise RequestError(f"goal_pools must be divisors of the 16-token grid, got {self.goal_pools}")
 
 
 @dataclass(frozen=True)
@@ -63,9 +81,10 @@ class PlanResult:
 
     actions: np.ndarray  # (steps, 3) per-step (dx, dy, dtheta): the mean of the last elites
     poses: np.ndarray  # (steps, 3) compose_steps(actions), start frame
-    score: float  # goal_distance of the plan's own prediction
+    score: float  # pooled_goal_distance of the plan's own prediction
+    stop_score: float  # the same score of standing still in the last round (nan with fewer than 3 candidates)
     predicted_goal_latent: torch.Tensor  # (C, 16, 16) the plan's predicted endpoint
-    candidates: np.ndarray  # (iterations, N, steps, 3); round 0 is pure prior samples
+    candidates: np.ndarray  # (iterations, N, steps, 3); the last two rows keep the motion and stand still (N > 2)
     scores: np.ndarray  # (iterations, N)
     elites: np.ndarray  # (top_k, steps, 3) the last round's elites, best first
     timings: dict[str, float]  # sampling_s, scoring_s, total_s (+ cache_build_s from plan_from_history)
@@ -86,14 +105,26 @@ def predict(model, cache, actions: torch.Tensor, mode: str, euler_steps: int, ge
     return flow.rollout(model, cache, actions, step_seconds, euler_steps, generator, shared_noise)
 
 
+def pooled_goal_distance(predicted: torch.Tensor, goal: torch.Tensor, pools: tuple[int, ...] = (1,)) -> torch.Tensor:
+    """(N,) mean over `pools` of `goal_distance` between the latents average-pooled over k x k tokens.
+
+    predicted (N, C, 16, 16), goal (C, 16, 16); pools (1,) is the token-wise `goal_distance`.
+    """
+    return torch.stack([goal_distance(F.avg_pool2d(predicted, k), F.avg_pool2d(goal[None], k)[0])
+                        for k in pools]).mean(0)
+
+
 @torch.inference_mode()
 def plan(model, cache, goal_latent: torch.Tensor, config: PlanConfig = PlanConfig(),
          generator: torch.Generator | None = None,
-         on_iteration: Callable[[int, float], None] | None = None) -> PlanResult:
+         on_iteration: Callable[[int, float], None] | None = None,
+         velocity: tuple[float, float] | None = None) -> PlanResult:
     """CEM toward `goal_latent` (C, 16, 16) from the history in `cache` (built once by the caller).
 
     `on_iteration(iterations_done, best_score_so_far)` is called after each CEM update, e.g.
     for ROS action feedback. The node keeps its cache current and passes it here as is.
+    `velocity`: the robot's (speed m/s, yaw rate rad/s) from odometry; samples are centred on it
+    and keeping it is a candidate (without it: the prior's mean step).
     """
     if goal_latent.ndim != 3:
         raise RequestError(f"goal latent must be (C, 16, 16), got {tuple(goal_latent.shape)}")
@@ -107,15 +138,20 @@ def plan(model, cache, goal_latent: torch.Tensor, config: PlanConfig = PlanConfi
         t1 = time.perf_counter()
         if latents.shape[1:] != goal_latent.shape:
             raise RequestError(f"goal latent is {tuple(goal_latent.shape)}, the model predicts {tuple(latents.shape[1:])}")
-        scores = goal_distance(latents, goal_latent.to(latents))
+        scores = pooled_goal_distance(latents, goal_latent.to(latents), config.goal_pools)
         timings["sampling_s"] += t1 - t0
         timings["scoring_s"] += time.perf_counter() - t1
         return latents, scores
 
-    mean, std = initial_knots(config.prior, config.sampler)  # (K, 3) each
+    keep = torch.tensor(config.prior.mean) if velocity is None else velocity_step(velocity, config.step_seconds)
+    fixed = fixed_knots(keep, config.sampler) if config.candidates > 2 else torch.zeros(0, KNOTS[config.sampler], 3)
+    mean, std = initial_knots(config.prior, config.sampler)  # refit after every round; round 0 draws first_round_knots
     rounds, best = [], float("inf")
     for iteration in range(config.iterations):
-        knots = sample_knots(mean, std, config.candidates, generator)  # (N, K, 3)
+        n = config.candidates - len(fixed)
+        samples = (first_round_knots(config.prior, config.sampler, n, generator, velocity, config.step_seconds)
+                   if iteration == 0 else sample_knots(mean, std, n, generator))
+        knots = torch.cat([samples, fixed.to(samples)])  # (N, K, 3): keep and stop last
         actions = knots_to_steps(knots, config.steps)  # (N, steps, 3)
         _, scores = score(actions)
         elite = scores.topk(config.top_k, largest=False).indices  # best first
@@ -134,6 +170,7 @@ def plan(model, cache, goal_latent: torch.Tensor, config: PlanConfig = PlanConfi
         actions=plan_actions,
         poses=compose_steps(plan_actions),
         score=final_score.item(),
+        stop_score=scores[-1].item() if len(fixed) else float("nan"),
         predicted_goal_latent=latent[0],
         candidates=torch.stack([r[0] for r in rounds]).double().cpu().numpy(),
         scores=torch.stack([r[1] for r in rounds]).double().cpu().numpy(),
@@ -144,7 +181,8 @@ def plan(model, cache, goal_latent: torch.Tensor, config: PlanConfig = PlanConfi
 
 def plan_from_history(model, history: torch.Tensor, goal_latent: torch.Tensor, config: PlanConfig = PlanConfig(),
                       generator: torch.Generator | None = None,
-                      on_iteration: Callable[[int, float], None] | None = None) -> PlanResult:
+                      on_iteration: Callable[[int, float], None] | None = None,
+                      velocity: tuple[float, float] | None = None) -> PlanResult:
     """`plan` for callers that hold frames, not a cache (evaluation, benchmarks): history (H, C, 16, 16).
 
     Builds the cache exactly once and reports its cost as timings["cache_build_s"].
@@ -155,5 +193,5 @@ def plan_from_history(model, history: torch.Tensor, goal_latent: torch.Tensor, c
     with torch.inference_mode():
         cache = model.build_cache(history.unsqueeze(0))
     build_s = time.perf_counter() - start
-    result = plan(model, cache, goal_latent, config, generator, on_iteration)
+    result = plan(model, cache, goal_latent, config, generator, on_iteration, velocity)
     return replace(result, timings={"cache_build_s": build_s, **result.timings})

@@ -2,16 +2,20 @@
 
 "line" has one knot (one constant step repeated); "curve" has three control points of
 (dx, dy, dtheta) linearly interpolated over the steps. CEM samples knots, not steps, and refits
-the Gaussian on the elites' knots, so both samplers share one code path.
+the Gaussian on the elites' knots, so both samplers share one code path. Given the robot's
+current twist (odometry), the Gaussian starts centred on the step that twist drives instead of
+the dataset's mean step, and keeping that motion and standing still are always candidates.
 """
 
 from __future__ import annotations
 
 from dataclasses import dataclass
 
+import numpy as np
 import torch
 import torch.nn.functional as F
 
+from nwm_core.data.trajectory import STEP_SECONDS, arc_action
 from nwm_core.errors import RequestError
 
 KNOTS = {"line": 1, "curve": 3}
@@ -43,10 +47,40 @@ PRIORS = {
 }
 
 
-def initial_knots(prior: ActionPrior, sampler: str) -> tuple[torch.Tensor, torch.Tensor]:
-    """Mean and std (K, 3) of the knots before any CEM update: the prior at every knot."""
+def velocity_step(velocity: tuple[float, float], step_seconds: float = STEP_SECONDS) -> torch.Tensor:
+    """(3,) the (dx, dy, dtheta) step of holding (speed m/s, yaw rate rad/s) for one step: the exact arc."""
+    speed, yaw_rate = (float(v) for v in velocity)
+    if not (np.isfinite(speed) and np.isfinite(yaw_rate)):
+        raise RequestError(f"velocity must be finite (speed, yaw rate), got {velocity}")
+    return torch.tensor(arc_action(speed, yaw_rate, step_seconds), dtype=torch.float32)
+
+
+def initial_knots(prior: ActionPrior, sampler: str, velocity: tuple[float, float] | None = None,
+                  step_seconds: float = STEP_SECONDS) -> tuple[torch.Tensor, torch.Tensor]:
+    """Mean and std (K, 3) of the knots before any CEM update: the prior's std at every knot, centred on the
+    prior's mean step, or, given the robot's (speed, yaw rate), on the step that keeping it drives."""
     shape = (KNOTS[sampler], 3)
-    return torch.tensor(prior.mean).expand(shape).clone(), torch.tensor(prior.std).expand(shape).clone()
+    mean = torch.tensor(prior.mean) if velocity is None else velocity_step(velocity, step_seconds)
+    return mean.expand(shape).clone(), torch.tensor(prior.std).expand(shape).clone()
+
+
+def first_round_knots(prior: ActionPrior, sampler: str, n: int, generator: torch.Generator,
+                      velocity: tuple[float, float] | None = None, step_seconds: float = STEP_SECONDS) -> torch.Tensor:
+    """(n, K, 3) CEM's first samples: from the prior, or, given the robot's (speed, yaw rate), the first half centred on
+    the step it drives and the rest on the prior's mean step (a robot at rest still considers driving on)."""
+    mean, std = initial_knots(prior, sampler)
+    if velocity is None:
+        return sample_knots(mean, std, n, generator)
+    moving, _ = initial_knots(prior, sampler, velocity, step_seconds)
+    half = (n + 1) // 2
+    return torch.cat([sample_knots(moving, std, half, generator), sample_knots(mean, std, n - half, generator)])
+
+
+def fixed_knots(keep_step: torch.Tensor, sampler: str) -> torch.Tensor:
+    """(2, K, 3) knots of the two candidates every CEM round scores besides its samples: holding `keep_step` (3,),
+    the current motion (row 0), and standing still (row 1, all zeros)."""
+    keep = keep_step.to(torch.float32).expand(KNOTS[sampler], 3)
+    return torch.stack([keep, torch.zeros_like(keep)])
 
 
 def sample_knots(mean: torch.Tensor, std: torch.Tensor, n: int, generator: torch.Generator) -> torch.Tensor:

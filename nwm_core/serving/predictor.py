@@ -65,13 +65,17 @@ class Plan:
     compute_ms: float
     timings: dict
     in_odometry_frame: bool = True  # False without odometry: poses are relative to the robot at the history stamp
+    stop_score: float = float("nan")  # the plan's score of standing still (the candidate CEM always scores)
 
 
 class Predictor:
     def __init__(self, trained: TrainedModel, history_frames: int | None = None, euler_steps: int | None = None,
-                 device: str = "cpu", seed: int = 0):
+                 device: str = "cpu", seed: int = 0, dtype: str = "auto"):
+        """`dtype`: 'float32', 'bfloat16' (a bfloat16 copy of the weights, `model.precision`) or 'auto'
+        (bfloat16 where the hardware runs it natively). Latents in and out stay float32 either way."""
         self.trained = trained
-        self.model, self.representation = trained.model, trained.representation
+        self.model, self.representation = trained.in_dtype(dtype).model, trained.representation
+        self.dtype = self.model.dtype
         self.history_frames = history_frames or trained.serving["history_frames"]
         self.euler_steps = euler_steps or trained.serving["euler_steps"]
         self.action_prior = PRIORS[trained.serving["action_prior"]]
@@ -84,7 +88,8 @@ class Predictor:
         return cls(load_trained_model(checkpoint, device), device=device, **kwargs)
 
     def describe(self) -> str:
-        return f"{describe(self.trained)}; history {self.history_frames} frames, {self.euler_steps} Euler steps"
+        return (f"{describe(self.trained)}; history {self.history_frames} frames, {self.euler_steps} Euler steps, "
+                f"{str(self.dtype).removeprefix('torch.')}")
 
     # --- history -------------------------------------------------------------------------------
     @torch.inference_mode()
@@ -181,8 +186,10 @@ class Predictor:
     @torch.inference_mode()
     def plan(self, goal_rgb: np.ndarray, num_candidates: int | None = None, num_steps: int | None = None,
              top_k: int | None = None, iterations: int | None = None, euler_steps: int | None = None,
-             mode: str = "direct", on_iteration=None) -> Plan:
-        """CEM toward a goal frame over the current history; poses come back in the odometry frame."""
+             mode: str = "direct", on_iteration=None, velocity: tuple[float, float] | None = None) -> Plan:
+        """CEM toward a goal frame over the current history; poses come back in the odometry frame.
+
+        `velocity`: the robot's current (speed m/s, yaw rate rad/s) from odometry, the centre of CEM's samples."""
         started = time.perf_counter()
         snapshot = self.snapshot()
         snapshot.check_goal(goal_rgb)
@@ -190,11 +197,12 @@ class Predictor:
         config = PlanConfig(candidates=num_candidates or defaults.candidates, top_k=top_k or defaults.top_k,
                             iterations=iterations or defaults.iterations, steps=num_steps or defaults.steps,
                             euler_steps=euler_steps or self.euler_steps, mode=mode, prior=self.action_prior)
-        result = plan(self.model, snapshot.cache, self.encode(goal_rgb), config, self._generator(), on_iteration)
+        result = plan(self.model, snapshot.cache, self.encode(goal_rgb), config, self._generator(), on_iteration,
+                      velocity)
         # relative (start frame) -> odom frame; without odometry the poses stay in the robot's frame
         origin = snapshot.pose if snapshot.pose_known else np.zeros(3)
         to_world = lambda poses: compose_pose(origin, poses)  # noqa: E731
         return Plan(result.actions, to_world(result.poses), result.score,
                     self.representation.decode(result.predicted_goal_latent[None])[0], to_world(compose_steps(result.elites)),
                     snapshot.stamp_ns, snapshot.frame_id, (time.perf_counter() - started) * 1e3, result.timings,
-                    snapshot.pose_known)
+                    snapshot.pose_known, result.stop_score)

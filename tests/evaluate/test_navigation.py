@@ -7,10 +7,16 @@ import json
 import numpy as np
 import pytest
 
+from dataclasses import replace
+
 from nwm_core.cli import main
-from nwm_core.evaluate.navigation import ConstantVelocity, NavSettings, Oracle, run_episode, summarise
+from nwm_core.data.splits import NAV_SEED, NAV_TUNING_SEED
+from nwm_core.evaluate.navigation import (
+    SPLITS, ConstantVelocity, NavSettings, Oracle, make_policy, run_episode, summarise,
+)
 from nwm_core.sim.robot import Limits
 from nwm_core.sim.tasks import navigation_task
+from nwm_core.trained_model import load_trained_model
 
 
 def test_oracle_and_constant_velocity_episodes_score_as_defined():
@@ -41,7 +47,7 @@ def test_summary_pairs_cem_with_each_baseline_by_episode():
 def test_nav_eval_writes_report_and_pictures_and_resumes(tmp_path, checkpoint, capsys):
     out = tmp_path / "nav"
     argv = ["nav-eval", "--checkpoint", checkpoint, "--episodes", "1", "--time-limit", "8", "--candidates", "4",
-            "--top-k", "2", "--stop-margin", "2", "--out", str(out)]
+            "--top-k", "2", "--stop-margin", "2", "--stop-threshold", "-1", "--out", str(out)]
     assert main(argv) == 0
     report = json.loads((out / "nav_eval.json").read_text())
     assert set(report["summary"]["methods"]) == {"cem", "random", "constant_velocity", "oracle"}
@@ -58,3 +64,21 @@ def test_nav_eval_writes_report_and_pictures_and_resumes(tmp_path, checkpoint, c
 
     assert main(argv[:-2] + ["--replan-period", "2", "--out", str(out)]) == 2
     assert "other settings (settings)" in capsys.readouterr().err
+
+
+def test_planners_arrive_when_the_view_is_the_goal_and_tuning_has_its_own_seeds(tmp_path, checkpoint):
+    world, task = navigation_task(940_000)
+    at_goal = replace(task, start=task.goal.copy())  # the first view is the goal image: goal score 0
+    settings = NavSettings(time_limit_s=4.0, candidates=4, top_k=2, stop_threshold=1e-6)
+    trained = load_trained_model(checkpoint)
+    for method in ("cem", "random"):
+        record = run_episode(world, at_goal, make_policy(method, world, at_goal, settings, trained), settings, method)
+        assert record["arrived"] and record["plan_calls"] == 1 and record["path_m"] == 0.0, method
+        assert record["success"]
+
+    assert SPLITS == {"test": NAV_SEED, "tuning": NAV_TUNING_SEED} and NAV_TUNING_SEED >= NAV_SEED + 10_000
+    out = tmp_path / "tune"
+    assert main(["nav-eval", "--split", "tuning", "--episodes", "1", "--methods", "oracle", "--out", str(out)]) == 0
+    report = json.loads((out / "nav_eval.json").read_text())
+    assert report["split"] == "tuning" and report["tasks"][0]["seed"] == NAV_TUNING_SEED
+    assert f"1 tuning episodes (seeds {NAV_TUNING_SEED}+)" in (out / "nav_eval.md").read_text()

@@ -7,7 +7,10 @@ import pytest
 import torch
 
 from nwm_core.errors import RequestError
-from nwm_core.planning import PlanConfig, compose_steps, goal_distance, plan, plan_from_history, predict
+from nwm_core.data.trajectory import arc_action
+from nwm_core.planning import (
+    PlanConfig, compose_steps, goal_distance, plan, plan_from_history, pooled_goal_distance, predict,
+)
 from nwm_core.planning.samplers import knots_to_steps
 
 # A fast left curve, about one prior std off the go_stanford mean: the best of 120 random
@@ -70,8 +73,42 @@ def test_result_holds_the_plan_and_every_scored_candidate(world, history, goal):
     order = np.argsort(result.scores[-1])[:4]
     np.testing.assert_array_equal(result.elites, result.candidates[-1][order])
     np.testing.assert_allclose(result.actions, result.elites.mean(0), atol=1e-6)
-    expected = goal_distance(result.predicted_goal_latent[None], goal).item()
+    expected = pooled_goal_distance(result.predicted_goal_latent[None], goal, config.goal_pools).item()
     assert result.score == pytest.approx(expected, abs=1e-6)
+    assert result.stop_score == pytest.approx(result.scores[-1, -1], abs=1e-6)  # the last row stands still
+
+
+def test_keep_and_stop_are_candidates_of_every_round_and_half_the_samples_follow_the_velocity(world, history, goal):
+    velocity = (1.0, -0.8)  # m/s, rad/s: what odometry reports (0.25 m steps; the prior's mean is 0.12)
+    step = arc_action(*velocity, 0.25)
+    config = PlanConfig(candidates=200, top_k=3, iterations=2, euler_steps=1, sampler="line")
+    result = plan_from_history(world, history, goal, config, torch.Generator().manual_seed(0), velocity=velocity)
+    for round_ in result.candidates:
+        np.testing.assert_allclose(round_[-2], np.broadcast_to(step, (8, 3)), atol=1e-6)  # keep the current motion
+        np.testing.assert_array_equal(round_[-1], np.zeros((8, 3)))  # stand still
+    samples = result.candidates[0, :99, 0]  # round 0's first half of samples, first steps (99, 3)
+    sigma = np.array(config.prior.std)
+    assert (np.abs(samples.mean(0) - step) < 5 * sigma / np.sqrt(len(samples))).all()
+    assert abs(samples.mean(0)[0] - config.prior.mean[0]) > 10 * sigma[0] / np.sqrt(len(samples))  # not the prior's
+
+
+def test_a_plan_never_scores_worse_than_standing_still_or_keeping_on(world, history):
+    """Goal: standing where the robot is. The stop candidate wins and the stop score says so."""
+    config = PlanConfig(candidates=20, top_k=1, euler_steps=2)
+    result = plan_from_history(world, history, world.encode(torch.zeros(1, 3, dtype=torch.float64))[0], config,
+                               torch.Generator().manual_seed(0), velocity=(0.5, 0.0))
+    assert result.stop_score == pytest.approx(0.0, abs=1e-5)
+    assert result.scores[0].argmin() == config.candidates - 1
+    np.testing.assert_allclose(result.actions, 0.0, atol=1e-6)
+
+
+def test_pooled_goal_distance():
+    goal = torch.randn(8, 16, 16)
+    tokens = torch.stack([goal, goal.roll(1, dims=2)])  # the second shifted by one token column
+    torch.testing.assert_close(pooled_goal_distance(tokens, goal, (1,)), goal_distance(tokens, goal))
+    both = pooled_goal_distance(tokens, goal, (4, 8))
+    assert both[0].item() == pytest.approx(0.0, abs=1e-6)
+    assert 0 < both[1] < goal_distance(tokens, goal)[1]  # a small shift costs less once pooled
 
 
 def test_same_generator_seed_same_plan(world, history, goal):
@@ -82,7 +119,8 @@ def test_same_generator_seed_same_plan(world, history, goal):
 
 
 @pytest.mark.parametrize("bad", [dict(top_k=0), dict(top_k=121), dict(iterations=0), dict(euler_steps=0),
-                                 dict(steps=0), dict(step_seconds=0.0), dict(sampler="spline"), dict(mode="dream")])
+                                 dict(steps=0), dict(step_seconds=0.0), dict(sampler="spline"), dict(mode="dream"),
+                                 dict(goal_pools=()), dict(goal_pools=(3,))])
 def test_bad_config_is_a_request_error(bad):
     with pytest.raises(RequestError):
         PlanConfig(**bad)

@@ -7,7 +7,10 @@ import torch
 
 from nwm_core.errors import RequestError
 from nwm_core.planning import PRIORS, ActionPrior, goal_distance
-from nwm_core.planning.samplers import initial_knots, knots_to_steps, sample_knots
+from nwm_core.data.trajectory import arc_action
+from nwm_core.planning.samplers import (
+    first_round_knots, fixed_knots, initial_knots, knots_to_steps, sample_knots, velocity_step,
+)
 
 
 def test_line_repeats_one_step_and_curve_passes_through_its_knots():
@@ -34,6 +37,39 @@ def test_samples_follow_the_prior():
         # 5 standard errors: a wrong mean or a variance-for-std mix-up fails by far more
         assert ((knots.mean(0) - torch.tensor(prior.mean)).abs() < 5 * sigma / 200).all()
         assert ((knots.std(0) / sigma - 1).abs() < 5 * (0.5**0.5) / 200).all()
+
+
+def test_samples_centre_on_the_given_velocity():
+    prior = PRIORS["go_stanford"]
+    for velocity in ((0.8, 0.0), (0.3, 1.2), (0.0, 0.0), (-0.2, -0.5)):
+        step = arc_action(*velocity, 0.25)
+        mean, std = initial_knots(prior, "curve", velocity)
+        torch.testing.assert_close(mean, torch.tensor(step, dtype=torch.float32).expand(3, 3))
+        torch.testing.assert_close(std, torch.tensor(prior.std).expand(3, 3))  # the spread stays the prior's
+        knots = sample_knots(mean, std, 40_000, torch.Generator().manual_seed(1))
+        centre = torch.tensor(step, dtype=torch.float32)
+        assert ((knots.mean(0) - centre).abs() < 5 * torch.tensor(prior.std) / 200).all()
+    with pytest.raises(RequestError, match="finite"):
+        velocity_step((float("nan"), 0.0))
+
+
+def test_first_round_splits_between_the_velocity_and_the_prior():
+    prior, velocity = PRIORS["go_stanford"], (0.0, 0.8)  # turning in place
+    knots = first_round_knots(prior, "line", 40_000, torch.Generator().manual_seed(2), velocity)
+    bound = 5 * torch.tensor(prior.std) / 20_000**0.5
+    step = torch.tensor(arc_action(*velocity, 0.25), dtype=torch.float32)
+    assert ((knots[:20_000, 0].mean(0) - step).abs() < bound).all()
+    assert ((knots[20_000:, 0].mean(0) - torch.tensor(prior.mean)).abs() < bound).all()
+    plain = first_round_knots(prior, "line", 10, torch.Generator().manual_seed(3))
+    torch.testing.assert_close(plain, sample_knots(*initial_knots(prior, "line"), 10, torch.Generator().manual_seed(3)))
+
+
+def test_fixed_knots_keep_the_motion_and_stand_still():
+    step = velocity_step((0.5, 0.4))
+    for sampler in ("line", "curve"):
+        actions = knots_to_steps(fixed_knots(step, sampler), 8)  # (2, 8, 3)
+        torch.testing.assert_close(actions[0], step.expand(8, 3))
+        torch.testing.assert_close(actions[1], torch.zeros(8, 3))
 
 
 def test_dataset_priors():

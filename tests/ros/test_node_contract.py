@@ -1,4 +1,4 @@
-"""nwm_node as a well-behaved Jazzy node (issue 17), launch-free: lifecycle, cancel, one request at a
+"""nwm_node as a well-behaved Jazzy node, launch-free: lifecycle, cancel, one request at a
 time, runtime parameters, time jumps, zero stamps, plans without odometry, stale inputs, names and QoS.
 
 Each test drives the node the way a ROS 2 user would (topics, services, actions, lifecycle and
@@ -13,6 +13,7 @@ import xml.etree.ElementTree as ET
 from pathlib import Path
 
 import pytest
+import torch
 from action_msgs.msg import GoalStatus
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus
 from lifecycle_msgs.msg import State, Transition
@@ -202,8 +203,21 @@ def test_runtime_parameter_sets_take_effect_or_are_refused_with_a_reason(graph):
     assert node.trigger_cleanup() == TransitionCallbackReturn.SUCCESS
     (accepted,) = set_parameters(history_frames=8)
     assert accepted.successful, accepted.reason
-    activate(node)
-    assert node.predictor.history_frames == 8
+    (unknown,) = set_parameters(dtype="float16")
+    assert not unknown.successful and "bfloat16" in unknown.reason
+    set_parameters(sample_rate_hz=4.0)  # every frame of `stream` enters the history
+    for round_, dtype in enumerate(("float32", "bfloat16"), 1):  # the precision round-trips into the served model
+        (accepted,) = set_parameters(dtype=dtype)
+        assert accepted.successful, accepted.reason
+        activate(node)
+        assert node.predictor.history_frames == 8 and node.predictor.model.dtype == getattr(torch, dtype)
+        stream(executor, node, client_node, 2, start=10 * round_)  # stamps after the earlier streams'
+        response = call(executor, service, PredictFutures.Request(candidates=candidates(2)))
+        assert response.success, response.message
+        (refused,) = set_parameters(dtype="float32")
+        assert not refused.successful and "configure" in refused.reason
+        assert node.trigger_deactivate() == TransitionCallbackReturn.SUCCESS
+        assert node.trigger_cleanup() == TransitionCallbackReturn.SUCCESS
 
 
 # --- 5, 7: time -----------------------------------------------------------------------------------
