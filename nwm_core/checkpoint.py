@@ -59,7 +59,8 @@ def read_checkpoint(path: str | Path) -> tuple[dict[str, torch.Tensor], dict]:
     tensors_path, config_path = checkpoint_paths(path)
     for required in (tensors_path, config_path):
         if not required.is_file():
-            raise CheckpointError(f"{required}: checkpoint file not found (a checkpoint is <name>.safetensors + <name>.json)")
+            raise CheckpointError(f"{required}: checkpoint file not found "
+                                  "(a checkpoint is <name>.safetensors + <name>.json)")
     try:
         sidecar = json.loads(config_path.read_text())
     except (json.JSONDecodeError, UnicodeDecodeError) as error:
@@ -68,11 +69,13 @@ def read_checkpoint(path: str | Path) -> tuple[dict[str, torch.Tensor], dict]:
         raise CheckpointError(f"{config_path}: not an nwm checkpoint sidecar (expected format '{FORMAT}' and a sha256)")
     actual = _sha256(tensors_path)
     if actual != sidecar["sha256"]:
-        raise CheckpointError(f"{tensors_path}: sha256 {actual[:12]}... does not match {config_path.name} ({sidecar['sha256'][:12]}...); the file was changed or damaged")
+        raise CheckpointError(f"{tensors_path}: sha256 {actual[:12]}... does not match {config_path.name} "
+                              f"({sidecar['sha256'][:12]}...); the file was changed or damaged")
     try:
         state = load_file(str(tensors_path))
     except (SafetensorError, OSError, ValueError) as error:
-        raise CheckpointError(f"{tensors_path}: not a safetensors file ({error}); nwm never loads pickled weights") from None
+        raise CheckpointError(f"{tensors_path}: not a safetensors file ({error}); "
+                              "nwm never loads pickled weights") from None
     return state, sidecar.get("config", {})
 
 

@@ -32,9 +32,11 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     convert.add_argument("source", type=Path)
     convert.add_argument("out", type=Path, help="rosbag2 folder to create")
     convert.add_argument("--image-topic", help="source image topic (bags; default: SCAND/RECON names)")
-    convert.add_argument("--odom-topic", help="source odometry topic (bags; default: /odom, /jackal_velocity_controller/odom)")
+    convert.add_argument("--odom-topic",
+                         help="source odometry topic (bags; default: /odom, /jackal_velocity_controller/odom)")
     convert.add_argument("--out-image-topic", default=IMAGE_TOPIC, help=f"image topic written (default {IMAGE_TOPIC})")
-    convert.add_argument("--out-odom-topic", default=ODOMETRY_TOPIC, help=f"odometry topic written (default {ODOMETRY_TOPIC})")
+    convert.add_argument("--out-odom-topic", default=ODOMETRY_TOPIC,
+                         help=f"odometry topic written (default {ODOMETRY_TOPIC})")
     convert.add_argument("--force", action="store_true", help="replace an existing output")
     convert.set_defaults(_bag_run=run_convert)
 

@@ -20,7 +20,8 @@ EXECUTORS = ("rclpy MultiThreadedExecutor", "ServingExecutor")
 
 
 def add_arguments(parser) -> None:
-    parser.add_argument("--rate", type=float, default=200.0, help="messages per second (200 = odometry + camera at 8x replay)")
+    parser.add_argument("--rate", type=float, default=200.0,
+                        help="messages per second (200 = odometry + camera at 8x replay)")
     parser.add_argument("--seconds", type=float, default=3.0, help="length of each stream")
     parser.add_argument("--repeats", type=int, default=3, help="streams per executor, alternating")
     parser.add_argument("--domain-id", type=int, default=90)
@@ -36,9 +37,11 @@ def delivered_share(executor_class, rate: float, seconds: float, domain_id: int)
     context = Context()
     rclpy.init(context=context, domain_id=domain_id)
     executor = executor_class(num_threads=4, context=context)
-    subscriber, publisher_node = rclpy.create_node("bench_sub", context=context), rclpy.create_node("bench_pub", context=context)
+    subscriber, publisher_node = (rclpy.create_node("bench_sub", context=context),
+                                  rclpy.create_node("bench_pub", context=context))
     received = [0]
-    subscriber.create_subscription(Odometry, "bench", lambda _: received.__setitem__(0, received[0] + 1), qos_profile_sensor_data)
+    subscriber.create_subscription(Odometry, "bench", lambda _: received.__setitem__(0, received[0] + 1),
+                                   qos_profile_sensor_data)
     publisher = publisher_node.create_publisher(Odometry, "bench", qos_profile_sensor_data)
     executor.add_node(subscriber)
     spinner = threading.Thread(target=executor.spin, daemon=True)
@@ -79,7 +82,8 @@ def run(args) -> int:
     print(f"\n{args.rate:.0f} msg/s for {args.seconds:.0f} s, best-effort depth 5, executor with 4 threads "
           f"(median of {args.repeats})\n")
     print("| executor | delivered | callbacks/s |\n|---|---|---|")
-    report = {"rate_hz": args.rate, "seconds": args.seconds, "repeats": args.repeats, "cpus": os.cpu_count(), "executors": {}}
+    report = {"rate_hz": args.rate, "seconds": args.seconds, "repeats": args.repeats, "cpus": os.cpu_count(),
+              "executors": {}}
     for name, values in shares.items():
         median = sorted(values)[len(values) // 2]
         report["executors"][name] = {"delivered": values, "median_delivered": median}

@@ -117,7 +117,8 @@ def candidates_to_array(candidates: list[ActionSequence], max_candidates: int, m
         raise RequestError(f"each candidate needs 1..{max_steps} steps, got {num_steps}")
     for index, candidate in enumerate(candidates):
         if candidate.step_dt not in (0.0, STEP_DT):
-            raise RequestError(f"candidate {index}: step_dt {candidate.step_dt} s; the model steps at {STEP_DT} s (0 = default)")
+            raise RequestError(f"candidate {index}: step_dt {candidate.step_dt} s; "
+                               f"the model steps at {STEP_DT} s (0 = default)")
     actions = np.array([[(s.dx, s.dy, s.dtheta) for s in c.steps] for c in candidates], dtype=np.float32)
     bad = np.argwhere(~np.isfinite(actions))
     if bad.size:

@@ -49,7 +49,8 @@ def candidate_actions(truth: np.ndarray, count: int, seed: int = 0) -> np.ndarra
              np.tile([forward, 0.0, -0.1], (steps, 1)),
              np.zeros((steps, 3))]
     rng = np.random.default_rng(seed)
-    spread = [np.tile(rng.normal([forward, 0.0, 0.0], [0.5 * forward, 0.02, 0.2]), (steps, 1)) for _ in range(max(0, count - 5))]
+    spread = [np.tile(rng.normal([forward, 0.0, 0.0], [0.5 * forward, 0.02, 0.2]), (steps, 1))
+              for _ in range(max(0, count - 5))]
     return np.stack((named + spread)[:count]).astype(np.float32)
 
 

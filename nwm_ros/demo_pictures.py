@@ -25,13 +25,15 @@ def save_history(path: Path, frames: np.ndarray) -> Path:
     figure, axes = plt.subplots(1, len(frames), figsize=(1.9 * len(frames), 1.9))
     for index, (axis, frame) in enumerate(zip(axes, frames)):
         axis.imshow(frame)
-        axis.set_title(f"t - {(len(frames) - 1 - index) * STEP_SECONDS:g} s" if index < len(frames) - 1 else "now", fontsize=9)
+        axis.set_title(f"t - {(len(frames) - 1 - index) * STEP_SECONDS:g} s" if index < len(frames) - 1 else "now",
+                       fontsize=9)
         axis.axis("off")
     figure.suptitle("history (camera, 4 Hz)", fontsize=10, y=1.08)
     return _save(figure, path)
 
 
-def save_candidates(path: Path, frames: list[np.ndarray], scores: np.ndarray, labels: list[str], goal: np.ndarray) -> Path:
+def save_candidates(path: Path, frames: list[np.ndarray], scores: np.ndarray, labels: list[str],
+                    goal: np.ndarray) -> Path:
     """One predicted 2 s-ahead frame per candidate, with its goal distance (lower = closer)."""
     figure, axes = plt.subplots(1, len(frames) + 1, figsize=(1.9 * (len(frames) + 1), 2.2))
     axes[0].imshow(goal)

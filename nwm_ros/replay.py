@@ -54,7 +54,8 @@ class BagPlayer:
 
     def _publisher(self, topic: str, msgtype: str):
         if topic not in self._publishers:
-            self._publishers[topic] = self.node.create_publisher(message_class(msgtype), self.remap.get(topic, topic), 50)
+            self._publishers[topic] = self.node.create_publisher(message_class(msgtype),
+                                                                 self.remap.get(topic, topic), 50)
         return self._publishers[topic]
 
     def play(self, stop: threading.Event | None = None, until_ns: int | None = None) -> int:

@@ -47,7 +47,8 @@ def odometry(stamp_ns: int, x: float, yaw: float = 0.0, child_frame_id: str = "b
 
 
 def candidates(n: int, steps: int = 8) -> list[ActionSequence]:
-    return [ActionSequence(steps=[PlanarAction(dx=0.1, dy=0.01 * i, dtheta=0.02 * i)] * steps, step_dt=0.25) for i in range(n)]
+    return [ActionSequence(steps=[PlanarAction(dx=0.1, dy=0.01 * i, dtheta=0.02 * i)] * steps, step_dt=0.25)
+            for i in range(n)]
 
 
 def call(executor, client, request) -> PredictFutures.Response:
@@ -62,8 +63,8 @@ def stream(executor, node, client, count: int, start: int = 0, compressed: bool 
            with_odometry: bool = True) -> None:
     """Publish `count` frames 0.25 s apart from `base_ns` (with odometry unless told not to) and wait until the
     node has taken them."""
-    images = client.create_publisher(CompressedImage if compressed else Image, "image/compressed" if compressed else "image",
-                                     qos_profile_sensor_data)
+    images = client.create_publisher(CompressedImage if compressed else Image,
+                                     "image/compressed" if compressed else "image", qos_profile_sensor_data)
     odom = client.create_publisher(Odometry, "odom", 50)
     assert spin_until(executor, lambda: images.get_subscription_count() > 0 and odom.get_subscription_count() > 0)
     for i in range(start, start + count):

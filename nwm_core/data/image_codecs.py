@@ -13,7 +13,8 @@ import numpy as np
 from nwm_core.errors import DataError
 
 _CHANNELS = {"rgb8": 3, "bgr8": 3, "mono8": 1, "bgra8": 4, "rgba8": 4}
-_TO_RGB = {"bgr8": cv2.COLOR_BGR2RGB, "mono8": cv2.COLOR_GRAY2RGB, "bgra8": cv2.COLOR_BGRA2RGB, "rgba8": cv2.COLOR_RGBA2RGB}
+_TO_RGB = {"bgr8": cv2.COLOR_BGR2RGB, "mono8": cv2.COLOR_GRAY2RGB, "bgra8": cv2.COLOR_BGRA2RGB,
+           "rgba8": cv2.COLOR_RGBA2RGB}
 _START_OF_IMAGE = b"\xff\xd8"
 _END_OF_IMAGE = b"\xff\xd9"
 
@@ -45,7 +46,8 @@ def raw_image_to_rgb(message, where: str) -> np.ndarray:
     row_bytes = message.width * channels
     data = np.asarray(message.data, dtype=np.uint8)
     if message.step < row_bytes or len(data) < message.step * message.height:
-        raise DataError(f"{where}: image data ({len(data)} bytes, step {message.step}) too short for {message.width}x{message.height} {message.encoding}")
+        raise DataError(f"{where}: image data ({len(data)} bytes, step {message.step}) too short for "
+                        f"{message.width}x{message.height} {message.encoding}")
     pixels = data[: message.step * message.height].reshape(message.height, message.step)[:, :row_bytes]
     pixels = pixels.reshape(message.height, message.width, channels)
     return pixels.copy() if message.encoding == "rgb8" else cv2.cvtColor(pixels, _TO_RGB[message.encoding])

@@ -25,7 +25,8 @@ from nwm_core.errors import DataError
 IMAGE_TOPICS = ("/image_raw/compressed", "/camera/rgb/image_raw/compressed", "/image_raw", "/camera/rgb/image_raw",
                 "/image/compressed", "/image")
 ODOMETRY_TOPICS = ("/odom", "/jackal_velocity_controller/odom")
-COMPRESSED_IMAGE, RAW_IMAGE, ODOMETRY = "sensor_msgs/msg/CompressedImage", "sensor_msgs/msg/Image", "nav_msgs/msg/Odometry"
+COMPRESSED_IMAGE, RAW_IMAGE, ODOMETRY = ("sensor_msgs/msg/CompressedImage", "sensor_msgs/msg/Image",
+                                         "nav_msgs/msg/Odometry")
 STORAGES = ("mcap", "sqlite3", "ros1")
 
 @contextmanager
@@ -60,7 +61,8 @@ def _pick_topic(available: dict, requested: str | None, defaults: Sequence[str],
     for topic in candidates:
         if topic in available:
             return topic
-    raise DataError(f"{path}: no {kind} topic {' or '.join(candidates)}; the bag has {', '.join(sorted(available)) or 'no topics'}")
+    raise DataError(f"{path}: no {kind} topic {' or '.join(candidates)}; "
+                    f"the bag has {', '.join(sorted(available)) or 'no topics'}")
 
 
 def _increasing(stamps: list[int], topic: str, path: Path) -> np.ndarray:
@@ -68,7 +70,8 @@ def _increasing(stamps: list[int], topic: str, path: Path) -> np.ndarray:
     backwards = np.flatnonzero(np.diff(stamps) <= 0)
     if backwards.size:
         index = backwards[0] + 1
-        raise DataError(f"{path}: {topic} stamps not increasing at message {index} ({stamps[index - 1]} ns then {stamps[index]} ns)")
+        raise DataError(f"{path}: {topic} stamps not increasing at message {index} "
+                        f"({stamps[index - 1]} ns then {stamps[index]} ns)")
     return stamps
 
 
@@ -83,7 +86,8 @@ def read_bag_trajectory(path: Path, image_topic: str | None = None, odometry_top
         odometry_name = _pick_topic(topics, odometry_topic, ODOMETRY_TOPICS, "odometry", path)
         for topic, expected in ((image_name, (COMPRESSED_IMAGE, RAW_IMAGE)), (odometry_name, (ODOMETRY,))):
             if topics[topic].msgtype not in expected:
-                raise DataError(f"{path}: topic {topic} has type {topics[topic].msgtype}, expected {' or '.join(expected)}")
+                raise DataError(f"{path}: topic {topic} has type {topics[topic].msgtype}, "
+                                f"expected {' or '.join(expected)}")
         connections = [c for c in reader.connections if c.topic in (image_name, odometry_name)]
         images, image_stamps, poses, odometry_stamps = [], [], [], []
         for connection, recorded_ns, raw in reader.messages(connections=connections):
@@ -105,7 +109,8 @@ def read_bag_trajectory(path: Path, image_topic: str | None = None, odometry_top
     for step, index in enumerate(image_index):
         msgtype, message = images[index]
         where = f"{path}:{image_name} (message {index}, step {step})"
-        frames.append(decode_jpeg(message.data, where) if msgtype == COMPRESSED_IMAGE else raw_image_to_rgb(message, where))
+        frames.append(decode_jpeg(message.data, where) if msgtype == COMPRESSED_IMAGE
+                      else raw_image_to_rgb(message, where))
     return Trajectory(str(path), np.asarray(poses)[odometry_index], ticks / 1e9, np.stack(frames))
 
 
@@ -128,8 +133,10 @@ def odometry_message(typestore, pose: np.ndarray, stamp_ns: int):
     return m[ODOMETRY](
         header=stamped_header(typestore, stamp_ns, "odom"),
         child_frame_id="base_link",
-        pose=m["geometry_msgs/msg/PoseWithCovariance"](pose=m["geometry_msgs/msg/Pose"](position=point, orientation=quaternion), covariance=covariance),
-        twist=m["geometry_msgs/msg/TwistWithCovariance"](twist=m["geometry_msgs/msg/Twist"](linear=still, angular=still), covariance=covariance),
+        pose=m["geometry_msgs/msg/PoseWithCovariance"](
+            pose=m["geometry_msgs/msg/Pose"](position=point, orientation=quaternion), covariance=covariance),
+        twist=m["geometry_msgs/msg/TwistWithCovariance"](
+            twist=m["geometry_msgs/msg/Twist"](linear=still, angular=still), covariance=covariance),
     )
 
 
@@ -177,6 +184,7 @@ def write_bag_trajectory(
                 message = odometry_message(typestore, current + fraction * delta, odometry_ns)
                 writer.write(odometry_connection, odometry_ns, serialize(message, ODOMETRY))
             jpeg = np.frombuffer(encode_jpeg(trajectory.frames[step]), dtype=np.uint8)
-            image = typestore.types[COMPRESSED_IMAGE](header=stamped_header(typestore, int(stamp_ns), "camera"), format="jpeg", data=jpeg)
+            image = typestore.types[COMPRESSED_IMAGE](header=stamped_header(typestore, int(stamp_ns), "camera"),
+                                                      format="jpeg", data=jpeg)
             writer.write(image_connection, int(stamp_ns), serialize(image, COMPRESSED_IMAGE))
     return path

@@ -61,7 +61,8 @@ class EncodedTrajectory:
         return self.source.rstrip("/").rsplit("/", 1)[-1]
 
 
-def encode_trajectory(trajectory: Trajectory, representation: Representation, batch_size: int = 64) -> EncodedTrajectory:
+def encode_trajectory(trajectory: Trajectory, representation: Representation,
+                      batch_size: int = 64) -> EncodedTrajectory:
     """Encode every frame once, in batches, keeping the poses alongside."""
     if trajectory.frames is None:
         raise DataError(f"{trajectory.source}: has no frames to encode")
@@ -131,7 +132,8 @@ class TrajectorySamples(Dataset):
     """
 
     def __init__(self, trajectories: Sequence[EncodedTrajectory], spec: SampleSpec = SampleSpec(), seed: int = 0):
-        self.trajectories = keep_long_enough(trajectories, spec.min_steps, f"history {spec.history} + horizon {spec.max_horizon}")
+        self.trajectories = keep_long_enough(trajectories, spec.min_steps,
+                                             f"history {spec.history} + horizon {spec.max_horizon}")
         self.spec, self.seed = spec, seed
         self.index = [
             (k, t)
@@ -152,7 +154,8 @@ class TrajectorySamples(Dataset):
         return {
             "history": trajectory.latents[now - spec.history + 1 : now + 1],
             "targets": trajectory.latents[future],
-            "actions": torch.from_numpy(relative_pose(trajectory.poses[now], trajectory.poses[future]).astype(np.float32)),
+            "actions": torch.from_numpy(
+                relative_pose(trajectory.poses[now], trajectory.poses[future]).astype(np.float32)),
             "horizons": torch.from_numpy(horizons.astype(np.int64)),
         }
 

@@ -106,7 +106,8 @@ def arc_action(speed: np.ndarray, yaw_rate: np.ndarray, seconds: np.ndarray) -> 
 
     The exact arc: dtheta = w t, dx = v sin(w t) / w, dy = v (1 - cos(w t)) / w (a straight line as w -> 0).
     """
-    speed, yaw_rate, seconds = np.broadcast_arrays(*(np.asarray(a, dtype=np.float64) for a in (speed, yaw_rate, seconds)))
+    speed, yaw_rate, seconds = np.broadcast_arrays(*(np.asarray(a, dtype=np.float64)
+                                                     for a in (speed, yaw_rate, seconds)))
     turn = yaw_rate * seconds
     small = np.abs(turn) < 1e-9
     safe = np.where(small, 1.0, turn)

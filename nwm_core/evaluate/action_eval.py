@@ -24,8 +24,10 @@ SPLITS = {"tuning": SERVING_SEED, "test": COUNTERFACTUAL_SEED}
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
-    parser.add_argument("--checkpoint", action="append", help="world-model checkpoint, repeatable (default: the embedded one)")
-    parser.add_argument("--split", choices=sorted(SPLITS), default="tuning", help="which held-out worlds (default: tuning)")
+    parser.add_argument("--checkpoint", action="append",
+                        help="world-model checkpoint, repeatable (default: the embedded one)")
+    parser.add_argument("--split", choices=sorted(SPLITS), default="tuning",
+                        help="which held-out worlds (default: tuning)")
     parser.add_argument("--worlds", type=int, default=24)
     parser.add_argument("--euler-steps", type=int, help="default: each checkpoint's serving value")
     parser.add_argument("--history", type=int, help="history frames (default: each checkpoint's serving value)")
@@ -43,7 +45,8 @@ def table(results: dict[str, dict]) -> str:
              "|---|---|" + "---|" * (len(cells) * (len(pairs) + 3))]
     for name, r in results.items():
         row = [f"{_fmt(r[c]['pair_accuracy'], ci=True)} | {_fmt(r[c]['fan_accuracy'], ci=True)} | "
-               + " | ".join(f"{r[c]['pairs'][p]['mean']:.3f}" for p in pairs) + f" | {r[c]['sharpness']:.3f}" for c in cells]
+               + " | ".join(f"{r[c]['pairs'][p]['mean']:.3f}" for p in pairs)
+               + f" | {r[c]['sharpness']:.3f}" for c in cells]
         lines.append(f"| {name} | {r['train_steps']} | " + " | ".join(row) + " |")
     return "\n".join(lines) + "\n"
 

@@ -18,14 +18,17 @@ from nwm_core.evaluate.counterfactual import counterfactual, counterfactual_mark
 from nwm_core.evaluate.protocol import load_eval_sets
 from nwm_core.evaluate.report import label, markdown, save_grids, summarise
 from nwm_core.evaluate.run import evaluate_model
+from nwm_core.model.precision import CHOICES
 from nwm_core.trained_model import describe, load_trained_model
 
 DEFAULT_DATA = eval_sources()
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
-    parser.add_argument("--checkpoint", action="append", help="world-model checkpoint, repeatable (default: the embedded one)")
-    parser.add_argument("--data", action="append", help=f"data source spec as for `nwm train`, repeatable (default: {' '.join(DEFAULT_DATA)})")
+    parser.add_argument("--checkpoint", action="append",
+                        help="world-model checkpoint, repeatable (default: the embedded one)")
+    parser.add_argument("--data", action="append",
+                        help=f"data source spec as for `nwm train`, repeatable (default: {' '.join(DEFAULT_DATA)})")
     parser.add_argument("--horizons", type=float, nargs="+", default=[1, 2, 4, 8, 16], help="seconds")
     parser.add_argument("--avg4", type=float, nargs=2, default=[1, 4], help="the two horizons of Avg-4")
     parser.add_argument("--modes", nargs="+", choices=("direct", "rollout"), default=["direct", "rollout"])
@@ -34,9 +37,12 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--history", type=int, help="history frames (default: the checkpoint's serving value)")
     parser.add_argument("--seed", type=int, default=0)
     parser.add_argument("--threads", type=int, default=1, help="torch CPU threads")
+    parser.add_argument("--dtype", default="auto", choices=CHOICES,
+                        help="model precision: auto = bfloat16 where the hardware runs it natively (as nwm_node)")
     parser.add_argument("--grid-rows", type=int, default=4)
     parser.add_argument("--counterfactual-worlds", type=int, default=24,
-                        help="held-out synthetic worlds for the action fan; the real mirror test runs beside it (0: neither)")
+                        help="held-out synthetic worlds for the action fan; "
+                        "the real mirror test runs beside it (0: neither)")
     parser.add_argument("--out", type=Path, default=Path("docs/results/default"), help="output folder")
 
 
@@ -45,19 +51,23 @@ def run(args: argparse.Namespace) -> int:
     args.out.mkdir(parents=True, exist_ok=True)
     results, sets, representation_name = {}, None, None
     for checkpoint in args.checkpoint or [None]:
-        trained = load_trained_model(checkpoint)
+        trained = load_trained_model(checkpoint).in_dtype(args.dtype)
         if sets is None or trained.representation_name != representation_name:
-            sets, representation_name = load_eval_sets(list(args.data or DEFAULT_DATA), trained.representation), trained.representation_name
+            sets, representation_name = (load_eval_sets(list(args.data or DEFAULT_DATA), trained.representation),
+                                         trained.representation_name)
         euler = args.euler_steps or trained.serving["euler_steps"]
         history = args.history or trained.serving["history_frames"]
         name = trained.model.cfg.mixer
-        print(f"evaluating {describe(trained)}: {euler} Euler steps, history {history}", flush=True)
+        print(f"evaluating {describe(trained)}: {euler} Euler steps, history {history}, {trained.model.dtype}",
+              flush=True)
         model_run = evaluate_model(trained, sets, args.horizons, args.samples, euler, history, tuple(args.modes),
                                    args.seed, args.grid_rows)
         summary = summarise(model_run, tuple(args.avg4))
         summary["model"] = {"checkpoint": trained.source, "describe": describe(trained), "serving": trained.serving,
-                            "euler_steps": euler, "history": history, "cost": serving_cost(trained.model, euler_steps=euler),
-                            "training": {k: trained.training.get(k) for k in ("recipe", "step", "wall_seconds", "final_loss")}}
+                            "euler_steps": euler, "history": history,
+                            "cost": serving_cost(trained.model, euler_steps=euler),
+                            "training": {k: trained.training.get(k)
+                                         for k in ("recipe", "step", "wall_seconds", "final_loss")}}
         summary["settings"] = {k: (str(v) if isinstance(v, Path) else v) for k, v in vars(args).items()
                                if not k.startswith("_") and k != "command"}
         folder = args.out / name if len(args.checkpoint or []) > 1 else args.out
@@ -82,17 +92,20 @@ def run(args: argparse.Namespace) -> int:
 def comparison(results: dict, args) -> str:
     """The mixers side by side: macro quality at each cell, Avg-4, and serving cost."""
     cells = [label(mode, h) for mode in args.modes for h in args.horizons]
-    lines = ["| mixer | params | train steps | " + " | ".join(f"{c} cos / PSNR" for c in cells) + " | Avg-4 cos / PSNR | "
-             "query ms H=8 | query ms H=32 | cache KiB H=8 / H=32 |", "|---" * (len(cells) + 7) + "|"]
+    lines = ["| mixer | params | train steps | " + " | ".join(f"{c} cos / PSNR" for c in cells)
+             + " | Avg-4 cos / PSNR | query ms H=8 | query ms H=32 | cache KiB H=8 / H=32 |",
+             "|---" * (len(cells) + 7) + "|"]
     for name, s in results.items():
         cost, avg4 = s["model"]["cost"], s["avg4"]["macro"]
-        quality = [f"{s['macro'][c]['model']['latent_cos']:.3f} / {s['macro'][c]['model']['psnr']:.2f}" if c in s["macro"] else "n/a"
-                   for c in cells]
+        quality = [f"{s['macro'][c]['model']['latent_cos']:.3f} / {s['macro'][c]['model']['psnr']:.2f}"
+                   if c in s["macro"] else "n/a" for c in cells]
         avg = f"{avg4['model']['latent_cos']:.3f} / {avg4['model']['psnr']:.2f}" if avg4 else "n/a"
-        lines.append(f"| {name} | {cost['params'] / 1e6:.2f}M | {s['model']['training']['step']} | " + " | ".join(quality)
+        lines.append(f"| {name} | {cost['params'] / 1e6:.2f}M | {s['model']['training']['step']} | "
+                     + " | ".join(quality)
                      + f" | {avg} | "
                      f"{cost['H8']['query_ms_32_candidates']} | {cost['H32']['query_ms_32_candidates']} | "
                      f"{cost['H8']['cache_kib']} / {cost['H32']['cache_kib']} |")
-    settings = f"Euler steps {args.euler_steps or 'from each serving default'}, history {args.history or 'from each serving default'}"
+    settings = (f"Euler steps {args.euler_steps or 'from each serving default'}, "
+                f"history {args.history or 'from each serving default'}")
     return (f"Macro average over datasets (model); {settings}; {args.samples} anchors per dataset and cell. Query: 32 "
             f"candidates x 1 step over a built cache.\n\n" + "\n".join(lines) + "\n")

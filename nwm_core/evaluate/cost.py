@@ -17,7 +17,8 @@ from nwm_core.evaluate.serving import query_ms
 @torch.inference_mode()
 def _cache(model, history: int):
     cfg = model.cfg
-    window = torch.randn(1, history, cfg.latent_channels, cfg.grid, cfg.grid, generator=torch.Generator().manual_seed(0))
+    window = torch.randn(1, history, cfg.latent_channels, cfg.grid, cfg.grid,
+                         generator=torch.Generator().manual_seed(0))
     started = time.perf_counter()
     cache = model.build_cache(window)
     return cache, 1e3 * (time.perf_counter() - started)

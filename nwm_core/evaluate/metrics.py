@@ -47,7 +47,8 @@ def ssim(predicted: np.ndarray, truth: np.ndarray) -> np.ndarray:
 
 def latent_distance(predicted: torch.Tensor, truth: torch.Tensor) -> np.ndarray:
     """The planner's score per pair: mean over tokens of 1 - cos(predicted token, true token)."""
-    return torch.stack([goal_distance(p[None], t)[0] for p, t in zip(predicted.float(), truth.float())]).double().numpy()
+    return torch.stack([goal_distance(p[None], t)[0]
+                        for p, t in zip(predicted.float(), truth.float())]).double().numpy()
 
 
 def gradient_energy(images: np.ndarray) -> np.ndarray:

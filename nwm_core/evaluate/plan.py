@@ -34,6 +34,7 @@ from nwm_core.data.trajectory import STEP_SECONDS, relative_pose
 from nwm_core.errors import DataError
 from nwm_core.evaluate.bootstrap import interval
 from nwm_core.evaluate.protocol import EvalSet, load_eval_sets
+from nwm_core.model.precision import CHOICES
 from nwm_core.planning import KNOTS, MODES, PRIORS, PlanConfig, ate, compose_steps, plan_from_history, rpe
 from nwm_core.trained_model import describe, load_trained_model
 
@@ -88,7 +89,8 @@ def evaluate_set(trained, eval_set: EvalSet, config: PlanConfig, history: int, s
     """Plan from every chosen start of `eval_set`; start i of the dataset uses generator seed (seed, i)."""
     prior = eval_set.name if eval_set.name in PRIORS else trained.serving["action_prior"]
     config = replace(config, prior=PRIORS[prior])
-    chosen = [(k, s) for k, t in enumerate(eval_set.trajectories) for s in start_indices(len(t), history, starts_per_trajectory)]
+    chosen = [(k, s) for k, t in enumerate(eval_set.trajectories)
+              for s in start_indices(len(t), history, starts_per_trajectory)]
     run = DatasetRun(eval_set.name, prior, skipped=[t.name for t in eval_set.trajectories
                                                     if not len(start_indices(len(t), history, 1))])
     for i, (k, s) in enumerate(tqdm(chosen, desc=f"plan-eval {eval_set.name}", unit="start", disable=not progress)):
@@ -100,7 +102,8 @@ def evaluate_set(trained, eval_set: EvalSet, config: PlanConfig, history: int, s
         truth = truth_path(trajectory.poses, s)
         paths = {"cem": result.poses, "random": compose_steps(result.candidates[0][best]),
                  "constant_velocity": constant_velocity(trajectory.poses, s),
-                 "unscored_mean": compose_steps(result.candidates[0][: config.top_k].mean(0))}  # knots -> steps is linear
+                 # knots -> steps is linear
+                 "unscored_mean": compose_steps(result.candidates[0][: config.top_k].mean(0))}
         distances = {"cem": result.score, "random": float(result.scores[0][best])}
         for method, path in paths.items():
             run.metrics[method]["ate"].append(float(ate(path, truth)))
@@ -109,9 +112,10 @@ def evaluate_set(trained, eval_set: EvalSet, config: PlanConfig, history: int, s
         run.episodes.append(trajectory.name)
         run.starts.append(int(s))
         run.call_s.append(result.timings["cache_build_s"] + result.timings["total_s"])
-        run.score_ate_rank_correlation.append(rank_correlation(result.scores[0], ate(compose_steps(result.candidates[0]), truth)))
-        run.drawings.append({"plan": result.poses, "elites": compose_steps(result.elites), "truth": truth, "trajectory": k, "start": int(s),
-                             "predicted_goal_latent": result.predicted_goal_latent})
+        run.score_ate_rank_correlation.append(rank_correlation(result.scores[0],
+                                                               ate(compose_steps(result.candidates[0]), truth)))
+        run.drawings.append({"plan": result.poses, "elites": compose_steps(result.elites), "truth": truth,
+                             "trajectory": k, "start": int(s), "predicted_goal_latent": result.predicted_goal_latent})
     return run
 
 
@@ -136,11 +140,13 @@ def summarise(run: DatasetRun) -> dict:
 
 def macro(datasets: dict) -> dict:
     """Each dataset weighs the same, whatever its number of starts."""
-    return {method: {k: float(np.mean([d["methods"][method][k]["mean"] for d in datasets.values()])) for k in ("ate", "rpe")}
+    return {method: {k: float(np.mean([d["methods"][method][k]["mean"] for d in datasets.values()]))
+                     for k in ("ate", "rpe")}
             for method in METHODS} | {"datasets": len(datasets)}
 
 
-LABELS = {"cem": "CEM", "random": "random best", "constant_velocity": "const velocity", "unscored_mean": "unscored mean"}
+LABELS = {"cem": "CEM", "random": "random best", "constant_velocity": "const velocity",
+          "unscored_mean": "unscored mean"}
 
 
 def markdown(report: dict) -> str:
@@ -155,9 +161,10 @@ def markdown(report: dict) -> str:
     for metric in ("ate", "rpe"):
         lines += [f"| {metric.upper()} | starts (traj) | " + " | ".join(LABELS[m] for m in METHODS) + " |",
                   "|---|---:" + "|---:" * len(METHODS) + "|"]
-        lines += [f"| {name} | {d['starts']} ({d['trajectories']}) | " + " | ".join(f(d["methods"][m][metric]) for m in METHODS)
-                  + " |" for name, d in datasets.items()]
-        lines += [f"| macro ({mac['datasets']} datasets) | | " + " | ".join(f"{mac[m][metric]:.3f}" for m in METHODS) + " |", ""]
+        lines += [f"| {name} | {d['starts']} ({d['trajectories']}) | "
+                  + " | ".join(f(d["methods"][m][metric]) for m in METHODS) + " |" for name, d in datasets.items()]
+        lines += [f"| macro ({mac['datasets']} datasets) | | "
+                  + " | ".join(f"{mac[m][metric]:.3f}" for m in METHODS) + " |", ""]
     others = METHODS[1:]
     lines += ["Paired ATE difference, method - CEM (positive: CEM better), 95% bootstrap resampling starts "
               "/ whole trajectories (one trajectory: the second is degenerate):", "",
@@ -167,7 +174,8 @@ def markdown(report: dict) -> str:
     for name, d in datasets.items():
         gains = [d[f"{m}_minus_cem_ate"] for m in others]
         lines.append(f"| {name} | " + " | ".join(f"{f(g['by_start'])} / {f(g['by_trajectory'])}" for g in gains)
-                     + f" | {d['methods']['cem']['goal_distance']['mean']:.4f} / {d['methods']['random']['goal_distance']['mean']:.4f}"
+                     + f" | {d['methods']['cem']['goal_distance']['mean']:.4f} / "
+                     f"{d['methods']['random']['goal_distance']['mean']:.4f}"
                      f" | {f(d['score_ate_rank_correlation'])} | {d['plan_call_s']['mean']:.2f} |")
     for name, reason in report["skipped_datasets"].items():
         lines.append(f"\n{name}: skipped ({reason})")
@@ -194,11 +202,13 @@ def draw(trained, run: DatasetRun, eval_set: EvalSet, path: Path) -> dict:
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--checkpoint", help="world-model checkpoint (default: the embedded one)")
-    parser.add_argument("--datasets", default=",".join(DATASETS), help=f"comma-separated subset of {','.join(DATASETS)}")
+    parser.add_argument("--datasets", default=",".join(DATASETS),
+                        help=f"comma-separated subset of {','.join(DATASETS)}")
     parser.add_argument("--synthetic", type=int, default=16,
                         help=f"held-out synthetic trajectories (seeds from {COUNTERFACTUAL_SEED})")
     parser.add_argument("--synthetic-steps", type=int, default=48, help="length of each synthetic trajectory")
-    parser.add_argument("--go-stanford", type=Path, help=f"a GNM trajectory folder (default: {DEFAULT_GO_STANFORD}, skipped if absent)")
+    parser.add_argument("--go-stanford", type=Path,
+                        help=f"a GNM trajectory folder (default: {DEFAULT_GO_STANFORD}, skipped if absent)")
     parser.add_argument("--starts-per-trajectory", type=int, default=4)
     parser.add_argument("--candidates", type=int, default=120)
     parser.add_argument("--top-k", type=int, default=3)
@@ -208,6 +218,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--mode", default="direct", choices=MODES)
     parser.add_argument("--seed", type=int, default=0)
     parser.add_argument("--threads", type=int, default=1, help="torch CPU threads")
+    parser.add_argument("--dtype", default="auto", choices=CHOICES,
+                        help="model precision: auto = bfloat16 where the hardware runs it natively (as nwm_node)")
     parser.add_argument("--out", type=Path, default=Path("docs/results/plan_eval"), help="output folder")
 
 
@@ -216,7 +228,8 @@ def _sources(args) -> tuple[dict[str, str], dict[str, str]]:
     names = [n.strip() for n in args.datasets.split(",") if n.strip()]
     unknown = sorted(set(names) - set(DATASETS))
     if unknown or not names:
-        raise DataError(f"--datasets: unknown {', '.join(unknown) or '(none given)'}; choose from {', '.join(DATASETS)}")
+        raise DataError(f"--datasets: unknown {', '.join(unknown) or '(none given)'}; "
+                        f"choose from {', '.join(DATASETS)}")
     if args.starts_per_trajectory < 1 or args.synthetic < 1:
         raise DataError("--starts-per-trajectory and --synthetic must be at least 1")
     specs, skipped = {}, {}
@@ -229,7 +242,8 @@ def _sources(args) -> tuple[dict[str, str], dict[str, str]]:
         elif args.go_stanford:
             raise DataError(f"--go-stanford {folder}: not found")
         else:
-            skipped["go_stanford"] = f"{folder} not found: real data lives beside the checkout in the project's workspace"
+            skipped["go_stanford"] = (f"{folder} not found: "
+                                      "real data lives beside the checkout in the project's workspace")
             print(f"plan-eval: skipping go_stanford: {skipped['go_stanford']}")
     if not specs:
         raise DataError("no dataset to evaluate: " + "; ".join(f"{k}: {v}" for k, v in skipped.items()))
@@ -239,12 +253,13 @@ def _sources(args) -> tuple[dict[str, str], dict[str, str]]:
 def run(args: argparse.Namespace) -> int:
     torch.set_num_threads(args.threads)
     specs, skipped = _sources(args)
-    trained = load_trained_model(args.checkpoint)
+    trained = load_trained_model(args.checkpoint).in_dtype(args.dtype)
     history = trained.serving["history_frames"]
     config = PlanConfig(candidates=args.candidates, top_k=args.top_k, iterations=args.iterations, sampler=args.sampler,
                         euler_steps=args.euler_steps or trained.serving["euler_steps"], mode=args.mode)
-    print(f"plan-eval {describe(trained)}: {config.mode}, {config.candidates} candidates, {config.iterations} update(s), "
-          f"Euler-{config.euler_steps}, history {history}", flush=True)
+    print(f"plan-eval {describe(trained)}: {config.mode}, {config.candidates} candidates, "
+          f"{config.iterations} update(s), Euler-{config.euler_steps}, history {history}, {trained.model.dtype}",
+          flush=True)
     args.out.mkdir(parents=True, exist_ok=True)
     datasets, plots = {}, {}
     for name, spec in specs.items():
@@ -252,7 +267,8 @@ def run(args: argparse.Namespace) -> int:
         eval_set = replace(eval_set, name=name)
         dataset_run = evaluate_set(trained, eval_set, config, history, args.starts_per_trajectory, args.seed)
         if not dataset_run.starts:
-            skipped[name] = f"all {len(dataset_run.skipped)} trajectories shorter than history {history} + {HORIZON_STEPS} steps"
+            skipped[name] = (f"all {len(dataset_run.skipped)} trajectories shorter than "
+                             f"history {history} + {HORIZON_STEPS} steps")
             continue
         datasets[name] = summarise(dataset_run)
         plots[name] = draw(trained, dataset_run, eval_set, args.out / f"{name}.png")

@@ -22,7 +22,8 @@ def plot_plan(path: Path | str, plan: np.ndarray, elites: np.ndarray = (), truth
               goal_image: np.ndarray | None = None, predicted_goal_image: np.ndarray | None = None,
               title: str = "") -> Path:
     """Write a PNG: paths are (T, 3) poses (e.g. `compose_steps` output), images uint8 (H, W, 3)."""
-    images = [(name, im) for name, im in (("goal", goal_image), ("predicted goal", predicted_goal_image)) if im is not None]
+    images = [(name, im) for name, im in (("goal", goal_image), ("predicted goal", predicted_goal_image))
+              if im is not None]
     fig = Figure(figsize=(4 + 3 * len(images), 4), layout="constrained")
     axes = fig.subplots(1, 1 + len(images), squeeze=False)[0]
     ax = axes[0]

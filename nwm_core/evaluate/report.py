@@ -30,7 +30,8 @@ def label(mode: str, seconds: float) -> str:
 def summarise(run: ModelRun, avg4_horizons: tuple[float, float]) -> dict:
     datasets: dict[str, dict] = {}
     for (name, mode, h), cell in run.cells.items():
-        entry = datasets.setdefault(name, {"cells": {}, "skipped": {f"{s:g}s": v for s, v in run.skipped[name].items()}})
+        entry = datasets.setdefault(name, {"cells": {},
+                                           "skipped": {f"{s:g}s": v for s, v in run.skipped[name].items()}})
         m = cell.metrics
         entry["cells"][label(mode, h)] = {
             "n": len(cell.episodes), "episodes": len(set(cell.episodes)),
@@ -40,9 +41,12 @@ def summarise(run: ModelRun, avg4_horizons: tuple[float, float]) -> dict:
         }
     for name, entry in datasets.items():
         entry["diagnostics"] = _diagnostics(run, name)
-    labels = sorted({lab for e in datasets.values() for lab in e["cells"]}, key=lambda s: (s.split("@")[0], float(s.split("@")[1][:-1])))
-    macro = {lab: {method: {k: float(np.mean([e["cells"][lab][method][k]["mean"] for e in datasets.values() if lab in e["cells"]]))
-                            for k in METRICS} for method in METHODS} | {"datasets": sum(lab in e["cells"] for e in datasets.values())}
+    labels = sorted({lab for e in datasets.values() for lab in e["cells"]},
+                    key=lambda s: (s.split("@")[0], float(s.split("@")[1][:-1])))
+    macro = {lab: {method: {k: float(np.mean([e["cells"][lab][method][k]["mean"] for e in datasets.values()
+                                              if lab in e["cells"]]))
+                            for k in METRICS} for method in METHODS}
+                  | {"datasets": sum(lab in e["cells"] for e in datasets.values())}
              for lab in labels}
     avg4_labels = [label(mode, h) for mode in ("direct", "rollout") for h in avg4_horizons]
     avg4 = {name: _avg4(e["cells"], avg4_labels) for name, e in datasets.items()}
@@ -54,7 +58,8 @@ def _avg4(cells: dict, labels: list[str], nested: bool = True) -> dict | None:
     if not all(lab in cells for lab in labels):
         return None
     value = lambda lab, method, k: cells[lab][method][k]["mean"] if nested else cells[lab][method][k]  # noqa: E731
-    return {method: {k: float(np.mean([value(lab, method, k) for lab in labels])) for k in METRICS} for method in METHODS}
+    return {method: {k: float(np.mean([value(lab, method, k) for lab in labels])) for k in METRICS}
+            for method in METHODS}
 
 
 def _diagnostics(run: ModelRun, name: str) -> dict:
@@ -83,27 +88,36 @@ def markdown(summary: dict, title: str) -> str:
                   "PSNR: model | copy-last | zero-action | gain vs copy-last | SSIM: model | copy-last |",
                   "|---|---|---|---|---|---|---|---|---|---|---|---|"]
         for lab, c in entry["cells"].items():
-            lines.append(f"| {lab} | {c['n']} ({c['episodes']}) | {_fmt(c['model']['latent_cos'])} | {_fmt(c['copy_last']['latent_cos'])} | "
-                         f"{_fmt(c['zero_action']['latent_cos'])} | {_fmt(c['gain_vs_copy_last']['latent_cos'], ci=True)} | "
-                         f"{_fmt(c['model']['psnr'], 2)} | {_fmt(c['copy_last']['psnr'], 2)} | {_fmt(c['zero_action']['psnr'], 2)} | "
-                         f"{_fmt(c['gain_vs_copy_last']['psnr'], 2, ci=True)} | {_fmt(c['model']['ssim'])} | {_fmt(c['copy_last']['ssim'])} |")
+            lines.append(f"| {lab} | {c['n']} ({c['episodes']}) | {_fmt(c['model']['latent_cos'])} | "
+                         f"{_fmt(c['copy_last']['latent_cos'])} | {_fmt(c['zero_action']['latent_cos'])} | "
+                         f"{_fmt(c['gain_vs_copy_last']['latent_cos'], ci=True)} | "
+                         f"{_fmt(c['model']['psnr'], 2)} | {_fmt(c['copy_last']['psnr'], 2)} | "
+                         f"{_fmt(c['zero_action']['psnr'], 2)} | {_fmt(c['gain_vs_copy_last']['psnr'], 2, ci=True)} | "
+                         f"{_fmt(c['model']['ssim'])} | {_fmt(c['copy_last']['ssim'])} |")
         lines.append("")
-    lines += ["### Macro average (each dataset equal weight)", "", "| cell | datasets | latent cos: model | copy-last | zero-action | "
-              "PSNR: model | copy-last | zero-action | SSIM: model | copy-last | zero-action |", "|---|---|---|---|---|---|---|---|---|---|---|"]
+    lines += ["### Macro average (each dataset equal weight)", "",
+              "| cell | datasets | latent cos: model | copy-last | zero-action | "
+              "PSNR: model | copy-last | zero-action | SSIM: model | copy-last | zero-action |",
+              "|---|---|---|---|---|---|---|---|---|---|---|"]
     for lab, c in summary["macro"].items():
         lines.append(f"| {lab} | {c['datasets']} | " + " | ".join(
             f"{c[method][k]:.{2 if k == 'psnr' else 3}f}" for k in METRICS for method in METHODS) + " |")
-    lines += ["", f"### Avg-4 over {', '.join(summary['avg4']['cells'])}", "", "| dataset | latent cos: model | copy-last | "
-              "zero-action | PSNR: model | copy-last | zero-action | SSIM: model | copy-last | zero-action |", "|---|---|---|---|---|---|---|---|---|---|"]
+    lines += ["", f"### Avg-4 over {', '.join(summary['avg4']['cells'])}", "",
+              "| dataset | latent cos: model | copy-last | "
+              "zero-action | PSNR: model | copy-last | zero-action | SSIM: model | copy-last | zero-action |",
+              "|---|---|---|---|---|---|---|---|---|---|"]
     for name, v in summary["avg4"].items():
         if name != "cells":
-            lines.append(f"| {name} | " + (" | ".join(f"{v[method][k]:.{2 if k == 'psnr' else 3}f}" for k in METRICS for method in METHODS)
+            lines.append(f"| {name} | " + (" | ".join(f"{v[method][k]:.{2 if k == 'psnr' else 3}f}"
+                                                     for k in METRICS for method in METHODS)
                                            if v else "n/a (a cell is missing)") + " |")
-    lines += ["", "### Conditioning diagnostics (Direct, all horizons pooled): error increase when the input is corrupted", "",
+    lines += ["", "### Conditioning diagnostics (Direct, all horizons pooled): "
+              "error increase when the input is corrupted", "",
               "| dataset | corruption | latent cos increase | PSNR drop (dB) | SSIM drop |", "|---|---|---|---|---|"]
     for name, entry in summary["datasets"].items():
         for corruption, d in entry["diagnostics"].items():
-            lines.append(f"| {name} | {corruption} | {_fmt(d['latent_cos'], 4, True)} | {_fmt(d['psnr'], 2, True)} | {_fmt(d['ssim'], 4, True)} |")
+            lines.append(f"| {name} | {corruption} | {_fmt(d['latent_cos'], 4, True)} | "
+                         f"{_fmt(d['psnr'], 2, True)} | {_fmt(d['ssim'], 4, True)} |")
     return "\n".join(lines) + "\n"
 
 
@@ -117,7 +131,8 @@ def save_grids(run: ModelRun, folder: Path, scale: int = 2) -> list[Path]:
                                  gap(predicted), gap(truth)], axis=1) for history, predicted, truth in rows]
         image = np.concatenate(lines, axis=0).repeat(scale, 0).repeat(scale, 1)
         header = np.full((24, image.shape[1], 3), 255, np.uint8)
-        cv2.putText(header, f"{name}: history | prediction | truth", (4, 17), cv2.FONT_HERSHEY_SIMPLEX, 0.5, (0, 0, 0), 1)
+        cv2.putText(header, f"{name}: history | prediction | truth", (4, 17), cv2.FONT_HERSHEY_SIMPLEX, 0.5,
+                    (0, 0, 0), 1)
         path = folder / f"grid_{name}.png"
         cv2.imwrite(str(path), cv2.cvtColor(np.concatenate([header, image]), cv2.COLOR_RGB2BGR))
         paths.append(path)

@@ -32,7 +32,8 @@ class Cell:
 @dataclass
 class ModelRun:
     cells: dict[tuple[str, str, float], Cell] = field(default_factory=dict)  # (dataset, mode, seconds)
-    skipped: dict[str, dict[float, list[str]]] = field(default_factory=dict)  # dataset -> seconds -> too-short trajectories
+    # dataset -> seconds -> too-short trajectories
+    skipped: dict[str, dict[float, list[str]]] = field(default_factory=dict)
     grids: dict[str, list] = field(default_factory=dict)  # dataset -> [(history images, predicted, truth)]
 
 
@@ -67,7 +68,8 @@ def evaluate_model(trained, eval_sets: list[EvalSet], horizons: list[float], sam
                 run.cells[(eval_set.name, "direct", h)] = cell
                 if eval_set.name not in run.grids:  # the first (shortest) horizon a dataset has
                     run.grids[eval_set.name] = [(eval_set.images[k_][now - history + 1 : now + 1], images[i],
-                                                 batch.truth_images[i]) for i, (k_, now) in enumerate(anchors.chosen[k][:grid_rows])]
+                                                 batch.truth_images[i])
+                                                for i, (k_, now) in enumerate(anchors.chosen[k][:grid_rows])]
             if "rollout" in modes:
                 predicted = rollout(model, batch.history, batch.step_actions, euler_steps, cell_seed)
                 zeroed = rollout(model, batch.history, torch.zeros_like(batch.step_actions), euler_steps, cell_seed)
@@ -80,7 +82,8 @@ def evaluate_model(trained, eval_sets: list[EvalSet], horizons: list[float], sam
 def _direct_cell(trained, batch: Batch, h: float, euler: int, seed: int, last: dict) -> tuple[Cell, np.ndarray]:
     """The Direct cell and the model's decoded predictions (for the grid)."""
     model, n = trained.model, len(batch.endpoint)
-    go = lambda endpoint, seconds=h: _score(trained, direct(model, batch.history, endpoint, seconds, euler, seed), batch)  # noqa: E731
+    go = lambda endpoint, seconds=h: _score(  # noqa: E731
+        trained, direct(model, batch.history, endpoint, seconds, euler, seed), batch)
     predicted = direct(model, batch.history, batch.endpoint, h, euler, seed)
     images = trained.representation.decode(predicted)
     metrics = {"model": all_metrics(predicted, batch.truth, images, batch.truth_images), "copy_last": last,

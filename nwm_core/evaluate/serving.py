@@ -76,7 +76,8 @@ def tune_serving(trained, seed: int = 42, tolerance: float = 0.02, limit: int = 
     history = {h: measure(steps, h) for h in HISTORY_CHOICES}
     best_h = max(v["pair_accuracy"] for v in history.values())
     frames = min(h for h, v in history.items() if v["pair_accuracy"] >= best_h - tolerance)
-    measurement = {"data": {"fan_worlds": [SERVING_SEED, SERVING_SEED + TUNING_WORLDS - 1], "paths": HELD_OUT_SYNTHETIC},
+    measurement = {"data": {"fan_worlds": [SERVING_SEED, SERVING_SEED + TUNING_WORLDS - 1],
+                            "paths": HELD_OUT_SYNTHETIC},
                    "metric": "counterfactual pair accuracy at 1 s and 2 s (sharpness, fan accuracy and Direct@1s,2s "
                              "latent_cos reported beside it)",
                    "rule": f"cheapest Euler count within {tolerance} of the best pair accuracy, then the shortest "

@@ -28,6 +28,7 @@ def linear(x: torch.Tensor, weight: torch.Tensor, bias: torch.Tensor | None, act
     if activation not in ACTIVATIONS:
         raise ValueError(f"activation must be one of {ACTIVATIONS}, got {activation!r}")
     if fusable(x, weight):
-        return torch.ops.mkldnn._linear_pointwise(x, weight, bias, activation, [], "tanh" if activation == "gelu" else "")
+        algorithm = "tanh" if activation == "gelu" else ""
+        return torch.ops.mkldnn._linear_pointwise(x, weight, bias, activation, [], algorithm)
     out = F.linear(x, weight, bias)
     return F.gelu(out, approximate="tanh") if activation == "gelu" else out

@@ -82,5 +82,6 @@ class Representation(ABC):
         """uint8 frames (N, image_size, image_size, 3) of normalised latents (N, C, 16, 16)."""
         expected = (self.channels, LATENT_GRID, LATENT_GRID)
         if latents.ndim != 4 or tuple(latents.shape[1:]) != expected:
-            raise RequestError(f"{self.name}: latents must have shape (N, {', '.join(map(str, expected))}), got {tuple(latents.shape)}")
+            raise RequestError(f"{self.name}: latents must have shape (N, {', '.join(map(str, expected))}), "
+                               f"got {tuple(latents.shape)}")
         return to_uint8_images(self._decode_raw(latents.float() * self.latent_std + self.latent_mean))

@@ -34,7 +34,8 @@ def _transformers():
     try:
         import transformers
     except ImportError:
-        raise CheckpointError(f"pretrained encoders need the optional package {TRANSFORMERS_PIN}: pip install {TRANSFORMERS_PIN}") from None
+        raise CheckpointError(f"pretrained encoders need the optional package {TRANSFORMERS_PIN}: "
+                              f"pip install {TRANSFORMERS_PIN}") from None
     return transformers
 
 
@@ -69,7 +70,8 @@ class PretrainedEncoder(Representation):
         return tokens.transpose(1, 2).reshape(len(images), self.channels, LATENT_GRID, LATENT_GRID)
 
     def _decode_raw(self, latents: torch.Tensor) -> torch.Tensor:
-        raise RequestError(f"{self.name}: this encoder has no pixel decoder; use its latents for scoring, or the `ae`/`pixel` representation to see frames")
+        raise RequestError(f"{self.name}: this encoder has no pixel decoder; use its latents for scoring, "
+                           "or the `ae`/`pixel` representation to see frames")
 
 
 class Dinov2Registers(PretrainedEncoder):
@@ -94,13 +96,16 @@ def load_pretrained(folder: str | Path) -> PretrainedEncoder:
     except (OSError, ValueError) as error:
         raise CheckpointError(f"{folder}: not a transformers model folder: {error}") from None
     if config.model_type == "dinov2_with_registers":
-        cls, model_class, image_size = Dinov2Registers, transformers.Dinov2WithRegistersModel, LATENT_GRID * config.patch_size
+        cls, model_class, image_size = (Dinov2Registers, transformers.Dinov2WithRegistersModel,
+                                        LATENT_GRID * config.patch_size)
     elif config.model_type == "vjepa2":
         cls, model_class, image_size = VJepa2, transformers.VJEPA2Model, config.crop_size
     else:
-        raise CheckpointError(f"{folder}: model type '{config.model_type}' is not supported (use dinov2_with_registers or vjepa2)")
+        raise CheckpointError(f"{folder}: model type '{config.model_type}' is not supported "
+                              "(use dinov2_with_registers or vjepa2)")
     if image_size != LATENT_GRID * config.patch_size:
-        raise CheckpointError(f"{folder}: crop_size {image_size} / patch_size {config.patch_size} is not a {LATENT_GRID} x {LATENT_GRID} grid")
+        raise CheckpointError(f"{folder}: crop_size {image_size} / patch_size {config.patch_size} "
+                              f"is not a {LATENT_GRID} x {LATENT_GRID} grid")
     try:
         model = model_class.from_pretrained(folder, local_files_only=True)
     except (OSError, ValueError) as error:

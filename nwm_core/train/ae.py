@@ -28,7 +28,8 @@ from nwm_core.representation.base import Representation, centre_square, to_unit_
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--out", type=Path, default=BUILTIN_WEIGHTS, help="checkpoint path without suffix")
-    parser.add_argument("--real", type=Path, help="GNM dataset folder with the real trajectories (e.g. shared/data/go_stanford)")
+    parser.add_argument("--real", type=Path,
+                        help="GNM dataset folder with the real trajectories (e.g. shared/data/go_stanford)")
     parser.add_argument("--real-train", nargs="*", default=list(GO_STANFORD_TRAIN),
                         help="real trajectories to train on")
     parser.add_argument("--real-eval", nargs="*", default=list(GO_STANFORD_HELD_OUT),
@@ -37,7 +38,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--channels", type=int, default=12, help="latent channels C")
     parser.add_argument("--width", type=int, default=32, help="base convolution width")
     parser.add_argument("--steps", type=int, default=3000, help="optimiser steps")
-    parser.add_argument("--minutes", type=float, default=10.0, help="wall-clock budget for the optimisation; the schedule ends early to fit it")
+    parser.add_argument("--minutes", type=float, default=10.0,
+                        help="wall-clock budget for the optimisation; the schedule ends early to fit it")
     parser.add_argument("--batch-size", type=int, default=32)
     parser.add_argument("--lr", type=float, default=2e-3)
     parser.add_argument("--seed", type=int, default=0)
@@ -121,7 +123,8 @@ def run(args: argparse.Namespace) -> int:
             bar.update()
             if step % 50 == 1 or progress >= 1.0:
                 bar.set_postfix(mse=f"{loss.item():.5f}")
-                record = {"step": step, "mse": loss.item(), "lr": lr, "seconds": round(time.perf_counter() - started, 2)}
+                record = {"step": step, "mse": loss.item(), "lr": lr,
+                          "seconds": round(time.perf_counter() - started, 2)}
                 log.write(json.dumps(record) + "\n")
 
     mean, std = latent_statistics(model.eval(), pools)
@@ -138,12 +141,14 @@ def run(args: argparse.Namespace) -> int:
         "latent_mean": mean.tolist(),
         "latent_std": std.tolist(),
         "training": {
-            "arguments": {k: (str(v) if isinstance(v, Path) else v) for k, v in vars(args).items() if not k.startswith("_") and k != "command"},
+            "arguments": {k: (str(v) if isinstance(v, Path) else v) for k, v in vars(args).items()
+                          if not k.startswith("_") and k != "command"},
             "steps_done": step,
             "wall_seconds": round(wall, 1),
             "metrics": metrics,
         },
     }
     path = save_checkpoint(args.out, model, config)
-    print(f"saved {path} ({path.stat().st_size / 1e6:.2f} MB) in {wall:.0f} s; " + ", ".join(f"{k} {v:.2f} dB" for k, v in metrics.items()))
+    print(f"saved {path} ({path.stat().st_size / 1e6:.2f} MB) in {wall:.0f} s; "
+          + ", ".join(f"{k} {v:.2f} dB" for k, v in metrics.items()))
     return 0

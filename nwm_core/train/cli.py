@@ -52,20 +52,23 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--mixer", choices=MIXERS)
     parser.add_argument("--representation", help="pixel, ae, or an ae checkpoint path")
     for name, kind in (("history", int), ("max-horizon", int), ("focus-horizon", int), ("counterfactual-worlds", int),
-                       ("counterfactual-first-seed", int), ("counterfactual-steps", int), ("counterfactual-per-anchor", int),
-                       ("batch-size", int), ("steps", int), ("stop-at", int), ("minutes", float),
-                       ("lr", float), ("final-lr", float), ("weight-decay", float), ("ema-decay", float), ("seed", int),
-                       ("repa-weight", float), ("checkpoint-every", int), ("log-every", int), ("threads", int)):
+                       ("counterfactual-first-seed", int), ("counterfactual-steps", int),
+                       ("counterfactual-per-anchor", int), ("batch-size", int), ("steps", int), ("stop-at", int),
+                       ("minutes", float), ("lr", float), ("final-lr", float), ("weight-decay", float),
+                       ("ema-decay", float), ("seed", int), ("repa-weight", float), ("checkpoint-every", int),
+                       ("log-every", int), ("threads", int)):
         parser.add_argument(f"--{name}", type=kind)
     parser.add_argument("--set", action="append", dest="overrides", metavar="FIELD=VALUE",
                         help="ModelConfig field over the preset, repeatable (e.g. --set width=64)")
     parser.add_argument("--device", help="cpu or cuda")
-    parser.add_argument("--state-dir", type=Path, help="folder for the resume state and JSONL log (default: beside --out)")
+    parser.add_argument("--state-dir", type=Path,
+                        help="folder for the resume state and JSONL log (default: beside --out)")
     parser.add_argument("--repa", action="store_true", default=None, help="train the iREPA variant")
     parser.add_argument("--mirror", action=argparse.BooleanOptionalAction, default=None,
                         help="add each trajectory's left-right mirror image (frames flipped, dy and dtheta negated)")
     parser.add_argument("--bf16", action=argparse.BooleanOptionalAction, default=None,
-                        help="bfloat16 autocast (on by itself on CUDA; on this CPU's AMX a tiny-preset step is 1.1-1.2x faster)")
+                        help="bfloat16 autocast (on by itself on CUDA; "
+                        "on this CPU's AMX a tiny-preset step is 1.1-1.2x faster)")
     parser.add_argument("--resume", action="store_true", default=None, help="continue from <out>.resume")
     parser.add_argument("--tune-serving", action=argparse.BooleanOptionalAction, default=None,
                         help="measure Euler steps / history length on held-out synthetic data and store the choice")

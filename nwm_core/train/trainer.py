@@ -81,7 +81,8 @@ class TrainConfig:
         return Path(self.state_dir or self.out.parent) / self.out.name
 
     def record(self) -> dict:
-        return {k: (str(v) if isinstance(v, Path) else list(v) if isinstance(v, tuple) else v) for k, v in asdict(self).items()}
+        return {k: (str(v) if isinstance(v, Path) else list(v) if isinstance(v, tuple) else v)
+                for k, v in asdict(self).items()}
 
 
 class FlowLoss(nn.Module):
@@ -101,7 +102,8 @@ class FlowLoss(nn.Module):
 
 def batch_at(samples, step: int, cfg: TrainConfig, world: World) -> dict[str, torch.Tensor]:
     """This rank's share of the global batch of `step`: a pure function of (seed, step)."""
-    picks = np.random.default_rng((cfg.seed, step)).integers(len(samples), size=cfg.batch_size)[world.rank :: world.size]
+    picks = (np.random.default_rng((cfg.seed, step)).integers(len(samples), size=cfg.batch_size)
+             [world.rank :: world.size])
     items = [samples[int(i)] for i in picks]
     return {key: torch.stack([item[key] for item in items]).to(world.device) for key in items[0]}
 
@@ -119,7 +121,8 @@ def build_datasets(cfg: TrainConfig, representation) -> tuple[InterleavedSamples
         trajectories = trajectories + ([mirror_trajectory(t) for t in trajectories] if cfg.mirror else [])
         samples = TrajectorySamples([encode_trajectory(t, representation) for t in trajectories], spec, seed=cfg.seed)
         per_dataset[name] = samples
-        summary[name] = {"trajectories": [t.name for t in samples.trajectories] if name != "synthetic" else len(samples.trajectories),
+        summary[name] = {"trajectories": ([t.name for t in samples.trajectories] if name != "synthetic"
+                                          else len(samples.trajectories)),
                          "samples": len(samples), "frames": sum(len(t) for t in samples.trajectories)}
     if cfg.counterfactual_worlds:
         runs = []
@@ -130,7 +133,8 @@ def build_datasets(cfg: TrainConfig, representation) -> tuple[InterleavedSamples
             runs += [encode_counterfactual(r, representation) for r in ([run, run.mirrored()] if cfg.mirror else [run])]
         per_dataset["counterfactual"] = CounterfactualSamples(runs, cfg.history)
         summary["counterfactual"] = {"worlds": cfg.counterfactual_worlds, "runs": len(runs),
-                                     "samples": len(per_dataset["counterfactual"]), "seeds": [seeds.start, seeds.stop - 1]}
+                                     "samples": len(per_dataset["counterfactual"]),
+                                     "seeds": [seeds.start, seeds.stop - 1]}
     return InterleavedSamples(list(per_dataset.values()), seed=cfg.seed), summary
 
 
@@ -197,8 +201,8 @@ def _train(cfg: TrainConfig, world: World, started: float) -> TrainedModel | Non
             logged_loss = world.mean(float(np.mean(window)))
             bar.set_postfix(loss=f"{logged_loss:.4f}", lr=f"{lr:.2e}")
             if log:
-                log.write(json.dumps({"step": step, "loss": round(logged_loss, 6), "lr": lr, "grad_norm": round(grad_norm, 4),
-                                      "seconds": round(seconds, 2)}) + "\n")
+                log.write(json.dumps({"step": step, "loss": round(logged_loss, 6), "lr": lr,
+                                      "grad_norm": round(grad_norm, 4), "seconds": round(seconds, 2)}) + "\n")
                 log.flush()
             window = []
         if world.main and (step % cfg.checkpoint_every == 0 or last):

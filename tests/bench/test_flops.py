@@ -51,7 +51,8 @@ def test_formulas_match_torch_flop_counter(mixer):
     model = WorldModel(cfg).eval()
     frames, n = 3, 2
     history = torch.randn(1, frames, cfg.latent_channels, cfg.grid, cfg.grid)
-    x, t, action, horizon = torch.randn(n, cfg.latent_channels, cfg.grid, cfg.grid), torch.rand(n), torch.randn(n, 3), torch.ones(n)
+    x, t, action, horizon = (torch.randn(n, cfg.latent_channels, cfg.grid, cfg.grid), torch.rand(n),
+                             torch.randn(n, 3), torch.ones(n))
     assert counted(lambda: model.build_cache(history)) == cache_flops(cfg, frames)
     cache = model.build_cache(history)
     assert counted(lambda: model.velocity(x, t, action, horizon, cache)) == velocity_call_flops(cfg, frames, n)

@@ -29,4 +29,5 @@ def test_bench_plan_times_a_checkpoint_at_its_serving_history(checkpoint, tmp_pa
     assert main(argv) == 0
     assert "from " + checkpoint in capsys.readouterr().out
     report = json.loads(out.read_text())
-    assert report["config"]["history"] == 4 and report["model"]["latent_channels"] == 48  # the fixture's serving / pixel C
+    # the fixture's serving / pixel C
+    assert report["config"]["history"] == 4 and report["model"]["latent_channels"] == 48

@@ -60,10 +60,12 @@ def test_the_recompute_baseline_pays_the_history_once_per_query(monkeypatch):
     cfg = ModelConfig(mixer="global_softmax", **TINY)
     model, n, frames = WorldModel(cfg).eval(), 5, 3
     history = torch.randn(1, frames, cfg.latent_channels, cfg.grid, cfg.grid)
-    x, t, a, h = torch.randn(n, cfg.latent_channels, cfg.grid, cfg.grid), torch.rand(n), torch.randn(n, 3), torch.ones(n)
+    x, t, a, h = (torch.randn(n, cfg.latent_channels, cfg.grid, cfg.grid), torch.rand(n), torch.randn(n, 3),
+                  torch.ones(n))
     monkeypatch.setattr(scaling, "RECOMPUTE_CHUNK", 2)
     recompute = scaling._Recompute(model)
-    assert counted(lambda: recompute.velocity(x, t, a, h, history)) == velocity_call_flops(cfg, frames, n, recompute=True)
+    assert (counted(lambda: recompute.velocity(x, t, a, h, history))
+            == velocity_call_flops(cfg, frames, n, recompute=True))
     with torch.no_grad():
         torch.testing.assert_close(recompute.velocity(x, t, a, h, history),
                                    model.velocity(x, t, a, h, model.build_cache(history)), rtol=1e-4, atol=1e-5)

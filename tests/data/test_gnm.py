@@ -50,7 +50,8 @@ def test_pickle_that_would_run_code_is_refused(tmp_path, monkeypatch):
 
 def test_pickle_with_other_classes_is_refused(tmp_path):
     path = tmp_path / "traj_data.pkl"
-    path.write_bytes(pickle.dumps({"position": np.zeros((2, 2)), "yaw": np.zeros(2), "when": __import__("datetime").date(2026, 1, 1)}))
+    path.write_bytes(pickle.dumps({"position": np.zeros((2, 2)), "yaw": np.zeros(2),
+                                   "when": __import__("datetime").date(2026, 1, 1)}))
     with pytest.raises(DataError, match="refusing to load datetime.date"):
         load_numpy_pickle(path)
 

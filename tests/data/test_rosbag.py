@@ -35,16 +35,19 @@ def test_faster_camera_is_resampled_to_latest_image_every_quarter_second(tmp_pat
     fast = Trajectory("fast", run.poses, run.timestamps[0] + np.arange(10) * 0.1, run.frames)  # 10 Hz
     back = read_bag_trajectory(write_bag_trajectory(fast, tmp_path / "fast", odometry_per_step=1))
     latest = [0, 2, 5, 7]  # latest 10 Hz message at t = 0, 0.25, 0.5, 0.75 s
-    np.testing.assert_allclose(back.timestamps - back.timestamps[0], [0, 0.25, 0.5, 0.75], atol=1e-6)  # float64 at epoch 1.7e9 s
+    np.testing.assert_allclose(back.timestamps - back.timestamps[0], [0, 0.25, 0.5, 0.75],
+                               atol=1e-6)  # float64 at epoch 1.7e9 s
     np.testing.assert_array_equal(back.frames, jpeg_round_trip(run.frames[latest]))
     np.testing.assert_allclose(back.poses, run.poses[latest], atol=1e-9)
 
 
 def test_topics_can_be_overridden(tmp_path, run):
-    path = write_bag_trajectory(run, tmp_path / "scand", image_topic="/camera/rgb/image_raw/compressed", odometry_topic="/jackal_velocity_controller/odom")
+    path = write_bag_trajectory(run, tmp_path / "scand", image_topic="/camera/rgb/image_raw/compressed",
+                                odometry_topic="/jackal_velocity_controller/odom")
     assert len(read_bag_trajectory(path)) == len(run)  # SCAND names are found by default
     custom = write_bag_trajectory(run, tmp_path / "custom", image_topic="/front/jpeg", odometry_topic="/wheel/odom")
-    with pytest.raises(DataError, match=r"custom: no image topic /image_raw/compressed or .* the bag has /front/jpeg, /wheel/odom"):
+    with pytest.raises(DataError, match=r"custom: no image topic /image_raw/compressed or .* "
+                                        r"the bag has /front/jpeg, /wheel/odom"):
         read_bag_trajectory(custom)
     assert len(read_bag_trajectory(custom, image_topic="/front/jpeg", odometry_topic="/wheel/odom")) == len(run)
 
@@ -53,8 +56,10 @@ def _raw_image(encoding: str, pixels: np.ndarray, padding: int = 0):
     height, width = pixels.shape[:2]
     rows = pixels.reshape(height, -1)
     rows = np.concatenate([rows, np.zeros((height, padding), np.uint8)], axis=1)
-    header = JAZZY.types["std_msgs/msg/Header"](stamp=JAZZY.types["builtin_interfaces/msg/Time"](sec=1, nanosec=0), frame_id="camera")
-    return JAZZY.types["sensor_msgs/msg/Image"](header=header, height=height, width=width, encoding=encoding, is_bigendian=0, step=rows.shape[1], data=rows.ravel())
+    header = JAZZY.types["std_msgs/msg/Header"](stamp=JAZZY.types["builtin_interfaces/msg/Time"](sec=1, nanosec=0),
+                                                frame_id="camera")
+    return JAZZY.types["sensor_msgs/msg/Image"](header=header, height=height, width=width, encoding=encoding,
+                                                is_bigendian=0, step=rows.shape[1], data=rows.ravel())
 
 
 @pytest.mark.parametrize(
@@ -67,12 +72,14 @@ def _raw_image(encoding: str, pixels: np.ndarray, padding: int = 0):
 )
 def test_raw_image_encodings_become_rgb(encoding, convert):
     rgb = np.random.default_rng(0).integers(0, 256, (5, 7, 3), dtype=np.uint8)
-    np.testing.assert_array_equal(raw_image_to_rgb(_raw_image(encoding, np.ascontiguousarray(convert(rgb)), padding=3), "x"), rgb)
+    np.testing.assert_array_equal(raw_image_to_rgb(_raw_image(encoding, np.ascontiguousarray(convert(rgb)), padding=3),
+                                                   "x"), rgb)
 
 
 def test_mono8_becomes_grey_rgb_and_unknown_encoding_is_named():
     grey = np.arange(35, dtype=np.uint8).reshape(5, 7)
-    np.testing.assert_array_equal(raw_image_to_rgb(_raw_image("mono8", grey), "x"), np.repeat(grey[..., None], 3, axis=-1))
+    np.testing.assert_array_equal(raw_image_to_rgb(_raw_image("mono8", grey), "x"),
+                                  np.repeat(grey[..., None], 3, axis=-1))
     with pytest.raises(DataError, match="cam.bag: unsupported image encoding '16UC1'"):
         raw_image_to_rgb(_raw_image("16UC1", grey), "cam.bag")
 
@@ -89,7 +96,8 @@ def _write_mcap(path, messages):
 
 
 def _image_and_odometry(run, image_stamps_ns, encode_image):
-    odometry = [("/odom", "nav_msgs/msg/Odometry", int(t), odometry_message(JAZZY, pose, int(t))) for pose, t in zip(run.poses, run.timestamps * 1e9)]
+    odometry = [("/odom", "nav_msgs/msg/Odometry", int(t), odometry_message(JAZZY, pose, int(t)))
+                for pose, t in zip(run.poses, run.timestamps * 1e9)]
     images = []
     for step, stamp in enumerate(image_stamps_ns):
         message = encode_image(run.frames[step])
@@ -129,7 +137,8 @@ def test_bag_without_odometry_and_missing_bag_are_clear(tmp_path, run):
     with Writer(wrong, version=9, storage_plugin=StoragePlugin.MCAP) as writer:
         writer.add_connection("/image_raw/compressed", "std_msgs/msg/String", typestore=JAZZY)
         writer.add_connection("/odom", "nav_msgs/msg/Odometry", typestore=JAZZY)
-    with pytest.raises(DataError, match=r"wrong_type: topic /image_raw/compressed has type std_msgs/msg/String, expected sensor_msgs/msg/CompressedImage or sensor_msgs/msg/Image"):
+    with pytest.raises(DataError, match=r"wrong_type: topic /image_raw/compressed has type std_msgs/msg/String, "
+                                        r"expected sensor_msgs/msg/CompressedImage or sensor_msgs/msg/Image"):
         read_bag_trajectory(wrong)
     with pytest.raises(DataError, match=r"nothing_here: bag not found"):
         read_bag_trajectory(tmp_path / "nothing_here")

@@ -3,7 +3,9 @@ import pytest
 import torch
 
 from nwm_core.data.gnm import read_gnm_dataset
-from nwm_core.data.samples import EncodedTrajectory, InterleavedSamples, SampleSpec, TrajectorySamples, encode_trajectory
+from nwm_core.data.samples import (
+    EncodedTrajectory, InterleavedSamples, SampleSpec, TrajectorySamples, encode_trajectory,
+)
 from nwm_core.data.synth.generate import synthetic_trajectory
 from nwm_core.data.trajectory import relative_pose
 from nwm_core.representation.pixel import PixelRepresentation
@@ -43,7 +45,8 @@ def test_samples_are_deterministic_by_seed():
 
 def test_short_trajectories_are_skipped_with_a_count():
     with pytest.warns(UserWarning, match=r"skipped 2 of 3 trajectories shorter than 20 steps"):
-        samples = TrajectorySamples([_encoded("short", 5), _encoded("long", 30), _encoded("shorter", 19)], SampleSpec(4, 4, 16))
+        samples = TrajectorySamples([_encoded("short", 5), _encoded("long", 30), _encoded("shorter", 19)],
+                                    SampleSpec(4, 4, 16))
     assert [t.name for t in samples.trajectories] == ["long"]
 
 
@@ -99,7 +102,8 @@ def test_mirror_is_exact_flip_twice_is_identity_and_actions_mirror():
         np.testing.assert_array_equal(b["horizons"], a["horizons"])
         assert not torch.equal(a["targets"], b["targets"])
     now = flipped.index[3][1]  # the mirrored sample sees the flipped camera frame of the same step
-    torch.testing.assert_close(flipped[3]["history"][-1], pixel.encode(np.ascontiguousarray(run.frames[now][None, :, ::-1]))[0])
+    torch.testing.assert_close(flipped[3]["history"][-1],
+                               pixel.encode(np.ascontiguousarray(run.frames[now][None, :, ::-1]))[0])
 
 
 def test_focus_horizon_draws_near_horizons_four_times_as_often():

@@ -11,7 +11,8 @@ from nwm_core.data.sources import DataSource, load_trajectories
 
 def test_specs_parse_with_selection_and_optional_marker():
     source = DataSource.parse("gnm?:/data/go_stanford:no1vc_10_1,no1vc_7_0")
-    assert (source.kind, source.where, source.select, source.optional) == ("gnm", "/data/go_stanford", ("no1vc_10_1", "no1vc_7_0"), True)
+    assert (source.kind, source.where, source.select, source.optional) == ("gnm", "/data/go_stanford",
+                                                                           ("no1vc_10_1", "no1vc_7_0"), True)
     assert source.name == "go_stanford" and DataSource.parse(source.spec()) == source
     assert DataSource.parse("synth:3@5@20").name == "synthetic"
     for bad in ("nope:1", "gnm", "synth:"):

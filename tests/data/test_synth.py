@@ -95,7 +95,8 @@ def test_real_scand_odometry_drives_the_camera(shared_data):
     odometry = read_gnm_trajectory(shared_data / "scand_odom" / "SCAND_sac2gdc_0", frames=False)
     run = synthetic_trajectory(4, 40, odometry=odometry.poses)
     np.testing.assert_allclose(run.poses[0], [0, 0, 0], atol=1e-12)
-    np.testing.assert_allclose(relative_pose(run.poses[3], run.poses[9]), relative_pose(odometry.poses[3], odometry.poses[9]), atol=1e-9)
+    np.testing.assert_allclose(relative_pose(run.poses[3], run.poses[9]),
+                               relative_pose(odometry.poses[3], odometry.poses[9]), atol=1e-9)
     world = random_world(4, keep_clear=run.poses[:, :2])
     assert all(is_free(world, pose[:2], clearance=0.5) for pose in run.poses)
 
@@ -110,7 +111,8 @@ def test_real_scand_odometry_drives_the_camera(shared_data):
 )
 def test_synth_command_writes_datasets_the_readers_accept(tmp_path, fmt, read, capsys):
     out = tmp_path / fmt
-    assert main(["data", "synth", "--out", str(out), "--trajectories", "2", "--steps", "6", "--format", fmt, "--width", "64", "--height", "48", "--seed", "3"]) == 0
+    assert main(["data", "synth", "--out", str(out), "--trajectories", "2", "--steps", "6", "--format", fmt,
+                 "--width", "64", "--height", "48", "--seed", "3"]) == 0
     runs = read(out)
     assert [len(r) for r in runs] == [6, 6]
     assert runs[0].frames.shape[1:] == (48, 64, 3)
@@ -120,7 +122,8 @@ def test_synth_command_writes_datasets_the_readers_accept(tmp_path, fmt, read, c
 
 def test_synth_from_odometry_skips_short_paths_with_a_count(tmp_path, shared_data, capsys):
     with pytest.warns(UserWarning, match=r"skipped \d+ of 120 trajectories shorter than 200 steps"):
-        code = main(["data", "synth", "--out", str(tmp_path), "--trajectories", "1", "--steps", "200", "--width", "32", "--height", "24", "--odometry", str(shared_data / "scand_odom")])
+        code = main(["data", "synth", "--out", str(tmp_path), "--trajectories", "1", "--steps", "200",
+                     "--width", "32", "--height", "24", "--odometry", str(shared_data / "scand_odom")])
     assert code == 0 and len(read_gnm_dataset(tmp_path)) == 1
 
 

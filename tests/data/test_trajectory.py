@@ -4,7 +4,9 @@ import warnings
 import numpy as np
 import pytest
 
-from nwm_core.data.trajectory import Trajectory, compose_pose, keep_long_enough, latest_at_ticks, relative_pose, steady_timestamps
+from nwm_core.data.trajectory import (
+    Trajectory, compose_pose, keep_long_enough, latest_at_ticks, relative_pose, steady_timestamps,
+)
 from nwm_core.errors import DataError
 
 
@@ -58,7 +60,8 @@ def test_frames_must_match_poses():
 
 def test_short_trajectories_are_skipped_with_one_counted_warning():
     runs = [Trajectory(f"r{n}", np.zeros((n, 3)), steady_timestamps(n)) for n in (1, 5, 10, 3)]
-    with pytest.warns(UserWarning, match=r"skipped 2 of 4 trajectories shorter than 5 steps \(test\): r1, r3") as caught:
+    with pytest.warns(UserWarning,
+                      match=r"skipped 2 of 4 trajectories shorter than 5 steps \(test\): r1, r3") as caught:
         kept = keep_long_enough(runs, 5, "test")
     assert [t.name for t in kept] == ["r5", "r10"]
     assert len(caught) == 1

@@ -68,7 +68,8 @@ def test_too_short_trajectories_are_skipped_and_counted(checkpoint):
     lengths = {"long": 13, "short": 11, "tiny": 3}  # history 4 + 8 steps needs 12
     eval_set = EvalSet("go_stanford", [trajectory(k, n) for k, n in lengths.items()],
                        [np.zeros((n, 64, 64, 3), np.uint8) for n in lengths.values()])
-    run = plan_eval.evaluate_set(trained, eval_set, PlanConfig(candidates=3, top_k=2, euler_steps=1), 4, 5, progress=False)
+    run = plan_eval.evaluate_set(trained, eval_set, PlanConfig(candidates=3, top_k=2, euler_steps=1), 4, 5,
+                                 progress=False)
     assert run.skipped == ["short", "tiny"]
     assert run.episodes == ["long", "long"] and run.starts == [3, 4]
     drawing = run.drawings[0]  # paths, not actions: with one update the best elite is the random-best path
@@ -94,7 +95,8 @@ def test_plan_eval_writes_json_markdown_and_a_png(checkpoint, tmp_path, monkeypa
     assert (d["trajectories"], d["starts"], d["prior"]) == (2, 4, "synthetic")
     assert set(d["methods"]) == set(plan_eval.METHODS)
     assert set(d["methods"]["cem"]) == {"ate", "rpe", "goal_distance"}
-    assert set(d["methods"]["constant_velocity"]) == set(d["methods"]["unscored_mean"]) == {"ate", "rpe"}  # no goal read
+    assert (set(d["methods"]["constant_velocity"]) == set(d["methods"]["unscored_mean"])
+            == {"ate", "rpe"})  # no goal read
     for gain in ("random_minus_cem_ate", "constant_velocity_minus_cem_ate", "unscored_mean_minus_cem_ate"):
         for unit in ("by_start", "by_trajectory"):
             assert d[gain][unit]["low"] <= d[gain][unit]["mean"] <= d[gain][unit]["high"]

@@ -64,7 +64,8 @@ def test_evaluation_computes_baselines_diagnostics_and_counts_skips(eval_set, tr
     assert not np.array_equal(direct.metrics["model"]["latent_cos"], direct.metrics["sign_flip"]["latent_cos"])
     np.testing.assert_array_equal(direct.metrics["zero"]["psnr"], direct.metrics["zero_action"]["psnr"])
     again = evaluate_model(trained, [eval_set], horizons=[1], samples=4, euler_steps=1, history=4, modes=("direct",))
-    np.testing.assert_array_equal(again.cells[("synthetic", "direct", 1)].metrics["model"]["psnr"], direct.metrics["model"]["psnr"])
+    np.testing.assert_array_equal(again.cells[("synthetic", "direct", 1)].metrics["model"]["psnr"],
+                                  direct.metrics["model"]["psnr"])
     summary = summarise(run, (1, 2))
     cell = summary["datasets"]["synthetic"]["cells"]["rollout@2s"]
     assert cell["n"] == 4 and cell["episodes"] == len({k for k, _ in choose_anchors(eval_set, 4, [4, 8], 4).chosen[8]})

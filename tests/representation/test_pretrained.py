@@ -19,7 +19,8 @@ TINY = dict(hidden_size=32, num_hidden_layers=2, num_attention_heads=2)
 @pytest.fixture(scope="module")
 def dinov2_folder(tmp_path_factory):
     torch.manual_seed(0)
-    config = transformers.Dinov2WithRegistersConfig(**TINY, intermediate_size=64, patch_size=14, image_size=224, num_register_tokens=4)
+    config = transformers.Dinov2WithRegistersConfig(**TINY, intermediate_size=64, patch_size=14, image_size=224,
+                                                    num_register_tokens=4)
     folder = tmp_path_factory.mktemp("dinov2")
     model = transformers.Dinov2WithRegistersModel(config)
     with torch.no_grad():  # a trained-looking affine final norm, so using it would show
@@ -58,7 +59,8 @@ def test_dinov2_drops_cls_and_registers_and_uses_a_non_affine_norm(dinov2_folder
     def as_grid(tokens):
         return tokens.transpose(1, 2).reshape(2, 32, 16, 16)
 
-    torch.testing.assert_close(latents, as_grid(F.layer_norm(output.hidden_states[-1][:, 5:], (32,), eps=model.config.layer_norm_eps)), atol=1e-5, rtol=1e-5)
+    torch.testing.assert_close(latents, as_grid(F.layer_norm(output.hidden_states[-1][:, 5:], (32,),
+                                                             eps=model.config.layer_norm_eps)), atol=1e-5, rtol=1e-5)
     assert not torch.allclose(latents, as_grid(output.last_hidden_state[:, 5:]), atol=1e-2)  # not the affine norm
     tokens = latents.flatten(2)
     torch.testing.assert_close(tokens.mean(1), torch.zeros(2, 256), atol=1e-5, rtol=0)  # per-token zero mean

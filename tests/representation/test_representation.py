@@ -56,7 +56,8 @@ def test_ae_latents_are_normalised_per_channel(shared_data):
 def test_ae_reconstructs_held_out_real_and_synthetic_frames(shared_data):
     ae = load_representation("ae")
     recorded = json.loads(BUILTIN_WEIGHTS.with_suffix(".json").read_text())["config"]["training"]["metrics"]
-    held_out = np.concatenate([read_gnm_trajectory(shared_data / "go_stanford" / name).frames for name in ("no1vc_9_1", "no1vc_10_0")])
+    held_out = np.concatenate([read_gnm_trajectory(shared_data / "go_stanford" / name).frames
+                               for name in ("no1vc_9_1", "no1vc_10_0")])
     real = reconstruction_psnr(ae, held_out)
     assert real == pytest.approx(recorded["psnr_real_heldout"], abs=0.05)  # the committed figure is reproducible
     assert real > 22.0

@@ -84,7 +84,8 @@ TOPIC_CASES = {
     "image stamped 0": lambda node: ("image", rgb_to_image(camera_frame(6), ns_to_stamp(0), "camera")),
     "odometry stamped 0": lambda node: ("odom", odometry(0, 0.0)),
     # a little back (within time_jump_threshold_s); further back is a jump that resets the history (test_node_contract)
-    "image time going backwards": lambda node: ("image", rgb_to_image(camera_frame(6), ns_to_stamp(node.sampler.last_stamp_ns - BACK_NS), "camera")),
+    "image time going backwards": lambda node: ("image", rgb_to_image(
+        camera_frame(6), ns_to_stamp(node.sampler.last_stamp_ns - BACK_NS), "camera")),
     "odometry time going backwards": lambda node: ("odom", odometry(node.odometry.last_stamp_ns - BACK_NS, 0.0)),
 }
 
@@ -117,7 +118,8 @@ SERVICE_CASES = {
     "more than max_candidates": (dict(candidates=candidates(257)), "max_candidates"),
     "NaN action": (dict(candidates=[steps((float("nan"), 0, 0))]), "not finite"),
     "inf action": (dict(candidates=[steps((0, float("inf"), 0))]), "not finite"),
-    "ragged candidates": (dict(candidates=[steps((0.1, 0, 0)), steps((0.1, 0, 0), (0.1, 0, 0))]), "same number of steps"),
+    "ragged candidates": (dict(candidates=[steps((0.1, 0, 0)), steps((0.1, 0, 0), (0.1, 0, 0))]),
+                          "same number of steps"),
     "too many steps": (dict(candidates=candidates(1, steps=17)), "1..16 steps"),
     "wrong step_dt": (dict(candidates=[ActionSequence(steps=[PlanarAction(dx=0.1)], step_dt=0.1)]), "step_dt"),
     "euler_steps out of range": (dict(candidates=candidates(1), euler_steps=500), "euler_steps"),

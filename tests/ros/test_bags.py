@@ -123,8 +123,9 @@ def test_the_demo_runs_end_to_end_and_writes_its_pictures(checkpoint, tmp_path):
     import subprocess
     import sys
 
-    result = subprocess.run([sys.executable, "-m", "nwm_ros.cli", "demo", "--checkpoint", checkpoint, "--candidates", "6",
-                             "--rate", "8", "--out", str(tmp_path), "--domain-id", str(60 + os.getpid() % 20)],
+    result = subprocess.run([sys.executable, "-m", "nwm_ros.cli", "demo", "--checkpoint", checkpoint,
+                             "--candidates", "6", "--rate", "8", "--out", str(tmp_path),
+                             "--domain-id", str(60 + os.getpid() % 20)],
                             capture_output=True, text=True, timeout=600)
     assert result.returncode == 0, result.stderr
     assert "predict_futures, 6 candidates -> 6 frames" in result.stdout

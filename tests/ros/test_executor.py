@@ -23,7 +23,8 @@ def test_a_burst_of_messages_is_handed_to_the_pool_once_per_callback(ros_context
         return submit(function, handler)
 
     executor._executor.submit = counting_submit  # the stock executor re-submits queued handlers (rclpy#1452)
-    subscriber, publisher_node = Node("burst_subscriber", context=ros_context), Node("burst_publisher", context=ros_context)
+    subscriber, publisher_node = (Node("burst_subscriber", context=ros_context),
+                                  Node("burst_publisher", context=ros_context))
     received = []
     subscriber.create_subscription(Odometry, "burst", received.append, BURST)
     publisher = publisher_node.create_publisher(Odometry, "burst", BURST)

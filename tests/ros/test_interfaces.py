@@ -117,7 +117,8 @@ def test_plan_trajectory_round_trips_goal_feedback_and_result(executor):
     def execute(goal_handle):
         goals.append(goal_handle.request)
         for iteration in range(2):
-            goal_handle.publish_feedback(PlanTrajectory.Feedback(iteration=iteration, best_score=0.25 / (iteration + 1)))
+            goal_handle.publish_feedback(PlanTrajectory.Feedback(iteration=iteration,
+                                                                 best_score=0.25 / (iteration + 1)))
         goal_handle.succeed()
         return PlanTrajectory.Result(success=True, message="planned", path=make_path(8),
                                      actions=make_candidates()[2], score=0.125, predicted_goal=make_image(3))

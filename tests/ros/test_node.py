@@ -135,7 +135,8 @@ def test_a_120_candidate_batch_returns_120_frames_and_diagnostics_report_it(grap
     reports: list[DiagnosticArray] = []
     client_node.create_subscription(DiagnosticArray, "/diagnostics", reports.append, 10)
     client = client_node.create_client(PredictFutures, "/nwm_node/predict_futures")
-    response = call(executor, client, PredictFutures.Request(candidates=candidates(120), euler_steps=1, return_frames=True))
+    response = call(executor, client,
+                    PredictFutures.Request(candidates=candidates(120), euler_steps=1, return_frames=True))
     assert response.success and len(response.frames) == 120 and len(response.scores) == 0
     def answered_report() -> dict | None:
         for report in reversed(reports):

@@ -63,7 +63,8 @@ VALID_JPEG = encode_jpeg(np.random.default_rng(0).integers(0, 256, (24, 32, 3), 
 
 
 @FUZZ
-@given(cut=st.integers(0, len(VALID_JPEG)), flips=st.lists(st.tuples(st.integers(0, len(VALID_JPEG) - 1), st.integers(1, 255)), max_size=8))
+@given(cut=st.integers(0, len(VALID_JPEG)),
+       flips=st.lists(st.tuples(st.integers(0, len(VALID_JPEG) - 1), st.integers(1, 255)), max_size=8))
 def test_damaged_jpegs_decode_or_fail_clearly(cut, flips):
     from sensor_msgs.msg import CompressedImage
 
@@ -135,7 +136,8 @@ VALID_PICKLE = pickle.dumps({"position": np.zeros((5, 2)), "yaw": np.zeros(5)})
 
 
 @FUZZ
-@given(cut=st.integers(0, len(VALID_PICKLE)), flips=st.lists(st.tuples(st.integers(0, len(VALID_PICKLE) - 1), st.integers(1, 255)), max_size=6))
+@given(cut=st.integers(0, len(VALID_PICKLE)),
+       flips=st.lists(st.tuples(st.integers(0, len(VALID_PICKLE) - 1), st.integers(1, 255)), max_size=6))
 def test_damaged_traj_data_pickles_read_or_fail_clearly(tmp_path_factory, cut, flips):
     data = bytearray(VALID_PICKLE)
     for index, value in flips:

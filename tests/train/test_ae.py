@@ -8,7 +8,8 @@ from nwm_core.representation import load_representation
 
 def test_train_ae_writes_a_loadable_checkpoint_log_and_metrics(tmp_path, shared_data):
     out = tmp_path / "ae_small"
-    args = ["train-ae", "--out", str(out), "--real", str(shared_data / "go_stanford"), "--synthetic", "1", "--steps", "4", "--batch-size", "4", "--width", "16", "--channels", "4", "--seed", "3"]
+    args = ["train-ae", "--out", str(out), "--real", str(shared_data / "go_stanford"), "--synthetic", "1",
+            "--steps", "4", "--batch-size", "4", "--width", "16", "--channels", "4", "--seed", "3"]
     assert main(args) == 0
     config = json.loads(out.with_suffix(".json").read_text())["config"]
     assert config["training"]["steps_done"] == 4

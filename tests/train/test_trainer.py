@@ -16,7 +16,8 @@ def _fixed_loss(cfg, model: WorldModel) -> float:
     samples, _ = build_datasets(cfg, load_representation(cfg.representation))
     world, loss = World(), FlowLoss(model, cfg.repa_weight)
     with torch.no_grad():
-        return sum(loss(batch_at(samples, 1000 + i, cfg, world), noise_generator(cfg, 1000 + i, world)).item() for i in range(3)) / 3
+        return sum(loss(batch_at(samples, 1000 + i, cfg, world), noise_generator(cfg, 1000 + i, world)).item()
+                   for i in range(3)) / 3
 
 
 def test_a_few_steps_reduce_the_loss(tiny_config):
@@ -80,7 +81,8 @@ def test_recipe_flags_override_the_recipe(tmp_path):
 
     argv = ["train", "--recipe", "default", "--minutes", "1", "--set", "width=64", "--out", str(tmp_path / "m")]
     cfg, tune = resolve(build_parser(argv).parse_args(argv))
-    assert cfg.minutes == 1 and cfg.overrides == {"anchor": "yaw_warp", "width": 64} and cfg.recipe == "default" and tune
+    assert (cfg.minutes == 1 and cfg.overrides == {"anchor": "yaw_warp", "width": 64} and cfg.recipe == "default"
+            and tune)
     again = argv + ["--set", "anchor=last"]  # a flag wins over the recipe field by field
     assert resolve(build_parser(again).parse_args(again))[0].overrides == {"anchor": "last", "width": 64}
     assert cfg.lr == 2e-3 and cfg.mixer == "cached_linear" and cfg.out == tmp_path / "m"

@@ -71,8 +71,8 @@ class CounterfactualRun:
 
     def mirrored(self) -> CounterfactualRun:
         """The same run in the left-right mirrored world: frames flipped, dy and dtheta negated."""
-        return CounterfactualRun(self.name + "~mirror", self.poses * MIRROR, self.frames[:, :, ::-1].copy(), self.anchors,
-                                 self.actions * MIRROR, self.horizons, self.targets[:, :, ::-1].copy())
+        return CounterfactualRun(self.name + "~mirror", self.poses * MIRROR, self.frames[:, :, ::-1].copy(),
+                                 self.anchors, self.actions * MIRROR, self.horizons, self.targets[:, :, ::-1].copy())
 
 
 def counterfactual_run(seed: int, steps: int, per_anchor: int, first_anchor: int, weights: np.ndarray,

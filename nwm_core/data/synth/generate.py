@@ -28,7 +28,8 @@ def synthetic_run(seed: int, steps: int) -> tuple[World, np.ndarray]:
     return world, controller_path(world, steps, rng)
 
 
-def synthetic_trajectory(seed: int, steps: int, camera: Camera = Camera(), odometry: np.ndarray | None = None) -> Trajectory:
+def synthetic_trajectory(seed: int, steps: int, camera: Camera = Camera(),
+                         odometry: np.ndarray | None = None) -> Trajectory:
     """One trajectory, a pure function of its arguments.
 
     Without `odometry` the path comes from the controller in a random arena. With it, the

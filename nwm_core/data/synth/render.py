@@ -122,7 +122,8 @@ class Renderer:
         y = poses[:, 1, None, None].astype(np.float32) + floor_range * np.sin(angles).astype(np.float32)[:, None, :]
         floor_fog = np.minimum(floor_depth / self._fog_step, self.FOG_LEVELS - 1).astype(np.int32)
         floor = (self._floor_start + floor_fog * TEXTURE_SIZE * TEXTURE_SIZE
-                 + ((y * texel).astype(np.int32) % TEXTURE_SIZE) * TEXTURE_SIZE + (x * texel).astype(np.int32) % TEXTURE_SIZE)
+                 + ((y * texel).astype(np.int32) % TEXTURE_SIZE) * TEXTURE_SIZE
+                 + (x * texel).astype(np.int32) % TEXTURE_SIZE)
         is_wall = (rows >= wall_top) & (rows < wall_bottom)
         sky = np.broadcast_to((self._sky_start + np.arange(camera.height, dtype=np.int32))[None, :, None], index.shape)
         background = sky.copy()

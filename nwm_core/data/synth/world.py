@@ -117,7 +117,8 @@ def assemble_world(
     )
 
 
-def random_world(seed: int, half_extent: float = 10.0, keep_clear: np.ndarray | None = None, clearance: float = 1.0) -> World:
+def random_world(seed: int, half_extent: float = 10.0, keep_clear: np.ndarray | None = None,
+                 clearance: float = 1.0) -> World:
     """An arena of side 2*half_extent around the origin with boxes, partition walls and landmark pillars.
 
     Nothing is placed within `clearance` metres of the `keep_clear` (K, 2) points, so a path
