@@ -77,7 +77,7 @@ class HistoryCache:
         B' may equal the cache batch, or either may be 1 (a forked cache takes one predicted
         latent per candidate).
         """
-        self.model._check_latents(latent, 4, "latent")
+        self.model.check_latents(latent, 4, "latent")
         if latent.shape[0] != self.batch and 1 not in (latent.shape[0], self.batch):
             raise RequestError(f"append got {latent.shape[0]} latents for a cache of batch {self.batch}")
         n = max(self.batch, latent.shape[0])
@@ -98,14 +98,16 @@ class HistoryCache:
         """n per-candidate caches as stride-0 views of this batch-1 cache (shared storage)."""
         if self.batch != 1:
             raise RequestError(f"fork needs a cache of batch 1, this one has batch {self.batch}")
-        expand = lambda tree: _map(lambda t: _expand(t, n), tree)  # noqa: E731
+        def expand(tree):
+            return _map(lambda t: _expand(t, n), tree)
+
         return HistoryCache(self.model, _expand(self.anchor, n), expand(self.products), expand(self.states))
 
     def nbytes(self) -> int:
-        """Bytes that queries read: the anchor and every layer's state (the DESIGN invariant).
+        """Bytes that queries read: the anchor and every layer's state.
 
-        For Cached-Linear this does not depend on H. The per-frame products kept only to
-        slide the window are counted by `window_nbytes()`.
+        For Cached-Linear this does not depend on H (its (M, u) sums have a fixed size). The
+        per-frame products kept only to slide the window are counted by `window_nbytes()`.
         """
         return _nbytes([self.anchor, self.states])
 
@@ -114,14 +116,20 @@ class HistoryCache:
         return _nbytes([self.anchor, self.states, self.products]) - self.nbytes()
 
 
+def _per_mixer(model, fn) -> list:
+    """fn(i, j, mixer) for every history mixer (`WorldModel.history_mixers`, the one walk of the layers),
+    None for the others, nested per block and mixer as `AdaBlock.forward` takes its states."""
+    nested = [[None] * len(block.mixers) for block in model.blocks]
+    for i, j, mixer in model.history_mixers():
+        nested[i][j] = fn(i, j, mixer)
+    return nested
+
+
 def _products(model, frames: torch.Tensor) -> list:
     """Per block, per mixer: the per-frame products of `frames` (B, F, C, G, G), None if it reads no history."""
     ctx = model.context(frames)
-    return [[m.products(ctx) if hasattr(m, "products") else None for m in block.mixers] for block in model.blocks]
+    return _per_mixer(model, lambda i, j, mixer: mixer.products(ctx))
 
 
 def _map_mixers(model, products: list, fn) -> list:
-    return [
-        [None if p is None else fn(m, p) for p, m in zip(block_products, block.mixers)]
-        for block_products, block in zip(products, model.blocks)
-    ]
+    return _per_mixer(model, lambda i, j, mixer: fn(mixer, products[i][j]))

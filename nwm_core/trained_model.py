@@ -73,8 +73,8 @@ def load_trained_model(path: str | Path | None = None, device: str = "cpu") -> T
     model = WorldModel(cfg)
     load_into(model, path)
     model.to(device).eval().requires_grad_(False)
-    return TrainedModel(model, representation, config["representation"], {**SERVING_DEFAULTS, **config.get("serving", {})},
-                        config.get("training", {}), str(path))
+    return TrainedModel(model, representation, config["representation"],
+                        {**SERVING_DEFAULTS, **config.get("serving", {})}, config.get("training", {}), str(path))
 
 
 def describe(trained: TrainedModel) -> str:

@@ -19,8 +19,6 @@ from nwm_core.data.trajectory import STEP_SECONDS
 from nwm_core.errors import DataError, RequestError
 from nwm_msgs.msg import ActionSequence, PlanarAction
 
-STEP_DT = STEP_SECONDS  # seconds per action step the model was trained on (ActionSequence.step_dt)
-
 
 def stamp_to_ns(stamp: Time) -> int:
     return int(stamp.sec) * 1_000_000_000 + int(stamp.nanosec)
@@ -116,9 +114,9 @@ def candidates_to_array(candidates: list[ActionSequence], max_candidates: int, m
     if not 1 <= num_steps <= max_steps:
         raise RequestError(f"each candidate needs 1..{max_steps} steps, got {num_steps}")
     for index, candidate in enumerate(candidates):
-        if candidate.step_dt not in (0.0, STEP_DT):
+        if candidate.step_dt not in (0.0, STEP_SECONDS):
             raise RequestError(f"candidate {index}: step_dt {candidate.step_dt} s; "
-                               f"the model steps at {STEP_DT} s (0 = default)")
+                               f"the model steps at {STEP_SECONDS} s (0 = default)")
     actions = np.array([[(s.dx, s.dy, s.dtheta) for s in c.steps] for c in candidates], dtype=np.float32)
     bad = np.argwhere(~np.isfinite(actions))
     if bad.size:
@@ -128,11 +126,11 @@ def candidates_to_array(candidates: list[ActionSequence], max_candidates: int, m
 
 def array_to_action_sequence(actions: np.ndarray) -> ActionSequence:
     return ActionSequence(
-        steps=[PlanarAction(dx=float(a[0]), dy=float(a[1]), dtheta=float(a[2])) for a in actions], step_dt=STEP_DT
+        steps=[PlanarAction(dx=float(a[0]), dy=float(a[1]), dtheta=float(a[2])) for a in actions], step_dt=STEP_SECONDS
     )
 
 
-def poses_to_path(poses: np.ndarray, stamp: Time, frame_id: str, step_ns: int = int(STEP_DT * 1e9)) -> Path:
+def poses_to_path(poses: np.ndarray, stamp: Time, frame_id: str, step_ns: int = int(STEP_SECONDS * 1e9)) -> Path:
     """nav_msgs/Path of (K, 3) planar poses, stamped one step apart from `stamp`."""
     path = Path()
     path.header.stamp, path.header.frame_id = stamp, frame_id

@@ -30,6 +30,7 @@ from rclpy.parameter import Parameter
 from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy, qos_profile_sensor_data
 from sensor_msgs.msg import CompressedImage, Image
 
+from nwm_core.data.trajectory import STEP_SECONDS
 from nwm_core.errors import NwmError
 from nwm_core.model.precision import CHOICES as DTYPE_CHOICES
 from nwm_core.planning.paths import resample_path
@@ -41,7 +42,6 @@ from nwm_ros.conversions import (
     candidates_to_array,
     compressed_to_rgb,
     image_to_rgb,
-    STEP_DT,
     ns_to_stamp,
     odometry_pose,
     path_poses,
@@ -55,18 +55,20 @@ from nwm_ros.executor import run_node
 MODES = {PredictFutures.Request.MODE_DIRECT: "direct", PredictFutures.Request.MODE_ROLLOUT: "rollout"}
 IMAGE_TOPIC_TYPES = ("raw", "compressed", "both")
 ZERO_STAMP_POLICIES = ("reject", "receive_time")
-STEP_NS = int(STEP_DT * 1e9)
+STEP_NS = int(STEP_SECONDS * 1e9)
 # Best effort takes both best-effort and reliable publishers (a reliable subscription refuses the former).
 ODOMETRY_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=50, reliability=ReliabilityPolicy.BEST_EFFORT,
                           durability=DurabilityPolicy.VOLATILE)
 
 
 def _int_param(description: str, low: int, high: int) -> ParameterDescriptor:
-    return ParameterDescriptor(description=description, integer_range=[IntegerRange(from_value=low, to_value=high, step=1)])
+    return ParameterDescriptor(description=description,
+                               integer_range=[IntegerRange(from_value=low, to_value=high, step=1)])
 
 
 def _float_param(description: str, low: float, high: float) -> ParameterDescriptor:
-    return ParameterDescriptor(description=description, floating_point_range=[FloatingPointRange(from_value=low, to_value=high)])
+    return ParameterDescriptor(description=description,
+                               floating_point_range=[FloatingPointRange(from_value=low, to_value=high)])
 
 
 def _read_only(description: str) -> ParameterDescriptor:
@@ -74,35 +76,46 @@ def _read_only(description: str) -> ParameterDescriptor:
 
 
 PARAMETERS = {
-    "checkpoint": ("", _read_only("world-model checkpoint (.safetensors with its .json); empty = the embedded default")),
+    "checkpoint": ("", _read_only("world-model checkpoint (.safetensors with its .json); "
+                                  "empty = the embedded default")),
     "device": ("cpu", _read_only("torch device for the model, e.g. cpu or cuda:0")),
     "image_topic_type": ("both", _read_only("camera input: raw (image), compressed (image/compressed) or both")),
     "autostart": (True, _read_only("configure and activate at start-up (false: wait for a lifecycle manager)")),
     "history_frames": (0, _int_param("history frames kept in the cache; 0 = the checkpoint's serving default; "
                                      "set while unconfigured (read at configure)", 0, 128)),
-    "dtype": ("auto", ParameterDescriptor(description="model precision: auto (bfloat16 where the hardware runs it natively: "
-                                                      "AMX / AVX512-BF16 CPUs, bf16 CUDA GPUs; else float32), float32 or "
-                                                      "bfloat16; set while unconfigured (read at configure)")),
-    "sample_rate_hz": (4.0, _float_param("rate at which camera frames enter the history (the model's 4 Hz)", 0.5, 30.0)),
+    "dtype": ("auto", ParameterDescriptor(description="model precision: auto (bfloat16 where the hardware runs "
+                                                      "it natively: AMX / AVX512-BF16 CPUs, bf16 CUDA GPUs; else "
+                                                      "float32), float32 or bfloat16; set while unconfigured (read "
+                                                      "at configure)")),
+    "sample_rate_hz": (4.0, _float_param("rate at which camera frames enter the history (the model's 4 Hz)",
+                                         0.5, 30.0)),
     "euler_steps": (0, _int_param("Euler steps when a request says 0; 0 = the checkpoint's serving default", 0, 200)),
     "max_candidates": (256, _int_param("largest candidate batch a request may carry", 1, 4096)),
     "max_steps": (16, _int_param("most action steps per candidate", 1, 64)),
     "max_iterations": (100, _int_param("most CEM iterations a plan goal may ask for", 1, 1000)),
-    "max_image_bytes": (8 * 1024 * 1024, _int_param("largest image (raw or compressed, bytes) accepted on any input", 1024, 256 * 1024 * 1024)),
-    "base_frame": ("base_link", ParameterDescriptor(description="robot frame: odometry child_frame_id must match it (empty "
-                                                                "child_frame_id is taken as it); plans without odometry use it")),
-    "predicted_frame_id": ("", ParameterDescriptor(description="frame id of predicted images; empty = the camera's frame id")),
-    "zero_stamp": ("reject", ParameterDescriptor(description="inputs stamped 0 (unset): reject (counted; only the first "
-                                                             "message of a stream may be stamped 0) or receive_time (stamp "
-                                                             "them with the node clock on arrival)")),
+    "max_image_bytes": (8 * 1024 * 1024, _int_param("largest image (raw or compressed, bytes) accepted on any input",
+                                                    1024, 256 * 1024 * 1024)),
+    "base_frame": ("base_link", ParameterDescriptor(description="robot frame: odometry child_frame_id must match it "
+                                                                "(empty child_frame_id is taken as it); plans without "
+                                                                "odometry use it")),
+    "predicted_frame_id": ("", ParameterDescriptor(description="frame id of predicted images; "
+                                                               "empty = the camera's frame id")),
+    "zero_stamp": ("reject", ParameterDescriptor(description="inputs stamped 0 (unset): reject (counted; only the "
+                                                             "first message of a stream may be stamped 0) or "
+                                                             "receive_time (stamp them with the node clock on "
+                                                             "arrival)")),
     "time_jump_threshold_s": (1.0, _float_param("an image or odometry stamp this far behind the newest one resets the "
-                                                "history (bag --loop, sim reset); smaller steps back are rejected", 0.01, 3600.0)),
+                                                "history (bag --loop, sim reset); smaller steps back are rejected",
+                                                0.01, 3600.0)),
     "diagnostics_period_s": (1.0, _float_param("period of /diagnostics messages", 0.1, 60.0)),
     "rate_window_s": (5.0, _float_param("window of the input rates reported in /diagnostics", 0.5, 60.0)),
-    "stale_warn_s": (1.0, _float_param("diagnostics WARN when no frame entered the history for this long", 0.05, 600.0)),
-    "stale_error_s": (5.0, _float_param("diagnostics ERROR when no frame entered the history for this long", 0.1, 3600.0)),
+    "stale_warn_s": (1.0, _float_param("diagnostics WARN when no frame entered the history for this long",
+                                       0.05, 600.0)),
+    "stale_error_s": (5.0, _float_param("diagnostics ERROR when no frame entered the history for this long",
+                                        0.1, 3600.0)),
 }
-CONFIGURE_TIME = {"history_frames", "dtype"}  # settable only while unconfigured; everything not read-only applies at once
+# settable only while unconfigured; everything not read-only applies at once
+CONFIGURE_TIME = {"history_frames", "dtype"}
 
 
 class LatencyWindow:
@@ -193,11 +206,13 @@ class NwmNode(LifecycleNode):
         self.request_group = MutuallyExclusiveCallbackGroup()
         self.action_group = MutuallyExclusiveCallbackGroup()
         self.diagnostics_group = MutuallyExclusiveCallbackGroup()
-        self.create_service(PredictFutures, "~/predict_futures", self.on_predict_futures, callback_group=self.request_group)
+        self.create_service(PredictFutures, "~/predict_futures", self.on_predict_futures,
+                            callback_group=self.request_group)
         self.create_service(ScorePaths, "~/score_paths", self.on_score_paths, callback_group=self.request_group)
         self.plan_server = ActionServer(self, PlanTrajectory, "~/plan_trajectory", execute_callback=self.on_plan,
                                         goal_callback=self._on_plan_goal,
-                                        cancel_callback=lambda _: CancelResponse.ACCEPT, callback_group=self.action_group)
+                                        cancel_callback=lambda _: CancelResponse.ACCEPT,
+                                        callback_group=self.action_group)
 
     def param(self, name: str):
         return self.get_parameter(name).value
@@ -210,12 +225,14 @@ class NwmNode(LifecycleNode):
             name, value = parameter.name, parameter.value
             if name in CONFIGURE_TIME and self.state_label != "unconfigured":
                 return SetParametersResult(successful=False, reason=(
-                    f"{name} is read at configure and the node is {self.state_label}: deactivate and clean up the node, "
-                    f"set {name}, then configure it again"))
+                    f"{name} is read at configure and the node is {self.state_label}: deactivate and clean up the "
+                    f"node, set {name}, then configure it again"))
             if name == "dtype" and value not in DTYPE_CHOICES:
-                return SetParametersResult(successful=False, reason=f"dtype must be one of {DTYPE_CHOICES}, got '{value}'")
+                return SetParametersResult(successful=False,
+                                           reason=f"dtype must be one of {DTYPE_CHOICES}, got '{value}'")
             if name == "zero_stamp" and value not in ZERO_STAMP_POLICIES:
-                return SetParametersResult(successful=False, reason=f"zero_stamp must be one of {ZERO_STAMP_POLICIES}, got '{value}'")
+                return SetParametersResult(successful=False,
+                                           reason=f"zero_stamp must be one of {ZERO_STAMP_POLICIES}, got '{value}'")
             if name in proposed:
                 proposed[name] = value
         if proposed["stale_warn_s"] >= proposed["stale_error_s"]:
@@ -239,7 +256,8 @@ class NwmNode(LifecycleNode):
         self.state_label = "configuring"
         try:
             if self.param("image_topic_type") not in IMAGE_TOPIC_TYPES:
-                raise NwmError(f"image_topic_type must be one of {IMAGE_TOPIC_TYPES}, got '{self.param('image_topic_type')}'")
+                raise NwmError(f"image_topic_type must be one of {IMAGE_TOPIC_TYPES}, "
+                               f"got '{self.param('image_topic_type')}'")
             self.predictor = Predictor.load(self.param("checkpoint") or None, device=self.param("device"),
                                             history_frames=self.param("history_frames"),
                                             euler_steps=self.param("euler_steps"), dtype=self.param("dtype"))
@@ -260,11 +278,13 @@ class NwmNode(LifecycleNode):
     def on_activate(self, state: LifecycleState) -> TransitionCallbackReturn:
         kind = self.param("image_topic_type")
         if kind in ("raw", "both"):
-            self._input_subscriptions.append(self.create_subscription(Image, "image", self.on_image, qos_profile_sensor_data,
-                                                                callback_group=self.input_group))
+            self._input_subscriptions.append(self.create_subscription(Image, "image", self.on_image,
+                                                                      qos_profile_sensor_data,
+                                                                      callback_group=self.input_group))
         if kind in ("compressed", "both"):
-            self._input_subscriptions.append(self.create_subscription(CompressedImage, self.compressed_topic(), self.on_compressed_image,
-                                                                qos_profile_sensor_data, callback_group=self.input_group))
+            self._input_subscriptions.append(self.create_subscription(CompressedImage, self.compressed_topic(),
+                                                                      self.on_compressed_image, qos_profile_sensor_data,
+                                                                      callback_group=self.input_group))
         self._input_subscriptions.append(self.create_subscription(Odometry, "odom", self.on_odometry, ODOMETRY_QOS,
                                                             callback_group=self.input_group))
         self.active_since = self.monotonic()
@@ -336,7 +356,8 @@ class NwmNode(LifecycleNode):
         if last_ns is None or stamp_ns >= last_ns - threshold_ns:
             return
         reason = (f"{what} stamp jumped back {(last_ns - stamp_ns) / 1e9:.3f} s "
-                  f"({last_ns / 1e9:.3f} -> {stamp_ns / 1e9:.3f} s, time_jump_threshold_s={self.param('time_jump_threshold_s')})")
+                  f"({last_ns / 1e9:.3f} -> {stamp_ns / 1e9:.3f} s, "
+                  f"time_jump_threshold_s={self.param('time_jump_threshold_s')})")
         if self.predictor is not None:
             self.predictor.reset()
         self._reset_inputs()
@@ -435,7 +456,8 @@ class NwmNode(LifecycleNode):
         response.success = True
         response.message = f"{len(actions)} candidates, {prediction.euler_steps} Euler steps, {MODES[request.mode]}"
         frames = prediction.frames if request.return_frames else []
-        response.frames = [self._predicted_frame(frame, prediction.history_stamp_ns, actions.shape[1], prediction.frame_id)
+        response.frames = [self._predicted_frame(frame, prediction.history_stamp_ns, actions.shape[1],
+                                                 prediction.frame_id)
                            for frame in frames]
         response.scores = [] if prediction.scores is None else prediction.scores.astype(np.float32).tolist()
         response.history_length = prediction.history_length
@@ -485,7 +507,7 @@ class NwmNode(LifecycleNode):
         steps = sorted({len(path) for path in paths})
         counts = f"{steps[0]}" if len(steps) == 1 else f"{steps[0]}..{steps[-1]}"
         response.success = True
-        response.message = (f"{len(paths)} paths of {counts} steps, predicted at {steps[-1] * STEP_DT:g} s, "
+        response.message = (f"{len(paths)} paths of {counts} steps, predicted at {steps[-1] * STEP_SECONDS:g} s, "
                             f"{prediction.euler_steps} Euler steps, direct")
         frames = prediction.frames if request.return_frames else []
         response.frames = [self._predicted_frame(frame, prediction.history_stamp_ns, steps[-1], prediction.frame_id)
@@ -532,7 +554,8 @@ class NwmNode(LifecycleNode):
             if goal_rgb is None:
                 raise NwmError("goal_image is empty: planning needs a goal frame")
             if goal.num_candidates > self.param("max_candidates"):
-                raise NwmError(f"num_candidates {goal.num_candidates} exceeds max_candidates={self.param('max_candidates')}")
+                raise NwmError(f"num_candidates {goal.num_candidates} "
+                               f"exceeds max_candidates={self.param('max_candidates')}")
             if goal.num_steps > self.param("max_steps"):
                 raise NwmError(f"num_steps {goal.num_steps} exceeds max_steps={self.param('max_steps')}")
             if goal.iterations > self.param("max_iterations"):
@@ -541,7 +564,8 @@ class NwmNode(LifecycleNode):
                 if goal_handle.is_cancel_requested:
                     raise PlanCanceled("canceled before planning started")
                 predictor = self._ready_predictor()
-                plan = predictor.plan(goal_rgb, num_candidates=goal.num_candidates or None, num_steps=goal.num_steps or None,
+                plan = predictor.plan(goal_rgb, num_candidates=goal.num_candidates or None,
+                                      num_steps=goal.num_steps or None,
                                       top_k=goal.top_k or None, iterations=goal.iterations or None,
                                       euler_steps=self._euler_steps(predictor, goal.euler_steps),
                                       on_iteration=between_iterations, velocity=self.odometry_twist)
@@ -589,7 +613,8 @@ class NwmNode(LifecycleNode):
         image_age = self.arrivals["image"].age_s(now)
         if kept_age is None:  # the history outlived a reset of the arrival windows: judge by time since activation
             kept_age = now - self.active_since
-        for level, limit in ((DiagnosticStatus.ERROR, self.param("stale_error_s")), (DiagnosticStatus.WARN, self.param("stale_warn_s"))):
+        for level, limit in ((DiagnosticStatus.ERROR, self.param("stale_error_s")),
+                             (DiagnosticStatus.WARN, self.param("stale_warn_s"))):
             if kept_age > limit:
                 if image_age is None or image_age > limit:
                     return level, f"camera silent for {kept_age:.1f} s: the history is stale"
@@ -600,7 +625,8 @@ class NwmNode(LifecycleNode):
         window = self.param("rate_window_s")
         kept_rate = self.arrivals["kept"].rate_hz(now, window, self.active_since)
         if now - self.active_since >= window and kept_rate < 0.5 * self.param("sample_rate_hz"):
-            return DiagnosticStatus.WARN, f"frames enter the history at {kept_rate:.2f} Hz, below sample_rate_hz={self.param('sample_rate_hz')}"
+            return DiagnosticStatus.WARN, (f"frames enter the history at {kept_rate:.2f} Hz, "
+                                           f"below sample_rate_hz={self.param('sample_rate_hz')}")
         return DiagnosticStatus.OK, "serving"
 
     def diagnostics(self) -> DiagnosticStatus:

@@ -26,7 +26,8 @@ PARTS = ("cache_build_s", "sampling_s", "scoring_s")
 
 
 def add_arguments(parser) -> None:
-    parser.add_argument("--checkpoint", help="time this world model (its architecture, and its history unless --history)")
+    parser.add_argument("--checkpoint",
+                        help="time this world model (its architecture, and its history unless --history)")
     parser.add_argument("--preset", default="tiny", choices=sorted(PRESETS))
     parser.add_argument("--mixer", default="cached_linear", choices=MIXERS)
     parser.add_argument("--latent-channels", type=int, default=48, help="C of the representation (pixel: 48)")
@@ -38,7 +39,8 @@ def add_arguments(parser) -> None:
     parser.add_argument("--sampler", default="curve", choices=list(KNOTS))
     parser.add_argument("--modes", nargs="+", default=list(MODES), choices=MODES)
     parser.add_argument("--seed", type=int, default=0)
-    parser.add_argument("--dtype", default="float32", choices=CHOICES, help="model precision (nwm_node's default: auto)")
+    parser.add_argument("--dtype", default="float32", choices=CHOICES,
+                        help="model precision (nwm_node's default: auto)")
     parser.add_argument("--json", type=Path, help="also write the figures here")
 
 
@@ -48,7 +50,8 @@ def run(args) -> int:
         trained = load_trained_model(args.checkpoint)
         model, args.history = trained.model, args.history or trained.serving["history_frames"]
     else:
-        model = WorldModel(ModelConfig.preset(args.preset, mixer=args.mixer, latent_channels=args.latent_channels)).eval()
+        model = WorldModel(ModelConfig.preset(args.preset, mixer=args.mixer,
+                                              latent_channels=args.latent_channels)).eval()
         args.history = args.history or 8
     model, cfg = inference_copy(model, resolve_dtype(args.dtype)), model.cfg
     history = torch.randn(args.history, cfg.latent_channels, cfg.grid, cfg.grid)
@@ -74,7 +77,8 @@ def run(args) -> int:
     if args.json:
         args.json.parent.mkdir(parents=True, exist_ok=True)
         report = {
-            "config": {k: (str(v) if isinstance(v, Path) else v) for k, v in vars(args).items() if not k.startswith("_")},
+            "config": {k: (str(v) if isinstance(v, Path) else v) for k, v in vars(args).items()
+                       if not k.startswith("_")},
             "model": asdict(cfg),
             "machine": {"cpu_count": os.cpu_count(), "threads": torch.get_num_threads(),
                         "torch": torch.__version__, "platform": platform.platform()},

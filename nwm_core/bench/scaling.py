@@ -406,7 +406,8 @@ def targets(records: list[dict]) -> list[dict]:
         return _find(records, mixer, q, f)
 
     rows = [
-        (f"cached_linear latency {hi}/{lo} frames", _ratio(at("cached_linear", hi), at("cached_linear", lo)), "<=", 1.10),
+        (f"cached_linear latency {hi}/{lo} frames",
+         _ratio(at("cached_linear", hi), at("cached_linear", lo)), "<=", 1.10),
         (f"cached_linear peak memory {hi}/{lo} frames",
          _ratio(at("cached_linear", hi), at("cached_linear", lo), "peak_mem_bytes"), "<=", 1.10),
         ("global_softmax_recompute / cached_linear latency at 64 frames",
@@ -444,7 +445,8 @@ def _cell_text(r) -> str:
 def markdown(report: dict) -> str:
     records, cfg = report["records"], report["config"]
     mixers = list(dict.fromkeys(r["mixer"] for r in records))
-    keys = list(dict.fromkeys((r["queries"], r["frames"]) for r in sorted(records, key=lambda r: (r["queries"], r["frames"]))))
+    keys = list(dict.fromkeys((r["queries"], r["frames"])
+                              for r in sorted(records, key=lambda r: (r["queries"], r["frames"]))))
     first = records[0]
     lines = [
         f"Latency s / peak GiB: {first['layers']} layers, width {first['width']}, {first['heads']} heads, "
@@ -454,11 +456,13 @@ def markdown(report: dict) -> str:
         "| queries / frames | " + " | ".join(mixers) + " |",
         "|---|" + "---|" * len(mixers),
     ]
-    lines += [f"| {q} / {f} | " + " | ".join(_cell_text(_find(records, m, q, f)) for m in mixers) + " |" for q, f in keys]
+    lines += [f"| {q} / {f} | " + " | ".join(_cell_text(_find(records, m, q, f)) for m in mixers) + " |"
+              for q, f in keys]
     mm = report["matmul_gflops"]
     lines += ["", f"Dense matmul: {mm['before'] or float('nan'):.1f} GFLOP/s before the grid, "
               f"{mm['after'] or float('nan'):.1f} after; fractions use {mm['used'] or float('nan'):.1f}.", "",
-              "| mixer | queries | frames | prefill s | query step s | query GFLOP | GFLOP/s | of matmul | load | status |",
+              "| mixer | queries | frames | prefill s | query step s | query GFLOP | GFLOP/s | of matmul | load "
+              "| status |",
               "|---|---:|---:|---:|---:|---:|---:|---:|---:|---|"]
     fmt = lambda v, spec: "-" if v is None else format(v, spec)  # noqa: E731
     for r in records:

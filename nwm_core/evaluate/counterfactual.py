@@ -36,7 +36,7 @@ from nwm_core.errors import DataError
 from nwm_core.evaluate.bootstrap import interval
 from nwm_core.evaluate.metrics import all_metrics, sharpness
 from nwm_core.evaluate.protocol import EvalSet
-from nwm_core.evaluate.report import METRICS, _fmt
+from nwm_core.evaluate.report import METRICS, _fmt, framed
 from nwm_core.flow import sample
 from nwm_core.planning.scoring import goal_distance
 from nwm_core.representation.base import centre_square
@@ -216,13 +216,14 @@ def summarise_fan(starts: list[FanStart], scores: dict[str, FanScores], seconds:
 
 def save_fan_picture(starts: list[FanStart], predicted: np.ndarray, seconds: float, path: Path, scale: int = 2) -> Path:
     """Per start, the current view then each action's truth (top row) and prediction (bottom row), labelled."""
-    gap = lambda img: np.pad(img, ((2, 2), (2, 2), (0, 0)), constant_values=255)  # noqa: E731
     blank = np.full_like(starts[0].image, 255)
-    rows = [np.concatenate([gap(img) for img in row], axis=1) for s, images in zip(starts, predicted)
+    rows = [np.concatenate([framed(img) for img in row], axis=1) for s, images in zip(starts, predicted)
             for row in ([s.image, *s.truth_images[seconds]], [blank, *images])]
     image = np.concatenate(rows, axis=0).repeat(scale, 0).repeat(scale, 1)
     header = np.full((44, image.shape[1], 3), 255, np.uint8)
-    text = lambda s, x, y: cv2.putText(header, s, (x, y), cv2.FONT_HERSHEY_SIMPLEX, 0.4, (0, 0, 0), 1)  # noqa: E731
+    def text(s, x, y):
+        cv2.putText(header, s, (x, y), cv2.FONT_HERSHEY_SIMPLEX, 0.4, (0, 0, 0), 1)
+
     text(f"@{seconds:g}s, per start: truths (top), predictions (bottom)", 4, 14)
     tile = image.shape[1] // (len(FAN) + 1)
     for i, name in enumerate(["now", *(a.name for a in FAN)]):

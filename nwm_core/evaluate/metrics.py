@@ -37,7 +37,9 @@ def ssim(predicted: np.ndarray, truth: np.ndarray) -> np.ndarray:
     channels = x.shape[1]
     g = _gaussian_window()
     rows, cols = g.view(1, 1, -1, 1).repeat(channels, 1, 1, 1), g.view(1, 1, 1, -1).repeat(channels, 1, 1, 1)
-    blur = lambda t: F.conv2d(F.conv2d(t, rows, groups=channels), cols, groups=channels)  # noqa: E731
+    def blur(t):
+        return F.conv2d(F.conv2d(t, rows, groups=channels), cols, groups=channels)
+
     mu_x, mu_y = blur(x), blur(y)
     var_x, var_y, cov = blur(x * x) - mu_x**2, blur(y * y) - mu_y**2, blur(x * y) - mu_x * mu_y
     c1, c2 = (SSIM_K1 * PEAK) ** 2, (SSIM_K2 * PEAK) ** 2

@@ -78,7 +78,9 @@ def make_batch(eval_set: EvalSet, anchors: list[tuple[int, int]], history: int, 
                      relative_pose(poses[now], poses[now + steps]), t.latents[now + steps],
                      eval_set.images[k][now + steps]))
     names, hist, step_actions, endpoint, truth, images = zip(*rows)
-    as_f32 = lambda a: torch.as_tensor(np.stack(a), dtype=torch.float32)  # noqa: E731
+    def as_f32(a):
+        return torch.as_tensor(np.stack(a), dtype=torch.float32)
+
     history_t = torch.stack(hist)
     return Batch(np.array(names), history_t, as_f32(step_actions), as_f32(endpoint), torch.stack(truth),
                  np.stack(images), history_t[:, -1])

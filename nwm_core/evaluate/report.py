@@ -57,7 +57,9 @@ def summarise(run: ModelRun, avg4_horizons: tuple[float, float]) -> dict:
 def _avg4(cells: dict, labels: list[str], nested: bool = True) -> dict | None:
     if not all(lab in cells for lab in labels):
         return None
-    value = lambda lab, method, k: cells[lab][method][k]["mean"] if nested else cells[lab][method][k]  # noqa: E731
+    def value(lab, method, k):
+        return cells[lab][method][k]["mean"] if nested else cells[lab][method][k]
+
     return {method: {k: float(np.mean([value(lab, method, k) for lab in labels])) for k in METRICS}
             for method in METHODS}
 
@@ -68,8 +70,9 @@ def _diagnostics(run: ModelRun, name: str) -> dict:
     if not cells:
         return {}
     episodes = np.concatenate([c.episodes for c in cells])
-    increase = lambda corruption, k: np.concatenate(  # noqa: E731  (model better than corrupted = error increase)
-        [_gain(c.metrics["model"][k], c.metrics[corruption][k], k) for c in cells])
+    def increase(corruption, k):  # model better than corrupted = error increase
+        return np.concatenate([_gain(c.metrics["model"][k], c.metrics[corruption][k], k) for c in cells])
+
     return {corruption: {k: interval(increase(corruption, k), episodes) for k in METRICS} for corruption in CORRUPTIONS}
 
 
@@ -121,14 +124,18 @@ def markdown(summary: dict, title: str) -> str:
     return "\n".join(lines) + "\n"
 
 
+def framed(image: np.ndarray) -> np.ndarray:
+    """An (H, W, 3) picture with a 2-pixel white border, to tile into grids."""
+    return np.pad(image, ((2, 2), (2, 2), (0, 0)), constant_values=255)
+
+
 def save_grids(run: ModelRun, folder: Path, scale: int = 2) -> list[Path]:
     """One PNG per dataset: rows of history frames | prediction | truth, separated by a white gap."""
     folder.mkdir(parents=True, exist_ok=True)
     paths = []
     for name, rows in run.grids.items():
-        gap = lambda img: np.pad(img, ((2, 2), (2, 2), (0, 0)), constant_values=255)  # noqa: E731
-        lines = [np.concatenate([gap(f) for f in history] + [np.full((history.shape[1] + 4, 8, 3), 255, np.uint8),
-                                 gap(predicted), gap(truth)], axis=1) for history, predicted, truth in rows]
+        lines = [np.concatenate([framed(f) for f in history] + [np.full((history.shape[1] + 4, 8, 3), 255, np.uint8),
+                                 framed(predicted), framed(truth)], axis=1) for history, predicted, truth in rows]
         image = np.concatenate(lines, axis=0).repeat(scale, 0).repeat(scale, 1)
         header = np.full((24, image.shape[1], 3), 255, np.uint8)
         cv2.putText(header, f"{name}: history | prediction | truth", (4, 17), cv2.FONT_HERSHEY_SIMPLEX, 0.5,

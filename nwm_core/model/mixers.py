@@ -1,7 +1,7 @@
 """Token mixers of a target block.
 
-A mixer maps target tokens x (N, P, D) to (N, P, D). Mixers that read the history also
-define the two halves of the cache:
+A mixer maps target tokens x (N, P, D) to (N, P, D). Mixers that read the history are
+`HistoryMixer`s and define the two halves of the cache:
 
     products(ctx) -> per-frame tensors, frame axis 2   ctx: context tokens (B, H, P, D)
     state(products) -> what a query reads              (K/V, (M, u) or (S, r))
@@ -66,7 +66,19 @@ class Attention(nn.Module):
 
 
 class HistoryMixer(nn.Module):
-    """Base of the mixers that read history: a plain LayerNorm and a K/V projection of the context."""
+    """A mixer that reads the history: what `HistoryCache` stores and what a query reads of it."""
+
+    def products(self, ctx: torch.Tensor) -> dict:
+        """ctx (B, H, P, D) -> per-frame tensors, frame axis 2; each frame's depend on that frame alone."""
+        raise NotImplementedError
+
+    def state(self, products: dict) -> dict:
+        """The per-frame products of the window -> what `forward(x, state=...)` reads."""
+        raise NotImplementedError
+
+
+class KVHistoryMixer(HistoryMixer):
+    """The attention-style history mixers: a plain LayerNorm and a K/V projection of the context."""
 
     def __init__(self, dim: int, heads: int):
         super().__init__()
@@ -84,7 +96,7 @@ class HistoryMixer(nn.Module):
         return {"k": k, "v": v}
 
 
-class JointAttention(HistoryMixer):
+class JointAttention(KVHistoryMixer):
     """Global-Softmax: one softmax over [target; history] keys. History has its own K/V projection."""
 
     def __init__(self, dim: int, heads: int):
@@ -115,7 +127,7 @@ class JointAttention(HistoryMixer):
         return out.reshape(heads, n, tokens, d).transpose(0, 1), lse.reshape(heads, n, tokens).transpose(0, 1)
 
 
-class LinearCross(HistoryMixer):
+class LinearCross(KVHistoryMixer):
     """Cached-Linear cross-mixer L: one (M, u) summary per frame; the state is their sum."""
 
     def __init__(self, dim: int, heads: int):
@@ -138,7 +150,7 @@ class LinearCross(HistoryMixer):
         return self.proj(merge_heads(linear_read(q, M, u)))
 
 
-class WindowCross(HistoryMixer):
+class WindowCross(KVHistoryMixer):
     """Cross SWA: each shifted 8x8 target tile attends to the same tile in every history frame.
 
     The cached path attends within the mask's cells (`window_cells`), unmasked, so the fused
@@ -189,7 +201,7 @@ class WindowCross(HistoryMixer):
         return self.proj(out.index_select(1, inverse))
 
 
-class GatedDeltaNet(nn.Module):
+class GatedDeltaNet(HistoryMixer):
     """Frame-wise GDN self-mixer over [history frames; target frame], scanned in time order.
 
     Both streams use the same projections (it is one sequence of frames); history tokens

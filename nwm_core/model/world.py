@@ -27,10 +27,11 @@ from torch import nn
 
 from nwm_core.cache import HistoryCache
 from nwm_core.errors import RequestError
-from nwm_core.model.blocks import ContextBlock, DDTHead, target_block
+from nwm_core.model.blocks import AdaBlock, ContextBlock, DDTHead, target_block
 from nwm_core.model.config import ModelConfig
 from nwm_core.model.embed import ConditionEmbed, sincos_2d
 from nwm_core.model.layers import Linear
+from nwm_core.model.mixers import GatedDeltaNet, HistoryMixer
 from nwm_core.ops.warp import yaw_warp, yaw_warp_matrix
 
 
@@ -61,7 +62,7 @@ class WorldModel(nn.Module):
         self._reset_parameters()
 
     def _reset_parameters(self) -> None:
-        zero_init = [m for m in self.modules() if hasattr(m, "ada")]
+        zero_init = [m for m in self.modules() if isinstance(m, (AdaBlock, DDTHead))]
         self.apply(_init_linear)
         for module in zero_init:  # re-zero what xavier overwrote: adaLN-Zero and the output layer
             nn.init.zeros_(module.ada[1].weight)
@@ -69,7 +70,7 @@ class WorldModel(nn.Module):
         nn.init.zeros_(self.head.out.weight)
         nn.init.zeros_(self.head.out.bias)
         for _, _, mixer in self.history_mixers():
-            if hasattr(mixer, "alpha"):
+            if isinstance(mixer, GatedDeltaNet):
                 nn.init.constant_(mixer.alpha.bias, 3.0)  # GDN retention starts near 1
 
     # -- history ---------------------------------------------------------------------------
@@ -95,7 +96,7 @@ class WorldModel(nn.Module):
         """(block index, mixer index, mixer) for every mixer that reads history."""
         for i, block in enumerate(self.blocks):
             for j, mixer in enumerate(block.mixers):
-                if hasattr(mixer, "products"):
+                if isinstance(mixer, HistoryMixer):
                     yield i, j, mixer
 
     def anchor_tokens(self, last: torch.Tensor) -> torch.Tensor:
@@ -113,7 +114,7 @@ class WorldModel(nn.Module):
 
     def build_cache(self, history: torch.Tensor) -> HistoryCache:
         """Everything the target stream needs from `history` (B, H, C, G, G). Takes no a, tau or t."""
-        self._check_latents(history, 5, "history")
+        self.check_latents(history, 5, "history")
         self.cache_builds += 1
         return HistoryCache.build(self, history)
 
@@ -126,7 +127,7 @@ class WorldModel(nn.Module):
 
     def velocity_uncached(self, x_t, t, action, horizon, history, return_repa: bool = False):
         """The same function with the history recomputed inside every layer (the cache's reference)."""
-        self._check_latents(history, 5, "history")
+        self.check_latents(history, 5, "history")
         self._check_query(x_t, t, action, horizon, history.shape[0])
         anchor = self.anchor_tokens(history[:, -1])
         return self._forward(x_t, t, action, horizon, anchor, ctx=self.context(history), return_repa=return_repa)
@@ -148,13 +149,13 @@ class WorldModel(nn.Module):
 
     # -- checks ----------------------------------------------------------------------------
 
-    def _check_latents(self, x: torch.Tensor, ndim: int, name: str) -> None:
+    def check_latents(self, x: torch.Tensor, ndim: int, name: str) -> None:
         c, g = self.cfg.latent_channels, self.cfg.grid
         if x.ndim != ndim or tuple(x.shape[-3:]) != (c, g, g):
             raise RequestError(f"{name} must have shape ({'B, H, ' if ndim == 5 else 'N, '}{c}, {g}, {g}), got {tuple(x.shape)}")
 
     def _check_query(self, x_t, t, action, horizon, batch: int) -> None:
-        self._check_latents(x_t, 4, "x_t")
+        self.check_latents(x_t, 4, "x_t")
         n = x_t.shape[0]
         for name, value, shape in (("t", t, (n,)), ("action", action, (n, 3)), ("horizon", horizon, (n,))):
             if tuple(value.shape) != shape:

@@ -34,4 +34,5 @@ def yaw_warp(tokens: torch.Tensor, matrix: torch.Tensor, grid: int) -> torch.Ten
     B is 1 (broadcast to every candidate) or N.
     """
     rows = tokens.unflatten(1, (grid, grid))  # (B, rows, cols, D)
-    return torch.einsum("nkc,nrcd->nrkd", matrix.to(tokens.dtype), rows.expand(matrix.shape[0], -1, -1, -1)).flatten(1, 2)
+    return torch.einsum("nkc,nrcd->nrkd", matrix.to(tokens.dtype),
+                        rows.expand(matrix.shape[0], -1, -1, -1)).flatten(1, 2)

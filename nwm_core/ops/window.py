@@ -75,7 +75,9 @@ def _tile_regions(grid: tuple[int, int], window: int, shift: int, device=None) -
     gh, gw = grid
     region = torch.zeros(gh, gw, device=device)
     if shift:
-        cuts = lambda n: (slice(0, n - window), slice(n - window, n - shift), slice(n - shift, None))  # noqa: E731
+        def cuts(n):
+            return slice(0, n - window), slice(n - window, n - shift), slice(n - shift, None)
+
         for label, (rows, cols) in enumerate(itertools.product(cuts(gh), cuts(gw))):
             region[rows, cols] = label
     return window_partition(region.reshape(1, 1, gh * gw, 1), grid, window)[0, 0, :, :, 0]

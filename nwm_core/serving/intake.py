@@ -14,6 +14,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from nwm_core.data.trajectory import STEP_SECONDS
 from nwm_core.errors import DataError
 
 
@@ -21,7 +22,7 @@ from nwm_core.errors import DataError
 class FrameSampler:
     """Keeps one frame per period of stream time; rejects time going backwards."""
 
-    rate_hz: float = 4.0
+    rate_hz: float = 1 / STEP_SECONDS
     jitter: float = 0.1  # fraction of a period a frame may come early and still count
     _next_due_ns: int | None = None
     _last_ns: int | None = None

@@ -98,7 +98,8 @@ class Predictor:
         return self.representation.encode(rgb[None])[0].to(self.device)
 
     @torch.inference_mode()
-    def add_frame(self, rgb: np.ndarray, stamp_ns: int, pose: np.ndarray | None = None, frame_id: str = "camera") -> None:
+    def add_frame(self, rgb: np.ndarray, stamp_ns: int, pose: np.ndarray | None = None,
+                  frame_id: str = "camera") -> None:
         """Encode one frame and slide the history window by it (the only cache update per frame)."""
         latent = self.encode(rgb)
         with self._lock:
@@ -203,6 +204,7 @@ class Predictor:
         origin = snapshot.pose if snapshot.pose_known else np.zeros(3)
         to_world = lambda poses: compose_pose(origin, poses)  # noqa: E731
         return Plan(result.actions, to_world(result.poses), result.score,
-                    self.representation.decode(result.predicted_goal_latent[None])[0], to_world(compose_steps(result.elites)),
+                    self.representation.decode(result.predicted_goal_latent[None])[0],
+                    to_world(compose_steps(result.elites)),
                     snapshot.stamp_ns, snapshot.frame_id, (time.perf_counter() - started) * 1e3, result.timings,
                     snapshot.pose_known, result.stop_score)

@@ -49,7 +49,8 @@ def test_pickle_renamed_to_safetensors_is_refused_even_with_a_matching_sidecar(t
     sidecar = json.loads((tmp_path / "net.json").read_text())
     sidecar["sha256"] = hashlib.sha256(path.read_bytes()).hexdigest()  # an attacker can recompute it
     (tmp_path / "net.json").write_text(json.dumps(sidecar))
-    with pytest.raises(CheckpointError, match=r"net.safetensors: not a safetensors file .* never loads pickled weights"):
+    with pytest.raises(CheckpointError,
+                       match=r"net.safetensors: not a safetensors file .* never loads pickled weights"):
         read_checkpoint(path)
 
 
@@ -59,7 +60,8 @@ def test_shape_and_name_mismatches_are_all_named(tmp_path):
     with pytest.raises(CheckpointError, match=r"0.weight has shape \(4, 3\), module expects \(8, 3\)"):
         load_into(wider, tmp_path / "net")
     deeper = nn.Sequential(nn.Linear(3, 4), nn.ReLU(), nn.Linear(4, 2), nn.Linear(2, 2))
-    with pytest.raises(CheckpointError, match=r"does not fit Sequential: missing 3.weight \(2, 2\); missing 3.bias \(2,\)"):
+    with pytest.raises(CheckpointError,
+                       match=r"does not fit Sequential: missing 3.weight \(2, 2\); missing 3.bias \(2,\)"):
         load_into(deeper, tmp_path / "net")
     shallower = nn.Sequential(nn.Linear(3, 4))
     with pytest.raises(CheckpointError, match=r"unexpected 2.weight \(2, 4\)"):

@@ -21,7 +21,8 @@ def evo_trajectory(poses: np.ndarray, headings: bool) -> PoseTrajectory3D:
     yaw = poses[:, 2] if headings else np.full(len(poses), np.pi)
     quat_wxyz = np.stack([np.cos(yaw / 2), np.zeros_like(yaw), np.zeros_like(yaw), np.sin(yaw / 2)], -1)
     xyz = np.concatenate([poses[:, :2], np.zeros((len(poses), 1))], -1)
-    return PoseTrajectory3D(positions_xyz=xyz, orientations_quat_wxyz=quat_wxyz, timestamps=np.arange(len(poses), dtype=float))
+    return PoseTrajectory3D(positions_xyz=xyz, orientations_quat_wxyz=quat_wxyz,
+                            timestamps=np.arange(len(poses), dtype=float))
 
 
 def evo_ape(truth, predicted, headings) -> float:

@@ -42,7 +42,8 @@ def snapshot(cache) -> list[torch.Tensor]:
 def test_one_cache_build_per_planning_call(model, history, mode):
     before = model.cache_builds
     goal = torch.randn(C, 16, 16)
-    result = plan_from_history(model, history, goal, PlanConfig(candidates=3, top_k=2, iterations=2, steps=3, euler_steps=1, mode=mode),
+    result = plan_from_history(model, history, goal,
+                               PlanConfig(candidates=3, top_k=2, iterations=2, steps=3, euler_steps=1, mode=mode),
                                torch.Generator().manual_seed(0))
     assert model.cache_builds - before == 1
     assert result.predicted_goal_latent.shape == (C, 16, 16) and torch.isfinite(result.predicted_goal_latent).all()
@@ -52,8 +53,8 @@ def test_one_cache_build_per_planning_call(model, history, mode):
 def test_rollout_leaves_the_shared_cache_as_it_was(model, history):
     cache = model.build_cache(history[None])
     before = snapshot(cache)
-    plan(model, cache, torch.randn(C, 16, 16), PlanConfig(candidates=2, top_k=2, steps=2, euler_steps=1, mode="rollout"),
-         torch.Generator().manual_seed(0))
+    plan(model, cache, torch.randn(C, 16, 16),
+         PlanConfig(candidates=2, top_k=2, steps=2, euler_steps=1, mode="rollout"), torch.Generator().manual_seed(0))
     for old, new in zip(before, snapshot(cache), strict=True):
         torch.testing.assert_close(new, old, rtol=0, atol=0)
 

@@ -1,4 +1,4 @@
-"""WorldModel and HistoryCache: the DESIGN invariants and the public API contract."""
+"""WorldModel and HistoryCache: cached equals uncached, append equals rebuild, the cache's size, and the public API."""
 
 import inspect
 import json
@@ -26,7 +26,8 @@ def test_cached_equals_uncached_broadcast_and_batched(model):
     assert cached.abs().mean() > 1e-2  # a perturbed model does not output zeros
     per_query = latents(5, 3, seed=7)
     torch.testing.assert_close(
-        model.velocity(x, t, a, h, model.build_cache(per_query)), model.velocity_uncached(x, t, a, h, per_query), **TIGHT
+        model.velocity(x, t, a, h, model.build_cache(per_query)), model.velocity_uncached(x, t, a, h, per_query),
+        **TIGHT
     )
 
 
@@ -76,9 +77,11 @@ def test_cached_linear_query_cost_does_not_grow_with_history():
 
     short, long = latents(1, 2), latents(1, 16)
     cache_short, cache_long = model.build_cache(short), model.build_cache(long)
-    assert flops(lambda: model.velocity(x, t, a, h, cache_short)) == flops(lambda: model.velocity(x, t, a, h, cache_long)) > 0
+    assert (flops(lambda: model.velocity(x, t, a, h, cache_short))
+            == flops(lambda: model.velocity(x, t, a, h, cache_long)) > 0)
     # the counter does see history work: recomputing it costs more with a longer history
-    assert flops(lambda: model.velocity_uncached(x, t, a, h, short)) < flops(lambda: model.velocity_uncached(x, t, a, h, long))
+    assert (flops(lambda: model.velocity_uncached(x, t, a, h, short))
+            < flops(lambda: model.velocity_uncached(x, t, a, h, long)))
 
 
 @torch.no_grad()
@@ -154,7 +157,8 @@ def test_fork_shares_storage_then_each_candidate_appends_its_own(model):
     for i in range(3):
         own = torch.cat([window[:, 1:], predicted[i : i + 1, None]], 1)
         torch.testing.assert_close(
-            model.velocity(x, t, a, h, forks)[i], model.velocity_uncached(x[i : i + 1], t[i : i + 1], a[i : i + 1], h[i : i + 1], own)[0], **TIGHT
+            model.velocity(x, t, a, h, forks)[i],
+            model.velocity_uncached(x[i : i + 1], t[i : i + 1], a[i : i + 1], h[i : i + 1], own)[0], **TIGHT
         )
     torch.testing.assert_close(model.velocity(x, t, a, h, cache), model.velocity(x, t, a, h, model.build_cache(window)))
 
@@ -265,7 +269,8 @@ def test_yaw_warp_anchor_turns_with_the_action_and_is_the_last_frame_without_a_t
 
 
 def test_old_checkpoint_configs_keep_the_plain_anchor():
-    cfg = ModelConfig.from_dict({k: v for k, v in ModelConfig().to_dict().items() if k not in ("anchor", "fov_degrees")})
+    cfg = ModelConfig.from_dict({k: v for k, v in ModelConfig().to_dict().items()
+                                 if k not in ("anchor", "fov_degrees")})
     assert cfg.anchor == "last" and WorldModel(cfg).unseen is None
     with pytest.raises(NwmError, match="anchor"):
         ModelConfig(anchor="sideways")

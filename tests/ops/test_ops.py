@@ -209,7 +209,8 @@ def test_yaw_warp_is_the_identity_without_a_turn_and_sees_less_the_more_it_turns
     assert seen[0] == G and G > seen[1] > seen[2] > 0 and seen[4] == 0
     torch.testing.assert_close(seen[2], seen[3])  # left and right lose the same amount
     # a left turn keeps the old view's left part and moves it right; the new left side is all new
-    assert matrix[2, : G // 2 - 1].sum() == 0 and matrix[2, :, -4:].sum() == 0 and matrix[2, -1, : G // 2 + 1].sum() > 0.99
+    assert (matrix[2, : G // 2 - 1].sum() == 0 and matrix[2, :, -4:].sum() == 0
+            and matrix[2, -1, : G // 2 + 1].sum() > 0.99)
 
 
 def test_yaw_warp_of_a_rendered_view_predicts_the_turned_view():
@@ -224,7 +225,8 @@ def test_yaw_warp_of_a_rendered_view_predicts_the_turned_view():
     world, poses = synthetic_run(920_001, 12)
     for degrees in (10.0, -25.0):
         turn = np.radians(degrees)
-        views = pixel.encode(Renderer(world).render(np.stack([poses[6], poses[6] + [0, 0, turn], poses[6] - [0, 0, turn]])))
+        views = pixel.encode(Renderer(world).render(np.stack([poses[6], poses[6] + [0, 0, turn],
+                                                              poses[6] - [0, 0, turn]])))
         tokens = views.flatten(-2).transpose(-1, -2)  # (3, P, C)
         matrix = yaw_warp_matrix(torch.tensor([turn]), G, 73.74)
         seen = matrix.sum(-1)[0] > 0.999

@@ -23,7 +23,8 @@ def latents(*shape, seed: int = 0) -> torch.Tensor:
 
 def queries(n: int, seed: int = 1):
     g = torch.Generator().manual_seed(seed)
-    return latents(n, seed=seed), torch.rand(n, generator=g), torch.randn(n, 3, generator=g), 0.25 + 2 * torch.rand(n, generator=g)
+    return (latents(n, seed=seed), torch.rand(n, generator=g), torch.randn(n, 3, generator=g),
+            0.25 + 2 * torch.rand(n, generator=g))
 
 
 @pytest.fixture(autouse=True)

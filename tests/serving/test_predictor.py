@@ -1,0 +1,76 @@
+"""Predictor: the rolling history, request validation, and float32 vs bfloat16 serving."""
+
+import numpy as np
+import pytest
+import torch
+
+from nwm_core.errors import RequestError
+from nwm_core.model import ModelConfig, WorldModel
+from nwm_core.representation import load_representation
+from nwm_core.serving import Predictor
+from nwm_core.trained_model import TrainedModel
+
+HISTORY = 3
+
+
+@pytest.fixture(scope="module")
+def trained() -> TrainedModel:
+    """A tiny model on the pixel representation with every weight perturbed (no zero-initialised gate hides a path)."""
+    torch.manual_seed(0)
+    representation = load_representation("pixel")
+    model = WorldModel(ModelConfig.preset("tiny", latent_channels=representation.channels)).eval()
+    with torch.no_grad():
+        for p in model.parameters():
+            p.add_(torch.randn_like(p) * 0.05)
+    serving = {"history_frames": HISTORY, "euler_steps": 2, "action_prior": "go_stanford"}
+    return TrainedModel(model, representation, "pixel", serving)
+
+
+def frames(count: int, seed: int = 0) -> np.ndarray:
+    return np.random.default_rng(seed).integers(0, 256, (count, 64, 64, 3), dtype=np.uint8)
+
+
+def filled(trained: TrainedModel, dtype: str, count: int = 4) -> Predictor:
+    predictor = Predictor(trained, dtype=dtype)
+    for i, frame in enumerate(frames(count)):
+        predictor.add_frame(frame, i * 250_000_000, np.array([0.1 * i, 0.0, 0.0]))
+    return predictor
+
+
+def actions(n: int = 5, steps: int = 4) -> np.ndarray:
+    return (np.random.default_rng(1).normal(size=(n, steps, 3)) * 0.1).astype(np.float32)
+
+
+def test_bfloat16_serving_agrees_with_float32_and_leaves_the_trained_model_float32(trained):
+    full, half = filled(trained, "float32"), filled(trained, "bfloat16")
+    assert full.model is trained.model and half.model.dtype == torch.bfloat16
+    assert trained.model.dtype == torch.float32
+    expected = full.predict(actions(), return_frames=False).latents
+    got = half.predict(actions(), return_frames=False).latents
+    assert got.dtype == torch.float32  # latents in and out stay float32
+    error = ((got - expected).norm() / expected.norm()).item()
+    assert error < 0.02, error  # the bound of tests/model/test_precision.py, through the whole request
+    assert "bfloat16" in half.describe() and "float32" in full.describe()
+
+
+def test_the_window_fills_then_slides_one_frame_at_a_time(trained):
+    predictor = Predictor(trained, dtype="float32")
+    for i, frame in enumerate(frames(HISTORY + 2)):
+        predictor.add_frame(frame, i * 250_000_000)
+        assert predictor.history_length == min(i + 1, HISTORY)
+        assert predictor.snapshot().cache.length == HISTORY  # filled by repeating the first frame
+    assert predictor.snapshot().stamp_ns == (HISTORY + 1) * 250_000_000
+
+
+def test_requests_before_any_frame_and_malformed_actions_are_refused_with_reasons(trained):
+    predictor = Predictor(trained, dtype="float32")
+    with pytest.raises(RequestError, match="not ready"):
+        predictor.predict(actions())
+    predictor = filled(trained, "float32")
+    with pytest.raises(RequestError, match=r"\(N, S, 3\)"):
+        predictor.predict(np.zeros((5, 3), np.float32))
+    bad = actions()
+    bad[2, 1, 0] = np.nan
+    with pytest.raises(RequestError, match="NaN"):
+        predictor.predict(bad)
+    assert predictor.predict(actions(), return_frames=False).latents.shape[0] == 5  # and it still serves
