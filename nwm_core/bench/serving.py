@@ -39,6 +39,8 @@ def add_arguments(parser) -> None:
     parser.add_argument("--threads", type=int, help="torch threads (default: torch's choice)")
     parser.add_argument("--seed", type=int, default=0)
     parser.add_argument("--json", type=Path, help="also write the figures here")
+    parser.add_argument("--profile", type=Path, help="also write torch.profiler's operator table of one predict "
+                        "request per dtype here (markdown)")
 
 
 def _requests(predictor: Predictor, args, frame: np.ndarray, actions: np.ndarray):
@@ -79,15 +81,26 @@ def measure(args) -> dict:
     for row in rows:
         row["speedup_vs_" + reference] = next(r["median_s"] for r in rows if r["dtype"] == reference
                                               and r["request"] == row["request"]) / row["median_s"]
+    profiles = {name: _profile(calls[name]["predict"]) for name in args.dtypes} if args.profile else {}
     outputs = {name: calls[name]["predict"]().float() for name in args.dtypes}
     difference = {name: float((outputs[name] - outputs[reference]).norm() / outputs[reference].norm())
                   for name in args.dtypes}
     return {
         "model": describe(trained), "serving": trained.serving, "candidates": args.candidates, "steps": args.steps,
-        "rows": rows, "relative_difference_vs_" + reference: difference,
+        "rows": rows, "relative_difference_vs_" + reference: difference, "profiles": profiles,
         "machine": {"cpu_count": os.cpu_count(), "threads": torch.get_num_threads(), "torch": torch.__version__,
                     "platform": platform.platform()},
     }
+
+
+def _profile(call, rows: int = 20) -> str:
+    """torch.profiler's operator table (self CPU time) of one call."""
+    from torch.profiler import ProfilerActivity, profile
+
+    with profile(activities=[ProfilerActivity.CPU], record_shapes=True) as prof:
+        call()
+    return prof.key_averages(group_by_input_shape=True).table(sort_by="self_cpu_time_total", row_limit=rows,
+                                                              max_name_column_width=48, max_shapes_column_width=60)
 
 
 def markdown(report: dict) -> str:
@@ -108,8 +121,13 @@ def markdown(report: dict) -> str:
 def run(args) -> int:
     report = measure(args)
     print(markdown(report))
+    if args.profile:
+        args.profile.parent.mkdir(parents=True, exist_ok=True)
+        args.profile.write_text("\n".join(f"## predict, {name}\n\n```\n{table}\n```\n"
+                                          for name, table in report["profiles"].items()))
+        print(f"wrote {args.profile}")
     if args.json:
         args.json.parent.mkdir(parents=True, exist_ok=True)
-        args.json.write_text(json.dumps(report, indent=2) + "\n")
+        args.json.write_text(json.dumps({k: v for k, v in report.items() if k != "profiles"}, indent=2) + "\n")
         print(f"\nwrote {args.json}")
     return 0
