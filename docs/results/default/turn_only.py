@@ -49,8 +49,7 @@ def main() -> None:
     for h in HORIZONS:
         scores = {name: score_fan(starts, p, trained.representation, h, image_metrics=False)
                   for name, p in predictors.items()}
-        for pair, (i, j) in [("pooled", None), *PAIRS.items()]:
-            chosen = list(PAIRS.values()) if pair == "pooled" else [(i, j)]
+        for pair, chosen in [("pooled", list(PAIRS.values())), *((p, [ij]) for p, ij in PAIRS.items())]:
             cells = [pair_accuracy(s.cross, s.episodes, chosen) for s in scores.values()]
             turn = f" (±{abs(FAN[chosen[0][0]].yaw_degrees) * h:g}°)" if pair != "pooled" else ""
             print(f"| {h:g} s | {pair}{turn} | " + " | ".join(
