@@ -52,7 +52,8 @@ class WorldModel(nn.Module):
         self.register_buffer("pos", sincos_2d(cfg.grid, dim), persistent=False)
         self.register_buffer("head_pos", sincos_2d(cfg.grid, cfg.head_width), persistent=False)
         self.cond = ConditionEmbed(dim, cfg.fourier_features, cfg.fourier_scale)
-        self.context_blocks = nn.ModuleList(ContextBlock(dim, cfg.heads, cfg.mlp_ratio) for _ in range(cfg.context_depth))
+        self.context_blocks = nn.ModuleList(ContextBlock(dim, cfg.heads, cfg.mlp_ratio)
+                                            for _ in range(cfg.context_depth))
         self.blocks = nn.ModuleList(target_block(cfg, s, c) for s, c in cfg.schedule())
         self.norm = nn.LayerNorm(dim)
         self.head = DDTHead(cfg)
@@ -152,7 +153,8 @@ class WorldModel(nn.Module):
     def check_latents(self, x: torch.Tensor, ndim: int, name: str) -> None:
         c, g = self.cfg.latent_channels, self.cfg.grid
         if x.ndim != ndim or tuple(x.shape[-3:]) != (c, g, g):
-            raise RequestError(f"{name} must have shape ({'B, H, ' if ndim == 5 else 'N, '}{c}, {g}, {g}), got {tuple(x.shape)}")
+            leading = "B, H, " if ndim == 5 else "N, "
+            raise RequestError(f"{name} must have shape ({leading}{c}, {g}, {g}), got {tuple(x.shape)}")
 
     def _check_query(self, x_t, t, action, horizon, batch: int) -> None:
         self.check_latents(x_t, 4, "x_t")
