@@ -1,12 +1,17 @@
 """`nwm_follower`: closes the loop between nwm_node's plans and a robot's `cmd_vel`.
 
-Every `replan_period_s` it sends the latest goal image (a latched topic, nwm_sim's
-`~/goal_image` by default) to nwm_node's `plan_trajectory`; it then asks `predict_futures` how close standing still
-would get, and arrives (stops for good) when that is at least `stop_margin` closer to the goal
-than the plan. Otherwise it executes the plan's first `execute_steps` 0.25 s steps as
-`cmd_vel` at `control_rate_hz` (`nwm_core.sim.PlanFollower`, the logic `nwm nav-eval` runs)
-and stands still when they run out before the next plan arrives. One request is in flight at
-a time: on a slow CPU the plan period is the planning time, not the timer's.
+Every `replan_period_s` it checks whether it has arrived and otherwise sends the latest goal
+image (a latched topic, nwm_sim's `~/goal_image` by default) to nwm_node's `plan_trajectory`.
+Arrival is `nav-eval`'s rule (`nwm_core.planning.arrival.ViewArrival`): the newest camera frame (`image_topic`)
+scores at most `stop_threshold` against the goal by CEM's own pooled goal score, with the
+encoder of `checkpoint` (nwm_node's checkpoint: the same encoder nwm_node plans with). It then
+stops for good. Otherwise it executes the plan's first `execute_steps` 0.25 s steps as `cmd_vel`
+at `control_rate_hz` (`nwm_core.sim.PlanFollower`, the logic `nwm nav-eval` runs) and stands
+still when they run out before the next plan arrives. One request is in flight at a time: on a
+slow CPU the plan period is the planning time, not the timer's.
+
+(`nwm nav-eval` can also arrive when CEM's stop candidate beats its plan by `--stop-margin`;
+its default turns that off, and PlanTrajectory's result does not carry the stop candidate's score.)
 
     nwm_follower --ros-args -p goal_topic:=/my_goal_image -p replan_period_s:=2.0
 
@@ -22,12 +27,15 @@ import numpy as np
 from geometry_msgs.msg import Twist
 from rclpy.action import ActionClient
 from rclpy.node import Node
+from rclpy.qos import qos_profile_sensor_data
 from sensor_msgs.msg import Image
 
+from nwm_core.errors import NwmError
+from nwm_core.planning.arrival import STOP_THRESHOLD, ViewArrival
 from nwm_core.sim.follower import PlanFollower
+from nwm_core.trained_model import load_trained_model
 from nwm_msgs.action import PlanTrajectory
-from nwm_msgs.srv import PredictFutures
-from nwm_ros.conversions import array_to_action_sequence
+from nwm_ros.conversions import image_to_rgb
 from nwm_ros.executor import run_node
 from nwm_ros.parameters import float_range, int_range, read_only
 from nwm_ros.sim import LATCHED
@@ -35,7 +43,9 @@ from nwm_ros.sim import LATCHED
 PARAMETERS = {
     "goal_topic": ("/nwm_sim/goal_image", read_only("latched sensor_msgs/Image topic with the goal view")),
     "plan_action": ("/nwm_node/plan_trajectory", read_only("nwm_node's PlanTrajectory action")),
-    "predict_service": ("/nwm_node/predict_futures", read_only("nwm_node's PredictFutures service (the stop check)")),
+    "image_topic": ("image", read_only("camera topic (sensor_msgs/Image, raw) whose newest frame decides arrival")),
+    "checkpoint": ("", read_only("world-model checkpoint whose encoder scores the view (nwm_node's); "
+                                 "empty = the embedded default")),
     "replan_period_s": (1.0, float_range("seconds between plan requests (one in flight at a time)", 0.1, 60.0)),
     "execute_steps": (4, int_range("0.25 s plan steps executed before standing still for the next plan", 1, 64)),
     "control_rate_hz": (20.0, float_range("cmd_vel publishing rate", 1.0, 200.0)),
@@ -43,9 +53,11 @@ PARAMETERS = {
     "top_k": (0, int_range("CEM elites; 0 = nwm_node's default", 0, 4096)),
     "iterations": (0, int_range("CEM updates; 0 = nwm_node's default", 0, 100)),
     "euler_steps": (0, int_range("Euler steps; 0 = nwm_node's default", 0, 200)),
-    "stop_margin": (0.0, float_range("arrive when standing still is predicted this much closer to the goal than the "
-                                      "plan (goal distances lie in 0..2, so 2 never arrives)", -2.0, 2.0)),
+    "stop_threshold": (STOP_THRESHOLD, float_range("arrive when the newest view's pooled goal score is at most this "
+                                                   "(nav-eval's --stop-threshold; scores lie in 0..2, so a negative "
+                                                   "value never arrives)", -1.0, 2.0)),
 }
+MAX_IMAGE_BYTES = 64 << 20
 
 
 class FollowerNode(Node):
@@ -55,14 +67,17 @@ class FollowerNode(Node):
             self.declare_parameter(name, default, descriptor)
         self.follower = PlanFollower(self.param("execute_steps"))
         self.goal: Image | None = None
+        self.view: ViewArrival | None = None  # the goal's arrival rule, once a goal image came
+        self.frame: Image | None = None  # the newest camera frame
+        self.encode = load_trained_model(self.param("checkpoint") or None).representation.encode
         self.arrived, self.halted = False, False
         self.idle = threading.Event()  # set while no request is in flight
         self.idle.set()
         self.plans, self.failures = 0, 0
         self.cmd_vel = self.create_publisher(Twist, "cmd_vel", 10)
         self.create_subscription(Image, self.param("goal_topic"), self.on_goal, LATCHED)
+        self.create_subscription(Image, self.param("image_topic"), self.on_image, qos_profile_sensor_data)
         self.planner = ActionClient(self, PlanTrajectory, self.param("plan_action"))
-        self.predictor = self.create_client(PredictFutures, self.param("predict_service"))
         self.create_timer(self.param("replan_period_s"), self.request_plan)
         self.create_timer(1.0 / self.param("control_rate_hz"), self.publish_command)
 
@@ -74,12 +89,38 @@ class FollowerNode(Node):
 
     def on_goal(self, message: Image) -> None:
         """A new goal image starts a new approach."""
-        self.goal, self.arrived = message, False
+        try:
+            view = ViewArrival(self.encode, image_to_rgb(message, MAX_IMAGE_BYTES, "goal image"),
+                               self.param("stop_threshold"))
+        except NwmError as error:
+            self._failed(f"goal image refused: {error}")
+            return
+        self.goal, self.view, self.arrived = message, view, False
+
+    def on_image(self, message: Image) -> None:
+        self.frame = message  # scored only when a plan is due
+
+    def _arrived_by_view(self) -> bool:
+        """nav-eval's CEM rule: the newest view's pooled goal score at most stop_threshold."""
+        if self.frame is None:
+            return False
+        try:
+            score = self.view.observe(image_to_rgb(self.frame, MAX_IMAGE_BYTES, "camera image"))
+        except NwmError as error:
+            self._failed(f"camera frame refused: {error}")
+            return False
+        if not self.view.arrived:
+            return False
+        self.arrived = True
+        self.follower.stop()
+        self.get_logger().info(f"arrived: the view scores {score:.3f} against the goal "
+                               f"(stop_threshold {self.view.threshold})")
+        return True
 
     def request_plan(self) -> None:
         if self.arrived or self.halted or self.goal is None or not self.idle.is_set():
             return
-        if not self.planner.server_is_ready():
+        if self._arrived_by_view() or not self.planner.server_is_ready():
             return
         self.idle.clear()
         goal = PlanTrajectory.Goal(goal_image=self.goal, num_candidates=self.param("num_candidates"),
@@ -99,24 +140,11 @@ class FollowerNode(Node):
         if not result.success:
             self._failed(f"plan failed: {result.message}")
             return
-        actions = np.array([(s.dx, s.dy, s.dtheta) for s in result.actions.steps], dtype=np.float64)
-        stop = PredictFutures.Request(candidates=[array_to_action_sequence(np.zeros_like(actions))], goal=self.goal,
-                                      euler_steps=self.param("euler_steps"), return_frames=False)
-        self.predictor.call_async(stop).add_done_callback(lambda f: self.on_stop_score(f, actions, result.score))
-
-    def on_stop_score(self, future, actions: np.ndarray, plan_score: float) -> None:
-        response = future.result()
         self.idle.set()
-        if not response.success:
-            self._failed(f"stop check failed: {response.message}")
-            return
         self.plans += 1
-        if response.scores[0] <= plan_score - self.param("stop_margin"):
-            self.arrived = True
-            self.follower.stop()
-            self.get_logger().info(f"arrived: standing still scores {response.scores[0]:.3f}, "
-                                   f"the plan {plan_score:.3f}")
+        if self.arrived or self.halted:
             return
+        actions = np.array([(s.dx, s.dy, s.dtheta) for s in result.actions.steps], dtype=np.float64)
         self.follower.accept(actions, self.now_s())
 
     def halt(self, timeout_s: float = 60.0) -> bool:

@@ -22,6 +22,7 @@ import numpy as np
 
 from nwm_core.data.splits import NAV_SEED
 from nwm_core.data.trajectory import STEP_SECONDS
+from nwm_core.planning.arrival import STOP_THRESHOLD
 
 
 
@@ -32,8 +33,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--replan-period", type=float, default=1.0, help="seconds between plan requests")
     parser.add_argument("--execute-steps", type=int, default=4, help="0.25 s plan steps executed per plan")
     parser.add_argument("--candidates", type=int, default=0, help="CEM candidates (0 = nwm_node's default)")
-    parser.add_argument("--stop-margin", type=float, default=0.0,
-                        help="see nwm_follower's stop_margin (2 = never arrive)")
+    parser.add_argument("--stop-threshold", type=float, default=STOP_THRESHOLD,
+                        help="arrive when the view's pooled goal score is at most this (nav-eval's rule; -1 = never)")
     parser.add_argument("--success-m", type=float, default=0.5)
     parser.add_argument("--success-deg", type=float, default=30.0)
     parser.add_argument("--out", type=Path, default=Path("out/navigate"), help="folder for the episode picture")
@@ -64,7 +65,8 @@ class Navigation:
             self.model = NwmNode(context=context, parameter_overrides=overrides(
                 {"checkpoint": checkpoint, "image_topic_type": "raw"}))
             self.nodes.append(self.model)
-            self.follower = FollowerNode(context=context, parameter_overrides=overrides(follower_parameters))
+            self.follower = FollowerNode(context=context, parameter_overrides=overrides(
+                {"checkpoint": checkpoint, **(follower_parameters or {})}))  # nwm_node's encoder scores the view
             self.nodes.append(self.follower)
             for node in self.nodes:
                 self.executor.add_node(node)
@@ -93,7 +95,7 @@ def run(args: argparse.Namespace) -> int:
     from rclpy.context import Context
 
     from nwm_core.checkpoint import read_checkpoint
-    from nwm_core.evaluate.navigation_plot import plot_episode
+    from nwm_core.sim.pictures import plot_episode
     from nwm_core.sim.tasks import pose_error
     from nwm_core.trained_model import DEFAULT_CHECKPOINT
 
@@ -101,7 +103,7 @@ def run(args: argparse.Namespace) -> int:
     context = Context()
     rclpy.init(context=context, domain_id=args.domain_id)
     follower = {"replan_period_s": args.replan_period, "execute_steps": args.execute_steps,
-                "num_candidates": args.candidates, "stop_margin": args.stop_margin}
+                "num_candidates": args.candidates, "stop_threshold": args.stop_threshold}
     try:
         navigation = Navigation(context, args.seed, args.checkpoint, follower)
         sim, task = navigation.sim, navigation.sim.task

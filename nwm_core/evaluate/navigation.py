@@ -13,10 +13,12 @@ Predictor, CEM and follower logic as `nwm navigate` through nwm_node, but in-pro
 clock paused while the model computes, so results are deterministic and fast. CEM's samples are
 centred on the robot's odometry twist (half; half on the prior), and keeping it and standing still are always among its
 candidates. The planner stops the episode (arrives) when the camera's current view is within
-`--stop-threshold` of the goal image by CEM's goal score, or when standing still scores at least
-`--stop-margin` better (lower) than its plan. The threshold is the rule that works: the model's
-prediction of standing still is a sharp copy of the view while its predictions of motion are
-smoother, so by the pooled score standing still loses near the goal and can win far from it.
+`--stop-threshold` of the goal image by CEM's goal score (`planning.arrival.ViewArrival`, nwm_follower's rule
+too), or, when `--stop-margin` is below its default 2 (off), when standing still scores that much
+better (lower) than its plan. The threshold is the rule that works: the model's prediction of
+standing still is a sharp copy of the view while its predictions of motion are smoother, so by the
+pooled score standing still loses near the goal and can win far from it. Both defaults were chosen
+on the tuning split (`--split tuning`, 20 episodes per setting).
 
 Methods, all through the same loop: cem; random (CEM's own samples with random scores, and
 a stop candidate among them: what the model's scores add); constant_velocity (keeps the
@@ -45,12 +47,13 @@ from nwm_core.data.synth.render import Camera
 from nwm_core.data.synth.world import World
 from nwm_core.data.trajectory import STEP_SECONDS
 from nwm_core.errors import DataError
-from nwm_core.evaluate.bootstrap import bootstrap_mean
-from nwm_core.planning import PRIORS, PlanConfig, pooled_goal_distance
+from nwm_core.evaluate.bootstrap import interval
+from nwm_core.planning import PRIORS, PlanConfig
 from nwm_core.planning.samplers import (
     first_round_knots, fixed_knots, initial_knots, knots_to_steps, sample_knots, velocity_step,
 )
 from nwm_core.serving import Predictor
+from nwm_core.planning.arrival import STOP_THRESHOLD, ViewArrival
 from nwm_core.sim.follower import OracleSteering, PlanFollower
 from nwm_core.sim.robot import Limits, SimRobot
 from nwm_core.sim.tasks import NavigationTask, navigation_task, pose_error
@@ -73,8 +76,8 @@ class NavSettings:
     top_k: int = 3
     iterations: int = 1
     euler_steps: int = 0  # 0 = the checkpoint's serving default
-    stop_margin: float = 0.1
-    stop_threshold: float = 0.06  # goal score of the current view (pooled 4 x 4 and 2 x 2, see planning.cem)
+    stop_margin: float = 2.0  # off (goal scores lie in 0..2): on the tuning split it only ever stopped short
+    stop_threshold: float = STOP_THRESHOLD  # goal score of the current view (pooled 4 x 4 and 2 x 2, see planning.cem)
     success_m: float = 0.5
     success_deg: float = 30.0
     camera_width: int = 128
@@ -95,6 +98,7 @@ class Replanning:
         self.follower = PlanFollower(settings.execute_steps)
         self.ticks_per_plan = max(1, round(settings.replan_period_s / settings.control_dt))
         self.arrived, self.plan_calls, self.plan_s = False, 0, 0.0
+        self.stop_reason = None  # why it arrived: "view" (ViewArrival) or "stop_candidate"
 
     def act(self, tick: int, robot: SimRobot, frame: np.ndarray | None) -> tuple[float, float, bool]:
         now = tick * self.settings.control_dt
@@ -119,29 +123,32 @@ class Replanning:
 
 
 class CemPolicy(Replanning):
-    """CEM toward the goal image through the Predictor, exactly as nwm_node's plan_trajectory runs it."""
+    """CEM toward the goal image through the Predictor, exactly as nwm_node's plan_trajectory runs it; arrives by
+    `ViewArrival` (nwm_follower's rule) or when CEM's stop candidate beats its plan by `stop_margin`."""
 
     uses_camera = True
 
     def __init__(self, predictor: Predictor, goal_rgb: np.ndarray, settings: NavSettings):
         super().__init__(settings)
         self.predictor, self.goal_rgb = predictor, goal_rgb
-        self.goal_latent = predictor.encode(goal_rgb)
-        self.view_score = float("inf")  # goal score of the newest camera frame
+        self.view = ViewArrival(predictor.representation.encode, goal_rgb, settings.stop_threshold)
 
     def observe(self, now: float, robot: SimRobot, frame: np.ndarray) -> None:
         self.predictor.add_frame(frame, int(round(now * 1e9)), robot.pose)
-        pools = PlanConfig().goal_pools
-        self.view_score = pooled_goal_distance(self.predictor.encode(frame)[None], self.goal_latent, pools).item()
+        self.view.observe(frame)
 
     def replan(self, robot: SimRobot) -> np.ndarray | None:
         s = self.settings
-        if self.view_score <= s.stop_threshold:
+        if self.view.arrived:
+            self.stop_reason = "view"
             return None
         plan = self.predictor.plan(self.goal_rgb, num_candidates=s.candidates, top_k=s.top_k, iterations=s.iterations,
                                    euler_steps=s.euler_steps or None, velocity=tuple(robot.twist))
         self.plan_s += plan.compute_ms / 1e3
-        return None if plan.stop_score <= plan.score - s.stop_margin else plan.actions
+        if plan.stop_score <= plan.score - s.stop_margin:
+            self.stop_reason = "stop_candidate"
+            return None
+        return plan.actions
 
 
 class RandomPolicy(Replanning):
@@ -154,17 +161,17 @@ class RandomPolicy(Replanning):
         super().__init__(settings)
         self.config, self.generator_seed = config, generator_seed
         self.rng = np.random.default_rng((seed, 1))
-        self.encode, self.uses_camera = encode, encode is not None
-        self.goal_latent = encode(goal_rgb[None])[0] if self.uses_camera else None
-        self.view_score = float("inf")
+        self.uses_camera = encode is not None
+        self.view = ViewArrival(encode, goal_rgb, settings.stop_threshold, config.goal_pools) if self.uses_camera \
+            else None
 
     def observe(self, now: float, robot: SimRobot, frame: np.ndarray) -> None:
-        latent = self.encode(frame[None])
-        self.view_score = pooled_goal_distance(latent, self.goal_latent, self.config.goal_pools).item()
+        self.view.observe(frame)
 
     def replan(self, robot: SimRobot) -> np.ndarray | None:
         c, velocity = self.config, tuple(robot.twist)
-        if self.view_score <= self.settings.stop_threshold:
+        if self.view is not None and self.view.arrived:
+            self.stop_reason = "view"
             return None
         generator = torch.Generator().manual_seed(self.generator_seed)
         fixed = fixed_knots(velocity_step(velocity, c.step_seconds), c.sampler)  # keep, stop: CEM's last two rows
@@ -177,6 +184,7 @@ class RandomPolicy(Replanning):
             knots = torch.cat([samples, fixed])
             order = torch.from_numpy(self.rng.permutation(c.candidates))
             if len(fixed) and order[0] == c.candidates - 1:  # the stop candidate ranked first
+                self.stop_reason = "stop_candidate"
                 return None
             elite = order[: c.top_k]
             mean, std = knots[elite].mean(0), knots[elite].std(0, correction=0)
@@ -242,6 +250,7 @@ def run_episode(world: World, task: NavigationTask, policy, settings: NavSetting
             "duration_s": robot.time_s, "path_m": robot.distance_m, "shortest_m": shortest,
             "spl": float(success) * shortest / max(robot.distance_m, shortest), "collisions": robot.collisions,
             "final_m": final_m, "final_deg": final_deg, "plan_calls": policy.plan_calls, "plan_s": policy.plan_s,
+            "stop_reason": getattr(policy, "stop_reason", None),
             "poses": np.round(np.array(poses + [robot.pose]), 4).tolist()}
 
 
@@ -265,12 +274,12 @@ LABELS = {"cem": "CEM", "random": "random-best CEM", "constant_velocity": "const
 
 
 def _interval(values, episodes) -> dict | None:
+    """`bootstrap.interval` over the finite values (time to goal exists only for reached episodes), with n."""
     values = np.asarray(values, dtype=np.float64)
     keep = np.isfinite(values)
     if not keep.any():
         return None
-    mean, low, high = bootstrap_mean(values[keep], np.asarray(episodes)[keep])
-    return {"mean": mean, "low": low, "high": high, "n": int(keep.sum())}
+    return {**interval(values[keep], np.asarray(episodes)[keep]), "n": int(keep.sum())}
 
 
 def summarise(records: list[dict], methods: list[str]) -> dict:
@@ -334,7 +343,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--iterations", type=int, default=defaults.iterations, help="CEM updates")
     parser.add_argument("--euler-steps", type=int, default=0, help="0 = the checkpoint's serving value")
     parser.add_argument("--stop-margin", type=float, default=defaults.stop_margin,
-                        help="arrive when standing still is predicted this much closer to the goal than the plan")
+                        help="arrive when standing still is predicted this much closer to the goal than the plan "
+                             "(2, the default: never)")
     parser.add_argument("--stop-threshold", type=float, default=defaults.stop_threshold,
                         help="arrive when the current view's goal score is at most this (CEM's pooled score)")
     parser.add_argument("--gif-episodes", type=int, default=1, help="animated GIFs of the first N episodes' CEM run")
@@ -375,7 +385,7 @@ def load_records(out: Path, identity: dict) -> list[dict]:
 
 
 def run(args: argparse.Namespace) -> int:
-    from nwm_core.evaluate.navigation_plot import episode_gif, plot_episode  # matplotlib only here
+    from nwm_core.sim.pictures import episode_gif, plot_episode  # matplotlib only here
 
     torch.set_num_threads(args.threads)
     settings, methods = _settings_and_methods(args)

@@ -137,7 +137,8 @@ def plan(model, cache, goal_latent: torch.Tensor, config: PlanConfig = PlanConfi
         latents = predict(model, cache, actions, config.mode, config.euler_steps, generator, config.step_seconds)
         t1 = time.perf_counter()
         if latents.shape[1:] != goal_latent.shape:
-            raise RequestError(f"goal latent is {tuple(goal_latent.shape)}, the model predicts {tuple(latents.shape[1:])}")
+            raise RequestError(f"goal latent is {tuple(goal_latent.shape)}, "
+                               f"the model predicts {tuple(latents.shape[1:])}")
         scores = pooled_goal_distance(latents, goal_latent.to(latents), config.goal_pools)
         timings["sampling_s"] += t1 - t0
         timings["scoring_s"] += time.perf_counter() - t1

@@ -3,8 +3,9 @@
 `PlanFollower` is the logic behind the ROS follower node and `nwm nav-eval` alike: it
 executes the first steps of the latest plan as unicycle twists, each for one 0.25 s step,
 timed from when the plan arrived, and stops when they run out (a late plan never makes the
-robot drive on blind). `OracleSteering` knows the goal pose and the shortest path: it is
-the upper bound the planner is compared against, run through the same loop.
+robot drive on blind); `planning.arrival.ViewArrival` says when to stop. `OracleSteering` knows
+the goal pose and the shortest path: it is the upper bound the planner is compared against, run
+through the same loop.
 """
 
 from __future__ import annotations

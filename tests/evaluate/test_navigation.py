@@ -74,7 +74,7 @@ def test_planners_arrive_when_the_view_is_the_goal_and_tuning_has_its_own_seeds(
     for method in ("cem", "random"):
         record = run_episode(world, at_goal, make_policy(method, world, at_goal, settings, trained), settings, method)
         assert record["arrived"] and record["plan_calls"] == 1 and record["path_m"] == 0.0, method
-        assert record["success"]
+        assert record["success"] and record["stop_reason"] == "view"
 
     assert SPLITS == {"test": NAV_SEED, "tuning": NAV_TUNING_SEED} and NAV_TUNING_SEED >= NAV_SEED + 10_000
     out = tmp_path / "tune"

@@ -39,10 +39,7 @@ COMMAND_LINE = ("argparse",)
 
 # (importer, imported): known violations in files being fixed by their owners; each must still occur,
 # so a fixed one has to leave this list.
-KNOWN_VIOLATIONS: dict[tuple[str, str], str] = {
-    ("nwm_ros.navigate", "nwm_core.evaluate.navigation_plot"):
-        "nwm_ros (an application) draws with evaluate's episode picture; the drawing belongs below both",
-}
+KNOWN_VIOLATIONS: dict[tuple[str, str], str] = {}  # (importer, imported) -> why it is tolerated for now
 
 
 def modules() -> dict[str, Path]:

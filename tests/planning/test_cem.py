@@ -9,7 +9,7 @@ import torch
 from nwm_core.errors import RequestError
 from nwm_core.data.trajectory import arc_action
 from nwm_core.planning import (
-    PlanConfig, compose_steps, goal_distance, plan, plan_from_history, pooled_goal_distance, predict,
+    PlanConfig, compose_steps, goal_distance, plan_from_history, pooled_goal_distance, predict,
 )
 from nwm_core.planning.samplers import knots_to_steps
 
@@ -35,7 +35,8 @@ def test_direct_and_rollout_predict_the_same_endpoint(world, history):
     direct = predict(world, cache, actions, "direct", 3, torch.Generator().manual_seed(1))
     rollout = predict(world, cache, actions, "rollout", 3, torch.Generator().manual_seed(2))
     torch.testing.assert_close(world.decode(direct), world.decode(rollout), atol=1e-3, rtol=0)
-    torch.testing.assert_close(world.decode(direct), torch.as_tensor(compose_steps(actions.double())[:, -1]), atol=1e-3, rtol=0)
+    endpoints = torch.as_tensor(compose_steps(actions.double())[:, -1])
+    torch.testing.assert_close(world.decode(direct), endpoints, atol=1e-3, rtol=0)
     assert world.forks == 1
     torch.testing.assert_close(cache.pose, torch.zeros(1, 3, dtype=torch.float64))  # shared history untouched
 

@@ -13,6 +13,7 @@ from __future__ import annotations
 import threading
 
 import numpy as np
+import pytest
 from nav_msgs.msg import Odometry
 from rclpy.node import Node
 
@@ -34,7 +35,7 @@ def test_node_sim_and_follower_drive_towards_a_goal_straight_ahead(ros_context, 
     assert segment_is_free(world, start[:2], goal[:2])  # an easy world: nothing between start and goal
 
     navigation = Navigation(ros_context, SEED, checkpoint,
-                            follower_parameters={"num_candidates": 16, "stop_margin": 2.0},  # never arrive early
+                            follower_parameters={"num_candidates": 16, "stop_threshold": -1.0},  # never arrive early
                             sim_parameters={"start_pose": start.tolist(), "goal_pose": goal.tolist(),
                                             "camera_width": 64, "camera_height": 48})
     watcher = Node("progress_watcher", context=ros_context)
@@ -56,3 +57,20 @@ def test_node_sim_and_follower_drive_towards_a_goal_straight_ahead(ros_context, 
     finally:
         navigation.close()
         watcher.destroy_node()
+
+
+def test_follower_arrives_without_planning_when_the_view_is_the_goal(ros_context, checkpoint):
+    _, task = navigation_task(SEED)
+    navigation = Navigation(ros_context, SEED, checkpoint, follower_parameters={"replan_period_s": 0.2},
+                            sim_parameters={"start_pose": task.goal.tolist(), "goal_pose": task.goal.tolist(),
+                                            "camera_width": 64, "camera_height": 48})
+    try:
+        deadline = threading.Event()
+        for _ in range(300):  # nav-eval's rule: the view's pooled goal score (0 here) under stop_threshold
+            if navigation.follower.arrived:
+                break
+            deadline.wait(0.1)
+        assert navigation.follower.arrived and navigation.follower.plans == 0
+        assert navigation.follower.view.score == pytest.approx(0.0, abs=1e-4)
+    finally:
+        navigation.close()
