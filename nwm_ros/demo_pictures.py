@@ -7,11 +7,11 @@ from pathlib import Path
 import matplotlib
 
 matplotlib.use("Agg")
-import matplotlib.pyplot as plt  # noqa: E402
-import numpy as np  # noqa: E402
+import matplotlib.pyplot as plt
+import numpy as np
 
-from nwm_core.data.trajectory import STEP_SECONDS  # noqa: E402
-from nwm_core.representation.base import centre_square  # noqa: E402
+from nwm_core.data.trajectory import STEP_SECONDS
+from nwm_core.representation.base import centre_square
 
 
 def _save(figure, path: Path) -> Path:

@@ -55,7 +55,8 @@ class Navigation:
         from nwm_ros.node import NwmNode
         from nwm_ros.sim import SimNode
 
-        overrides = lambda values: [Parameter(k, value=v) for k, v in (values or {}).items()]  # noqa: E731
+        def overrides(values):
+            return [Parameter(k, value=v) for k, v in (values or {}).items()]
         self.executor = ServingExecutor(context=context)
         self.nodes, self.follower, self.thread = [], None, None
         try:

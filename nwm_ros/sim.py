@@ -67,7 +67,8 @@ class SimNode(Node):
         super().__init__("nwm_sim", **kwargs)
         for name, (default, descriptor) in PARAMETERS.items():
             self.declare_parameter(name, default, descriptor)
-        p = lambda name: self.get_parameter(name).value  # noqa: E731
+        def p(name):
+            return self.get_parameter(name).value
         if p("min_goal_m") > p("max_goal_m"):
             raise NwmError(f"min_goal_m {p('min_goal_m')} is above max_goal_m {p('max_goal_m')}")
         rates = {name: p(name) for name in ("camera_rate_hz", "odom_rate_hz")}

@@ -233,7 +233,7 @@ def _worker(task: str, spec: dict, conn, memory_bytes: int | None) -> None:
     try:
         result = {"cell": _cell, "matmul": _matmul}[task](spec, lambda: conn.send("ready"))
         conn.send({"status": "ok", **result})
-    except BaseException as error:  # noqa: BLE001 - every failure becomes the cell's status
+    except BaseException as error:  # every failure becomes the cell's status
         conn.send({"status": "oom" if _is_oom(error) else "error", "error": f"{type(error).__name__}: {error}"[:500]})
 
 
@@ -464,7 +464,8 @@ def markdown(report: dict) -> str:
               "| mixer | queries | frames | prefill s | query step s | query GFLOP | GFLOP/s | of matmul | load "
               "| status |",
               "|---|---:|---:|---:|---:|---:|---:|---:|---:|---|"]
-    fmt = lambda v, spec: "-" if v is None else format(v, spec)  # noqa: E731
+    def fmt(v, spec):
+        return "-" if v is None else format(v, spec)
     for r in records:
         lines.append(f"| {r['mixer']} | {r['queries']} | {r['frames']} | {fmt(r['prefill_s'], '.3f')} | "
                      f"{fmt(r['query_step_s'], '.3f')} | {r['query_gflop']:.0f} | {fmt(r['gflops'], '.1f')} | "

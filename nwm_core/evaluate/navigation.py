@@ -285,7 +285,8 @@ def _interval(values, episodes) -> dict | None:
 def summarise(records: list[dict], methods: list[str]) -> dict:
     """Per method: each metric's mean with its 95% episode bootstrap; paired CEM - baseline differences."""
     by = {m: sorted((r for r in records if r["method"] == m), key=lambda r: r["seed"]) for m in methods}
-    value = lambda r, k: np.nan if r[k] is None else float(r[k])  # noqa: E731  (time to goal: reached only)
+    def value(r, k):  # (time to goal: reached only)
+        return np.nan if r[k] is None else float(r[k])
     summary = {m: {"episodes": len(rs),
                    **{k: _interval([value(r, k) for r in rs], [r["seed"] for r in rs]) for k in METRICS},
                    "plan_s_per_call": sum(r["plan_s"] for r in rs) / max(1, sum(r["plan_calls"] for r in rs))}
@@ -302,7 +303,8 @@ def summarise(records: list[dict], methods: list[str]) -> dict:
 
 
 def markdown(report: dict) -> str:
-    f = lambda d, p=2: "–" if d is None else f"{d['mean']:.{p}f} [{d['low']:.{p}f}, {d['high']:.{p}f}]"  # noqa: E731
+    def f(d, p=2):
+        return "–" if d is None else f"{d['mean']:.{p}f} [{d['low']:.{p}f}, {d['high']:.{p}f}]"
     s = report["settings"]
     lines = [f"# nwm nav-eval\n\n{report['model']}; {report['episodes']} {report['split']} episodes "
              f"(seeds {report['first_seed']}+), "

@@ -5,9 +5,13 @@
 
 For each start s of a held-out trajectory the history is the H frames ending at s, the goal
 is the real latent at s + 8, and the truth is the real poses s+1..s+8 in the frame of pose s.
+CEM is told the robot's current motion (the last history step as a unicycle twist, as the
+node passes odometry), so its samples centre on it and "keep moving" is always a candidate.
 Baselines: the best round-0 candidate of the same planning call (pure prior samples, so the
 same noise as CEM by construction: what refinement adds), and constant velocity (the last
 history step repeated 8 times: what a planner must beat to have read the goal at all).
+Metrics: ATE and RPE over the 8 planned poses, and the final position error (metres between
+the plan's last pose and the real one: where the robot would end up).
 Two diagnostics: "unscored mean" averages the first top-k round-0 samples, CEM's update with
 blindly picked elites, so what averaging alone gives (shrinking toward the prior mean) is not
 credited to the model's scores; and the per-start rank correlation between round-0 goal
@@ -36,6 +40,7 @@ from nwm_core.evaluate.bootstrap import interval
 from nwm_core.evaluate.protocol import EvalSet, load_eval_sets
 from nwm_core.model.precision import CHOICES
 from nwm_core.planning import KNOTS, MODES, PRIORS, PlanConfig, ate, compose_steps, plan_from_history, rpe
+from nwm_core.sim.follower import plan_twists
 from nwm_core.trained_model import describe, load_trained_model
 
 HORIZON_STEPS = round(2.0 / STEP_SECONDS)  # 2 s ahead (8 steps): the goal and the planned path
@@ -77,7 +82,7 @@ class DatasetRun:
     episodes: list[str] = field(default_factory=list)
     starts: list[int] = field(default_factory=list)
     metrics: dict[str, dict[str, list[float]]] = field(
-        default_factory=lambda: {m: {"ate": [], "rpe": [], "goal_distance": []} for m in METHODS})
+        default_factory=lambda: {m: {"ate": [], "rpe": [], "final": [], "goal_distance": []} for m in METHODS})
     call_s: list[float] = field(default_factory=list)
     score_ate_rank_correlation: list[float] = field(default_factory=list)  # over round-0 candidates, per start
     drawings: list[dict] = field(default_factory=list)  # per start: plan, elite and true paths, predicted goal latent
@@ -97,7 +102,9 @@ def evaluate_set(trained, eval_set: EvalSet, config: PlanConfig, history: int, s
         trajectory = eval_set.trajectories[k]
         goal = trajectory.latents[s + HORIZON_STEPS]
         generator = torch.Generator().manual_seed(seed * 1_000_003 + i)
-        result = plan_from_history(trained.model, trajectory.latents[s - history + 1 : s + 1], goal, config, generator)
+        twist = plan_twists(relative_pose(trajectory.poses[s - 1], trajectory.poses[s])[None])[0]  # current motion
+        result = plan_from_history(trained.model, trajectory.latents[s - history + 1 : s + 1], goal, config, generator,
+                                   velocity=(float(twist[0]), float(twist[1])))
         best = int(result.scores[0].argmin())
         truth = truth_path(trajectory.poses, s)
         paths = {"cem": result.poses, "random": compose_steps(result.candidates[0][best]),
@@ -108,6 +115,7 @@ def evaluate_set(trained, eval_set: EvalSet, config: PlanConfig, history: int, s
         for method, path in paths.items():
             run.metrics[method]["ate"].append(float(ate(path, truth)))
             run.metrics[method]["rpe"].append(float(rpe(path, truth)))
+            run.metrics[method]["final"].append(float(np.hypot(*(path[-1, :2] - truth[-1, :2]))))
             run.metrics[method]["goal_distance"].append(distances.get(method, float("nan")))
         run.episodes.append(trajectory.name)
         run.starts.append(int(s))
@@ -141,16 +149,18 @@ def summarise(run: DatasetRun) -> dict:
 def macro(datasets: dict) -> dict:
     """Each dataset weighs the same, whatever its number of starts."""
     return {method: {k: float(np.mean([d["methods"][method][k]["mean"] for d in datasets.values()]))
-                     for k in ("ate", "rpe")}
+                     for k in ("ate", "rpe", "final")}
             for method in METHODS} | {"datasets": len(datasets)}
 
 
+METRIC_LABELS = {"ate": "ATE", "rpe": "RPE", "final": "final position error"}
 LABELS = {"cem": "CEM", "random": "random best", "constant_velocity": "const velocity",
           "unscored_mean": "unscored mean"}
 
 
 def markdown(report: dict) -> str:
-    f = lambda d: f"{d['mean']:.3f} [{d['low']:.3f}, {d['high']:.3f}]"  # noqa: E731
+    def f(d):
+        return f"{d['mean']:.3f} [{d['low']:.3f}, {d['high']:.3f}]"
     s, datasets, mac = report["settings"], report["datasets"], report["macro"]
     lines = [f"# nwm plan-eval\n\n{report['model']['describe']}; {s['mode']} mode, {s['candidates']} candidates, "
              f"top-{s['top_k']}, {s['iterations']} CEM update(s), {s['sampler']} sampler, Euler-{s['euler_steps']}, "
@@ -158,8 +168,8 @@ def markdown(report: dict) -> str:
              "Metres, mean [95% bootstrap over starts]; lower is better. random best = best-scored of CEM's round-0 "
              "prior samples (same call, same noise); const velocity = last history step repeated; unscored mean = "
              "the first top-k round-0 samples averaged without scores (diagnostic).\n"]
-    for metric in ("ate", "rpe"):
-        lines += [f"| {metric.upper()} | starts (traj) | " + " | ".join(LABELS[m] for m in METHODS) + " |",
+    for metric in ("ate", "rpe", "final"):
+        lines += [f"| {METRIC_LABELS[metric]} | starts (traj) | " + " | ".join(LABELS[m] for m in METHODS) + " |",
                   "|---|---:" + "|---:" * len(METHODS) + "|"]
         lines += [f"| {name} | {d['starts']} ({d['trajectories']}) | "
                   + " | ".join(f(d["methods"][m][metric]) for m in METHODS) + " |" for name, d in datasets.items()]

@@ -82,8 +82,8 @@ def evaluate_model(trained, eval_sets: list[EvalSet], horizons: list[float], sam
 def _direct_cell(trained, batch: Batch, h: float, euler: int, seed: int, last: dict) -> tuple[Cell, np.ndarray]:
     """The Direct cell and the model's decoded predictions (for the grid)."""
     model, n = trained.model, len(batch.endpoint)
-    go = lambda endpoint, seconds=h: _score(  # noqa: E731
-        trained, direct(model, batch.history, endpoint, seconds, euler, seed), batch)
+    def go(endpoint, seconds=h):
+        return _score(trained, direct(model, batch.history, endpoint, seconds, euler, seed), batch)
     predicted = direct(model, batch.history, batch.endpoint, h, euler, seed)
     images = trained.representation.decode(predicted)
     metrics = {"model": all_metrics(predicted, batch.truth, images, batch.truth_images), "copy_last": last,

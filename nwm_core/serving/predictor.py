@@ -202,7 +202,8 @@ class Predictor:
                       velocity)
         # relative (start frame) -> odom frame; without odometry the poses stay in the robot's frame
         origin = snapshot.pose if snapshot.pose_known else np.zeros(3)
-        to_world = lambda poses: compose_pose(origin, poses)  # noqa: E731
+        def to_world(poses):
+            return compose_pose(origin, poses)
         return Plan(result.actions, to_world(result.poses), result.score,
                     self.representation.decode(result.predicted_goal_latent[None])[0],
                     to_world(compose_steps(result.elites)),

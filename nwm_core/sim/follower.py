@@ -77,7 +77,8 @@ class OracleSteering:
         """(speed, yaw rate, arrived) for the robot at `pose`."""
         to_goal = float(np.linalg.norm(self.goal[:2] - pose[:2]))
         limit = self.limits.max_yaw_rate
-        turn = lambda gain, error: float(np.clip(gain * error, -limit, limit))  # noqa: E731
+        def turn(gain, error):
+            return float(np.clip(gain * error, -limit, limit))
         if to_goal < self.position_m:
             error = float(wrap_angle(self.goal[2] - pose[2]))
             return 0.0, turn(2.0, error), abs(error) < self.yaw

@@ -59,8 +59,9 @@ def shortest_path(world: World, start: np.ndarray, goal: np.ndarray,
     ys = np.arange(low[1] + GRID_METRES / 2, high[1], GRID_METRES)
     centres = np.stack(np.meshgrid(xs, ys, indexing="ij"), axis=-1)
     free = free_points(world, centres.reshape(-1, 2), clearance).reshape(len(xs), len(ys))
-    cell = lambda p: (int(np.clip(round((p[0] - xs[0]) / GRID_METRES), 0, len(xs) - 1)),  # noqa: E731
-                      int(np.clip(round((p[1] - ys[0]) / GRID_METRES), 0, len(ys) - 1)))
+    def cell(p):
+        return (int(np.clip(round((p[0] - xs[0]) / GRID_METRES), 0, len(xs) - 1)),
+                int(np.clip(round((p[1] - ys[0]) / GRID_METRES), 0, len(ys) - 1)))
     source, target = cell(start), cell(goal)
     free[source] = free[target] = True  # the exact points were checked by the caller; their cells may straddle
     distance, previous, queue = {source: 0.0}, {}, [(0.0, source)]

@@ -35,7 +35,8 @@ def load_state(out: Path, model: torch.nn.Module, ema: EMA, optimiser: torch.opt
     tensors, config = read_checkpoint(resume_path(out))
     if config.get("kind") != KIND:
         raise CheckpointError(f"{resume_path(out)}: not a training state (kind={config.get('kind')!r})")
-    part = lambda prefix: {k[len(prefix):]: v for k, v in tensors.items() if k.startswith(prefix)}  # noqa: E731
+    def part(prefix):
+        return {k[len(prefix):]: v for k, v in tensors.items() if k.startswith(prefix)}
     try:
         model.load_state_dict(part("model."), strict=True)
     except RuntimeError as error:

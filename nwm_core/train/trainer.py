@@ -174,7 +174,8 @@ def _train(cfg: TrainConfig, world: World, started: float) -> TrainedModel | Non
     log = open(log_path, "a" if cfg.resume else "w") if world.main else None
     step, seconds = int(progress["step"]), float(progress["optimisation_seconds"])
     budget = cfg.minutes * 60 if cfg.minutes else None
-    fraction = lambda: max(step / cfg.steps, seconds / budget if budget else 0.0)  # noqa: E731
+    def fraction():
+        return max(step / cfg.steps, seconds / budget if budget else 0.0)
     window: list[float] = []
     logged_loss, trained = None, None
     bar = tqdm(total=cfg.steps, initial=step, desc=f"train {cfg.mixer}", unit="step", disable=not world.main)

@@ -94,9 +94,10 @@ def test_plan_eval_writes_json_markdown_and_a_png(checkpoint, tmp_path, monkeypa
     d = report["datasets"]["synthetic"]
     assert (d["trajectories"], d["starts"], d["prior"]) == (2, 4, "synthetic")
     assert set(d["methods"]) == set(plan_eval.METHODS)
-    assert set(d["methods"]["cem"]) == {"ate", "rpe", "goal_distance"}
+    assert set(d["methods"]["cem"]) == {"ate", "rpe", "final", "goal_distance"}
     assert (set(d["methods"]["constant_velocity"]) == set(d["methods"]["unscored_mean"])
-            == {"ate", "rpe"})  # no goal read
+            == {"ate", "rpe", "final"})  # no goal read
+    assert all(0 <= d["methods"][m]["final"]["low"] <= d["methods"][m]["final"]["mean"] for m in plan_eval.METHODS)
     for gain in ("random_minus_cem_ate", "constant_velocity_minus_cem_ate", "unscored_mean_minus_cem_ate"):
         for unit in ("by_start", "by_trajectory"):
             assert d[gain][unit]["low"] <= d[gain][unit]["mean"] <= d[gain][unit]["high"]

@@ -233,7 +233,8 @@ def test_config_round_trips_through_json_and_rejects_unknown_keys():
 
 def test_balanced_gdn_schedule_is_the_design_schedule():
     schedule = ModelConfig.preset("paper", mixer="balanced_gdn").schedule()
-    group = lambda a: list(zip(("GDN", "W", "W", a), ("L", "L", "L", "SWA")))  # noqa: E731
+    def group(a):
+        return list(zip(("GDN", "W", "W", a), ("L", "L", "L", "SWA")))
     assert schedule == group("SWA") + group("SWA") + group("full")
     assert ModelConfig.preset("paper", mixer="cached_linear").schedule()[:2] == [("W", "L"), ("SWA", "L")]
 

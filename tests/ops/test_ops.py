@@ -30,7 +30,8 @@ def naive_window_attention(q, k, v, window, shift):
     frames = k.shape[2] // P
     out = torch.zeros_like(q)
     pos = [(i // G, i % G) for i in range(P)]
-    tile = lambda rc: (((rc[0] - shift) % G) // window, ((rc[1] - shift) % G) // window)  # noqa: E731
+    def tile(rc):
+        return (((rc[0] - shift) % G) // window, ((rc[1] - shift) % G) // window)
     for i, pi in enumerate(pos):
         keys = [
             f * P + j
@@ -90,7 +91,8 @@ def test_linear_matches_naive_and_summaries_add():
     q, k = torch.randn(2, 3, 7, 5, generator=g), torch.randn(2, 3, 11, 5, generator=g)
     v = torch.randn(2, 3, 11, 6, generator=g)
     M, u = linear_summary(k, v)
-    phi = lambda x: torch.where(x > 0, x + 1, torch.exp(x))  # noqa: E731  ELU + 1
+    def phi(x):  # ELU + 1
+        return torch.where(x > 0, x + 1, torch.exp(x))
     expected = torch.zeros(2, 3, 7, 6)
     for b, h, i in itertools.product(range(2), range(3), range(7)):
         weights = torch.stack([phi(q[b, h, i]) @ phi(k[b, h, j]) for j in range(11)])
@@ -104,7 +106,8 @@ def test_linear_matches_naive_and_summaries_add():
 
 def gdn_inputs(seed, batch=2, heads=2, frames=5, tokens=6, dk=4, dv=3):
     g = torch.Generator().manual_seed(seed)
-    rand = lambda *s: torch.randn(*s, generator=g)  # noqa: E731
+    def rand(*s):
+        return torch.randn(*s, generator=g)
     q, k, q_rot, k_rot = (rand(batch, heads, frames, tokens, dk) for _ in range(4))
     k, k_rot = F.normalize(k, dim=-1) / tokens**0.5, F.normalize(k_rot, dim=-1) / tokens**0.5
     v = rand(batch, heads, frames, tokens, dv)
@@ -231,5 +234,6 @@ def test_yaw_warp_of_a_rendered_view_predicts_the_turned_view():
         matrix = yaw_warp_matrix(torch.tensor([turn]), G, 73.74)
         seen = matrix.sum(-1)[0] > 0.999
         warped = yaw_warp(tokens[:1], matrix, G)[0].unflatten(0, (G, G))[:, seen]
-        error = lambda k: float((warped - tokens[k].unflatten(0, (G, G))[:, seen]).pow(2).mean())  # noqa: E731
+        def error(k):
+            return float((warped - tokens[k].unflatten(0, (G, G))[:, seen]).pow(2).mean())
         assert error(1) < 0.5 * error(2), degrees

@@ -9,7 +9,7 @@ from nwm_core.data.trajectory import relative_pose
 from nwm_core.planning import ate, compose_steps, rpe
 
 evo_metrics = pytest.importorskip("evo.core.metrics")
-from evo.core.trajectory import PoseTrajectory3D  # noqa: E402
+from evo.core.trajectory import PoseTrajectory3D
 
 
 def evo_trajectory(poses: np.ndarray, headings: bool) -> PoseTrajectory3D:

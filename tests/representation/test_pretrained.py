@@ -8,10 +8,10 @@ import torch.nn.functional as F
 
 transformers = pytest.importorskip("transformers", reason="the pretrained adapters are an optional extra")
 
-from nwm_core.errors import CheckpointError, RequestError  # noqa: E402
-from nwm_core.representation import load_representation  # noqa: E402
-from nwm_core.representation.base import centre_square, to_unit_tensor  # noqa: E402
-from nwm_core.representation.pretrained import IMAGENET_MEAN, IMAGENET_STD, STATS_FILE  # noqa: E402
+from nwm_core.errors import CheckpointError, RequestError
+from nwm_core.representation import load_representation
+from nwm_core.representation.base import centre_square, to_unit_tensor
+from nwm_core.representation.pretrained import IMAGENET_MEAN, IMAGENET_STD, STATS_FILE
 
 TINY = dict(hidden_size=32, num_hidden_layers=2, num_attention_heads=2)
 

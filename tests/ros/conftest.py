@@ -10,13 +10,13 @@ import pytest
 os.environ.setdefault("ROS_AUTOMATIC_DISCOVERY_RANGE", "LOCALHOST")
 
 rclpy = pytest.importorskip("rclpy", reason="rclpy missing: run `make setup` (CI always has it)")
-from rclpy.context import Context  # noqa: E402
-from rclpy.executors import SingleThreadedExecutor  # noqa: E402
-from rclpy.node import Node  # noqa: E402
-from rclpy.parameter import Parameter  # noqa: E402
+from rclpy.context import Context
+from rclpy.executors import SingleThreadedExecutor
+from rclpy.node import Node
+from rclpy.parameter import Parameter
 
-from nwm_ros.executor import ServingExecutor  # noqa: E402
-from nwm_ros.node import NwmNode  # noqa: E402
+from nwm_ros.executor import ServingExecutor
+from nwm_ros.node import NwmNode
 
 # Domain ids 0..101 are safe on Linux; start from the pid so parallel sessions rarely collide.
 _domain_ids = itertools.cycle(range(1, 101))

@@ -49,7 +49,8 @@ def test_odometry_integrates_cmd_vel_exactly(executor, ros_context):
     assert arc_is_free(world, task.start, speed, yaw_rate, 3.0)  # nothing in the way
     sim, _, odometry, commands = start_sim(executor, ros_context)
     commands.publish(twist(speed, yaw_rate))
-    moving = lambda: [m for m in odometry if m.twist.twist.linear.x != 0.0]  # noqa: E731
+    def moving():
+        return [m for m in odometry if m.twist.twist.linear.x != 0.0]
     assert spin_until(executor, lambda: len(moving()) >= 50)  # one simulated second at 50 Hz
     first = odometry.index(moving()[0]) - 1  # the last odometry before the command took effect
     origin, origin_ns = odometry_pose(odometry[first]), stamp_to_ns(odometry[first].header.stamp)
