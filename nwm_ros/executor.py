@@ -21,6 +21,7 @@ import threading
 from typing import Callable
 
 import rclpy
+from rclpy._rclpy_pybind11 import RCLError
 from rclpy.executors import (
     ConditionReachedException,
     ExternalShutdownException,
@@ -57,6 +58,10 @@ class ServingExecutor(MultiThreadedExecutor):
             handler, _, _ = self.wait_for_ready_callbacks(timeout_sec, None, wait_condition)
         except (ExternalShutdownException, ShutdownException, TimeoutException, ConditionReachedException):
             return
+        except RCLError:
+            if self.context.ok():
+                raise
+            return  # Ctrl-C shut the context down between spin's check of it and this wait: spin now ends
         with self._queued_changed:
             if handler in self._queued:
                 self._queued_changed.wait_for(lambda: handler not in self._queued, timeout=QUEUED_WAIT_S)

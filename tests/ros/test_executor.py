@@ -44,6 +44,20 @@ def test_a_burst_of_messages_is_handed_to_the_pool_once_per_callback(ros_context
         publisher_node.destroy_node()
 
 
+def test_a_context_shut_down_under_the_spin_loop_ends_the_spin_instead_of_raising(ros_context):
+    """Ctrl-C shuts the context down from a signal handler, possibly between spin's check of the context
+    and its next wait: that wait then fails in rcl, and must end the spin, not crash nwm_node's exit."""
+    executor, node = ServingExecutor(context=ros_context), Node("shutdown_race", context=ros_context)
+    executor.add_node(node)
+    try:
+        executor.spin_once(timeout_sec=0.05)
+        ros_context.try_shutdown()
+        executor._spin_once_impl(timeout_sec=0.05)  # the wait spin() would make right after its check
+    finally:
+        executor.shutdown(timeout_sec=1.0)
+        node.destroy_node()
+
+
 def test_the_executor_benchmark_writes_its_figures(tmp_path, capsys):
     import json
 
