@@ -5,8 +5,8 @@ copies the broadcast bias into the output and then accumulates the product into 
 tanh-GELU is a further pass over the MLP's hidden activation costing about 4x the matmul
 that produced it. oneDNN applies bias and GELU in the matmul's epilogue while each tile is
 still in cache (the fusion inductor emits for the same pattern). Other dtypes and devices,
-training (autograd), and builds without oneDNN take the plain path, so float32 serving and
-training stay bit-identical to `F.linear`.
+training (autograd), and builds or CPUs without oneDNN bfloat16 take the plain path, so
+float32 serving and training stay bit-identical to `F.linear`.
 """
 
 from __future__ import annotations
@@ -14,7 +14,9 @@ from __future__ import annotations
 import torch
 import torch.nn.functional as F
 
-_ONEDNN = torch.backends.mkldnn.is_available() and hasattr(torch.ops.mkldnn, "_linear_pointwise")
+# oneDNN's bfloat16 kernels need AVX512 (BW/VL/DQ) or newer; elsewhere the plain path runs
+_ONEDNN = (torch.backends.mkldnn.is_available() and hasattr(torch.ops.mkldnn, "_linear_pointwise")
+           and torch.ops.mkldnn._is_mkldnn_bf16_supported())
 ACTIVATIONS = ("none", "gelu")  # gelu = the tanh approximation
 
 
