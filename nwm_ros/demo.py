@@ -63,6 +63,7 @@ def run(args: argparse.Namespace) -> int:
     from rclpy.parameter import Parameter
 
     from nwm_core.errors import NwmError
+    from nwm_core.serving.memory import retain_freed_memory
     from nwm_msgs.action import PlanTrajectory
     from nwm_msgs.srv import PredictFutures
     from nwm_ros.conversions import array_to_action_sequence, image_to_rgb, rgb_to_image
@@ -80,6 +81,7 @@ def run(args: argparse.Namespace) -> int:
     true_steps = relative_pose(trajectory.poses[now:goal_step], trajectory.poses[now + 1 : goal_step + 1])
     actions = candidate_actions(true_steps, args.candidates)
 
+    retain_freed_memory()  # as nwm_node's own process does (executor.run_node)
     context = Context()
     rclpy.init(context=context, domain_id=args.domain_id)
     node = NwmNode(context=context, parameter_overrides=[Parameter("checkpoint", value=args.checkpoint)])

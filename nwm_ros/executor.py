@@ -30,6 +30,8 @@ from rclpy.executors import (
     TimeoutException,
 )
 
+from nwm_core.serving.memory import retain_freed_memory
+
 QUEUED_WAIT_S = 0.05  # how long the spin thread waits for a queued handler to start before looking again
 
 
@@ -81,8 +83,10 @@ def run_node(make_node: Callable[[], object], args: list[str] | None = None,
              start: Callable[[object], bool] = lambda node: True) -> int:
     """The one `main` of every nwm node: init, spin on a ServingExecutor until Ctrl-C, tear down in order.
 
-    `start` runs before spinning (the lifecycle bring-up); False ends with exit code 1.
+    `start` runs before spinning (the lifecycle bring-up); False ends with exit code 1. The process keeps
+    freed memory for reuse (`serving.memory`): requests then stop page-faulting their temporaries in.
     """
+    retain_freed_memory()
     rclpy.init(args=args)
     executor, node = ServingExecutor(), None
     try:

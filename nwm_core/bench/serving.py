@@ -6,6 +6,7 @@
 Requests as the node serves them: a `Predictor` over a full history window of the serving
 length; predict = 120 candidates of 8 steps in direct mode with the serving Euler steps and
 no frames decoded; plan = one CEM call (120 candidates, top-3, 1 update) toward a goal frame.
+Like the node's process, the bench keeps freed memory for reuse (`serving.memory`).
 The dtypes alternate within every repeat, so both see the same machine load, and the
 reported ratio is of medians from this one run. The predicted latents of the two dtypes
 come from the same noise; their relative difference is reported beside the times.
@@ -25,6 +26,7 @@ from tqdm import tqdm
 
 from nwm_core.model.precision import DTYPES
 from nwm_core.serving import Predictor
+from nwm_core.serving.memory import retain_freed_memory
 from nwm_core.trained_model import describe, load_trained_model
 
 REQUESTS = ("predict", "plan")
@@ -52,6 +54,7 @@ def _requests(predictor: Predictor, args, frame: np.ndarray, actions: np.ndarray
 
 
 def measure(args) -> dict:
+    retained = retain_freed_memory()  # as every nwm node process does (nwm_ros.executor.run_node)
     if args.threads:
         torch.set_num_threads(args.threads)
     trained = load_trained_model(args.checkpoint)
@@ -88,6 +91,7 @@ def measure(args) -> dict:
     return {
         "model": describe(trained), "serving": trained.serving, "candidates": args.candidates, "steps": args.steps,
         "rows": rows, "relative_difference_vs_" + reference: difference, "profiles": profiles,
+        "retained_freed_memory": retained,
         "machine": {"cpu_count": os.cpu_count(), "threads": torch.get_num_threads(), "torch": torch.__version__,
                     "platform": platform.platform()},
     }
