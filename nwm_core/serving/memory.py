@@ -5,7 +5,8 @@ features). glibc serves blocks that large with mmap and unmaps them on free, so 
 page-faults its whole working set back in, and the kernel zeroes every page: about a tenth of
 a request's time here, in float32 and bfloat16 alike. Raising glibc's mmap and trim thresholds
 lets freed blocks be reused; the process keeps its peak footprint, as a serving process would
-anyway. Linux/glibc only: elsewhere nothing changes.
+anyway. Call it at process start: in a process that already holds many mappings glibc may still
+fall back to mmap for a large block. Linux/glibc only: elsewhere nothing changes.
 """
 
 from __future__ import annotations
