@@ -191,11 +191,15 @@ def _per_sample(values: np.ndarray, episodes: np.ndarray) -> dict:
     return interval(values.ravel(), np.repeat(episodes, values.shape[1]))
 
 
+def pair_accuracy(s: FanScores, pairs) -> dict:
+    """Mirrored-pair accuracy over (left, right) indices into FAN, pooled, with its world-bootstrap interval."""
+    return _per_sample(np.concatenate([_pair_correct(s.cross, i, j) for i, j in pairs], axis=1), s.episodes)
+
+
 def _accuracies(s: FanScores) -> dict:
     """Fan and pooled pair accuracy with intervals, and the mean distance between predictions of the fan."""
-    pairs = np.concatenate([_pair_correct(s.cross, i, j) for i, j in PAIRS.values()], axis=1)
     return {"fan_accuracy": _per_sample(_fan_correct(s.cross), s.episodes),
-            "pair_accuracy": _per_sample(pairs, s.episodes), "prediction_spread": _off_diagonal_mean(s.spread)}
+            "pair_accuracy": pair_accuracy(s, PAIRS.values()), "prediction_spread": _off_diagonal_mean(s.spread)}
 
 
 def summarise_fan(starts: list[FanStart], scores: dict[str, FanScores], seconds: float) -> dict:
@@ -207,8 +211,9 @@ def summarise_fan(starts: list[FanStart], scores: dict[str, FanScores], seconds:
     for method, s in scores.items():
         summary[method] = {
             **_accuracies(s),
-            "pairs": {p: {"accuracy": _per_sample(_pair_correct(s.cross, i, j), s.episodes),
-                          "prediction_distance": float(s.spread[:, i, j].mean())} for p, (i, j) in PAIRS.items()},
+            "pairs": {p: {"accuracy": pair_accuracy(s, [pair]),
+                          "prediction_distance": float(s.spread[:, pair[0], pair[1]].mean())}
+                      for p, pair in PAIRS.items()},
             "actions": {a.name: {k: interval(v[:, i], s.episodes) for k, v in s.metrics.items()}
                         for i, a in enumerate(FAN)}}
     return summary
@@ -303,8 +308,7 @@ def counterfactual_accuracy(trained, worlds: int = 24, horizons=HORIZONS, euler_
         result[f"{h:g}s"] = {**_accuracies(s),
                              "sharpness": float(sharpness(s.images.reshape(-1, *s.images.shape[2:]),
                                                           truth_images.reshape(-1, *truth_images.shape[2:])).mean()),
-                             "pairs": {p: _per_sample(_pair_correct(s.cross, i, j), s.episodes)
-                                       for p, (i, j) in PAIRS.items()}}
+                             "pairs": {p: pair_accuracy(s, [pair]) for p, pair in PAIRS.items()}}
     result["seconds"] = round(time.perf_counter() - started, 1)
     return result
 

@@ -75,13 +75,16 @@ class Predictor:
         (bfloat16 where the hardware runs it natively). Latents in and out stay float32 either way."""
         self.trained = trained
         self.model, self.representation = trained.in_dtype(dtype).model, trained.representation
-        self.dtype = self.model.dtype
         self.history_frames = history_frames or trained.serving["history_frames"]
         self.euler_steps = euler_steps or trained.serving["euler_steps"]
         self.action_prior = PRIORS[trained.serving["action_prior"]]
         self.device, self.seed = torch.device(device), seed
         self._lock = threading.Lock()
         self._snapshot: HistorySnapshot | None = None
+
+    @property
+    def dtype(self) -> torch.dtype:
+        return self.model.dtype
 
     @classmethod
     def load(cls, checkpoint: str | None = None, device: str = "cpu", **kwargs) -> Predictor:

@@ -12,11 +12,11 @@ visible part of the view carries by itself; what a model scores above it, it has
 
 from __future__ import annotations
 
-import numpy as np
 import torch
 
-from nwm_core.evaluate.bootstrap import interval
-from nwm_core.evaluate.counterfactual import FAN, PAIRS, copy_last, fan_starts, model_predictor, score_fan
+from nwm_core.evaluate.counterfactual import (
+    FAN, PAIRS, copy_last, fan_starts, model_predictor, pair_accuracy, score_fan,
+)
 from nwm_core.ops.warp import yaw_warp_matrix
 from nwm_core.trained_model import load_trained_model
 
@@ -29,12 +29,6 @@ def turn_only(fov_degrees: float):
         matrix = yaw_warp_matrix(actions[:, 2], last.shape[-1], fov_degrees)  # (K, G, G): new column <- old columns
         return torch.einsum("kac,nrc->knra", matrix, last)  # unseen columns: all-zero rows of the matrix
     return predict
-
-
-def pair_accuracy(cross: np.ndarray, episodes: np.ndarray, pairs) -> dict:
-    right = np.concatenate([np.stack([cross[:, i, i] < cross[:, i, j], cross[:, j, j] < cross[:, j, i]], 1)
-                            for i, j in pairs], axis=1).astype(float)
-    return interval(right.ravel(), np.repeat(episodes, right.shape[1]))
 
 
 def main() -> None:
@@ -50,7 +44,7 @@ def main() -> None:
         scores = {name: score_fan(starts, p, trained.representation, h, image_metrics=False)
                   for name, p in predictors.items()}
         for pair, chosen in [("pooled", list(PAIRS.values())), *((p, [ij]) for p, ij in PAIRS.items())]:
-            cells = [pair_accuracy(s.cross, s.episodes, chosen) for s in scores.values()]
+            cells = [pair_accuracy(s, chosen) for s in scores.values()]
             turn = f" (±{abs(FAN[chosen[0][0]].yaw_degrees) * h:g}°)" if pair != "pooled" else ""
             print(f"| {h:g} s | {pair}{turn} | " + " | ".join(
                 f"{c['mean']:.3f} [{c['low']:.3f}, {c['high']:.3f}]" for c in cells) + " |")
