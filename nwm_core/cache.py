@@ -52,15 +52,17 @@ def _expand(t: torch.Tensor, n: int) -> torch.Tensor:
 
 
 class HistoryCache:
-    def __init__(self, model, anchor: torch.Tensor, products: list, states: list | None = None):
+    def __init__(self, model, last: torch.Tensor, anchor: torch.Tensor, products: list, states: list | None = None):
         self.model = model
+        self.last = last  # (B, C, G, G): the last frame's latent, which `model.origin` turns per action
         self.anchor = anchor  # (B, P, D): embedding of the last frame, added to every target token
         self.products = products  # per block: [per mixer: dict of per-frame tensors, or None]
         self.states = states if states is not None else _map_mixers(model, products, lambda m, p: m.state(p))
 
     @classmethod
     def build(cls, model, history: torch.Tensor) -> HistoryCache:
-        return cls(model, model.anchor_tokens(history[:, -1]), _products(model, history))
+        last = history[:, -1].clone()  # its own storage: the cache must not pin the whole window
+        return cls(model, last, model.anchor_tokens(last), _products(model, history))
 
     @property
     def batch(self) -> int:
@@ -91,6 +93,7 @@ class HistoryCache:
             for block_old, block_new in zip(self.products, new)
         ]
         self.states = _map_mixers(self.model, self.products, lambda m, p: m.state(p))
+        self.last = _expand(latent, n)
         self.anchor = _expand(self.model.anchor_tokens(latent), n)
         return self
 
@@ -101,19 +104,20 @@ class HistoryCache:
         def expand(tree):
             return _map(lambda t: _expand(t, n), tree)
 
-        return HistoryCache(self.model, _expand(self.anchor, n), expand(self.products), expand(self.states))
+        return HistoryCache(self.model, _expand(self.last, n), _expand(self.anchor, n), expand(self.products),
+                            expand(self.states))
 
     def nbytes(self) -> int:
-        """Bytes that queries read: the anchor and every layer's state.
+        """Bytes that queries read: the last latent, the anchor and every layer's state.
 
         For Cached-Linear this does not depend on H (its (M, u) sums have a fixed size). The
         per-frame products kept only to slide the window are counted by `window_nbytes()`.
         """
-        return _nbytes([self.anchor, self.states])
+        return _nbytes([self.last, self.anchor, self.states])
 
     def window_nbytes(self) -> int:
         """Bytes of the per-frame products kept for `append` beyond what the states share."""
-        return _nbytes([self.anchor, self.states, self.products]) - self.nbytes()
+        return _nbytes([self.last, self.anchor, self.states, self.products]) - self.nbytes()
 
 
 def _per_mixer(model, fn) -> list:

@@ -2,7 +2,9 @@
 
     z_t = (1 - t) z0 + t e        v* = e - z0        L = E || v(z_t, c) - v* ||^2
 
-Sampling integrates from t = 1 (noise) to t = 0 (data): z <- z - dt v(z, t). The history
+Sampling integrates from t = 1 (noise) to t = 0 (data): z <- z - dt v(z, t). z0 is the target
+latent less `model.origin` (0, or the last latent turned by the action), which the sampler adds
+back to what it integrated. The history
 cache is an argument: nothing history-related is built inside the loop. A rollout chains
 samples of one step each, feeding every predicted latent back into the cache.
 """
@@ -32,6 +34,7 @@ def flow_matching_loss(
     With `repa_target` (B, repa_dim, G, G), the normalised clean visual feature, the iREPA
     alignment 1 - cos(projection, target) per token is added with `repa_weight`.
     """
+    z0 = z0 - model.origin(history[:, -1], action)
     noise = torch.randn(z0.shape, generator=generator, device=z0.device, dtype=z0.dtype)
     t = torch.rand(z0.shape[0], generator=generator, device=z0.device, dtype=z0.dtype)
     z_t = (1 - t[:, None, None, None]) * z0 + t[:, None, None, None] * noise
@@ -66,7 +69,7 @@ def sample(
     for i in range(steps):
         t = torch.full((n,), 1.0 - i * dt, device=action.device)
         x = x - dt * model.velocity(x, t, action, horizon, cache)
-    return x
+    return x + model.origin(cache.last, action)
 
 
 @torch.no_grad()

@@ -13,6 +13,7 @@ from nwm_core.errors import NwmError
 
 MIXERS = ("global_softmax", "cached_linear", "balanced_gdn")
 ANCHORS = ("last", "yaw_warp")
+PREDICTIONS = ("latent", "warp_residual")
 
 # name -> sizes; the paper preset is CDiT-B/2 plus RAE's wide DDT head.
 PRESETS: dict[str, dict] = {
@@ -40,6 +41,7 @@ class ModelConfig:
     fourier_features: int = 64  # Gaussian Fourier frequencies per scalar condition
     fourier_scale: float = 1.0
     anchor: str = "last"  # "last": the last frame's embedding; "yaw_warp": it turned by the action's dtheta
+    prediction: str = "latent"  # what the flow generates: the latent, or its residual from the turned last frame
     fov_degrees: float = 73.74  # horizontal field of view of a latent (the synthetic camera's 96-px crop)
     repa_dim: int = 0  # iREPA projection width; 0 = no iREPA branch
     repa_block: int | None = None  # target block whose output iREPA aligns; None = depth // 2
@@ -49,6 +51,8 @@ class ModelConfig:
             raise NwmError(f"ModelConfig.mixer must be one of {MIXERS}, got {self.mixer!r}")
         if self.anchor not in ANCHORS:
             raise NwmError(f"ModelConfig.anchor must be one of {ANCHORS}, got {self.anchor!r}")
+        if self.prediction not in PREDICTIONS:
+            raise NwmError(f"ModelConfig.prediction must be one of {PREDICTIONS}, got {self.prediction!r}")
         if not 0 < self.fov_degrees < 180:
             raise NwmError(f"ModelConfig.fov_degrees must be in (0, 180), got {self.fov_degrees}")
         if self.mixer == "balanced_gdn" and self.depth % 4:

@@ -11,6 +11,10 @@ moves: a tiny model learns to ignore it (left and right predict alike). With
 `anchor="yaw_warp"` the anchor is the last frame's embedding turned by the action's dtheta
 (`ops.warp`: columns resampled through the pinhole geometry), and the columns the turn
 brings into view get a learned `unseen` embedding; every candidate starts from its own view.
+With `prediction="warp_residual"` the same warp moves to the output too: the flow generates
+z - origin, where the origin is the last latent itself turned by dtheta (new columns 0, the
+latents' mean), so what the picture already shows survives the turn sharply and the network
+spends itself on what moving forward and the newly seen columns change.
 
 The context stream sees no action, horizon or flow time, so everything computed from the
 history is reused by all candidates, Euler steps and horizons. It never mixes frames
@@ -32,7 +36,7 @@ from nwm_core.model.config import ModelConfig
 from nwm_core.model.embed import ConditionEmbed, sincos_2d
 from nwm_core.model.layers import Linear
 from nwm_core.model.mixers import GatedDeltaNet, HistoryMixer
-from nwm_core.ops.warp import yaw_warp, yaw_warp_matrix
+from nwm_core.ops.warp import yaw_warp, yaw_warp_latent, yaw_warp_matrix
 
 
 def _init_linear(module: nn.Module) -> None:
@@ -112,6 +116,17 @@ class WorldModel(nn.Module):
         matrix = yaw_warp_matrix(action[:, 2], grid, self.cfg.fov_degrees)  # (N, G, G)
         seen = matrix.sum(-1)[:, None, :].expand(-1, grid, -1).flatten(1)  # (N, P): 1 where the old view reaches
         return yaw_warp(anchor, matrix, grid) + (1 - seen)[..., None].to(anchor.dtype) * self.unseen
+
+    def origin(self, last: torch.Tensor, action: torch.Tensor) -> torch.Tensor:
+        """What the flow's samples are offsets from, for last latents (B, C, G, G) and N actions.
+
+        0 for `prediction="latent"`; the last latent turned by each action's dtheta, (N, C, G, G),
+        for "warp_residual". `flow` subtracts it from training targets and adds it to samples.
+        """
+        if self.cfg.prediction == "latent":
+            return torch.zeros((), dtype=last.dtype, device=last.device)
+        matrix = yaw_warp_matrix(action[:, 2], self.cfg.grid, self.cfg.fov_degrees)
+        return yaw_warp_latent(last, matrix)
 
     def build_cache(self, history: torch.Tensor) -> HistoryCache:
         """Everything the target stream needs from `history` (B, H, C, G, G). Takes no a, tau or t."""

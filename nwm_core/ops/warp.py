@@ -36,3 +36,12 @@ def yaw_warp(tokens: torch.Tensor, matrix: torch.Tensor, grid: int) -> torch.Ten
     rows = tokens.unflatten(1, (grid, grid))  # (B, rows, cols, D)
     return torch.einsum("nkc,nrcd->nrkd", matrix.to(tokens.dtype),
                         rows.expand(matrix.shape[0], -1, -1, -1)).flatten(1, 2)
+
+
+def yaw_warp_latent(latent: torch.Tensor, matrix: torch.Tensor) -> torch.Tensor:
+    """A latent (B, C, G, G) warped per candidate by matrix (N, G, G) -> (N, C, G, G); B is 1 or N.
+
+    The same resampling as `yaw_warp`, on the channel-first grid the representation emits; the
+    columns the turn brings into view are 0, the normalised latents' per-channel mean.
+    """
+    return torch.einsum("nkc,nfrc->nfrk", matrix.to(latent.dtype), latent.expand(matrix.shape[0], -1, -1, -1))

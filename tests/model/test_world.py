@@ -1,5 +1,6 @@
 """WorldModel and HistoryCache: cached equals uncached, append equals rebuild, the cache's size, and the public API."""
 
+import dataclasses
 import inspect
 import json
 
@@ -11,6 +12,7 @@ from nwm_core.cache import tree_tensors
 from nwm_core.errors import NwmError, RequestError
 from nwm_core.flow import flow_matching_loss, rollout, sample
 from nwm_core.model import MIXERS, ModelConfig, WorldModel
+from nwm_core.ops.warp import yaw_warp_matrix
 
 from .conftest import C, latents, make_model, queries
 
@@ -275,3 +277,40 @@ def test_old_checkpoint_configs_keep_the_plain_anchor():
     assert cfg.anchor == "last" and WorldModel(cfg).unseen is None
     with pytest.raises(NwmError, match="anchor"):
         ModelConfig(anchor="sideways")
+
+
+def _as_prediction(model: WorldModel, prediction: str) -> WorldModel:
+    """The same weights under another `prediction`: what the flow generates is the only difference."""
+    twin = WorldModel(dataclasses.replace(model.cfg, prediction=prediction)).eval()
+    twin.load_state_dict(model.state_dict())
+    return twin
+
+
+@torch.no_grad()
+def test_a_warp_residual_model_samples_its_network_output_plus_the_turned_last_frame():
+    residual = make_model("cached_linear", anchor="yaw_warp", prediction="warp_residual")
+    latent = _as_prediction(residual, "latent")
+    history = latents(1, 2)
+    _, _, a, h = queries(4)
+    cache = residual.build_cache(history)
+    origin = residual.origin(history[:, -1], a)  # (4, C, G, G)
+    assert origin.shape == (4, C, 16, 16) and not torch.allclose(origin[0], origin[1])
+    turn = yaw_warp_matrix(a[:, 2], 16, residual.cfg.fov_degrees)
+    torch.testing.assert_close(origin, torch.einsum("nkc,frc->nfrk", turn, history[0, -1]))
+    draw = [sample(m, m.build_cache(history), a, h, steps=2, generator=torch.Generator().manual_seed(6))
+            for m in (residual, latent)]
+    torch.testing.assert_close(draw[0], draw[1] + origin, **TIGHT)
+    assert cache.last.shape == (1, C, 16, 16)
+    torch.testing.assert_close(latent.origin(history[:, -1], a), torch.zeros(()))
+
+
+def test_a_warp_residual_model_learns_the_target_less_the_turned_last_frame():
+    residual = make_model("cached_linear", anchor="yaw_warp", prediction="warp_residual")
+    latent = _as_prediction(residual, "latent")
+    history, (_, _, a, h) = latents(4, 2), queries(4)
+    origin = residual.origin(history[:, -1], a)
+    z0 = latents(4, seed=9)
+    losses = [flow_matching_loss(m, target, history, a, h, torch.Generator().manual_seed(0))
+              for m, target in ((residual, z0 + origin), (latent, z0), (residual, z0))]
+    torch.testing.assert_close(losses[0], losses[1])
+    assert not torch.isclose(losses[2], losses[1])

@@ -203,6 +203,19 @@ def test_yaw_warp_matches_a_loop(degrees):
     torch.testing.assert_close(warped, naive_yaw_warp(tokens, float(dtheta), G, 73.74), rtol=1e-4, atol=1e-5)
 
 
+def test_yaw_warp_latent_is_yaw_warp_on_the_channel_first_grid():
+    from nwm_core.ops.warp import yaw_warp, yaw_warp_latent, yaw_warp_matrix
+
+    latent = torch.randn(1, 5, G, G, generator=torch.Generator().manual_seed(4))
+    matrix = yaw_warp_matrix(torch.tensor([0.0, 0.3, -0.7]), G, 73.74)
+    warped = yaw_warp_latent(latent, matrix)  # (3, 5, G, G)
+    tokens = latent.flatten(-2).transpose(1, 2)  # (1, G*G, 5) row-major
+    expected = yaw_warp(tokens, matrix, G).transpose(1, 2).unflatten(-1, (G, G))
+    torch.testing.assert_close(warped, expected)
+    torch.testing.assert_close(warped[0], latent[0])
+    assert not torch.allclose(warped[1], warped[2])
+
+
 def test_yaw_warp_is_the_identity_without_a_turn_and_sees_less_the_more_it_turns():
     from nwm_core.ops.warp import yaw_warp_matrix
 

@@ -17,7 +17,7 @@ import torch
 from nwm_core.evaluate.counterfactual import (
     FAN, PAIRS, copy_last, fan_starts, model_predictor, pair_accuracy, score_fan,
 )
-from nwm_core.ops.warp import yaw_warp_matrix
+from nwm_core.ops.warp import yaw_warp_latent, yaw_warp_matrix
 from nwm_core.trained_model import load_trained_model
 
 WORLDS, HISTORY, HORIZONS = 24, 1, (1.0, 2.0)
@@ -25,9 +25,9 @@ WORLDS, HISTORY, HORIZONS = 24, 1, (1.0, 2.0)
 
 def turn_only(fov_degrees: float):
     def predict(history: torch.Tensor, actions: torch.Tensor, seconds: float) -> torch.Tensor:
-        last = history[0, -1]  # (C, G, G)
+        last = history[:, -1]  # (1, C, G, G)
         matrix = yaw_warp_matrix(actions[:, 2], last.shape[-1], fov_degrees)  # (K, G, G): new column <- old columns
-        return torch.einsum("kac,nrc->knra", matrix, last)  # unseen columns: all-zero rows of the matrix
+        return yaw_warp_latent(last, matrix)  # unseen columns: all-zero rows of the matrix
     return predict
 
 
