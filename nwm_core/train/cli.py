@@ -53,7 +53,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--representation", help="pixel, ae, or an ae checkpoint path")
     for name, kind in (("history", int), ("max-horizon", int), ("focus-horizon", int), ("counterfactual-worlds", int),
                        ("counterfactual-first-seed", int), ("counterfactual-steps", int),
-                       ("counterfactual-per-anchor", int), ("batch-size", int), ("steps", int), ("stop-at", int),
+                       ("counterfactual-per-anchor", int), ("counterfactual-weight", int),
+                       ("counterfactual-max-yaw-rate", float), ("batch-size", int), ("steps", int), ("stop-at", int),
                        ("minutes", float), ("lr", float), ("final-lr", float), ("weight-decay", float),
                        ("ema-decay", float), ("seed", int), ("repa-weight", float), ("checkpoint-every", int),
                        ("log-every", int), ("threads", int)):

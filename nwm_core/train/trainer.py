@@ -25,7 +25,7 @@ from tqdm import tqdm
 from nwm_core.checkpoint import checkpoint_paths
 from nwm_core.data.samples import (CounterfactualSamples, InterleavedSamples, SampleSpec, TrajectorySamples,
                                    encode_counterfactual, encode_trajectory, mirror_trajectory)
-from nwm_core.data.synth.counterfactual import counterfactual_run
+from nwm_core.data.synth.counterfactual import ActionPrior, counterfactual_run
 from nwm_core.data.trajectory import STEP_SECONDS
 from nwm_core.errors import NwmError
 from nwm_core.flow import flow_matching_loss
@@ -54,6 +54,8 @@ class TrainConfig:
     counterfactual_first_seed: int = 1000
     counterfactual_steps: int = 48  # path steps per counterfactual world
     counterfactual_per_anchor: int = 2  # targets drawn at each path step
+    counterfactual_weight: int = 1  # the counterfactual worlds weigh this many datasets in a batch
+    counterfactual_max_yaw_rate: float = 0.6  # rad/s, the action prior's widest turn (0.6: +-69 degrees in 2 s)
     bf16: bool = False  # bfloat16 autocast on the CPU too (always on CUDA where supported)
     batch_size: int = 16  # global: split across DDP ranks
     steps: int = 1000
@@ -113,7 +115,11 @@ def noise_generator(cfg: TrainConfig, step: int, world: World) -> torch.Generato
 
 
 def build_datasets(cfg: TrainConfig, representation) -> tuple[InterleavedSamples, dict]:
-    """One dataset per data source, plus the counterfactual worlds; each weighs the same in a batch."""
+    """One dataset per data source, plus the counterfactual worlds; each weighs the same in a batch, but the
+    counterfactual worlds weigh `counterfactual_weight` datasets."""
+    if cfg.counterfactual_weight < 1 or not cfg.counterfactual_max_yaw_rate > 0:
+        raise NwmError(f"counterfactual weight must be >= 1 and max yaw rate > 0, got {cfg.counterfactual_weight} "
+                       f"and {cfg.counterfactual_max_yaw_rate}")
     spec = SampleSpec(history=cfg.history, targets=1, max_horizon=cfg.max_horizon, focus_horizon=cfg.focus_horizon)
     loaded = load_trajectories([DataSource.parse(s) for s in cfg.data])
     per_dataset, summary = {}, {}
@@ -127,15 +133,19 @@ def build_datasets(cfg: TrainConfig, representation) -> tuple[InterleavedSamples
     if cfg.counterfactual_worlds:
         runs = []
         seeds = range(cfg.counterfactual_first_seed, cfg.counterfactual_first_seed + cfg.counterfactual_worlds)
+        prior = ActionPrior(max_yaw_rate=cfg.counterfactual_max_yaw_rate)
         for seed in tqdm(seeds, desc="counterfactual worlds", unit="world"):
             run = counterfactual_run(seed, cfg.counterfactual_steps, cfg.counterfactual_per_anchor, cfg.history - 1,
-                                     spec.horizon_weights)
+                                     spec.horizon_weights, prior)
             runs += [encode_counterfactual(r, representation) for r in ([run, run.mirrored()] if cfg.mirror else [run])]
         per_dataset["counterfactual"] = CounterfactualSamples(runs, cfg.history)
         summary["counterfactual"] = {"worlds": cfg.counterfactual_worlds, "runs": len(runs),
                                      "samples": len(per_dataset["counterfactual"]),
-                                     "seeds": [seeds.start, seeds.stop - 1]}
-    return InterleavedSamples(list(per_dataset.values()), seed=cfg.seed), summary
+                                     "seeds": [seeds.start, seeds.stop - 1], "weight": cfg.counterfactual_weight,
+                                     "max_yaw_rate": cfg.counterfactual_max_yaw_rate}
+    slots = [d for name, d in per_dataset.items()
+             for _ in range(cfg.counterfactual_weight if name == "counterfactual" else 1)]
+    return InterleavedSamples(slots, seed=cfg.seed), summary
 
 
 def train(cfg: TrainConfig) -> TrainedModel | None:

@@ -107,3 +107,19 @@ def test_counterfactual_worlds_and_mirrors_join_as_datasets_and_train_in_bf16(ti
     trained = train(cfg)
     assert trained.model.cfg.anchor == "yaw_warp" and trained.training["arguments"]["bf16"]
     assert load_trained_model(cfg.out).model.unseen is not None
+
+
+def test_the_counterfactual_worlds_can_weigh_more_and_turn_wider(tiny_config):
+    """Weight 2 makes two of every three batch items counterfactual; a wider prior draws sharper turns."""
+    representation = load_representation("pixel")
+    narrow, _ = build_datasets(tiny_config(counterfactual_worlds=2, counterfactual_steps=12), representation)
+    wide, summary = build_datasets(tiny_config(counterfactual_worlds=2, counterfactual_steps=12,
+                                               counterfactual_weight=2, counterfactual_max_yaw_rate=1.5),
+                                   representation)
+    assert len(narrow.datasets) == 2 and len(wide.datasets) == 3
+    assert wide.datasets[1] is wide.datasets[2] and summary["counterfactual"]["weight"] == 2
+    rate = [abs(d.runs[0].actions[:, 2] / (d.runs[0].horizons * 0.25)).max() for d in (narrow.datasets[1],
+                                                                                        wide.datasets[1])]
+    assert rate[0] <= 0.6 + 1e-9 < rate[1] <= 1.5 + 1e-9
+    with pytest.raises(NwmError, match="counterfactual weight"):
+        build_datasets(tiny_config(counterfactual_worlds=1, counterfactual_weight=0), representation)
