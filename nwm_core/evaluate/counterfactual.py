@@ -11,6 +11,12 @@ prediction for every action) gets exactly one of each pair's two checks right: p
 only one future exists, so at real starts that turn the true endpoint action competes with its
 mirror image (dx, -dy, -dtheta). Every condition of one start shares the flow noise, so
 predictions differ by the action alone. Intervals resample worlds / trajectories (episodes).
+
+A second reading scores only the columns the last frame still shows after each action's turn
+(`seen_columns`). The rest of a turned view is new, and the mirrored turn's true view is made of
+content the history showed, so a prediction that fills new columns with anything familiar leans
+toward the mirrored truth there whatever it knows about the action; at +-64 degrees that is most
+of the view. The seen reading asks only what the history can vouch for.
 The worlds are `splits.COUNTERFACTUAL_SEED` onwards, a range no training or tuning draws from.
 """
 
@@ -38,6 +44,7 @@ from nwm_core.evaluate.metrics import all_metrics, sharpness
 from nwm_core.evaluate.protocol import EvalSet
 from nwm_core.evaluate.report import METRICS, _fmt, framed
 from nwm_core.flow import sample
+from nwm_core.ops.warp import yaw_warp_matrix
 from nwm_core.planning.scoring import goal_distance
 from nwm_core.representation.base import centre_square
 
@@ -137,9 +144,24 @@ def copy_last(history: torch.Tensor, actions: torch.Tensor, seconds: float) -> t
     return history[:, -1].expand(len(actions), -1, -1, -1)
 
 
+LATENT_FOV_DEGREES = Camera().square_fov_degrees  # what the fan's latents see across
+
+
 def _cross(predicted: torch.Tensor, truth: torch.Tensor) -> np.ndarray:
     """(K, K) latent distances d(predicted_i, truth_j)."""
     return torch.stack([goal_distance(predicted, t) for t in truth], dim=1).double().numpy()
+
+
+def seen_columns(actions: torch.Tensor, grid: int, fov_degrees: float = LATENT_FOV_DEGREES) -> torch.Tensor:
+    """(K, G) bool: the columns of each action's view that the last frame showed (more than half of)."""
+    return yaw_warp_matrix(actions[:, 2], grid, fov_degrees).sum(-1) > 0.5
+
+
+def _cross_seen(predicted: torch.Tensor, truth: torch.Tensor, seen: torch.Tensor) -> np.ndarray:
+    """(K, K) latent distances over prediction i's seen columns only (`seen` (K, G))."""
+    token = 1 - torch.nn.functional.cosine_similarity(predicted[:, None], truth[None], dim=2)  # (K, K, G, G)
+    weight = seen[:, None, None, :].to(token.dtype)  # (K, 1, 1, G)
+    return ((token * weight).sum((-1, -2)) / (weight.sum((-1, -2)) * token.shape[-2]).clamp(min=1)).double().numpy()
 
 
 @dataclass
@@ -148,6 +170,7 @@ class FanScores:
 
     episodes: np.ndarray  # (S,) world of each start
     cross: np.ndarray  # (S, K, K) d(P_i, T_j)
+    cross_seen: np.ndarray  # (S, K, K) d(P_i, T_j) over the columns P_i's action keeps in sight
     spread: np.ndarray  # (S, K, K) d(P_i, P_j)
     metrics: dict[str, np.ndarray]  # metric -> (S, K), each prediction against its own truth
     images: np.ndarray | None  # (S, K, S', S', 3) decoded predictions, when image metrics were asked for
@@ -161,9 +184,11 @@ def score_fan(starts: list[FanStart], predict: Predictor, representation, second
         predicted, truth = predict(start.history[None], actions, seconds), start.truth[seconds]
         images = representation.decode(predicted) if image_metrics else None
         metrics = all_metrics(predicted, truth, images, start.truth_images[seconds]) if image_metrics else {}
-        rows.append((_cross(predicted, truth), _cross(predicted, predicted), metrics, images))
-    cross, spread, metrics, images = zip(*rows)
-    return FanScores(np.array([s.episode for s in starts]), np.stack(cross), np.stack(spread),
+        seen = seen_columns(actions, truth.shape[-1])
+        rows.append((_cross(predicted, truth), _cross_seen(predicted, truth, seen), _cross(predicted, predicted),
+                     metrics, images))
+    cross, cross_seen, spread, metrics, images = zip(*rows)
+    return FanScores(np.array([s.episode for s in starts]), np.stack(cross), np.stack(cross_seen), np.stack(spread),
                      {k: np.stack([m[k] for m in metrics]) for k in metrics[0]},
                      np.stack(images) if image_metrics else None)
 
@@ -191,15 +216,19 @@ def _per_sample(values: np.ndarray, episodes: np.ndarray) -> dict:
     return interval(values.ravel(), np.repeat(episodes, values.shape[1]))
 
 
-def pair_accuracy(s: FanScores, pairs) -> dict:
-    """Mirrored-pair accuracy over (left, right) indices into FAN, pooled, with its world-bootstrap interval."""
-    return _per_sample(np.concatenate([_pair_correct(s.cross, i, j) for i, j in pairs], axis=1), s.episodes)
+def pair_accuracy(s: FanScores, pairs, seen: bool = False) -> dict:
+    """Mirrored-pair accuracy over (left, right) indices into FAN, pooled, with its world-bootstrap interval;
+    `seen` scores the seen columns only."""
+    cross = s.cross_seen if seen else s.cross
+    return _per_sample(np.concatenate([_pair_correct(cross, i, j) for i, j in pairs], axis=1), s.episodes)
 
 
 def _accuracies(s: FanScores) -> dict:
     """Fan and pooled pair accuracy with intervals, and the mean distance between predictions of the fan."""
     return {"fan_accuracy": _per_sample(_fan_correct(s.cross), s.episodes),
-            "pair_accuracy": pair_accuracy(s, PAIRS.values()), "prediction_spread": _off_diagonal_mean(s.spread)}
+            "pair_accuracy": pair_accuracy(s, PAIRS.values()),
+            "pair_accuracy_seen": pair_accuracy(s, PAIRS.values(), seen=True),
+            "prediction_spread": _off_diagonal_mean(s.spread)}
 
 
 def summarise_fan(starts: list[FanStart], scores: dict[str, FanScores], seconds: float) -> dict:
@@ -211,7 +240,7 @@ def summarise_fan(starts: list[FanStart], scores: dict[str, FanScores], seconds:
     for method, s in scores.items():
         summary[method] = {
             **_accuracies(s),
-            "pairs": {p: {"accuracy": pair_accuracy(s, [pair]),
+            "pairs": {p: {"accuracy": pair_accuracy(s, [pair]), "accuracy_seen": pair_accuracy(s, [pair], seen=True),
                           "prediction_distance": float(s.spread[:, pair[0], pair[1]].mean())}
                       for p, pair in PAIRS.items()},
             "actions": {a.name: {k: interval(v[:, i], s.episodes) for k, v in s.metrics.items()}
@@ -319,19 +348,22 @@ def counterfactual_markdown(section: dict) -> str:
              f"Synthetic fan: {len(s['fan'])} actions from each start in {s['worlds']} held-out worlds (seeds "
              f"{s['first_world_seed']}+); each prediction is scored against every action's rendered truth. Chance: fan "
              f"{s['chance']['fan']:.3f}, pair {s['chance']['pair']:.1f}; ties count as wrong. d = latent distance; "
-             "episode (world) bootstrap 95% intervals.", ""]
+             "episode (world) bootstrap 95% intervals. Seen columns: the pair test on the columns the last frame "
+             "still shows after each action's turn (the rest of a turned view is new).", ""]
     for h, f in section["fan"].items():
         model, last = f["model"], f["copy_last"]
         lines += [f"### Fan @{h}: {f['starts']} starts in {f['episodes']} worlds", "",
-                  "| accuracy | model | copy-last | d(T_left, T_right) | d(P_left, P_right) model |",
-                  "|---|---|---|---|---|",
-                  f"| fan (every action) | {_fmt(model['fan_accuracy'], ci=True)} | "
+                  "| accuracy | model | model, seen columns | copy-last | d(T_left, T_right) | "
+                  "d(P_left, P_right) model |",
+                  "|---|---|---|---|---|---|",
+                  f"| fan (every action) | {_fmt(model['fan_accuracy'], ci=True)} | | "
                   f"{_fmt(last['fan_accuracy'], ci=True)} | {f['oracle']['truth_spread']:.4f} (all pairs) | "
                   f"{model['prediction_spread']:.4f} (all pairs) |",
                   f"| mirrored pairs, pooled | {_fmt(model['pair_accuracy'], ci=True)} | "
-                  f"{_fmt(last['pair_accuracy'], ci=True)} | | |"]
-        lines += [f"| {p} | {_fmt(m['accuracy'], ci=True)} | {_fmt(last['pairs'][p]['accuracy'], ci=True)} | "
-                  f"{f['oracle']['pairs'][p]:.4f} | {m['prediction_distance']:.4f} |"
+                  f"{_fmt(model['pair_accuracy_seen'], ci=True)} | {_fmt(last['pair_accuracy'], ci=True)} | | |"]
+        lines += [f"| {p} | {_fmt(m['accuracy'], ci=True)} | {_fmt(m['accuracy_seen'], ci=True)} | "
+                  f"{_fmt(last['pairs'][p]['accuracy'], ci=True)} | {f['oracle']['pairs'][p]:.4f} | "
+                  f"{m['prediction_distance']:.4f} |"
                   for p, m in model["pairs"].items()]
         lines += ["", "| action | latent cos: model | copy-last | PSNR: model | copy-last | SSIM: model | copy-last |",
                   "|---|---|---|---|---|---|---|"]

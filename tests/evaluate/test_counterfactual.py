@@ -8,8 +8,9 @@ from nwm_core.data.samples import encode_trajectory
 from nwm_core.data.synth.generate import synthetic_run, synthetic_trajectory
 from nwm_core.data.synth.render import Renderer
 from nwm_core.data.trajectory import compose_pose, mirror_action
-from nwm_core.evaluate.counterfactual import (FAN, PAIRS, copy_last, counterfactual, counterfactual_markdown,
-                                              fan_starts, mirror_test, score_fan, summarise_fan)
+from nwm_core.evaluate.counterfactual import (FAN, LATENT_FOV_DEGREES, PAIRS, copy_last, counterfactual,
+                                              counterfactual_markdown, fan_actions, fan_starts, mirror_test,
+                                              score_fan, seen_columns, summarise_fan)
 from nwm_core.evaluate.protocol import EvalSet
 from nwm_core.model import ModelConfig, WorldModel
 from nwm_core.representation import load_representation
@@ -77,6 +78,32 @@ def test_a_model_that_swaps_left_and_right_scores_zero_on_pairs(starts, pixel):
     summary = fan_summary(starts, pixel, rendering_oracle(pixel, places, mirror_action))
     assert summary["pair_accuracy"]["mean"] == 0.0
     assert summary["fan_accuracy"]["mean"] == pytest.approx(2 / len(FAN))  # straight and stop are their own mirrors
+
+
+def test_seen_columns_are_what_the_last_frame_still_shows_after_each_turn():
+    assert LATENT_FOV_DEGREES == pytest.approx(73.74, abs=0.01)  # the 96-px square of the 128-px, 90-degree camera
+    seen = seen_columns(fan_actions(2.0), 16)
+    names = [a.name for a in FAN]
+    assert seen[names.index("straight")].all() and seen[names.index("stop")].all()
+    left, right = seen[names.index("left_32")], seen[names.index("right_32")]
+    assert 0 < left.sum() <= 3 and left.sum() == right.sum()  # 64 of 74 degrees turned away
+    assert left[-1] and not left[0] and right[0] and not right[-1]  # a left turn shows the old left edge on the right
+
+
+def test_the_seen_reading_is_blind_to_a_familiar_fill_that_fools_the_whole_view(starts, pixel):
+    """A predictor right where the history reaches and, in the new columns, showing what the mirrored turn would
+    see (content the history showed): perfect on the seen columns, fooled on the whole view at +-64 degrees."""
+    places = {s.history[None].numpy().tobytes(): (s.world, s.pose) for s in starts}
+    truth, mirrored = rendering_oracle(pixel, places), rendering_oracle(pixel, places, mirror_action)
+
+    def familiar_fill(history, actions, seconds):
+        seen = seen_columns(actions, 16)[:, None, None, :]  # (K, 1, 1, G)
+        return torch.where(seen, truth(history, actions, seconds), mirrored(history, actions, seconds))
+
+    summary = fan_summary(starts, pixel, familiar_fill)
+    assert summary["pair_accuracy_seen"]["mean"] == 1.0
+    assert summary["pairs"]["left_32/right_32"]["accuracy"]["mean"] < 0.5
+    assert summary["pair_accuracy"]["mean"] < 1.0
 
 
 @pytest.fixture(scope="module")

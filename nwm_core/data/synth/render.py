@@ -33,6 +33,11 @@ class Camera:
         return (self.width / 2) / np.tan(np.radians(self.fov_degrees) / 2)
 
     @property
+    def square_fov_degrees(self) -> float:
+        """Horizontal field of view of the central square crop, the view every representation encodes."""
+        return float(np.degrees(2 * np.arctan((min(self.width, self.height) / 2) / self.focal)))
+
+    @property
     def column_angles(self) -> np.ndarray:
         """Ray angle of each column relative to the heading; column 0 is the left edge (positive angle)."""
         return np.arctan((self.width / 2 - (np.arange(self.width) + 0.5)) / self.focal)
