@@ -34,6 +34,7 @@ COUNTERFACTUAL_SEED = 920_000  # counterfactual evaluation and `nwm plan-eval`
 PROBE_SEED = 930_000  # `nwm probe`, the frozen linear motion probe
 NAV_SEED = 940_000  # `nwm nav-eval`: closed-loop navigation episodes, one world and task per seed
 NAV_TUNING_SEED = 950_000  # `nwm nav-eval --split tuning`: choosing the closed-loop planner's settings
+PLAN_TUNING_SEED = 960_000  # `nwm plan-eval --split tuning`: choosing the open-loop planner's settings
 
 
 def synth_source(count: int, first_seed: int, steps: int) -> str:

@@ -13,7 +13,7 @@ mirror image (dx, -dy, -dtheta). Every condition of one start shares the flow no
 predictions differ by the action alone. Intervals resample worlds / trajectories (episodes).
 
 A second reading scores only the columns the last frame still shows after each action's turn
-(`seen_columns`). The rest of a turned view is new, and the mirrored turn's true view is made of
+(`ops.warp.seen_columns`). The rest of a turned view is new, and the mirrored turn's true view is made of
 content the history showed, so a prediction that fills new columns with anything familiar leans
 toward the mirrored truth there whatever it knows about the action; at +-64 degrees that is most
 of the view. The seen reading asks only what the history can vouch for.
@@ -44,7 +44,7 @@ from nwm_core.evaluate.metrics import all_metrics, sharpness
 from nwm_core.evaluate.protocol import EvalSet
 from nwm_core.evaluate.report import METRICS, _fmt, framed
 from nwm_core.flow import sample
-from nwm_core.ops.warp import yaw_warp_matrix
+from nwm_core.ops.warp import seen_columns
 from nwm_core.planning.scoring import goal_distance
 from nwm_core.representation.base import centre_square
 
@@ -152,11 +152,6 @@ def _cross(predicted: torch.Tensor, truth: torch.Tensor) -> np.ndarray:
     return torch.stack([goal_distance(predicted, t) for t in truth], dim=1).double().numpy()
 
 
-def seen_columns(actions: torch.Tensor, grid: int, fov_degrees: float = LATENT_FOV_DEGREES) -> torch.Tensor:
-    """(K, G) bool: the columns of each action's view that the last frame showed (more than half of)."""
-    return yaw_warp_matrix(actions[:, 2], grid, fov_degrees).sum(-1) > 0.5
-
-
 def _cross_seen(predicted: torch.Tensor, truth: torch.Tensor, seen: torch.Tensor) -> np.ndarray:
     """(K, K) latent distances over prediction i's seen columns only (`seen` (K, G))."""
     token = 1 - torch.nn.functional.cosine_similarity(predicted[:, None], truth[None], dim=2)  # (K, K, G, G)
@@ -184,7 +179,7 @@ def score_fan(starts: list[FanStart], predict: Predictor, representation, second
         predicted, truth = predict(start.history[None], actions, seconds), start.truth[seconds]
         images = representation.decode(predicted) if image_metrics else None
         metrics = all_metrics(predicted, truth, images, start.truth_images[seconds]) if image_metrics else {}
-        seen = seen_columns(actions, truth.shape[-1])
+        seen = seen_columns(actions[:, 2], truth.shape[-1], LATENT_FOV_DEGREES)
         rows.append((_cross(predicted, truth), _cross_seen(predicted, truth, seen), _cross(predicted, predicted),
                      metrics, images))
     cross, cross_seen, spread, metrics, images = zip(*rows)

@@ -17,7 +17,8 @@ blindly picked elites, so what averaging alone gives (shrinking toward the prior
 credited to the model's scores; and the per-start rank correlation between round-0 goal
 distance and ATE says whether the score points at the real path at all.
 Held-out synthetic worlds use `nwm_core.data.splits.COUNTERFACTUAL_SEED` (920000+), a range of
-their own, so no world here was trained on or used to choose a setting.
+their own, so no world here was trained on or used to choose a setting; `--split tuning` plans in
+worlds from `PLAN_TUNING_SEED` (960000+) instead, synthetic only, for choosing settings.
 Intervals are paired bootstrap 95% of per-start ATE differences, resampling starts and
 (stricter: starts of one trajectory are correlated) whole trajectories.
 """
@@ -33,7 +34,8 @@ import numpy as np
 import torch
 from tqdm import tqdm
 
-from nwm_core.data.splits import COUNTERFACTUAL_SEED, GO_STANFORD, GO_STANFORD_HELD_OUT, synth_source
+from nwm_core.data.splits import (COUNTERFACTUAL_SEED, GO_STANFORD, GO_STANFORD_HELD_OUT, PLAN_TUNING_SEED,
+                                  synth_source)
 from nwm_core.data.trajectory import STEP_SECONDS, relative_pose
 from nwm_core.errors import DataError
 from nwm_core.evaluate.bootstrap import interval
@@ -164,7 +166,8 @@ def markdown(report: dict) -> str:
     s, datasets, mac = report["settings"], report["datasets"], report["macro"]
     lines = [f"# nwm plan-eval\n\n{report['model']['describe']}; {s['mode']} mode, {s['candidates']} candidates, "
              f"top-{s['top_k']}, {s['iterations']} CEM update(s), {s['sampler']} sampler, Euler-{s['euler_steps']}, "
-             f"history {s['history']}, goal {HORIZON_STEPS} steps (2 s) ahead, seed {s['seed']}.\n",
+             f"history {s['history']}, goal {HORIZON_STEPS} steps (2 s) ahead, "
+             f"{s['split']} split, seed {s['seed']}.\n",
              "Metres, mean [95% bootstrap over starts]; lower is better. random best = best-scored of CEM's round-0 "
              "prior samples (same call, same noise); const velocity = last history step repeated; unscored mean = "
              "the first top-k round-0 samples averaged without scores (diagnostic).\n"]
@@ -226,6 +229,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--euler-steps", type=int, help="default: the checkpoint's serving value")
     parser.add_argument("--sampler", default="curve", choices=list(KNOTS))
     parser.add_argument("--mode", default="direct", choices=MODES)
+    parser.add_argument("--split", choices=("test", "tuning"), default="test",
+                        help=f"test: held-out worlds from {COUNTERFACTUAL_SEED} and go_stanford (report these); "
+                             f"tuning: synthetic worlds from {PLAN_TUNING_SEED}, for choosing settings")
     parser.add_argument("--seed", type=int, default=0)
     parser.add_argument("--threads", type=int, default=1, help="torch CPU threads")
     parser.add_argument("--dtype", default="auto", choices=CHOICES,
@@ -243,9 +249,14 @@ def _sources(args) -> tuple[dict[str, str], dict[str, str]]:
     if args.starts_per_trajectory < 1 or args.synthetic < 1:
         raise DataError("--starts-per-trajectory and --synthetic must be at least 1")
     specs, skipped = {}, {}
+    tuning = args.split == "tuning"
     if "synthetic" in names:
-        specs["synthetic"] = synth_source(args.synthetic, COUNTERFACTUAL_SEED, args.synthetic_steps)
-    if "go_stanford" in names:
+        first = PLAN_TUNING_SEED if tuning else COUNTERFACTUAL_SEED
+        specs["synthetic"] = synth_source(args.synthetic, first, args.synthetic_steps)
+    if "go_stanford" in names and tuning:
+        skipped["go_stanford"] = "its held-out trajectory is for reporting; the tuning split is synthetic only"
+        print(f"plan-eval: skipping go_stanford: {skipped['go_stanford']}")
+    elif "go_stanford" in names:
         folder = args.go_stanford or DEFAULT_GO_STANFORD
         if folder.is_dir():
             specs["go_stanford"] = f"gnm:{folder}"
@@ -289,7 +300,7 @@ def run(args: argparse.Namespace) -> int:
                   "training": {k: trained.training.get(k) for k in ("recipe", "step", "wall_seconds", "final_loss")}},
         "settings": {**{k: v for k, v in asdict(config).items() if k != "prior"}, "history": history,
                      "horizon_steps": HORIZON_STEPS, "starts_per_trajectory": args.starts_per_trajectory,
-                     "seed": args.seed, "threads": args.threads, "data": specs},
+                     "seed": args.seed, "threads": args.threads, "split": args.split, "data": specs},
         "datasets": {name: {**d, "plot": plots[name]} for name, d in datasets.items()},
         "macro": macro(datasets),
         "skipped_datasets": skipped,

@@ -28,6 +28,11 @@ def yaw_warp_matrix(dtheta: torch.Tensor, grid: int, fov_degrees: float) -> torc
     return weights * in_front[..., None]
 
 
+def seen_columns(dtheta: torch.Tensor, grid: int, fov_degrees: float) -> torch.Tensor:
+    """(N,) turns -> (N, G) bool: the columns of each turned view that the old view showed (more than half of)."""
+    return yaw_warp_matrix(dtheta, grid, fov_degrees).sum(-1) > 0.5
+
+
 def yaw_warp(tokens: torch.Tensor, matrix: torch.Tensor, grid: int) -> torch.Tensor:
     """Row-major tokens (B, G*G, D) of one view, warped per candidate by matrix (N, G, G) -> (N, G*G, D).
 

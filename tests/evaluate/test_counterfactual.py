@@ -10,7 +10,8 @@ from nwm_core.data.synth.render import Renderer
 from nwm_core.data.trajectory import compose_pose, mirror_action
 from nwm_core.evaluate.counterfactual import (FAN, LATENT_FOV_DEGREES, PAIRS, copy_last, counterfactual,
                                               counterfactual_markdown, fan_actions, fan_starts, mirror_test,
-                                              score_fan, seen_columns, summarise_fan)
+                                              score_fan, summarise_fan)
+from nwm_core.ops.warp import seen_columns
 from nwm_core.evaluate.protocol import EvalSet
 from nwm_core.model import ModelConfig, WorldModel
 from nwm_core.representation import load_representation
@@ -82,7 +83,7 @@ def test_a_model_that_swaps_left_and_right_scores_zero_on_pairs(starts, pixel):
 
 def test_seen_columns_are_what_the_last_frame_still_shows_after_each_turn():
     assert LATENT_FOV_DEGREES == pytest.approx(73.74, abs=0.01)  # the 96-px square of the 128-px, 90-degree camera
-    seen = seen_columns(fan_actions(2.0), 16)
+    seen = seen_columns(fan_actions(2.0)[:, 2], 16, LATENT_FOV_DEGREES)
     names = [a.name for a in FAN]
     assert seen[names.index("straight")].all() and seen[names.index("stop")].all()
     left, right = seen[names.index("left_32")], seen[names.index("right_32")]
@@ -97,7 +98,7 @@ def test_the_seen_reading_is_blind_to_a_familiar_fill_that_fools_the_whole_view(
     truth, mirrored = rendering_oracle(pixel, places), rendering_oracle(pixel, places, mirror_action)
 
     def familiar_fill(history, actions, seconds):
-        seen = seen_columns(actions, 16)[:, None, None, :]  # (K, 1, 1, G)
+        seen = seen_columns(actions[:, 2], 16, LATENT_FOV_DEGREES)[:, None, None, :]  # (K, 1, 1, G)
         return torch.where(seen, truth(history, actions, seconds), mirrored(history, actions, seconds))
 
     summary = fan_summary(starts, pixel, familiar_fill)

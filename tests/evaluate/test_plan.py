@@ -108,6 +108,17 @@ def test_plan_eval_writes_json_markdown_and_a_png(checkpoint, tmp_path, monkeypa
     assert "| synthetic | 4 (2) |" in (out / "plan_eval.md").read_text()
 
 
+def test_the_tuning_split_plans_in_worlds_of_its_own_and_no_real_data(checkpoint, tmp_path, capsys):
+    out = tmp_path / "out"
+    argv = ["plan-eval", "--checkpoint", checkpoint, "--split", "tuning", "--synthetic", "1", "--synthetic-steps",
+            "14", "--starts-per-trajectory", "1", "--out", str(out), *TINY]
+    assert main(argv) == 0
+    assert "tuning split is synthetic only" in capsys.readouterr().out
+    report = json.loads((out / "plan_eval.json").read_text())
+    assert report["settings"]["split"] == "tuning" and list(report["datasets"]) == ["synthetic"]
+    assert report["datasets"]["synthetic"]["per_start"][0]["trajectory"] == "synth_960000"
+
+
 def test_a_real_trajectory_too_short_for_any_start_is_an_error(checkpoint, shared_data, tmp_path, capsys):
     argv = ["plan-eval", "--checkpoint", checkpoint, "--datasets", "go_stanford",
             "--go-stanford", str(shared_data / "go_stanford" / "no1vc_10_0"), "--out", str(tmp_path), *TINY]
