@@ -17,6 +17,7 @@ from pathlib import Path
 
 from nwm_core.data.splits import train_sources
 from nwm_core.errors import NwmError
+from nwm_core.evaluate.serving import tune_serving  # imported up front: a run outlives edits to the checkout
 from nwm_core.model.config import MIXERS, PRESETS, ModelConfig
 from nwm_core.trained_model import DEFAULT_CHECKPOINT
 from nwm_core.train.trainer import TrainConfig, train
@@ -107,8 +108,6 @@ def run(args: argparse.Namespace) -> int:
     if trained is None:  # a non-zero DDP rank
         return 0
     if tune:
-        from nwm_core.evaluate.serving import tune_serving
-
         trained.serving, trained.training["serving_measurement"] = tune_serving(trained, seed=cfg.seed)
         trained.save(cfg.out)
     print(f"saved {cfg.out}.safetensors: step {trained.training['step']}, loss {trained.training['final_loss']}, "
