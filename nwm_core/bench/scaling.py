@@ -118,14 +118,24 @@ class _Recompute:
     def __init__(self, model):
         self.model, self.cfg = model, model.cfg
 
-    def velocity(self, x_t, t, action, horizon, history):
+    def origin(self, last, action):
+        return self.model.origin(last, action)
+
+    def velocity(self, x_t, t, action, horizon, frames: "_Frames"):
         import torch
 
-        out = []
+        history, out = frames.history, []
         for rows in torch.arange(len(x_t)).split(RECOMPUTE_CHUNK):
             per_query = history.expand(len(rows), *history.shape[1:])  # (n, H, C, 16, 16), one history per query
             out.append(self.model.velocity_uncached(x_t[rows], t[rows], action[rows], horizon[rows], per_query))
         return torch.cat(out)
+
+
+class _Frames:
+    """The 'cache' `_Recompute` reads: the raw history (1, H, C, G, G), and its last frame for `origin`."""
+
+    def __init__(self, history):
+        self.history, self.last = history, history[:, -1]
 
 
 def _rss_peak_reset() -> bool:
@@ -177,7 +187,7 @@ def _cell(spec: dict, ready) -> dict:
     def call(queries: int, euler_steps: int) -> tuple[float, float]:
         sync()
         start = time.perf_counter()
-        cache = history if recompute else model.build_cache(history)
+        cache = _Frames(history) if recompute else model.build_cache(history)
         sync()
         built = time.perf_counter()
         generator = torch.Generator(device).manual_seed(0)

@@ -63,11 +63,11 @@ def test_the_recompute_baseline_pays_the_history_once_per_query(monkeypatch):
     x, t, a, h = (torch.randn(n, cfg.latent_channels, cfg.grid, cfg.grid), torch.rand(n), torch.randn(n, 3),
                   torch.ones(n))
     monkeypatch.setattr(scaling, "RECOMPUTE_CHUNK", 2)
-    recompute = scaling._Recompute(model)
-    assert (counted(lambda: recompute.velocity(x, t, a, h, history))
+    recompute, frames_cache = scaling._Recompute(model), scaling._Frames(history)
+    assert (counted(lambda: recompute.velocity(x, t, a, h, frames_cache))
             == velocity_call_flops(cfg, frames, n, recompute=True))
     with torch.no_grad():
-        torch.testing.assert_close(recompute.velocity(x, t, a, h, history),
+        torch.testing.assert_close(recompute.velocity(x, t, a, h, frames_cache),
                                    model.velocity(x, t, a, h, model.build_cache(history)), rtol=1e-4, atol=1e-5)
 
 

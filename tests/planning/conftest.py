@@ -25,6 +25,7 @@ LENGTH = torch.tensor([0.5, 0.5, 0.5], dtype=torch.float64)  # metres, metres, r
 class FakeCache:
     def __init__(self, world: "FakeWorld", pose: torch.Tensor):
         self.world, self.pose = world, pose  # (B, 3) float64
+        self.last = None  # what `FakeWorld.origin` would turn: nothing, it predicts latents outright
 
     @property
     def batch(self) -> int:
@@ -61,6 +62,10 @@ class FakeWorld:
     def build_cache(self, history: torch.Tensor) -> FakeCache:
         self.cache_builds += 1
         return FakeCache(self, self.decode(history[:, -1]))
+
+    def origin(self, last, action) -> torch.Tensor:
+        """0: the velocity below leads to the latent itself (`WorldModel.origin` with prediction="latent")."""
+        return torch.zeros(())
 
     def velocity(self, x_t, t, action, horizon, cache: FakeCache) -> torch.Tensor:
         pose = torch.as_tensor(compose_pose(cache.pose.numpy(), action.double().numpy()))
