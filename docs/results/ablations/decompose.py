@@ -18,13 +18,16 @@ import torch
 
 from nwm_core.data.splits import SERVING_SEED
 from nwm_core.evaluate.counterfactual import FAN, PAIRS, fan_starts, model_predictor, pair_accuracy, score_fan
+from nwm_core.model import ModelConfig
 from nwm_core.ops.warp import yaw_warp_latent, yaw_warp_matrix
 from nwm_core.trained_model import load_trained_model
 
 WORLDS, HISTORY, SECONDS = 24, 2, 2.0
+DEFAULTS = ModelConfig()  # the model-free rows turn with the models' grid and field of view
 
 
-def turned(history: torch.Tensor, actions: torch.Tensor, grid: int = 16, fov_degrees: float = 73.74):
+def turned(history: torch.Tensor, actions: torch.Tensor, grid: int = DEFAULTS.grid,
+           fov_degrees: float = DEFAULTS.fov_degrees):
     """The origin (K, C, G, G) and where it is seen (K, 1, 1, G): 1 where the last frame reaches."""
     matrix = yaw_warp_matrix(actions[:, 2], grid, fov_degrees)  # (K, G, G)
     return yaw_warp_latent(history[:, -1], matrix), matrix.sum(-1)[:, None, None, :]
