@@ -15,10 +15,12 @@ nwm_node:
     dtype: "auto"             # auto (bfloat16 on AMX / AVX512-BF16 CPUs and bf16 GPUs, else float32), float32, bfloat16
     # apply at once when set at run time (ros2 param set /nwm_node <name> <value>)
     sample_rate_hz: 4.0       # rate at which camera frames enter the history (the model's 4 Hz)
+    unseen_columns: "serving" # new view a turn brings in: predicted, hidden (grey) or serving (the checkpoint's choice)
     euler_steps: 0            # default for requests that give 0; 0 = the checkpoint's serving default
     max_candidates: 256
     max_steps: 16
     max_iterations: 100
+    plan_motion_prior_weight: 0.0  # CEM's prior on keeping the current motion (0 = goal score alone)
     max_image_bytes: 8388608
     base_frame: "base_link"   # odometry child_frame_id must match; frame of plans made without odometry
     predicted_frame_id: ""    # frame id of predicted images; empty = the camera's frame id

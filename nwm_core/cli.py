@@ -27,6 +27,8 @@ COMMANDS: dict[str, tuple[str, str]] = {
         "CEM toward real goal frames 2 s ahead: ATE/RPE vs random and constant-velocity baselines"),
     "nav-eval": ("nwm_core.evaluate.navigation",
         "closed-loop navigation to goal images in held-out worlds: success, SPL vs baselines"),
+    "tune-serving": ("nwm_core.evaluate.serving",
+        "choose a checkpoint's serving settings (Euler steps, history, unseen columns) on tuning worlds"),
     "probe": ("nwm_core.evaluate.probe", "frozen linear SE(2) motion probe: R² of (dx, dy, dtheta) from latent pairs"),
     "bench": ("nwm_core.bench.cli", "cost benchmarks: `nwm bench plan` times a CEM planning call per mode"),
 }

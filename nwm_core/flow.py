@@ -7,6 +7,8 @@ latent less `model.origin` (0, or the last latent turned by the action), which t
 back to what it integrated. The history
 cache is an argument: nothing history-related is built inside the loop. A rollout chains
 samples of one step each, feeding every predicted latent back into the cache.
+`hide_unseen` (a serving choice, `trained_model.SERVING_DEFAULTS`) sets the columns the
+action's turn brings into view to the latents' mean (`WorldModel.hide_unseen`).
 """
 
 from __future__ import annotations
@@ -55,6 +57,7 @@ def sample(
     steps: int,
     generator: torch.Generator | None = None,
     shared_noise: bool = False,
+    hide_unseen: bool = False,
 ) -> torch.Tensor:
     """Euler from noise at t = 1 to a latent at t = 0 for N = len(action) candidates -> (N, C, G, G).
 
@@ -69,7 +72,8 @@ def sample(
     for i in range(steps):
         t = torch.full((n,), 1.0 - i * dt, device=action.device)
         x = x - dt * model.velocity(x, t, action, horizon, cache)
-    return x + model.origin(cache.last, action)
+    x = x + model.origin(cache.last, action)
+    return model.hide_unseen(x, action[:, 2]) if hide_unseen else x
 
 
 @torch.no_grad()
@@ -81,11 +85,13 @@ def rollout(
     euler_steps: int,
     generator: torch.Generator | None = None,
     shared_noise: bool = False,
+    hide_unseen: bool = False,
 ) -> torch.Tensor:
     """Latents (N, C, G, G) after every step of `step_actions` (N, S, 3), one sample per step (see `sample`).
 
     `cache` holds one history shared by all N rows (batch 1: each row reads a stride-0 fork of
-    it) or one history per row (batch N); either way it is left as it was.
+    it) or one history per row (batch N); either way it is left as it was. `hide_unseen` applies to
+    the endpoint, over the whole turn from the last real frame (the history the model reads stays whole).
     """
     n, steps, _ = step_actions.shape
     rows = cache.fork(n) if cache.batch == 1 else copy.copy(cache)  # append rebinds, never writes in place
@@ -94,4 +100,4 @@ def rollout(
         latent = sample(model, rows, step_actions[:, k], horizon, euler_steps, generator, shared_noise)
         if k + 1 < steps:  # the last prediction is the endpoint; nothing reads past it
             rows.append(latent)
-    return latent
+    return model.hide_unseen(latent, step_actions[..., 2].sum(1)) if hide_unseen else latent

@@ -5,7 +5,7 @@ on what a checkpoint holds. On disk it is an ordinary nwm checkpoint (safetensor
 sidecar, sha256-verified); the sidecar's config is
 
     {"kind": "nwm-world-model", "model": ModelConfig.to_dict(), "representation": "ae",
-     "serving": {"history_frames": 8, "euler_steps": 8, "action_prior": "go_stanford"},
+     "serving": {"history_frames": 8, "euler_steps": 8, "action_prior": "go_stanford", "hide_unseen": false},
      "training": {...recipe, data, wall time...}}
 """
 
@@ -24,7 +24,9 @@ from nwm_core.representation import Representation, load_representation
 KIND = "nwm-world-model"
 WEIGHTS_DIR = Path(__file__).resolve().parent / "weights"
 DEFAULT_CHECKPOINT = WEIGHTS_DIR / "world_model.safetensors"
-SERVING_DEFAULTS = {"history_frames": 8, "euler_steps": 8, "action_prior": "go_stanford"}
+# hide_unseen: predictions show the latents' mean where the action's turn brings new view in (`flow`);
+# checkpoints from before it existed predicted those columns
+SERVING_DEFAULTS = {"history_frames": 8, "euler_steps": 8, "action_prior": "go_stanford", "hide_unseen": False}
 
 
 @dataclass
@@ -35,6 +37,9 @@ class TrainedModel:
     serving: dict = field(default_factory=lambda: dict(SERVING_DEFAULTS))
     training: dict = field(default_factory=dict)
     source: str = ""
+
+    def __post_init__(self) -> None:
+        self.serving = {**SERVING_DEFAULTS, **self.serving}  # a setting the checkpoint predates keeps its default
 
     def in_dtype(self, dtype: str) -> TrainedModel:
         """This model for inference in 'float32', 'bfloat16' or 'auto' (`model.precision.resolve_dtype`);
@@ -73,8 +78,8 @@ def load_trained_model(path: str | Path | None = None, device: str = "cpu") -> T
     model = WorldModel(cfg)
     load_into(model, path)
     model.to(device).eval().requires_grad_(False)
-    return TrainedModel(model, representation, config["representation"],
-                        {**SERVING_DEFAULTS, **config.get("serving", {})}, config.get("training", {}), str(path))
+    return TrainedModel(model, representation, config["representation"], config.get("serving", {}),
+                        config.get("training", {}), str(path))
 
 
 def describe(trained: TrainedModel) -> str:

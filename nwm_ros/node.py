@@ -33,6 +33,7 @@ from sensor_msgs.msg import CompressedImage, Image
 from nwm_core.data.trajectory import STEP_SECONDS
 from nwm_core.errors import NwmError
 from nwm_core.model.precision import CHOICES as DTYPE_CHOICES
+from nwm_core.planning import PlanConfig
 from nwm_core.planning.paths import resample_path
 from nwm_core.serving import FrameSampler, OdometryBuffer, Predictor
 from nwm_msgs.action import PlanTrajectory
@@ -89,10 +90,19 @@ PARAMETERS = {
                                                       "at configure)")),
     "sample_rate_hz": (4.0, _float_param("rate at which camera frames enter the history (the model's 4 Hz)",
                                          0.5, 30.0)),
+    "unseen_columns": ("serving", ParameterDescriptor(description="predicted frames where a candidate's turn brings "
+                                                                  "new view in: predicted (the model's guess), "
+                                                                  "hidden (the latents' mean, grey) or serving (the "
+                                                                  "checkpoint's choice); scores and plans always read "
+                                                                  "the whole prediction")),
     "euler_steps": (0, _int_param("Euler steps when a request says 0; 0 = the checkpoint's serving default", 0, 200)),
     "max_candidates": (256, _int_param("largest candidate batch a request may carry", 1, 4096)),
     "max_steps": (16, _int_param("most action steps per candidate", 1, 64)),
     "max_iterations": (100, _int_param("most CEM iterations a plan goal may ask for", 1, 1000)),
+    "plan_motion_prior_weight": (PlanConfig().motion_prior_weight,
+                                 _float_param("CEM's prior on keeping the current motion: elites minimise goal score "
+                                              "+ weight x squared deviation in prior stds (0 = goal score alone)",
+                                              0.0, 100.0)),
     "max_image_bytes": (8 * 1024 * 1024, _int_param("largest image (raw or compressed, bytes) accepted on any input",
                                                     1024, 256 * 1024 * 1024)),
     "base_frame": ("base_link", ParameterDescriptor(description="robot frame: odometry child_frame_id must match it "
@@ -114,6 +124,7 @@ PARAMETERS = {
     "stale_error_s": (5.0, _float_param("diagnostics ERROR when no frame entered the history for this long",
                                         0.1, 3600.0)),
 }
+UNSEEN_COLUMNS = {"serving": None, "predicted": False, "hidden": True}  # None: the checkpoint's serving choice
 # settable only while unconfigured; everything not read-only applies at once
 CONFIGURE_TIME = {"history_frames", "dtype"}
 
@@ -230,6 +241,9 @@ class NwmNode(LifecycleNode):
             if name == "dtype" and value not in DTYPE_CHOICES:
                 return SetParametersResult(successful=False,
                                            reason=f"dtype must be one of {DTYPE_CHOICES}, got '{value}'")
+            if name == "unseen_columns" and value not in UNSEEN_COLUMNS:
+                return SetParametersResult(successful=False, reason=(
+                    f"unseen_columns must be one of {tuple(UNSEEN_COLUMNS)}, got '{value}'"))
             if name == "zero_stamp" and value not in ZERO_STAMP_POLICIES:
                 return SetParametersResult(successful=False,
                                            reason=f"zero_stamp must be one of {ZERO_STAMP_POLICIES}, got '{value}'")
@@ -248,8 +262,15 @@ class NwmNode(LifecycleNode):
                 self.sampler.rate_hz = value
             elif name == "euler_steps" and self.predictor is not None:
                 self.predictor.set_default_euler_steps(value)
+            elif name == "unseen_columns" and self.predictor is not None:
+                self.predictor.hide_unseen = self._hide_unseen(self.predictor, value)
             elif name == "diagnostics_period_s" and self.diagnostics_timer is not None:
                 self.diagnostics_timer.timer_period_ns = int(value * 1e9)
+
+    @staticmethod
+    def _hide_unseen(predictor: Predictor, choice: str) -> bool:
+        hide = UNSEEN_COLUMNS[choice]
+        return predictor.trained.serving["hide_unseen"] if hide is None else hide
 
     # --- lifecycle ---------------------------------------------------------------------------
     def on_configure(self, state: LifecycleState) -> TransitionCallbackReturn:
@@ -261,6 +282,7 @@ class NwmNode(LifecycleNode):
             self.predictor = Predictor.load(self.param("checkpoint") or None, device=self.param("device"),
                                             history_frames=self.param("history_frames"),
                                             euler_steps=self.param("euler_steps"), dtype=self.param("dtype"))
+            self.predictor.hide_unseen = self._hide_unseen(self.predictor, self.param("unseen_columns"))
         except NwmError as error:
             self.get_logger().error(f"configure failed: {error}")
             self.predictor, self.state_label = None, "unconfigured"
@@ -568,7 +590,8 @@ class NwmNode(LifecycleNode):
                                       num_steps=goal.num_steps or None,
                                       top_k=goal.top_k or None, iterations=goal.iterations or None,
                                       euler_steps=self._euler_steps(predictor, goal.euler_steps),
-                                      on_iteration=between_iterations, velocity=self.odometry_twist)
+                                      on_iteration=between_iterations, velocity=self.odometry_twist,
+                                      motion_prior_weight=self.param("plan_motion_prior_weight"))
             if goal_handle.is_cancel_requested:
                 raise PlanCanceled("canceled during the final prediction")
         except PlanCanceled as canceled:

@@ -31,6 +31,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--worlds", type=int, default=24)
     parser.add_argument("--euler-steps", type=int, help="default: each checkpoint's serving value")
     parser.add_argument("--history", type=int, help="history frames (default: each checkpoint's serving value)")
+    parser.add_argument("--hide-unseen", action=argparse.BooleanOptionalAction, default=None,
+                        help="newly seen columns at the latents' mean (default: each checkpoint's serving value)")
     parser.add_argument("--seed", type=int, default=0)
     parser.add_argument("--threads", type=int, default=1, help="torch CPU threads")
     parser.add_argument("--json", type=Path, help="write every result here")
@@ -58,7 +60,7 @@ def run(args: argparse.Namespace) -> int:
         trained = load_trained_model(checkpoint)
         print(f"action-eval {describe(trained)}", flush=True)
         result = counterfactual_accuracy(trained, args.worlds, euler_steps=args.euler_steps, history=args.history,
-                                         seed=args.seed, first_seed=SPLITS[args.split])
+                                         seed=args.seed, first_seed=SPLITS[args.split], hide_unseen=args.hide_unseen)
         name = Path(trained.source).stem if Path(trained.source).stem not in results else trained.source
         results[name] = {**result, "split": args.split, "train_steps": trained.training.get("step")}
     text = (f"Counterfactual action accuracy on the {args.split} worlds (seeds {SPLITS[args.split]}+, {args.worlds} "

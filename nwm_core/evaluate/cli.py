@@ -35,6 +35,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--samples", type=int, default=64, help="anchors per dataset and horizon")
     parser.add_argument("--euler-steps", type=int, help="default: the checkpoint's serving value")
     parser.add_argument("--history", type=int, help="history frames (default: the checkpoint's serving value)")
+    parser.add_argument("--hide-unseen", action=argparse.BooleanOptionalAction, default=None,
+                        help="newly seen columns at the latents' mean (default: the checkpoint's serving value)")
     parser.add_argument("--seed", type=int, default=0)
     parser.add_argument("--threads", type=int, default=1, help="torch CPU threads")
     parser.add_argument("--dtype", default="auto", choices=CHOICES,
@@ -57,14 +59,15 @@ def run(args: argparse.Namespace) -> int:
                                          trained.representation_name)
         euler = args.euler_steps or trained.serving["euler_steps"]
         history = args.history or trained.serving["history_frames"]
+        hide = trained.serving["hide_unseen"] if args.hide_unseen is None else args.hide_unseen
         name = trained.model.cfg.mixer
-        print(f"evaluating {describe(trained)}: {euler} Euler steps, history {history}, {trained.model.dtype}",
-              flush=True)
+        shown = f"{euler} Euler steps, history {history}" + (", unseen columns hidden" if hide else "")
+        print(f"evaluating {describe(trained)}: {shown}, {trained.model.dtype}", flush=True)
         model_run = evaluate_model(trained, sets, args.horizons, args.samples, euler, history, tuple(args.modes),
-                                   args.seed, args.grid_rows)
+                                   args.seed, args.grid_rows, hide)
         summary = summarise(model_run, tuple(args.avg4))
         summary["model"] = {"checkpoint": trained.source, "describe": describe(trained), "serving": trained.serving,
-                            "euler_steps": euler, "history": history,
+                            "euler_steps": euler, "history": history, "hide_unseen": hide,
                             "cost": serving_cost(trained.model, euler_steps=euler),
                             "training": {k: trained.training.get(k)
                                          for k in ("recipe", "step", "wall_seconds", "final_loss")}}
@@ -72,11 +75,11 @@ def run(args: argparse.Namespace) -> int:
                                if not k.startswith("_") and k != "command"}
         folder = args.out / name if len(args.checkpoint or []) > 1 else args.out
         folder.mkdir(parents=True, exist_ok=True)
-        text = markdown(summary, f"{describe(trained)}; {euler} Euler steps, history {history}")
+        text = markdown(summary, f"{describe(trained)}; {shown}")
         if args.counterfactual_worlds:
             real = [s for s in sets if s.name != "synthetic"]
             summary["counterfactual"] = counterfactual(trained, real, args.counterfactual_worlds, euler, history,
-                                                       args.seed, args.samples, folder)
+                                                       args.seed, args.samples, folder, hide_unseen=hide)
             text += "\n" + counterfactual_markdown(summary["counterfactual"])
         (folder / "eval.json").write_text(json.dumps(summary, indent=1) + "\n")
         (folder / "eval.md").write_text(text)

@@ -127,14 +127,14 @@ def fan_starts(representation, worlds: int, history: int, horizons=HORIZONS, per
     return starts
 
 
-def model_predictor(model, euler_steps: int, seed: int = 0) -> Predictor:
+def model_predictor(model, euler_steps: int, seed: int = 0, hide_unseen: bool = False) -> Predictor:
     """The world model: one history cache per call, and the same seeded noise for every action."""
 
     @torch.inference_mode()
     def predict(history: torch.Tensor, actions: torch.Tensor, seconds: float) -> torch.Tensor:
         horizon = torch.full((len(actions),), float(seconds))
         return sample(model, model.build_cache(history), actions, horizon, euler_steps,
-                      torch.Generator().manual_seed(seed), shared_noise=True)
+                      torch.Generator().manual_seed(seed), shared_noise=True, hide_unseen=hide_unseen)
 
     return predict
 
@@ -287,13 +287,14 @@ def mirror_test(eval_set: EvalSet, predict: Predictor, representation, history: 
 
 
 def counterfactual(trained, real_sets: list[EvalSet], worlds: int, euler_steps: int, history: int, seed: int = 0,
-                   limit: int = 64, out: Path | None = None, horizons=HORIZONS) -> dict:
+                   limit: int = 64, out: Path | None = None, horizons=HORIZONS, hide_unseen: bool = False) -> dict:
     """The `nwm eval` section: the fan with copy-last beside the model, the real mirror test, PNGs in `out`."""
     started, representation = time.perf_counter(), trained.representation
-    predict = model_predictor(trained.model, euler_steps, seed)
+    predict = model_predictor(trained.model, euler_steps, seed, hide_unseen)
     starts = fan_starts(representation, worlds, history, horizons, seed=seed)
     section = {"settings": {"worlds": worlds, "first_world_seed": COUNTERFACTUAL_SEED, "history": history,
-                            "euler_steps": euler_steps, "seed": seed, "ties": "count as wrong",
+                            "euler_steps": euler_steps, "hide_unseen": hide_unseen, "seed": seed,
+                            "ties": "count as wrong",
                             "chance": {"fan": 1 / len(FAN), "pair": 0.5},
                             "fan": [vars(a) for a in FAN]}, "fan": {}, "mirror": {}}
     for h in horizons:
@@ -313,7 +314,7 @@ def counterfactual(trained, real_sets: list[EvalSet], worlds: int, euler_steps: 
 
 def counterfactual_accuracy(trained, worlds: int = 24, horizons=HORIZONS, euler_steps: int | None = None,
                             history: int | None = None, seed: int = 0, first_seed: int = COUNTERFACTUAL_SEED,
-                            starts: list[FanStart] | None = None) -> dict:
+                            starts: list[FanStart] | None = None, hide_unseen: bool | None = None) -> dict:
     """Compact fan summary for tuning and ablation tables: accuracies with intervals (pooled and per pair) and
     the sharpness of the predictions (`metrics.sharpness`, mean over the fan); no real data.
 
@@ -322,10 +323,11 @@ def counterfactual_accuracy(trained, worlds: int = 24, horizons=HORIZONS, euler_
     """
     started = time.perf_counter()
     euler_steps, history = euler_steps or trained.serving["euler_steps"], history or trained.serving["history_frames"]
+    hide_unseen = trained.serving["hide_unseen"] if hide_unseen is None else hide_unseen
     starts = starts or fan_starts(trained.representation, worlds, history, horizons, seed=seed, first_seed=first_seed)
-    predict = model_predictor(trained.model, euler_steps, seed)
+    predict = model_predictor(trained.model, euler_steps, seed, hide_unseen)
     result = {"worlds": worlds, "first_world_seed": first_seed, "starts": len(starts), "euler_steps": euler_steps,
-              "history": history, "chance": {"fan": 1 / len(FAN), "pair": 0.5}}
+              "history": history, "hide_unseen": hide_unseen, "chance": {"fan": 1 / len(FAN), "pair": 0.5}}
     for h in horizons:
         s = score_fan(starts, predict, trained.representation, h)
         truth_images = np.stack([start.truth_images[h] for start in starts])  # (S, K, S', S', 3)

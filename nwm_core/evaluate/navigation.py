@@ -75,6 +75,7 @@ class NavSettings:
     candidates: int = 120
     top_k: int = 3
     iterations: int = 1
+    motion_prior_weight: float = PlanConfig().motion_prior_weight  # CEM only: the random baseline's scores are random
     euler_steps: int = 0  # 0 = the checkpoint's serving default
     stop_margin: float = 2.0  # off (goal scores lie in 0..2): on the tuning split it only ever stopped short
     stop_threshold: float = STOP_THRESHOLD  # goal score of the current view (pooled 4 x 4 and 2 x 2, see planning.cem)
@@ -143,7 +144,8 @@ class CemPolicy(Replanning):
             self.stop_reason = "view"
             return None
         plan = self.predictor.plan(self.goal_rgb, num_candidates=s.candidates, top_k=s.top_k, iterations=s.iterations,
-                                   euler_steps=s.euler_steps or None, velocity=tuple(robot.twist))
+                                   euler_steps=s.euler_steps or None, velocity=tuple(robot.twist),
+                                   motion_prior_weight=s.motion_prior_weight)
         self.plan_s += plan.compute_ms / 1e3
         if plan.stop_score <= plan.score - s.stop_margin:
             self.stop_reason = "stop_candidate"
@@ -310,7 +312,8 @@ def markdown(report: dict) -> str:
              f"(seeds {report['first_seed']}+), "
              f"{s['time_limit_s']:.0f} s limit, re-plan every {s['replan_period_s']} s executing {s['execute_steps']} "
              f"steps, {s['candidates']} candidates, top-{s['top_k']}, {s['iterations']} CEM update(s), "
-             f"stop margin {s['stop_margin']}, stop threshold {s['stop_threshold']}.\n",
+             f"motion prior weight {s.get('motion_prior_weight', 0.0):g}, stop margin {s['stop_margin']}, "
+             f"stop threshold {s['stop_threshold']}.\n",
              f"Success = ending within {s['success_m']} m and {s['success_deg']:.0f}° of the goal pose; reached = "
              "within them at any time; time to goal over reached episodes; collisions per episode. "
              "Mean [95% bootstrap over episodes].\n",
@@ -343,6 +346,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--candidates", type=int, default=defaults.candidates)
     parser.add_argument("--top-k", type=int, default=defaults.top_k)
     parser.add_argument("--iterations", type=int, default=defaults.iterations, help="CEM updates")
+    parser.add_argument("--motion-prior-weight", type=float, default=defaults.motion_prior_weight,
+                        help="CEM's keep-the-current-motion prior (see nwm plan-eval)")
     parser.add_argument("--euler-steps", type=int, default=0, help="0 = the checkpoint's serving value")
     parser.add_argument("--stop-margin", type=float, default=defaults.stop_margin,
                         help="arrive when standing still is predicted this much closer to the goal than the plan "
@@ -364,9 +369,10 @@ def _settings_and_methods(args) -> tuple[NavSettings, list[str]]:
     settings = NavSettings(time_limit_s=args.time_limit, replan_period_s=args.replan_period,
                            execute_steps=args.execute_steps,
                            candidates=args.candidates, top_k=args.top_k, iterations=args.iterations,
-                           euler_steps=args.euler_steps, stop_margin=args.stop_margin,
-                           stop_threshold=args.stop_threshold)
-    PlanConfig(candidates=settings.candidates, top_k=settings.top_k, iterations=settings.iterations)  # validates them
+                           motion_prior_weight=args.motion_prior_weight, euler_steps=args.euler_steps,
+                           stop_margin=args.stop_margin, stop_threshold=args.stop_threshold)
+    PlanConfig(candidates=settings.candidates, top_k=settings.top_k, iterations=settings.iterations,
+               motion_prior_weight=settings.motion_prior_weight)  # validates them
     return settings, methods
 
 

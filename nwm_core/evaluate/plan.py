@@ -165,7 +165,9 @@ def markdown(report: dict) -> str:
         return f"{d['mean']:.3f} [{d['low']:.3f}, {d['high']:.3f}]"
     s, datasets, mac = report["settings"], report["datasets"], report["macro"]
     lines = [f"# nwm plan-eval\n\n{report['model']['describe']}; {s['mode']} mode, {s['candidates']} candidates, "
-             f"top-{s['top_k']}, {s['iterations']} CEM update(s), {s['sampler']} sampler, Euler-{s['euler_steps']}, "
+             f"top-{s['top_k']}, {s['iterations']} CEM update(s), {s['sampler']} sampler, "
+             f"motion prior weight {s['motion_prior_weight']:g}, {'hidden' if s['hide_unseen'] else 'predicted'} "
+             f"unseen columns, Euler-{s['euler_steps']}, "
              f"history {s['history']}, goal {HORIZON_STEPS} steps (2 s) ahead, "
              f"{s['split']} split, seed {s['seed']}.\n",
              "Metres, mean [95% bootstrap over starts]; lower is better. random best = best-scored of CEM's round-0 "
@@ -228,6 +230,10 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--iterations", type=int, default=1, help="CEM updates")
     parser.add_argument("--euler-steps", type=int, help="default: the checkpoint's serving value")
     parser.add_argument("--sampler", default="curve", choices=list(KNOTS))
+    parser.add_argument("--hide-unseen", action="store_true",
+                        help="score predictions with the columns each turn brings into view at the latents' mean")
+    parser.add_argument("--motion-prior-weight", type=float, default=PlanConfig().motion_prior_weight,
+                        help="weight of the keep-the-current-motion prior in choosing elites (0: goal score alone)")
     parser.add_argument("--mode", default="direct", choices=MODES)
     parser.add_argument("--split", choices=("test", "tuning"), default="test",
                         help=f"test: held-out worlds from {COUNTERFACTUAL_SEED} and go_stanford (report these); "
@@ -277,7 +283,8 @@ def run(args: argparse.Namespace) -> int:
     trained = load_trained_model(args.checkpoint).in_dtype(args.dtype)
     history = trained.serving["history_frames"]
     config = PlanConfig(candidates=args.candidates, top_k=args.top_k, iterations=args.iterations, sampler=args.sampler,
-                        euler_steps=args.euler_steps or trained.serving["euler_steps"], mode=args.mode)
+                        motion_prior_weight=args.motion_prior_weight, hide_unseen=args.hide_unseen, mode=args.mode,
+                        euler_steps=args.euler_steps or trained.serving["euler_steps"])
     print(f"plan-eval {describe(trained)}: {config.mode}, {config.candidates} candidates, "
           f"{config.iterations} update(s), Euler-{config.euler_steps}, history {history}, {trained.model.dtype}",
           flush=True)

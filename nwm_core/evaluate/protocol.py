@@ -87,15 +87,18 @@ def make_batch(eval_set: EvalSet, anchors: list[tuple[int, int]], history: int, 
 
 
 @torch.inference_mode()
-def direct(model, history, endpoint, horizon_seconds, euler_steps: int, seed: int) -> torch.Tensor:
+def direct(model, history, endpoint, horizon_seconds, euler_steps: int, seed: int,
+           hide_unseen: bool = False) -> torch.Tensor:
     """One flow sample per row; the same seed gives the same noise, so conditions compare paired."""
     cache = model.build_cache(history)
     horizon = torch.as_tensor(horizon_seconds, dtype=torch.float32).expand(len(endpoint)).contiguous()
-    return sample(model, cache, endpoint, horizon, euler_steps, torch.Generator().manual_seed(seed))
+    return sample(model, cache, endpoint, horizon, euler_steps, torch.Generator().manual_seed(seed),
+                  hide_unseen=hide_unseen)
 
 
 @torch.inference_mode()
-def rollout(model, history, step_actions, euler_steps: int, seed: int) -> torch.Tensor:
+def rollout(model, history, step_actions, euler_steps: int, seed: int, hide_unseen: bool = False) -> torch.Tensor:
     """Latents after all steps of `step_actions` (N, S, 3), each row rolling its own history forward."""
     generator = torch.Generator().manual_seed(seed)
-    return flow_rollout(model, model.build_cache(history), step_actions, STEP_SECONDS, euler_steps, generator)
+    return flow_rollout(model, model.build_cache(history), step_actions, STEP_SECONDS, euler_steps, generator,
+                        hide_unseen=hide_unseen)

@@ -50,7 +50,8 @@ def _shuffled(n: int, seed: int) -> torch.Tensor:
 
 
 def evaluate_model(trained, eval_sets: list[EvalSet], horizons: list[float], samples: int, euler_steps: int,
-                   history: int, modes=("direct", "rollout"), seed: int = 0, grid_rows: int = 4) -> ModelRun:
+                   history: int, modes=("direct", "rollout"), seed: int = 0, grid_rows: int = 4,
+                   hide_unseen: bool = False) -> ModelRun:
     model, run = trained.model, ModelRun()
     steps_of = {h: int(round(h / STEP_SECONDS)) for h in horizons}
     for eval_set in eval_sets:
@@ -64,27 +65,29 @@ def evaluate_model(trained, eval_sets: list[EvalSet], horizons: list[float], sam
             cell_seed = seed * 7919 + k
             last = _score(trained, batch.last, batch)
             if "direct" in modes:
-                cell, images = _direct_cell(trained, batch, h, euler_steps, cell_seed, last)
+                cell, images = _direct_cell(trained, batch, h, euler_steps, cell_seed, last, hide_unseen)
                 run.cells[(eval_set.name, "direct", h)] = cell
                 if eval_set.name not in run.grids:  # the first (shortest) horizon a dataset has
                     run.grids[eval_set.name] = [(eval_set.images[k_][now - history + 1 : now + 1], images[i],
                                                  batch.truth_images[i])
                                                 for i, (k_, now) in enumerate(anchors.chosen[k][:grid_rows])]
             if "rollout" in modes:
-                predicted = rollout(model, batch.history, batch.step_actions, euler_steps, cell_seed)
-                zeroed = rollout(model, batch.history, torch.zeros_like(batch.step_actions), euler_steps, cell_seed)
+                predicted = rollout(model, batch.history, batch.step_actions, euler_steps, cell_seed, hide_unseen)
+                zeroed = rollout(model, batch.history, torch.zeros_like(batch.step_actions), euler_steps, cell_seed,
+                                 hide_unseen)
                 run.cells[(eval_set.name, "rollout", h)] = Cell(batch.episodes, {
                     "model": _score(trained, predicted, batch), "copy_last": last,
                     "zero_action": _score(trained, zeroed, batch)})
     return run
 
 
-def _direct_cell(trained, batch: Batch, h: float, euler: int, seed: int, last: dict) -> tuple[Cell, np.ndarray]:
+def _direct_cell(trained, batch: Batch, h: float, euler: int, seed: int, last: dict,
+                 hide_unseen: bool = False) -> tuple[Cell, np.ndarray]:
     """The Direct cell and the model's decoded predictions (for the grid)."""
     model, n = trained.model, len(batch.endpoint)
     def go(endpoint, seconds=h):
-        return _score(trained, direct(model, batch.history, endpoint, seconds, euler, seed), batch)
-    predicted = direct(model, batch.history, batch.endpoint, h, euler, seed)
+        return _score(trained, direct(model, batch.history, endpoint, seconds, euler, seed, hide_unseen), batch)
+    predicted = direct(model, batch.history, batch.endpoint, h, euler, seed, hide_unseen)
     images = trained.representation.decode(predicted)
     metrics = {"model": all_metrics(predicted, batch.truth, images, batch.truth_images), "copy_last": last,
                "zero_action": go(torch.zeros_like(batch.endpoint))}

@@ -6,11 +6,15 @@ at 1 s and 2 s on held-out tuning worlds (`splits.SERVING_SEED`, never the evalu
 beside the predictions' sharpness and the latent distance on held-out driven paths, because
 latent distance alone rewards blur. The choice is the cheapest Euler count within `tolerance`
 of the best pair accuracy, then the shortest history within `tolerance` of the best at that
-count. Cost is the wall time of one planning-style query (32 candidates over one history cache).
+count, then `hide_unseen` (`flow`) if it raises the pair accuracy by more than `tolerance`: it
+costs latent distance and PSNR wherever the model's guess at the new columns was right. Cost is
+the wall time of one planning-style query (32 candidates over one history cache).
 """
 
 from __future__ import annotations
 
+import argparse
+import json
 import time
 
 import numpy as np
@@ -22,19 +26,21 @@ from nwm_core.evaluate.counterfactual import counterfactual_accuracy, fan_starts
 from nwm_core.evaluate.metrics import latent_distance
 from nwm_core.evaluate.protocol import choose_anchors, direct, load_eval_sets, make_batch
 from nwm_core.flow import sample
+from nwm_core.trained_model import DEFAULT_CHECKPOINT, describe, load_trained_model
 
 HELD_OUT_SYNTHETIC = synth_source(8, SERVING_SEED, 48)  # worlds of their own: not trained on, not evaluated on
 EULER_CHOICES, HISTORY_CHOICES, HORIZONS = (1, 2, 4, 8), (1, 2, 4), (4, 8)
 TUNING_WORLDS = 12
 
 
-def _latent_distance(model, eval_set, history: int, euler: int, limit: int, seed: int) -> float:
+def _latent_distance(model, eval_set, history: int, euler: int, limit: int, seed: int,
+                     hide_unseen: bool = False) -> float:
     """Mean latent distance at Direct@1s and 2s on the driven paths."""
     anchors = choose_anchors(eval_set, max(HISTORY_CHOICES), list(HORIZONS), limit, seed)
     values = []
     for steps, chosen in anchors.chosen.items():
         batch = make_batch(eval_set, chosen, history, steps)
-        predicted = direct(model, batch.history, batch.endpoint, steps * STEP_SECONDS, euler, seed)
+        predicted = direct(model, batch.history, batch.endpoint, steps * STEP_SECONDS, euler, seed, hide_unseen)
         values.append(latent_distance(predicted, batch.truth))
     return float(np.concatenate(values).mean())
 
@@ -60,14 +66,14 @@ def tune_serving(trained, seed: int = 42, tolerance: float = 0.02, limit: int = 
     starts = {h: fan_starts(trained.representation, TUNING_WORLDS, h, seed=seed, first_seed=SERVING_SEED)
               for h in sorted({train_history, *HISTORY_CHOICES})}
 
-    def measure(euler: int, history: int) -> dict:
+    def measure(euler: int, history: int, hide_unseen: bool = False) -> dict:
         fan = counterfactual_accuracy(trained, TUNING_WORLDS, euler_steps=euler, history=history, seed=seed,
-                                      first_seed=SERVING_SEED, starts=starts[history])
+                                      first_seed=SERVING_SEED, starts=starts[history], hide_unseen=hide_unseen)
         cells = [fan[f"{h:g}s"] for h in (1.0, 2.0)]
         return {"pair_accuracy": float(np.mean([c["pair_accuracy"]["mean"] for c in cells])),
                 "fan_accuracy": float(np.mean([c["fan_accuracy"]["mean"] for c in cells])),
                 "sharpness": float(np.mean([c["sharpness"] for c in cells])),
-                "latent_cos": _latent_distance(model, eval_set, history, euler, limit, seed)}
+                "latent_cos": _latent_distance(model, eval_set, history, euler, limit, seed, hide_unseen)}
 
     euler = {e: {**measure(e, train_history), "query_ms_32_candidates": query_ms(model, train_history, e)}
              for e in EULER_CHOICES}
@@ -76,12 +82,39 @@ def tune_serving(trained, seed: int = 42, tolerance: float = 0.02, limit: int = 
     history = {h: measure(steps, h) for h in HISTORY_CHOICES}
     best_h = max(v["pair_accuracy"] for v in history.values())
     frames = min(h for h, v in history.items() if v["pair_accuracy"] >= best_h - tolerance)
+    unseen = {"predicted": history[frames], "hidden": measure(steps, frames, hide_unseen=True)}
+    hide = unseen["hidden"]["pair_accuracy"] > unseen["predicted"]["pair_accuracy"] + tolerance
     measurement = {"data": {"fan_worlds": [SERVING_SEED, SERVING_SEED + TUNING_WORLDS - 1],
                             "paths": HELD_OUT_SYNTHETIC},
                    "metric": "counterfactual pair accuracy at 1 s and 2 s (sharpness, fan accuracy and Direct@1s,2s "
                              "latent_cos reported beside it)",
                    "rule": f"cheapest Euler count within {tolerance} of the best pair accuracy, then the shortest "
-                           f"history within {tolerance}", "train_history": train_history,
-                   "euler_steps": euler, "history_frames_at_chosen_steps": history,
+                           f"history within {tolerance}, then hide_unseen if it gains more than {tolerance}",
+                   "train_history": train_history,
+                   "euler_steps": euler, "history_frames_at_chosen_steps": history, "unseen_columns": unseen,
                    "seconds": round(time.perf_counter() - started, 1)}
-    return {**trained.serving, "euler_steps": steps, "history_frames": frames}, measurement
+    return {**trained.serving, "euler_steps": steps, "history_frames": frames, "hide_unseen": hide}, measurement
+
+
+def add_arguments(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument("--checkpoint", help="world-model checkpoint (default: the embedded one)")
+    parser.add_argument("--seed", type=int, help="fan and anchor seed (default: the checkpoint's training seed)")
+    parser.add_argument("--write", action="store_true",
+                        help="store the chosen serving settings and their measurement in the checkpoint")
+    parser.add_argument("--threads", type=int, default=2, help="torch CPU threads")
+
+
+def run(args: argparse.Namespace) -> int:
+    """`nwm tune-serving`: what `nwm train` does at its end, for a checkpoint that exists (e.g. after a new
+    serving choice was added)."""
+    torch.set_num_threads(args.threads)
+    trained = load_trained_model(args.checkpoint)
+    seed = args.seed if args.seed is not None else trained.training.get("arguments", {}).get("seed", 0)
+    print(f"tune-serving {describe(trained)}: seed {seed}", flush=True)
+    serving, measurement = tune_serving(trained, seed=seed)
+    print(json.dumps(measurement, indent=1))
+    print(f"serving: {trained.serving} -> {serving}")
+    if args.write:
+        trained.serving, trained.training["serving_measurement"] = serving, measurement
+        print(f"wrote {trained.save(args.checkpoint or DEFAULT_CHECKPOINT)}")
+    return 0

@@ -36,7 +36,7 @@ from nwm_core.model.config import ModelConfig
 from nwm_core.model.embed import ConditionEmbed, sincos_2d
 from nwm_core.model.layers import Linear
 from nwm_core.model.mixers import GatedDeltaNet, HistoryMixer
-from nwm_core.ops.warp import yaw_warp, yaw_warp_latent, yaw_warp_matrix
+from nwm_core.ops.warp import seen_fraction, yaw_warp, yaw_warp_latent, yaw_warp_matrix
 
 
 def _init_linear(module: nn.Module) -> None:
@@ -127,6 +127,17 @@ class WorldModel(nn.Module):
             return torch.zeros((), dtype=last.dtype, device=last.device)
         matrix = yaw_warp_matrix(action[:, 2], self.cfg.grid, self.cfg.fov_degrees)
         return yaw_warp_latent(last, matrix)
+
+    def hide_unseen(self, latent: torch.Tensor, dtheta: torch.Tensor) -> torch.Tensor:
+        """Predicted latents (N, C, G, G) with the columns a turn by dtheta (N,) brings into view set to 0, the
+        latents' mean (boundary columns scaled by how much of them was seen).
+
+        What the history never showed the model can only guess from what it did show, and that guess looks
+        like the familiar view: next to the mirrored turn's truth, whose new columns are familiar content, it
+        reads as the wrong turn (docs/results/ablations/decompose.md). The mean is equally far from every truth.
+        """
+        seen = seen_fraction(dtheta, self.cfg.grid, self.cfg.fov_degrees)  # (N, G)
+        return latent * seen[:, None, None, :].to(latent.dtype)
 
     def build_cache(self, history: torch.Tensor) -> HistoryCache:
         """Everything the target stream needs from `history` (B, H, C, G, G). Takes no a, tau or t."""

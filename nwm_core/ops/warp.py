@@ -28,9 +28,15 @@ def yaw_warp_matrix(dtheta: torch.Tensor, grid: int, fov_degrees: float) -> torc
     return weights * in_front[..., None]
 
 
+def seen_fraction(dtheta: torch.Tensor, grid: int, fov_degrees: float) -> torch.Tensor:
+    """(N,) turns -> (N, G) in [0, 1]: how much of each column of the turned view the old view showed
+    (the warp matrix's row sums)."""
+    return yaw_warp_matrix(dtheta, grid, fov_degrees).sum(-1)
+
+
 def seen_columns(dtheta: torch.Tensor, grid: int, fov_degrees: float) -> torch.Tensor:
     """(N,) turns -> (N, G) bool: the columns of each turned view that the old view showed (more than half of)."""
-    return yaw_warp_matrix(dtheta, grid, fov_degrees).sum(-1) > 0.5
+    return seen_fraction(dtheta, grid, fov_degrees) > 0.5
 
 
 def yaw_warp(tokens: torch.Tensor, matrix: torch.Tensor, grid: int) -> torch.Tensor:

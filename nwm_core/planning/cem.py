@@ -14,6 +14,11 @@ Closed loop needs three things the open-loop protocol does not (measured in `nwm
   textures alias), so the score compares the latents average-pooled to coarse grids
   (`goal_pools`: 4 x 4 and 2 x 2 cells by default), which fall off steadily with distance and yaw.
 
+Elites are chosen on the goal score plus `motion_prior_weight` times the squared deviation of a
+candidate's knots from the current motion, in prior standard deviations (`motion_deviation`): a
+Gaussian prior on the robot keeping its motion, so a weak goal score moves the plan only as far as
+it has evidence for (`nwm plan-eval --split tuning` chose the weight; see its README).
+
 Prediction modes (`predict`):
 - direct: one prediction of the endpoint, the 8 steps composed in SE(2), at horizon 2 s;
 - rollout: 8 predictions of 0.25 s, each candidate extending its own fork of the cache with its
@@ -58,6 +63,9 @@ class PlanConfig:
     prior: ActionPrior = PRIORS["go_stanford"]
     # token pooling of the goal score: each k pools k x k tokens (1 = token-wise); the score is the mean over them
     goal_pools: tuple[int, ...] = (4, 8)
+    # elites minimise goal score + motion_prior_weight * motion_deviation (0: the goal score alone)
+    motion_prior_weight: float = 0.0
+    hide_unseen: bool = False  # score predictions with the newly seen columns at the latents' mean (see `predict`)
 
     def __post_init__(self) -> None:
         if not 1 <= self.top_k <= self.candidates:
@@ -71,6 +79,8 @@ class PlanConfig:
             raise RequestError(f"unknown sampler {self.sampler!r}; choose one of: {', '.join(KNOTS)}")
         if self.mode not in MODES:
             raise RequestError(f"unknown mode {self.mode!r}; choose one of: {', '.join(MODES)}")
+        if not (np.isfinite(self.motion_prior_weight) and self.motion_prior_weight >= 0):
+            raise RequestError(f"motion_prior_weight must be finite and non-negative, got {self.motion_prior_weight}")
         if not self.goal_pools or any(k < 1 or 16 % k for k in self.goal_pools):
             raise RequestError(f"goal_pools must be divisors of the 16-token grid, got {self.goal_pools}")
 
@@ -85,24 +95,25 @@ class PlanResult:
     stop_score: float  # the same score of standing still in the last round (nan with fewer than 3 candidates)
     predicted_goal_latent: torch.Tensor  # (C, 16, 16) the plan's predicted endpoint
     candidates: np.ndarray  # (iterations, N, steps, 3); the last two rows keep the motion and stand still (N > 2)
-    scores: np.ndarray  # (iterations, N)
+    scores: np.ndarray  # (iterations, N) goal scores (elites minimise them plus the motion prior term)
     elites: np.ndarray  # (top_k, steps, 3) the last round's elites, best first
     timings: dict[str, float]  # sampling_s, scoring_s, total_s (+ cache_build_s from plan_from_history)
 
 
 def predict(model, cache, actions: torch.Tensor, mode: str, euler_steps: int, generator: torch.Generator,
-            step_seconds: float = STEP_SECONDS, shared_noise: bool = False) -> torch.Tensor:
+            step_seconds: float = STEP_SECONDS, shared_noise: bool = False, hide_unseen: bool = False) -> torch.Tensor:
     """Predicted latents (N, C, 16, 16) at the end of each action sequence (N, T, 3).
 
     `cache` holds one history (B = 1) and is left as it was: rollout works on forks of it.
     `shared_noise`: every candidate starts from the same flow noise (see `flow.sample`).
+    `hide_unseen`: the columns the whole turn brings into view become the latents' mean (see `flow`).
     """
     n, steps, _ = actions.shape
     if mode == "direct":
         endpoint = torch.as_tensor(compose_steps(actions.cpu())[:, -1], dtype=actions.dtype, device=actions.device)
         horizon = torch.full((n,), steps * step_seconds, device=actions.device)
-        return flow.sample(model, cache, endpoint, horizon, euler_steps, generator, shared_noise)
-    return flow.rollout(model, cache, actions, step_seconds, euler_steps, generator, shared_noise)
+        return flow.sample(model, cache, endpoint, horizon, euler_steps, generator, shared_noise, hide_unseen)
+    return flow.rollout(model, cache, actions, step_seconds, euler_steps, generator, shared_noise, hide_unseen)
 
 
 def pooled_goal_distance(predicted: torch.Tensor, goal: torch.Tensor, pools: tuple[int, ...] = (1,)) -> torch.Tensor:
@@ -112,6 +123,11 @@ def pooled_goal_distance(predicted: torch.Tensor, goal: torch.Tensor, pools: tup
     """
     return torch.stack([goal_distance(F.avg_pool2d(predicted, k), F.avg_pool2d(goal[None], k)[0])
                         for k in pools]).mean(0)
+
+
+def motion_deviation(knots: torch.Tensor, keep: torch.Tensor, std: torch.Tensor) -> torch.Tensor:
+    """(N,) mean squared deviation of knots (N, K, 3) from the held step `keep` (3,), in units of `std` (3,)."""
+    return ((knots - keep.to(knots)) / std.to(knots)).square().mean((1, 2))
 
 
 @torch.inference_mode()
@@ -134,7 +150,8 @@ def plan(model, cache, goal_latent: torch.Tensor, config: PlanConfig = PlanConfi
 
     def score(actions: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
         t0 = time.perf_counter()
-        latents = predict(model, cache, actions, config.mode, config.euler_steps, generator, config.step_seconds)
+        latents = predict(model, cache, actions, config.mode, config.euler_steps, generator, config.step_seconds,
+                          hide_unseen=config.hide_unseen)
         t1 = time.perf_counter()
         if latents.shape[1:] != goal_latent.shape:
             raise RequestError(f"goal latent is {tuple(goal_latent.shape)}, "
@@ -147,6 +164,7 @@ def plan(model, cache, goal_latent: torch.Tensor, config: PlanConfig = PlanConfi
     keep = torch.tensor(config.prior.mean) if velocity is None else velocity_step(velocity, config.step_seconds)
     fixed = fixed_knots(keep, config.sampler) if config.candidates > 2 else torch.zeros(0, KNOTS[config.sampler], 3)
     mean, std = initial_knots(config.prior, config.sampler)  # refit after every round; round 0 draws first_round_knots
+    prior_std = torch.tensor(config.prior.std)
     rounds, best = [], float("inf")
     for iteration in range(config.iterations):
         n = config.candidates - len(fixed)
@@ -155,7 +173,8 @@ def plan(model, cache, goal_latent: torch.Tensor, config: PlanConfig = PlanConfi
         knots = torch.cat([samples, fixed.to(samples)])  # (N, K, 3): keep and stop last
         actions = knots_to_steps(knots, config.steps)  # (N, steps, 3)
         _, scores = score(actions)
-        elite = scores.topk(config.top_k, largest=False).indices  # best first
+        objective = scores + config.motion_prior_weight * motion_deviation(knots, keep, prior_std)
+        elite = objective.topk(config.top_k, largest=False).indices  # best first
         mean, std = knots[elite].mean(0), knots[elite].std(0, correction=0)
         rounds.append((actions, scores, elite))
         best = min(best, scores[elite[0]].item())

@@ -70,13 +70,17 @@ class Plan:
 
 class Predictor:
     def __init__(self, trained: TrainedModel, history_frames: int | None = None, euler_steps: int | None = None,
-                 device: str = "cpu", seed: int = 0, dtype: str = "auto"):
+                 device: str = "cpu", seed: int = 0, dtype: str = "auto", hide_unseen: bool | None = None):
         """`dtype`: 'float32', 'bfloat16' (a bfloat16 copy of the weights, `model.precision`) or 'auto'
-        (bfloat16 where the hardware runs it natively). Latents in and out stay float32 either way."""
+        (bfloat16 where the hardware runs it natively). Latents in and out stay float32 either way.
+        `hide_unseen`: predicted latents and frames show the latents' mean in the columns each candidate's turn
+        brings into view (`flow`); None = the checkpoint's serving choice. Goal scores and plans always read the
+        model's whole prediction: its guess at the new columns ranks candidates better (README, Planning)."""
         self.trained = trained
         self.model, self.representation = trained.in_dtype(dtype).model, trained.representation
         self.history_frames = history_frames or trained.serving["history_frames"]
         self.euler_steps = euler_steps or trained.serving["euler_steps"]
+        self.hide_unseen = bool(trained.serving["hide_unseen"] if hide_unseen is None else hide_unseen)
         self.action_prior = PRIORS[trained.serving["action_prior"]]
         self.device, self.seed = torch.device(device), seed
         self._lock = threading.Lock()
@@ -92,7 +96,7 @@ class Predictor:
 
     def describe(self) -> str:
         return (f"{describe(self.trained)}; history {self.history_frames} frames, {self.euler_steps} Euler steps, "
-                f"{str(self.dtype).removeprefix('torch.')}")
+                f"{str(self.dtype).removeprefix('torch.')}{', unseen columns hidden' if self.hide_unseen else ''}")
 
     # --- history -------------------------------------------------------------------------------
     @torch.inference_mode()
@@ -164,10 +168,13 @@ class Predictor:
             snapshot.check_goal(goal_rgb)
         goal = None if goal_rgb is None else self.encode(goal_rgb)
         steps = euler_steps or self.euler_steps
-        latents = predict(self.model, snapshot.cache, torch.from_numpy(actions).to(self.device), mode, steps,
-                          self._generator(), STEP_SECONDS, shared_noise)
+        actions = torch.from_numpy(actions).to(self.device)
+        latents = predict(self.model, snapshot.cache, actions, mode, steps, self._generator(), STEP_SECONDS,
+                          shared_noise)
+        scores = None if goal is None else goal_distance(latents, goal).cpu().numpy()  # the whole guess ranks
+        if self.hide_unseen:
+            latents = self.model.hide_unseen(latents, actions[..., 2].sum(1))
         frames = self.representation.decode(latents) if return_frames else None
-        scores = None if goal is None else goal_distance(latents, goal).cpu().numpy()
         return Prediction(latents, frames, scores, steps, snapshot.length, snapshot.stamp_ns, snapshot.frame_id,
                           (time.perf_counter() - started) * 1e3)
 
@@ -190,17 +197,21 @@ class Predictor:
     @torch.inference_mode()
     def plan(self, goal_rgb: np.ndarray, num_candidates: int | None = None, num_steps: int | None = None,
              top_k: int | None = None, iterations: int | None = None, euler_steps: int | None = None,
-             mode: str = "direct", on_iteration=None, velocity: tuple[float, float] | None = None) -> Plan:
+             mode: str = "direct", on_iteration=None, velocity: tuple[float, float] | None = None,
+             motion_prior_weight: float | None = None) -> Plan:
         """CEM toward a goal frame over the current history; poses come back in the odometry frame.
 
-        `velocity`: the robot's current (speed m/s, yaw rate rad/s) from odometry, the centre of CEM's samples."""
+        `velocity`: the robot's current (speed m/s, yaw rate rad/s) from odometry, the centre of CEM's samples.
+        `motion_prior_weight`: see `PlanConfig` (None: its default)."""
         started = time.perf_counter()
         snapshot = self.snapshot()
         snapshot.check_goal(goal_rgb)
         defaults = PlanConfig()
         config = PlanConfig(candidates=num_candidates or defaults.candidates, top_k=top_k or defaults.top_k,
                             iterations=iterations or defaults.iterations, steps=num_steps or defaults.steps,
-                            euler_steps=euler_steps or self.euler_steps, mode=mode, prior=self.action_prior)
+                            euler_steps=euler_steps or self.euler_steps, mode=mode, prior=self.action_prior,
+                            motion_prior_weight=(defaults.motion_prior_weight if motion_prior_weight is None
+                                                 else motion_prior_weight))
         result = plan(self.model, snapshot.cache, self.encode(goal_rgb), config, self._generator(), on_iteration,
                       velocity)
         # relative (start frame) -> odom frame; without odometry the poses stay in the robot's frame

@@ -314,3 +314,32 @@ def test_a_warp_residual_model_learns_the_target_less_the_turned_last_frame():
               for m, target in ((residual, z0 + origin), (latent, z0), (residual, z0))]
     torch.testing.assert_close(losses[0], losses[1])
     assert not torch.isclose(losses[2], losses[1])
+
+
+@torch.no_grad()
+def test_hide_unseen_sets_the_columns_a_turn_brings_into_view_to_the_mean_and_keeps_the_rest():
+    model = make_model("cached_linear")
+    predicted = latents(3, seed=4)
+    turn = torch.tensor([0.0, 0.8, -0.8])  # none, left, right (radians)
+    hidden = model.hide_unseen(predicted, turn)
+    torch.testing.assert_close(hidden[0], predicted[0])  # no turn: every column was seen
+    seen = yaw_warp_matrix(turn, 16, model.cfg.fov_degrees).sum(-1)  # (3, G)
+    for row, new_side, kept_side in ((1, slice(0, 4), slice(12, 16)), (2, slice(12, 16), slice(0, 4))):
+        assert (hidden[row][..., new_side] == 0).all()  # a left turn brings the left columns into view
+        torch.testing.assert_close(hidden[row][..., kept_side], predicted[row][..., kept_side])
+        torch.testing.assert_close(hidden[row], predicted[row] * seen[row])
+
+
+@torch.no_grad()
+def test_hidden_samples_and_rollouts_are_the_plain_ones_hidden_over_the_whole_turn():
+    model = make_model("cached_linear", anchor="yaw_warp")
+    history, (_, _, a, h) = latents(1, 2), queries(4)
+    cache = model.build_cache(history)
+    plain, hidden = (sample(model, cache, a, h, 2, torch.Generator().manual_seed(3), hide_unseen=hide)
+                     for hide in (False, True))
+    torch.testing.assert_close(hidden, model.hide_unseen(plain, a[:, 2]))
+    assert not torch.equal(hidden, plain)
+    steps = torch.randn(4, 3, 3, generator=torch.Generator().manual_seed(5)) * 0.3
+    plain, hidden = (rollout(model, cache, steps, 0.25, 1, torch.Generator().manual_seed(3), hide_unseen=hide)
+                     for hide in (False, True))
+    torch.testing.assert_close(hidden, model.hide_unseen(plain, steps[..., 2].sum(1)))

@@ -11,6 +11,7 @@ from nwm_core.data.trajectory import arc_action
 from nwm_core.planning import (
     PlanConfig, compose_steps, goal_distance, plan_from_history, pooled_goal_distance, predict,
 )
+from nwm_core.planning.cem import motion_deviation
 from nwm_core.planning.samplers import knots_to_steps
 
 # A fast left curve, about one prior std off the go_stanford mean: the best of 120 random
@@ -103,6 +104,31 @@ def test_a_plan_never_scores_worse_than_standing_still_or_keeping_on(world, hist
     np.testing.assert_allclose(result.actions, 0.0, atol=1e-6)
 
 
+def test_the_motion_prior_trades_goal_score_against_keeping_the_current_motion(world, history, goal):
+    """Goal: the fast left curve. Without the prior CEM turns toward it; with a weight far above any
+    goal-score difference the elites are the candidates nearest the held motion, keep first."""
+    velocity = (0.5, 0.0)
+    keep = arc_action(*velocity, 0.25)
+    common = dict(candidates=60, top_k=3, euler_steps=2, sampler="line")
+    free, held = (plan_from_history(world, history, goal, PlanConfig(**common, motion_prior_weight=w),
+                                    torch.Generator().manual_seed(0), velocity=velocity) for w in (0.0, 1e6))
+    np.testing.assert_array_equal(free.candidates, held.candidates)  # same samples: only the choice differs
+    np.testing.assert_array_equal(free.scores, held.scores)  # the goal scores themselves are untouched
+    np.testing.assert_allclose(held.elites[0], np.broadcast_to(keep, (8, 3)), atol=1e-6)
+    knots = torch.as_tensor(held.candidates[0][:, :1])  # line sampler: every step is the knot
+    deviation = motion_deviation(knots, torch.as_tensor(keep), torch.tensor(PlanConfig().prior.std))
+    np.testing.assert_allclose(held.elites, held.candidates[0][deviation.argsort()[:3].numpy()])
+    assert endpoint_errors(free.poses) < endpoint_errors(held.poses)
+    assert abs(held.actions[:, 2]).max() < abs(free.actions[:, 2]).max()  # the prior holds the plan straighter
+
+
+def test_motion_deviation_is_in_prior_standard_deviations():
+    keep, std = torch.tensor([0.1, 0.0, 0.2]), torch.tensor([0.05, 0.01, 0.1])
+    knots = torch.stack([keep.expand(3, 3), (keep + std).expand(3, 3), (keep + torch.tensor([0.0, 0.0, 0.3]))
+                         .expand(3, 3)])
+    torch.testing.assert_close(motion_deviation(knots, keep, std), torch.tensor([0.0, 1.0, 3.0]))
+
+
 def test_pooled_goal_distance():
     goal = torch.randn(8, 16, 16)
     tokens = torch.stack([goal, goal.roll(1, dims=2)])  # the second shifted by one token column
@@ -121,7 +147,8 @@ def test_same_generator_seed_same_plan(world, history, goal):
 
 @pytest.mark.parametrize("bad", [dict(top_k=0), dict(top_k=121), dict(iterations=0), dict(euler_steps=0),
                                  dict(steps=0), dict(step_seconds=0.0), dict(sampler="spline"), dict(mode="dream"),
-                                 dict(goal_pools=()), dict(goal_pools=(3,))])
+                                 dict(goal_pools=()), dict(goal_pools=(3,)), dict(motion_prior_weight=-1.0),
+                                 dict(motion_prior_weight=float("nan"))])
 def test_bad_config_is_a_request_error(bad):
     with pytest.raises(RequestError):
         PlanConfig(**bad)

@@ -197,6 +197,14 @@ def test_runtime_parameter_sets_take_effect_or_are_refused_with_a_reason(graph):
     assert back.successful
     response = call(executor, service, PredictFutures.Request(candidates=candidates(2)))
     assert "2 Euler steps" in response.message, response.message
+    serving = node.predictor.trained.serving["hide_unseen"]
+    for choice, hide in (("hidden", True), ("predicted", False), ("serving", serving)):
+        (accepted,) = set_parameters(unseen_columns=choice)
+        assert accepted.successful and node.predictor.hide_unseen is hide, (choice, accepted.reason)
+    (unknown,) = set_parameters(unseen_columns="blurred")
+    assert not unknown.successful and "hidden" in unknown.reason
+    (weight,) = set_parameters(plan_motion_prior_weight=-1.0)
+    assert not weight.successful  # the descriptor's range
 
     # configure-time parameters can be set while unconfigured, and configure uses them
     assert node.trigger_deactivate() == TransitionCallbackReturn.SUCCESS

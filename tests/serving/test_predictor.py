@@ -4,6 +4,7 @@ import numpy as np
 import pytest
 import torch
 
+from nwm_core.data.trajectory import arc_action
 from nwm_core.errors import RequestError
 from nwm_core.model import ModelConfig, WorldModel
 from nwm_core.representation import load_representation
@@ -74,3 +75,29 @@ def test_requests_before_any_frame_and_malformed_actions_are_refused_with_reason
     with pytest.raises(RequestError, match="NaN"):
         predictor.predict(bad)
     assert predictor.predict(actions(), return_frames=False).latents.shape[0] == 5  # and it still serves
+
+
+def test_plan_passes_the_motion_prior_weight_to_cem(trained):
+    """A weight far above any goal-score difference makes the held motion the one elite: the plan keeps it."""
+    predictor, velocity = filled(trained, "float32"), (0.4, 0.3)
+    goal = frames(1, seed=5)[0]
+    held = predictor.plan(goal, num_candidates=12, top_k=1, velocity=velocity, motion_prior_weight=1e6)
+    np.testing.assert_allclose(held.actions, np.broadcast_to(arc_action(*velocity, 0.25), (8, 3)), atol=1e-6)
+    free = predictor.plan(goal, num_candidates=12, top_k=1, velocity=velocity, motion_prior_weight=0.0)
+    assert not np.allclose(free.actions, held.actions, atol=1e-3)
+
+
+def test_hide_unseen_shows_the_mean_where_the_view_is_new_but_scores_the_whole_prediction(trained):
+    turning = actions(5)
+    turning[:, :, 2] = np.linspace(-0.3, 0.3, 5)[:, None]  # -1.2 .. 1.2 rad over 4 steps
+    goal = frames(1, seed=3)[0]
+    plain, hidden = (Predictor(trained, hide_unseen=hide) for hide in (False, True))
+    for predictor in (plain, hidden):
+        for i, frame in enumerate(frames(4)):
+            predictor.add_frame(frame, i * 250_000_000, np.array([0.1 * i, 0.0, 0.0]))
+    a, b = (p.predict(turning, goal_rgb=goal) for p in (plain, hidden))
+    model = plain.model
+    torch.testing.assert_close(b.latents, model.hide_unseen(a.latents, torch.from_numpy(turning[..., 2].sum(1))))
+    np.testing.assert_array_equal(a.scores, b.scores)  # ranking reads the model's guess at the new columns too
+    assert not np.array_equal(a.frames, b.frames)
+    assert Predictor(trained).hide_unseen is False  # the fixture's serving dict predates the choice: off
