@@ -38,6 +38,7 @@ CASES = {
     "demo: missing checkpoint": (["demo", "--checkpoint", "{root}/none.safetensors"], "none"),
     "synth: zero trajectories": (["data", "synth", "--out", "{root}/s", "--trajectories", "0"], "at least 1"),
     "nav-eval: unknown method": (["nav-eval", "--methods", "cem,teleport", "--out", "{root}/nav"], "unknown teleport"),
+    "tune-serving: pickle renamed to .safetensors": (["tune-serving", "--checkpoint", "{evil}"], "evil"),
     "navigate: missing checkpoint": (["navigate", "--checkpoint", "{root}/none.safetensors"], "none"),
     "sim: start pose of two numbers": (["sim", "--", "--ros-args", "-p", "start_pose:=[1.0, 2.0]"],
                                        "start_pose must be"),

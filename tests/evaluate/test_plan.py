@@ -111,11 +111,14 @@ def test_plan_eval_writes_json_markdown_and_a_png(checkpoint, tmp_path, monkeypa
 def test_the_tuning_split_plans_in_worlds_of_its_own_and_no_real_data(checkpoint, tmp_path, capsys):
     out = tmp_path / "out"
     argv = ["plan-eval", "--checkpoint", checkpoint, "--split", "tuning", "--synthetic", "1", "--synthetic-steps",
-            "14", "--starts-per-trajectory", "1", "--out", str(out), *TINY]
+            "14", "--starts-per-trajectory", "1", "--motion-prior-weight", "0.5", "--hide-unseen", "--out", str(out),
+            *TINY]
     assert main(argv) == 0
     assert "tuning split is synthetic only" in capsys.readouterr().out
     report = json.loads((out / "plan_eval.json").read_text())
     assert report["settings"]["split"] == "tuning" and list(report["datasets"]) == ["synthetic"]
+    assert report["settings"]["motion_prior_weight"] == 0.5 and report["settings"]["hide_unseen"] is True
+    assert "motion prior weight 0.5, hidden unseen columns" in (out / "plan_eval.md").read_text()
     assert report["datasets"]["synthetic"]["per_start"][0]["trajectory"] == "synth_960000"
 
 
@@ -127,7 +130,8 @@ def test_a_real_trajectory_too_short_for_any_start_is_an_error(checkpoint, share
 
 
 @pytest.mark.parametrize("flags, message", [(["--datasets", "recon"], "unknown recon"),
-                                            (["--go-stanford", "/nonexistent"], "/nonexistent: not found")])
+                                            (["--go-stanford", "/nonexistent"], "/nonexistent: not found"),
+                                            (["--motion-prior-weight", "-1"], "motion_prior_weight must be finite")])
 def test_bad_flags_end_in_one_line(checkpoint, tmp_path, capsys, flags, message):
     assert main(["plan-eval", "--checkpoint", checkpoint, "--out", str(tmp_path), *flags]) == 2
     assert message in capsys.readouterr().err

@@ -9,7 +9,7 @@ from nwm_core.representation import load_representation
 from nwm_core.trained_model import TrainedModel
 
 
-def test_tune_serving_picks_the_cheapest_euler_count_and_shortest_history_near_the_best_pair_accuracy(monkeypatch):
+def test_tune_serving_picks_the_cheapest_euler_count_shortest_history_and_unseen_columns_by_pair_accuracy(monkeypatch):
     monkeypatch.setattr(serving, "TUNING_WORLDS", 2)
     monkeypatch.setattr(serving, "EULER_CHOICES", (1, 2))
     monkeypatch.setattr(serving, "HISTORY_CHOICES", (1, 2))
@@ -26,5 +26,9 @@ def test_tune_serving_picks_the_cheapest_euler_count_and_shortest_history_near_t
     history = measured["history_frames_at_chosen_steps"]
     best_h = max(v["pair_accuracy"] for v in history.values())
     assert chosen["history_frames"] == min(h for h, v in history.items() if v["pair_accuracy"] >= best_h - 0.02)
-    for v in [*euler.values(), *history.values()]:
+    unseen = measured["unseen_columns"]
+    assert unseen["predicted"] == history[chosen["history_frames"]]  # the chosen setting, measured once
+    assert chosen["hide_unseen"] == (unseen["hidden"]["pair_accuracy"] > unseen["predicted"]["pair_accuracy"] + 0.02)
+    assert unseen["hidden"]["latent_cos"] != unseen["predicted"]["latent_cos"]  # the hidden run really hid
+    for v in [*euler.values(), *history.values(), *unseen.values()]:
         assert 0 <= v["pair_accuracy"] <= 1 and v["sharpness"] > 0 and v["latent_cos"] > 0
