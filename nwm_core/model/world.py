@@ -134,7 +134,7 @@ class WorldModel(nn.Module):
 
         What the history never showed the model can only guess from what it did show, and that guess looks
         like the familiar view: next to the mirrored turn's truth, whose new columns are familiar content, it
-        reads as the wrong turn (docs/results/ablations/decompose.md). The mean is equally far from every truth.
+        reads as the wrong turn (docs/results/ablations/ceiling.md). The mean is equally far from every truth.
         """
         seen = seen_fraction(dtheta, self.cfg.grid, self.cfg.fov_degrees)  # (N, G)
         return latent * seen[:, None, None, :].to(latent.dtype)

@@ -17,7 +17,8 @@ Closed loop needs three things the open-loop protocol does not (measured in `nwm
 Elites are chosen on the goal score plus `motion_prior_weight` times the squared deviation of a
 candidate's knots from the current motion, in prior standard deviations (`motion_deviation`): a
 Gaussian prior on the robot keeping its motion, so a weak goal score moves the plan only as far as
-it has evidence for (`nwm plan-eval --split tuning` chose the weight; see its README).
+it has evidence for. It is off by default: with one elite and weight 1 it makes open-loop plans better
+forecasts than constant velocity, and it costs closed-loop success (README, Planning).
 
 Prediction modes (`predict`):
 - direct: one prediction of the endpoint, the 8 steps composed in SE(2), at horizon 2 s;
