@@ -5,10 +5,11 @@ The primary measure is the counterfactual mirrored-pair accuracy (`evaluate.coun
 at 1 s and 2 s on held-out tuning worlds (`splits.SERVING_SEED`, never the evaluation's), read
 beside the predictions' sharpness and the latent distance on held-out driven paths, because
 latent distance alone rewards blur. The choice is the cheapest Euler count within `tolerance`
-of the best pair accuracy, then the shortest history within `tolerance` of the best at that
-count, then `hide_unseen` (`flow`) if it raises the pair accuracy by more than `tolerance`: it
-costs latent distance and PSNR wherever the model's guess at the new columns was right. Cost is
-the wall time of one planning-style query (32 candidates over one history cache).
+of the best pair accuracy (at the training history), then `hide_unseen` (`flow`) if it raises the
+pair accuracy there by more than `tolerance` (it costs latent distance and PSNR wherever the
+model's guess at the new columns was right), then the shortest history within `tolerance` of the
+best, measured with the unseen columns as they will be served. Cost is the wall time of one
+planning-style query (32 candidates over one history cache).
 """
 
 from __future__ import annotations
@@ -79,17 +80,19 @@ def tune_serving(trained, seed: int = 42, tolerance: float = 0.02, limit: int = 
              for e in EULER_CHOICES}
     best = max(v["pair_accuracy"] for v in euler.values())
     steps = min(e for e, v in euler.items() if v["pair_accuracy"] >= best - tolerance)
-    history = {h: measure(steps, h) for h in HISTORY_CHOICES}
+    shown = {k: v for k, v in euler[steps].items() if k != "query_ms_32_candidates"}
+    unseen = {"predicted": shown, "hidden": measure(steps, train_history, hide_unseen=True)}
+    hide = unseen["hidden"]["pair_accuracy"] > unseen["predicted"]["pair_accuracy"] + tolerance
+    history = {h: measure(steps, h, hide) for h in HISTORY_CHOICES}  # measured as it will be served
     best_h = max(v["pair_accuracy"] for v in history.values())
     frames = min(h for h, v in history.items() if v["pair_accuracy"] >= best_h - tolerance)
-    unseen = {"predicted": history[frames], "hidden": measure(steps, frames, hide_unseen=True)}
-    hide = unseen["hidden"]["pair_accuracy"] > unseen["predicted"]["pair_accuracy"] + tolerance
     measurement = {"data": {"fan_worlds": [SERVING_SEED, SERVING_SEED + TUNING_WORLDS - 1],
                             "paths": HELD_OUT_SYNTHETIC},
                    "metric": "counterfactual pair accuracy at 1 s and 2 s (sharpness, fan accuracy and Direct@1s,2s "
                              "latent_cos reported beside it)",
-                   "rule": f"cheapest Euler count within {tolerance} of the best pair accuracy, then the shortest "
-                           f"history within {tolerance}, then hide_unseen if it gains more than {tolerance}",
+                   "rule": f"cheapest Euler count within {tolerance} of the best pair accuracy, then hide_unseen if "
+                           f"it gains more than {tolerance} there, then the shortest history within {tolerance} "
+                           "with the unseen columns as chosen",
                    "train_history": train_history,
                    "euler_steps": euler, "history_frames_at_chosen_steps": history, "unseen_columns": unseen,
                    "seconds": round(time.perf_counter() - started, 1)}

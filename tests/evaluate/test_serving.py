@@ -27,8 +27,11 @@ def test_tune_serving_picks_the_cheapest_euler_count_shortest_history_and_unseen
     best_h = max(v["pair_accuracy"] for v in history.values())
     assert chosen["history_frames"] == min(h for h, v in history.items() if v["pair_accuracy"] >= best_h - 0.02)
     unseen = measured["unseen_columns"]
-    assert unseen["predicted"] == history[chosen["history_frames"]]  # the chosen setting, measured once
+    chosen_steps = {k: v for k, v in euler[chosen["euler_steps"]].items() if k != "query_ms_32_candidates"}
+    assert unseen["predicted"] == chosen_steps  # at the chosen Euler count and the training history
     assert chosen["hide_unseen"] == (unseen["hidden"]["pair_accuracy"] > unseen["predicted"]["pair_accuracy"] + 0.02)
     assert unseen["hidden"]["latent_cos"] != unseen["predicted"]["latent_cos"]  # the hidden run really hid
+    # histories are measured as served: with hiding chosen, the training history's entry is the hidden one
+    assert history[2] == (unseen["hidden"] if chosen["hide_unseen"] else unseen["predicted"])
     for v in [*euler.values(), *history.values(), *unseen.values()]:
         assert 0 <= v["pair_accuracy"] <= 1 and v["sharpness"] > 0 and v["latent_cos"] > 0
