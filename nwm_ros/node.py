@@ -263,14 +263,9 @@ class NwmNode(LifecycleNode):
             elif name == "euler_steps" and self.predictor is not None:
                 self.predictor.set_default_euler_steps(value)
             elif name == "unseen_columns" and self.predictor is not None:
-                self.predictor.hide_unseen = self._hide_unseen(self.predictor, value)
+                self.predictor.set_hide_unseen(UNSEEN_COLUMNS[value])
             elif name == "diagnostics_period_s" and self.diagnostics_timer is not None:
                 self.diagnostics_timer.timer_period_ns = int(value * 1e9)
-
-    @staticmethod
-    def _hide_unseen(predictor: Predictor, choice: str) -> bool:
-        hide = UNSEEN_COLUMNS[choice]
-        return predictor.trained.serving["hide_unseen"] if hide is None else hide
 
     # --- lifecycle ---------------------------------------------------------------------------
     def on_configure(self, state: LifecycleState) -> TransitionCallbackReturn:
@@ -279,10 +274,13 @@ class NwmNode(LifecycleNode):
             if self.param("image_topic_type") not in IMAGE_TOPIC_TYPES:
                 raise NwmError(f"image_topic_type must be one of {IMAGE_TOPIC_TYPES}, "
                                f"got '{self.param('image_topic_type')}'")
+            if self.param("unseen_columns") not in UNSEEN_COLUMNS:  # a start-up value skips the set callback
+                raise NwmError(f"unseen_columns must be one of {tuple(UNSEEN_COLUMNS)}, "
+                               f"got '{self.param('unseen_columns')}'")
             self.predictor = Predictor.load(self.param("checkpoint") or None, device=self.param("device"),
                                             history_frames=self.param("history_frames"),
-                                            euler_steps=self.param("euler_steps"), dtype=self.param("dtype"))
-            self.predictor.hide_unseen = self._hide_unseen(self.predictor, self.param("unseen_columns"))
+                                            euler_steps=self.param("euler_steps"), dtype=self.param("dtype"),
+                                            hide_unseen=UNSEEN_COLUMNS[self.param("unseen_columns")])
         except NwmError as error:
             self.get_logger().error(f"configure failed: {error}")
             self.predictor, self.state_label = None, "unconfigured"

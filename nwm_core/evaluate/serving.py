@@ -83,7 +83,8 @@ def tune_serving(trained, seed: int = 42, tolerance: float = 0.02, limit: int = 
     shown = {k: v for k, v in euler[steps].items() if k != "query_ms_32_candidates"}
     unseen = {"predicted": shown, "hidden": measure(steps, train_history, hide_unseen=True)}
     hide = unseen["hidden"]["pair_accuracy"] > unseen["predicted"]["pair_accuracy"] + tolerance
-    history = {h: measure(steps, h, hide) for h in HISTORY_CHOICES}  # measured as it will be served
+    chosen = unseen["hidden" if hide else "predicted"]  # the training history, already measured as served
+    history = {h: chosen if h == train_history else measure(steps, h, hide) for h in HISTORY_CHOICES}
     best_h = max(v["pair_accuracy"] for v in history.values())
     frames = min(h for h, v in history.items() if v["pair_accuracy"] >= best_h - tolerance)
     measurement = {"data": {"fan_worlds": [SERVING_SEED, SERVING_SEED + TUNING_WORLDS - 1],

@@ -80,7 +80,7 @@ class Predictor:
         self.model, self.representation = trained.in_dtype(dtype).model, trained.representation
         self.history_frames = history_frames or trained.serving["history_frames"]
         self.euler_steps = euler_steps or trained.serving["euler_steps"]
-        self.hide_unseen = bool(trained.serving["hide_unseen"] if hide_unseen is None else hide_unseen)
+        self.set_hide_unseen(hide_unseen)
         self.action_prior = PRIORS[trained.serving["action_prior"]]
         self.device, self.seed = torch.device(device), seed
         self._lock = threading.Lock()
@@ -131,6 +131,10 @@ class Predictor:
     def set_default_euler_steps(self, steps: int) -> None:
         """Euler steps for requests that give none; 0 = the checkpoint's serving default."""
         self.euler_steps = steps or self.trained.serving["euler_steps"]
+
+    def set_hide_unseen(self, hide: bool | None) -> None:
+        """Whether predictions hide the newly seen columns; None = the checkpoint's serving choice."""
+        self.hide_unseen = bool(self.trained.serving["hide_unseen"] if hide is None else hide)
 
     def snapshot(self) -> HistorySnapshot:
         with self._lock:

@@ -119,6 +119,19 @@ def test_autostart_configures_and_activates(ros_context, checkpoint):
         node.destroy_node()
 
 
+def test_a_bad_unseen_columns_value_at_start_up_fails_configure_with_a_reason(ros_context, checkpoint):
+    node = NwmNode(context=ros_context, parameter_overrides=[Parameter("checkpoint", value=checkpoint),
+                                                             Parameter("autostart", value=False),
+                                                             Parameter("unseen_columns", value="blurred")])
+    try:
+        assert node.trigger_configure() == TransitionCallbackReturn.FAILURE
+        assert node.predictor is None and node.state_label == "unconfigured"
+        node.set_parameters([Parameter("unseen_columns", value="hidden")])
+        assert node.trigger_configure() == TransitionCallbackReturn.SUCCESS and node.predictor.hide_unseen is True
+    finally:
+        node.destroy_node()
+
+
 # --- 2, 3: cancel, one request at a time -----------------------------------------------------------
 def test_cancel_ends_a_plan_canceled_between_iterations(graph):
     executor, node, client_node = graph
