@@ -72,6 +72,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                         help="bfloat16 autocast (on by itself on CUDA; "
                         "on this CPU's AMX a tiny-preset step is 1.1-1.2x faster)")
     parser.add_argument("--resume", action="store_true", default=None, help="continue from <out>.resume")
+    parser.add_argument("--init", type=Path, metavar="CHECKPOINT",
+                        help="start from a finished checkpoint's weights (same model and representation) with a fresh "
+                             "optimiser, LR schedule and EMA: fine-tuning when the resume state is gone")
     parser.add_argument("--tune-serving", action=argparse.BooleanOptionalAction, default=None,
                         help="measure Euler steps / history length on held-out synthetic data and store the choice")
 

@@ -32,7 +32,7 @@ from nwm_core.flow import flow_matching_loss
 from nwm_core.model import ModelConfig, WorldModel
 from nwm_core.representation import load_representation
 from nwm_core.representation.autoencoder import BUILTIN_WEIGHTS
-from nwm_core.trained_model import SERVING_DEFAULTS, TrainedModel
+from nwm_core.trained_model import SERVING_DEFAULTS, TrainedModel, load_trained_model
 from nwm_core.train.distributed import World, close_world, init_world
 from nwm_core.train.schedule import EMA, linear_lr
 from nwm_core.data.sources import DataSource, load_trajectories
@@ -74,6 +74,7 @@ class TrainConfig:
     threads: int = 2
     device: str = "cpu"
     resume: bool = False
+    init: Path | None = None  # start from this finished checkpoint's weights (fresh optimiser, schedule and EMA)
     state_dir: Path | None = None  # where the resume state and JSONL log go (default: beside `out`)
     recipe: str = ""
     note: str = ""  # why a recipe departs from the defaults, kept in the training record
@@ -166,6 +167,7 @@ def _train(cfg: TrainConfig, world: World, started: float) -> TrainedModel | Non
     model_cfg = ModelConfig.preset(cfg.preset, mixer=cfg.mixer, latent_channels=representation.channels,
                                    repa_dim=representation.channels if cfg.repa else 0, **cfg.overrides)
     model = WorldModel(model_cfg).to(world.device)
+    started_from = initialise_from(cfg.init, model, cfg.representation) if cfg.init else None
     optimiser = torch.optim.AdamW(model.parameters(), lr=cfg.lr, betas=(0.9, 0.999), weight_decay=cfg.weight_decay)
     ema = EMA(model, cfg.ema_decay)
     progress = {"step": 0, "optimisation_seconds": 0.0, "wall_seconds": 0.0}
@@ -219,7 +221,8 @@ def _train(cfg: TrainConfig, world: World, started: float) -> TrainedModel | Non
         if world.main and (step % cfg.checkpoint_every == 0 or last):
             progress = {"step": step, "optimisation_seconds": round(seconds, 2),
                         "wall_seconds": round(resumed_wall + time.perf_counter() - run_started, 2)}
-            trained = _save(cfg, model, ema, optimiser, representation, data_summary, progress, logged_loss, world.size)
+            trained = _save(cfg, model, ema, optimiser, representation, data_summary, progress, logged_loss, world.size,
+                            started_from)
     bar.close()
     if log:
         log.close()
@@ -238,7 +241,26 @@ def representation_sha256(name: str) -> str | None:
     return json.loads(sidecar.read_text()).get("sha256") if sidecar.is_file() else None
 
 
-def _save(cfg, model, ema, optimiser, representation, data_summary, progress, loss, world_size) -> TrainedModel:
+def initialise_from(path: Path, model: WorldModel, representation: str) -> dict:
+    """Load a finished checkpoint's weights into `model`; refuses one of another shape or representation.
+
+    Returns the lineage the new checkpoint records: what the starting weights had already seen."""
+    start = load_trained_model(path)
+    if start.model.cfg.to_dict() != model.cfg.to_dict():
+        differ = sorted(k for k, v in model.cfg.to_dict().items() if start.model.cfg.to_dict().get(k) != v)
+        raise NwmError(f"--init {path}: its model differs from this run's in {differ}")
+    if start.representation_name != representation:
+        raise NwmError(f"--init {path}: trained on representation {start.representation_name!r}, "
+                       f"this run uses {representation!r}")
+    model.load_state_dict(start.model.state_dict())
+    seen = start.training
+    return {"path": str(path), "sha256": json.loads(checkpoint_paths(Path(path))[1].read_text()).get("sha256"),
+            **{k: seen.get(k) for k in ("recipe", "step", "samples_seen", "optimisation_seconds", "wall_seconds")},
+            "init": seen.get("init")}
+
+
+def _save(cfg, model, ema, optimiser, representation, data_summary, progress, loss, world_size,
+          started_from=None) -> TrainedModel:
     save_state(cfg.state_base, model, ema, optimiser, progress)
     averaged = ema.copy_to(copy.deepcopy(model)).eval().requires_grad_(False)
     training = {
@@ -246,6 +268,7 @@ def _save(cfg, model, ema, optimiser, representation, data_summary, progress, lo
         "representation_sha256": representation_sha256(cfg.representation),
         "samples_seen": progress["step"] * cfg.batch_size, "final_loss": loss,
         "ema": {"decay": cfg.ema_decay, "updates": ema.updates}, "world_size": world_size, "torch": torch.__version__,
+        **({"init": started_from} if started_from else {}),
     }
     trained = TrainedModel(averaged, representation, cfg.representation, dict(SERVING_DEFAULTS), training)
     trained.save(cfg.out)

@@ -123,3 +123,19 @@ def test_the_counterfactual_worlds_can_weigh_more_and_turn_wider(tiny_config):
     assert rate[0] <= 0.6 + 1e-9 < rate[1] <= 1.5 + 1e-9
     with pytest.raises(NwmError, match="counterfactual weight"):
         build_datasets(tiny_config(counterfactual_worlds=1, counterfactual_weight=0), representation)
+
+
+def test_init_starts_from_a_checkpoint_and_refuses_one_of_another_shape(tiny_config, tmp_path):
+    first = train(tiny_config(out=tmp_path / "first" / "model", steps=3, lr=3e-3, final_lr=3e-3))
+    # zero learning rate: the run cannot move the weights, so the EMA checkpoint is the starting one, bitwise
+    still = train(tiny_config(out=tmp_path / "still" / "model", steps=2, lr=0.0, final_lr=0.0,
+                              init=tmp_path / "first" / "model.safetensors"))
+    for (name, a), b in zip(first.model.state_dict().items(), still.model.state_dict().values()):
+        torch.testing.assert_close(a, b, rtol=0, atol=0, msg=name)
+    lineage = still.training["init"]
+    assert lineage["step"] == 3 and lineage["samples_seen"] == 12 and lineage["sha256"]
+    assert still.training["step"] == 2  # its own schedule and steps, from zero
+    wider = dict(tiny_config().overrides, width=64)
+    with pytest.raises(NwmError, match=r"differs from this run's in \['width'\]"):
+        train(tiny_config(out=tmp_path / "wide" / "model", overrides=wider,
+                          init=tmp_path / "first" / "model.safetensors"))
