@@ -22,6 +22,7 @@ from nwm_core.model.embed import Rope2d
 from nwm_core.model.layers import Linear
 from nwm_core.ops import (
     attention_lse,
+    cell_attention,
     gdn_scan,
     linear_read,
     linear_summary,
@@ -29,7 +30,6 @@ from nwm_core.ops import (
     phi,
     window_attention,
     window_cells,
-    window_self_attention,
 )
 from nwm_core.ops.attention import sdpa
 
@@ -60,7 +60,9 @@ class Attention(nn.Module):
     def forward(self, x, ctx=None, state=None):
         if self.kind != "full":
             shift = self.window // 2 if self.kind == "SWA" else 0
-            return self.proj(window_self_attention(self.qkv(x), self.heads, self.grid, self.window, shift))
+            order, inverse, groups = window_cells(self.grid, self.window, shift, x.device)
+            attended = cell_attention(self.qkv(x.index_select(1, order)), self.heads, groups)
+            return self.proj(attended.index_select(1, inverse))
         q, k, v = split_heads(self.qkv(x), 3, self.heads)
         return self.proj(merge_heads(F.scaled_dot_product_attention(q, k, v)))
 

@@ -4,16 +4,17 @@ from nwm_core.ops.attention import attention_lse, merge_attention
 from nwm_core.ops.gdn import gdn_scan
 from nwm_core.ops.linear import linear_read, linear_summary, phi
 from nwm_core.ops.window import (
+    cell_attention,
     window_attention,
     window_cells,
     window_mask,
     window_partition,
     window_reverse,
-    window_self_attention,
 )
 
 __all__ = [
     "attention_lse",
+    "cell_attention",
     "gdn_scan",
     "linear_read",
     "linear_summary",
@@ -24,5 +25,4 @@ __all__ = [
     "window_mask",
     "window_partition",
     "window_reverse",
-    "window_self_attention",
 ]

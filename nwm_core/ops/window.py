@@ -114,19 +114,17 @@ def window_attention(
     return window_reverse(out, grid, window, shift)
 
 
-def window_self_attention(
-    qkv: torch.Tensor, heads: int, grid: tuple[int, int], window: int, shift: int = 0
-) -> torch.Tensor:
-    """Window attention of packed projections qkv (B, P, 3D) -> (B, P, D) with heads merged.
+def cell_attention(packed: torch.Tensor, heads: int, groups: tuple[tuple[int, int], ...]) -> torch.Tensor:
+    """(Shifted-)window self-attention of packed projections (B, P, 3D) -> (B, P, D), heads merged, for tokens
+    already in `window_cells` order (the output keeps it).
 
-    Equals `window_attention` on the split heads, but attends within `window_cells` through
-    the fused kernel: one gather of the packed tokens instead of a roll and a tiling of each
-    of q, k and v, no mask, and the heads merged straight into the output.
+    Equals `window_attention` on the split heads after `order` and before `inverse`, but attends within the
+    cells through the fused kernel: no roll, no tiling of each of q, k and v, no mask. The caller gathers the
+    projection's input, not its output, because a per-token projection commutes with the gather:
+    qkv(x[order]) = qkv(x)[order] moves a third of the bytes.
     """
-    order, inverse, groups = window_cells(grid, window, shift, qkv.device)
-    batch, tokens, width = qkv.shape
-    packed = qkv.index_select(1, order)
-    out = qkv.new_empty(batch, tokens, width // 3)
+    batch, tokens, width = packed.shape
+    out = packed.new_empty(batch, tokens, width // 3)
     start = 0
     for cells, size in groups:
         part = packed[:, start : start + cells * size].unflatten(1, (cells, size)).unflatten(-1, (3, heads, -1))
@@ -134,4 +132,4 @@ def window_self_attention(
         attended = sdpa(q, k, v).unflatten(0, (batch, cells)).transpose(2, 3)  # (B, cells, size, heads, d)
         out[:, start : start + cells * size].view(attended.shape).copy_(attended)
         start += cells * size
-    return out.index_select(1, inverse)
+    return out

@@ -10,6 +10,7 @@ import torch.nn.functional as F
 
 from nwm_core.ops import (
     attention_lse,
+    cell_attention,
     gdn_scan,
     linear_read,
     linear_summary,
@@ -17,7 +18,6 @@ from nwm_core.ops import (
     window_attention,
     window_cells,
     window_mask,
-    window_self_attention,
 )
 
 G, W = 16, 8
@@ -54,13 +54,14 @@ def test_window_attention_matches_naive(shift, frames, kv_batch):
 
 
 @pytest.mark.parametrize("shift", [0, 4])
-def test_window_self_attention_on_cells_equals_masked_tiles(shift):
+def test_cell_attention_equals_masked_tiles(shift):
     g = torch.Generator().manual_seed(3)
     qkv = torch.randn(3, G * G, 3 * 2 * 8, generator=g)
     q, k, v = qkv.unflatten(-1, (3, 2, 8)).movedim(-3, 1).transpose(2, 3).unbind(1)  # (3, heads, P, d)
     expected = window_attention(q, k, v, (G, G), W, shift).transpose(1, 2).flatten(2)
-    torch.testing.assert_close(window_self_attention(qkv, 2, (G, G), W, shift), expected, rtol=1e-5, atol=1e-6)
     order, inverse, groups = window_cells((G, G), W, shift)
+    by_cell = cell_attention(qkv.index_select(1, order), 2, groups)
+    torch.testing.assert_close(by_cell.index_select(1, inverse), expected, rtol=1e-5, atol=1e-6)
     assert sorted(order.tolist()) == list(range(G * G)) and (order[inverse] == torch.arange(G * G)).all()
     assert groups == (((4, 64),) if shift == 0 else ((1, 64), (4, 32), (4, 16)))
 
@@ -162,16 +163,16 @@ def test_lse_merge_equals_one_softmax_over_the_union():
 
 def test_geometry_built_while_serving_still_trains():
     """The cached window geometry, first built in inference mode, must not poison autograd."""
-    from nwm_core.ops.window import window_cells, window_mask, window_self_attention
+    from nwm_core.ops.window import cell_attention, window_cells, window_mask
 
     window_cells.cache_clear()
     window_mask.cache_clear()
     qkv = torch.randn(1, 256, 3 * 16)
     with torch.inference_mode():
-        window_self_attention(qkv, heads=2, grid=(16, 16), window=8, shift=4)
+        order, inverse, groups = window_cells((16, 16), 8, 4)
         window_mask((16, 16), 8, 4)
     trainable = qkv.clone().requires_grad_(True)
-    window_self_attention(trainable, heads=2, grid=(16, 16), window=8, shift=4).sum().backward()
+    cell_attention(trainable.index_select(1, order), 2, groups).index_select(1, inverse).sum().backward()
     assert trainable.grad is not None and torch.isfinite(trainable.grad).all()
 
 
