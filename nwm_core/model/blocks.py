@@ -7,6 +7,7 @@ from torch import nn
 
 from nwm_core.model.layers import MLP, Linear
 from nwm_core.model.mixers import Attention, make_mixer
+from nwm_core.ops.fused import linear
 
 
 class ContextBlock(nn.Module):
@@ -22,15 +23,48 @@ class ContextBlock(nn.Module):
         return x + self.mlp(self.norm2(x))
 
 
-class AdaBlock(nn.Module):
+class Modulated(nn.Module):
+    """A module whose adaLN layer `ada` emits chunks of width `dim` in periods of (shift, scale[, gate]), applied
+    as norm(x) * (1 + scale) + shift.
+
+    `fold_unit_scale` moves the 1 into the scale chunks' bias, so a serving copy (`model.precision`) skips
+    one pass over the tokens per modulation: the DDT head's modulations are per token, (N, P, D) each.
+    """
+
+    unit_in_bias = False
+    period: int  # chunks per modulated sublayer; scale is the second
+
+    def gain(self, scale: torch.Tensor) -> torch.Tensor:
+        return scale if self.unit_in_bias else 1 + scale
+
+    def modulations(self, c: torch.Tensor, chunks: int) -> list[torch.Tensor]:
+        """ada(c) cut into `chunks` of width `dim`. A per-token condition c (N, P, D) gets one product per chunk:
+        each is then contiguous, and the element-wise passes that read them run about 3x faster than over strided
+        views of one (N, P, chunks * D) product, for a slightly slower matmul."""
+        if c.shape[-2] == 1:
+            return self.ada(c).chunk(chunks, -1)
+        activated, layer = self.ada[0](c), self.ada[1]
+        return [linear(activated, w, b) for w, b in zip(layer.weight.chunk(chunks), layer.bias.chunk(chunks))]
+
+    @torch.no_grad()
+    def fold_unit_scale(self) -> None:
+        if not self.unit_in_bias:
+            self.ada[1].bias.view(-1, self.period, self.dim)[:, 1] += 1
+            self.unit_in_bias = True
+
+
+class AdaBlock(Modulated):
     """adaLN-Zero block: each sublayer is x + gate * sublayer(norm(x) * (1 + scale) + shift).
 
     Shift, scale and gate come from the condition c (N, 1 or P, D); the modulation layer is
     zero-initialised, so every block starts as the identity (DiT).
     """
 
+    period = 3
+
     def __init__(self, dim: int, mixers: list[nn.Module], mlp_ratio: float):
         super().__init__()
+        self.dim = dim
         self.mixers = nn.ModuleList(mixers)
         self.mlp = MLP(dim, mlp_ratio)
         self.norms = nn.ModuleList(nn.LayerNorm(dim, elementwise_affine=False) for _ in range(len(mixers) + 1))
@@ -40,13 +74,13 @@ class AdaBlock(nn.Module):
 
     def forward(self, x, c, ctx=None, states=None):
         """states: one entry per mixer (None for mixers that do not read history)."""
-        mods = self.ada(c).chunk(3 * len(self.norms), -1)
+        mods = self.modulations(c, 3 * len(self.norms))
         states = states or [None] * len(self.mixers)
         sublayers = [lambda h, m=m, s=s: m(h, ctx=ctx, state=s) for m, s in zip(self.mixers, states)] + [self.mlp]
         for i, (norm, sublayer) in enumerate(zip(self.norms, sublayers)):
             shift, scale, gate = mods[3 * i : 3 * i + 3]
             # fused multiply-adds: one pass over the tokens each instead of two (the query path is memory-bound here)
-            x = torch.addcmul(x, gate, sublayer(torch.addcmul(shift, norm(x), 1 + scale)))
+            x = torch.addcmul(x, gate, sublayer(torch.addcmul(shift, norm(x), self.gain(scale))))
         return x
 
 
@@ -57,13 +91,15 @@ def target_block(cfg, self_kind: str, cross_kind: str | None) -> AdaBlock:
     return AdaBlock(cfg.width, mixers, cfg.mlp_ratio)
 
 
-class DDTHead(nn.Module):
+class DDTHead(Modulated):
     """Shallow wide decoder (DDT / RAE DiT^DH): re-reads x_t at width Dh, conditioned per token
     on the backbone output z plus the global condition c, and predicts the velocity."""
 
+    period = 2  # the final modulation: shift, scale
+
     def __init__(self, cfg):
         super().__init__()
-        dim = cfg.head_width
+        self.dim = dim = cfg.head_width
         self.inp = Linear(cfg.latent_channels, dim)
         self.cond = Linear(cfg.width, dim)
         self.blocks = nn.ModuleList(
@@ -81,5 +117,5 @@ class DDTHead(nn.Module):
         cond = self.cond(z + c[:, None])
         for block in self.blocks:
             h = block(h, cond)
-        shift, scale = self.ada(cond).chunk(2, -1)
-        return self.out(torch.addcmul(shift, self.norm(h), 1 + scale))
+        shift, scale = self.modulations(cond, 2)
+        return self.out(torch.addcmul(shift, self.norm(h), self.gain(scale)))

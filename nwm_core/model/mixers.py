@@ -144,12 +144,12 @@ class LinearCross(KVHistoryMixer):
         return {"M": products["M"].sum(2), "u": products["u"].sum(2)}
 
     def forward(self, x, ctx=None, state=None):
-        (q,) = split_heads(self.q(x), 1, self.heads)
+        (fq,) = split_heads(phi(self.q(x)), 1, self.heads)
         if state is None:
             M, u = linear_summary(*(t.flatten(2, 3) for t in self.history_kv(ctx)))
         else:
             M, u = state["M"], state["u"]
-        return self.proj(merge_heads(linear_read(q, M, u)))
+        return self.proj(merge_heads(linear_read(fq, M, u)))
 
 
 class WindowCross(KVHistoryMixer):

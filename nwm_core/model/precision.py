@@ -4,7 +4,9 @@ The copy holds bfloat16 weights, so nothing is cast per call (autocast would re-
 weight and every LayerNorm output on every query) and activations stay bfloat16 from the
 embedding to the velocity. Two things stay float32: the Fourier frequencies (an angle
 2 pi w s of tens of radians would lose whole radians in bfloat16) and the Euler state the
-sampler integrates (`WorldModel` returns v in x_t's dtype). Training keeps float32 weights
+sampler integrates (`WorldModel` returns v in x_t's dtype). The copy also folds adaLN's
+1 + scale into the modulation bias (`blocks.Modulated`): one rounding instead of two, and no
+pass over the tokens for the sum. Training keeps float32 weights
 and uses autocast (`TrainConfig.bf16`).
 """
 
@@ -15,6 +17,7 @@ import copy
 import torch
 
 from nwm_core.errors import NwmError
+from nwm_core.model.blocks import Modulated
 from nwm_core.model.embed import FourierEmbed
 
 DTYPES: dict[str, torch.dtype] = {"float32": torch.float32, "bfloat16": torch.bfloat16}
@@ -44,7 +47,9 @@ def inference_copy(model, dtype: torch.dtype):
     if dtype == model.dtype:
         return model
     cast = copy.deepcopy(model).eval().to(dtype)
-    for original, embed in zip(model.modules(), cast.modules()):
-        if isinstance(embed, FourierEmbed):
-            embed.freqs = original.freqs.clone()
+    for original, module in zip(model.modules(), cast.modules()):
+        if isinstance(module, FourierEmbed):
+            module.freqs = original.freqs.clone()
+        if isinstance(module, Modulated):
+            module.fold_unit_scale()
     return cast

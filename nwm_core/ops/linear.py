@@ -22,7 +22,10 @@ def linear_summary(k: torch.Tensor, v: torch.Tensor) -> tuple[torch.Tensor, torc
     return fk.mT @ v, fk.sum(-2)
 
 
-def linear_read(q: torch.Tensor, M: torch.Tensor, u: torch.Tensor, eps: float = 1e-6) -> torch.Tensor:
-    """q (B, h, N, d) against a summary (B or 1, h, d, dv), (B or 1, h, d) -> (B, h, N, dv)."""
-    fq = phi(q)
+def linear_read(fq: torch.Tensor, M: torch.Tensor, u: torch.Tensor, eps: float = 1e-6) -> torch.Tensor:
+    """Queries already mapped, fq = phi(q) (B, h, N, d), against a summary (B or 1, h, d, dv), (B or 1, h, d)
+    -> (B, h, N, dv).
+
+    The caller maps its queries while they are one contiguous projection: phi over a per-head view of
+    it runs about 3x slower."""
     return (fq @ M) / (fq @ u[..., None] + eps)

@@ -38,6 +38,12 @@ def test_fused_linear_matches_the_float32_math_of_its_bfloat16_inputs(activation
     assert relative_error(fused, reference) < 2**-8  # one bfloat16 rounding of the output
 
 
+def test_the_erf_gelu_of_the_fused_path_is_the_tanh_gelu_to_an_eighth_of_a_bfloat16_rounding():
+    x = torch.linspace(-12, 12, 200_001, dtype=torch.float64)
+    gap = (F.gelu(x) - F.gelu(x, approximate="tanh")).abs().max().item()
+    assert 4e-4 < gap < 2**-8 / 8  # the bound ops.fused states
+
+
 def test_float32_dense_layers_are_bitwise_nn_linear_and_the_tanh_gelu_mlp():
     torch.manual_seed(0)
     layer, mlp, x = Linear(16, 32), MLP(16, 4.0), torch.randn(5, 7, 16)

@@ -98,7 +98,7 @@ def test_linear_matches_naive_and_summaries_add():
     for b, h, i in itertools.product(range(2), range(3), range(7)):
         weights = torch.stack([phi(q[b, h, i]) @ phi(k[b, h, j]) for j in range(11)])
         expected[b, h, i] = (weights[:, None] * v[b, h]).sum(0) / (weights.sum() + 1e-6)
-    torch.testing.assert_close(linear_read(q, M, u), expected, rtol=1e-5, atol=1e-6)
+    torch.testing.assert_close(linear_read(phi(q), M, u), expected, rtol=1e-5, atol=1e-6)
     Ma, ua = linear_summary(k[:, :, :4], v[:, :, :4])
     Mb, ub = linear_summary(k[:, :, 4:], v[:, :, 4:])
     torch.testing.assert_close(Ma + Mb, M, rtol=1e-5, atol=1e-5)
