@@ -83,6 +83,27 @@ def test_bfloat16_velocity_agrees_with_float32_within_the_bound(model):
     assert relative_error(torch.zeros_like(got), expected) == 1.0  # what a wrong (empty) path would score
 
 
+def test_folding_the_unit_scale_into_the_bias_keeps_the_function(model):
+    """The serving copy's 1 + scale lives in the adaLN bias; done in float32 it must give the same velocity."""
+    import copy
+
+    from nwm_core.model.blocks import Modulated
+
+    folded = copy.deepcopy(model)
+    modulated = [m for m in folded.modules() if isinstance(m, Modulated)]
+    assert len(modulated) == len(model.blocks) + len(model.head.blocks) + 1  # every block and the head's output
+    for module in modulated:
+        module.fold_unit_scale()
+        module.fold_unit_scale()  # idempotent: a second fold adds nothing
+    history, query = latents(1, 3), queries(6)
+    with torch.inference_mode():
+        expected = model.velocity(*query, model.build_cache(history))
+        got = folded.velocity(*query, folded.build_cache(history))
+    torch.testing.assert_close(got, expected, rtol=1e-5, atol=1e-5)
+    assert all(m.unit_in_bias for m in inference_copy(model, torch.bfloat16).modules() if isinstance(m, Modulated))
+    assert not any(m.unit_in_bias for m in model.modules() if isinstance(m, Modulated))
+
+
 def test_bfloat16_cache_append_equals_a_rebuild(model):
     """The cache invariant holds in bfloat16 too: sliding the window equals building the new window."""
     cast = inference_copy(model, torch.bfloat16)
