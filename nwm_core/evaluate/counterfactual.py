@@ -281,7 +281,8 @@ def mirror_test(eval_set: EvalSet, predict: Predictor, representation, history: 
                                       float(m["latent_cos"][0] < m["latent_cos"][1]))):
             gains[key].append(value)
     episodes = np.array([eval_set.trajectories[k].name for k, _ in chosen])
-    intervals = {k: interval(np.array(v), episodes) for k, v in gains.items()} if chosen else {}
+    # one episode: blocks of `steps` starts, the ones whose futures overlap (chosen is in time order)
+    intervals = {k: interval(np.array(v), episodes, block=steps) for k, v in gains.items()} if chosen else {}
     return {"n": len(chosen), "episodes": len(set(episodes)), "turning_starts": len(turning),
             "min_turn_degrees": min_turn, **intervals}
 
@@ -376,7 +377,10 @@ def counterfactual_markdown(section: dict) -> str:
             for h, c in cells.items():
                 values = (f"{_fmt(c['psnr_gain'], 2, True)} | {_fmt(c['latent_gain'], 4, True)} | "
                           f"{_fmt(c['true_wins'], ci=True)}" if c["n"] else "n/a | n/a | n/a")
-                lines.append(f"| {name} | {h} | {c['n']} ({c['episodes']}) | {c['turning_starts']} | "
+                blocks = f"; {c['psnr_gain']['method']}" if "method" in c.get("psnr_gain", {}) else ""
+                lines.append(f"| {name} | {h} | {c['n']} ({c['episodes']}{blocks}) | {c['turning_starts']} | "
                              f"{c['min_turn_degrees']:g} deg | {values} |")
-        lines.append("")
+        lines += ["", "With one episode the interval resamples blocks of consecutive starts (as many as the horizon's "
+                  "steps, the starts whose futures overlap): it says how stable that episode's gain is, not how "
+                  "another episode would come out.", ""]
     return "\n".join(lines) + "\n"

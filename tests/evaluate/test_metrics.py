@@ -2,7 +2,7 @@ import numpy as np
 import pytest
 import torch
 
-from nwm_core.evaluate.bootstrap import bootstrap_mean
+from nwm_core.evaluate.bootstrap import block_bootstrap_mean, bootstrap_mean, interval
 from nwm_core.evaluate.metrics import SSIM_K1, SSIM_K2, _gaussian_window, latent_distance, psnr, ssim
 
 
@@ -70,3 +70,24 @@ def test_episode_bootstrap_is_wider_than_a_sample_bootstrap_for_correlated_sampl
     _, low, high = bootstrap_mean(values, episodes)
     _, low_iid, high_iid = bootstrap_mean(values, np.arange(len(values)))
     assert high - low > 2 * (high_iid - low_iid)
+
+
+def test_block_bootstrap_keeps_runs_together_and_is_wider_for_autocorrelated_samples():
+    rng = np.random.default_rng(3)
+    runs = np.repeat(rng.normal(0, 1, 12), 8)  # 96 samples in runs of 8 equal values: strongly autocorrelated
+    mean, low, high = block_bootstrap_mean(runs, 8, seed=0)
+    _, low_iid, high_iid = block_bootstrap_mean(runs, 1, seed=0)
+    assert low <= mean <= high and high - low > 2 * (high_iid - low_iid)
+    assert block_bootstrap_mean(runs, 8, seed=0) == (mean, low, high)  # seeded
+    assert block_bootstrap_mean(np.full(20, 0.5), 4)[1:] == (0.5, 0.5)
+    with pytest.raises(ValueError, match="block must be in"):
+        block_bootstrap_mean(runs[:5], 8)
+
+
+def test_interval_uses_blocks_only_for_a_single_episode_with_enough_samples():
+    values = np.linspace(0.0, 1.0, 40)
+    one = interval(values, np.zeros(40), block=4)
+    assert one["method"] == "blocks of 4 starts, one episode" and one["low"] < one["mean"] < one["high"]
+    assert interval(values, np.zeros(40)) == {"mean": one["mean"], "low": one["mean"], "high": one["mean"]}
+    assert "method" not in interval(values, np.arange(40) % 2, block=4)  # two episodes: the episode bootstrap
+    assert "method" not in interval(values[:7], np.zeros(7), block=4)  # too few for two blocks
