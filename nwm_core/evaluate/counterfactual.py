@@ -373,14 +373,18 @@ def counterfactual_markdown(section: dict) -> str:
         lines += ["### Real mirror test: true endpoint action vs its mirror (dx, -dy, -dtheta), same noise", "",
                   "| dataset | horizon | n (episodes) | turning starts | min turn | PSNR gain (true - mirror) | "
                   "latent gain (mirror - true) | true action wins |", "|---|---|---|---|---|---|---|---|"]
+        blocked = False
         for name, cells in section["mirror"].items():
             for h, c in cells.items():
                 values = (f"{_fmt(c['psnr_gain'], 2, True)} | {_fmt(c['latent_gain'], 4, True)} | "
                           f"{_fmt(c['true_wins'], ci=True)}" if c["n"] else "n/a | n/a | n/a")
                 blocks = f"; {c['psnr_gain']['method']}" if "method" in c.get("psnr_gain", {}) else ""
+                blocked = blocked or bool(blocks)
                 lines.append(f"| {name} | {h} | {c['n']} ({c['episodes']}{blocks}) | {c['turning_starts']} | "
                              f"{c['min_turn_degrees']:g} deg | {values} |")
-        lines += ["", "With one episode the interval resamples blocks of consecutive starts (as many as the horizon's "
-                  "steps, the starts whose futures overlap): it says how stable that episode's gain is, not how "
-                  "another episode would come out.", ""]
+        lines.append("")
+        if blocked:
+            lines += ["With one episode the interval resamples blocks of consecutive starts (as many as the horizon's "
+                      "steps, the starts whose futures overlap): it says how stable that episode's gain is, not how "
+                      "another episode would come out.", ""]
     return "\n".join(lines) + "\n"

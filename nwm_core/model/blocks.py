@@ -37,10 +37,11 @@ class Modulated(nn.Module):
     def gain(self, scale: torch.Tensor) -> torch.Tensor:
         return scale if self.unit_in_bias else 1 + scale
 
-    def modulations(self, c: torch.Tensor, chunks: int) -> list[torch.Tensor]:
-        """ada(c) cut into `chunks` of width `dim`. A per-token condition c (N, P, D) gets one product per chunk:
+    def modulations(self, c: torch.Tensor) -> list[torch.Tensor]:
+        """ada(c) cut into chunks of width `dim`. A per-token condition c (N, P, D) gets one product per chunk:
         each is then contiguous, and the element-wise passes that read them run about 3x faster than over strided
         views of one (N, P, chunks * D) product, for a slightly slower matmul."""
+        chunks = self.ada[1].out_features // self.dim
         if c.shape[-2] == 1:
             return self.ada(c).chunk(chunks, -1)
         activated, layer = self.ada[0](c), self.ada[1]
@@ -74,7 +75,7 @@ class AdaBlock(Modulated):
 
     def forward(self, x, c, ctx=None, states=None):
         """states: one entry per mixer (None for mixers that do not read history)."""
-        mods = self.modulations(c, 3 * len(self.norms))
+        mods = self.modulations(c)
         states = states or [None] * len(self.mixers)
         sublayers = [lambda h, m=m, s=s: m(h, ctx=ctx, state=s) for m, s in zip(self.mixers, states)] + [self.mlp]
         for i, (norm, sublayer) in enumerate(zip(self.norms, sublayers)):
@@ -117,5 +118,5 @@ class DDTHead(Modulated):
         cond = self.cond(z + c[:, None])
         for block in self.blocks:
             h = block(h, cond)
-        shift, scale = self.modulations(cond, 2)
+        shift, scale = self.modulations(cond)
         return self.out(torch.addcmul(shift, self.norm(h), self.gain(scale)))

@@ -235,9 +235,12 @@ def _train(cfg: TrainConfig, world: World, started: float) -> TrainedModel | Non
 
 def representation_sha256(name: str) -> str | None:
     """The sha256 of a checkpoint-backed representation: a world model is only valid with the exact encoder it saw."""
-    if name == "pixel":
-        return None
-    _, sidecar = checkpoint_paths(BUILTIN_WEIGHTS if name == "ae" else Path(name))
+    return None if name == "pixel" else checkpoint_sha256(BUILTIN_WEIGHTS if name == "ae" else Path(name))
+
+
+def checkpoint_sha256(path: Path) -> str | None:
+    """The tensor file's sha256 as its sidecar records it (None without a sidecar)."""
+    _, sidecar = checkpoint_paths(path)
     return json.loads(sidecar.read_text()).get("sha256") if sidecar.is_file() else None
 
 
@@ -246,15 +249,16 @@ def initialise_from(path: Path, model: WorldModel, representation: str) -> dict:
 
     Returns the lineage the new checkpoint records: what the starting weights had already seen."""
     start = load_trained_model(path)
-    if start.model.cfg.to_dict() != model.cfg.to_dict():
-        differ = sorted(k for k, v in model.cfg.to_dict().items() if start.model.cfg.to_dict().get(k) != v)
+    theirs, ours = start.model.cfg.to_dict(), model.cfg.to_dict()
+    if theirs != ours:
+        differ = sorted(k for k, v in ours.items() if theirs.get(k) != v)
         raise NwmError(f"--init {path}: its model differs from this run's in {differ}")
     if start.representation_name != representation:
         raise NwmError(f"--init {path}: trained on representation {start.representation_name!r}, "
                        f"this run uses {representation!r}")
     model.load_state_dict(start.model.state_dict())
     seen = start.training
-    return {"path": str(path), "sha256": json.loads(checkpoint_paths(Path(path))[1].read_text()).get("sha256"),
+    return {"path": str(path), "sha256": checkpoint_sha256(Path(path)),
             **{k: seen.get(k) for k in ("recipe", "step", "samples_seen", "optimisation_seconds", "wall_seconds")},
             "init": seen.get("init")}
 
