@@ -49,6 +49,17 @@ def frames_first(x: torch.Tensor) -> torch.Tensor:
     return x.transpose(1, 2).contiguous()
 
 
+class CellLayout(nn.Module):
+    """`window_cells` of one geometry, built with the module and moved with it as buffers (not saved): a query
+    looks nothing up, and torch.compile traces no geometry code."""
+
+    def __init__(self, grid: tuple[int, int], window: int, shift: int):
+        super().__init__()
+        order, inverse, self.groups = window_cells(grid, window, shift)
+        self.register_buffer("order", order, persistent=False)
+        self.register_buffer("inverse", inverse, persistent=False)
+
+
 class Attention(nn.Module):
     """Softmax self-attention of the target: 'full', 'W' (8x8 windows) or 'SWA' (shifted windows)."""
 
@@ -56,13 +67,14 @@ class Attention(nn.Module):
         super().__init__()
         self.heads, self.kind, self.grid, self.window = heads, kind, (grid, grid), window
         self.qkv, self.proj = Linear(dim, 3 * dim), Linear(dim, dim)
+        if kind != "full":
+            self.cells = CellLayout(self.grid, window, window // 2 if kind == "SWA" else 0)
 
     def forward(self, x, ctx=None, state=None):
         if self.kind != "full":
-            shift = self.window // 2 if self.kind == "SWA" else 0
-            order, inverse, groups = window_cells(self.grid, self.window, shift, x.device)
-            attended = cell_attention(self.qkv(x.index_select(1, order)), self.heads, groups)
-            return self.proj(attended.index_select(1, inverse))
+            cells = self.cells
+            attended = cell_attention(self.qkv(x.index_select(1, cells.order)), self.heads, cells.groups)
+            return self.proj(attended.index_select(1, cells.inverse))
         q, k, v = split_heads(self.qkv(x), 3, self.heads)
         return self.proj(merge_heads(F.scaled_dot_product_attention(q, k, v)))
 
@@ -165,10 +177,11 @@ class WindowCross(KVHistoryMixer):
         super().__init__(dim, heads)
         self.grid, self.window, self.shift = (grid, grid), window, window // 2
         self.q = Linear(dim, dim)
+        self.cells = CellLayout(self.grid, window, self.shift)
 
     def state(self, products):
         """Per cell size: the cells' tokens in every frame, {k, v: [(B, heads*cells, H*size, d)]}, cut once."""
-        order, _, groups = window_cells(self.grid, self.window, self.shift, products["k"].device)
+        order, groups = self.cells.order, self.cells.groups
         state = {}
         for name, t in products.items():  # (B, heads, H, P, d)
             batch, heads, frames, _, d = t.shape
@@ -184,9 +197,8 @@ class WindowCross(KVHistoryMixer):
             (q,) = split_heads(self.q(x), 1, self.heads)
             k, v = (t.flatten(2, 3) for t in self.history_kv(ctx))
             return self.proj(merge_heads(window_attention(q, k, v, self.grid, self.window, self.shift)))
-        order, inverse, groups = window_cells(self.grid, self.window, self.shift, x.device)
-        n, heads = x.shape[0], self.heads
-        q = self.q(x).index_select(1, order)  # tokens by cell
+        groups, n, heads = self.cells.groups, x.shape[0], self.heads
+        q = self.q(x).index_select(1, self.cells.order)  # tokens by cell
         out, start = torch.empty_like(q), 0
         for (cells, size), k, v in zip(groups, state["k"], state["v"]):
             part = q[:, start : start + cells * size].unflatten(1, (cells, size)).unflatten(-1, (heads, -1))
@@ -200,7 +212,7 @@ class WindowCross(KVHistoryMixer):
                 attended = attended.permute(0, 2, 3, 1, 4)
             out[:, start : start + cells * size].view(attended.shape).copy_(attended)
             start += cells * size
-        return self.proj(out.index_select(1, inverse))
+        return self.proj(out.index_select(1, self.cells.inverse))
 
 
 class GatedDeltaNet(HistoryMixer):
