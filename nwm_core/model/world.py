@@ -64,6 +64,7 @@ class WorldModel(nn.Module):
         self.repa = nn.Conv2d(dim, cfg.repa_dim, 3, padding=1) if cfg.repa_dim else None
         self.repa_block = cfg.depth // 2 if cfg.repa_block is None else cfg.repa_block
         self.cache_builds = 0  # incremented by build_cache; lets callers prove one build per planning call
+        self.compiled_queries = None  # a serving copy's `serving.compiled.CompiledQueries`, which cached queries use
         self._reset_parameters()
 
     def _reset_parameters(self) -> None:
@@ -150,7 +151,8 @@ class WorldModel(nn.Module):
     def velocity(self, x_t, t, action, horizon, cache: HistoryCache, return_repa: bool = False):
         """v(x_t | history, a, tau, t) for N queries; a cache of batch 1 broadcasts over N."""
         self._check_query(x_t, t, action, horizon, cache.batch)
-        return self._forward(x_t, t, action, horizon, cache.anchor, states=cache.states, return_repa=return_repa)
+        forward = self.compiled_queries or self._forward
+        return forward(x_t, t, action, horizon, cache.anchor, states=cache.states, return_repa=return_repa)
 
     def velocity_uncached(self, x_t, t, action, horizon, history, return_repa: bool = False):
         """The same function with the history recomputed inside every layer (the cache's reference)."""

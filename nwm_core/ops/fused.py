@@ -25,8 +25,10 @@ ACTIVATIONS = ("none", "gelu")  # gelu = the tanh approximation (erf on the fuse
 
 
 def fusable(x: torch.Tensor, weight: torch.Tensor) -> bool:
+    """Whether the oneDNN call applies. Not while torch.compile traces: inductor emits the same fusion from the
+    plain ops (and cannot lower the pre-fused op over weights it has not frozen)."""
     return (_ONEDNN and x.device.type == "cpu" and x.dtype == weight.dtype == torch.bfloat16
-            and not torch.is_grad_enabled())
+            and not torch.is_grad_enabled() and not torch.compiler.is_compiling())
 
 
 def linear(x: torch.Tensor, weight: torch.Tensor, bias: torch.Tensor | None, activation: str = "none") -> torch.Tensor:

@@ -21,6 +21,7 @@ from nwm_core.data.trajectory import STEP_SECONDS, compose_pose
 from nwm_core.errors import RequestError
 from nwm_core.planning import PRIORS, PlanConfig, compose_steps, goal_distance, plan, predict
 from nwm_core.planning.paths import path_step_actions
+from nwm_core.serving.compiled import CompiledQueries
 from nwm_core.trained_model import TrainedModel, describe, load_trained_model
 
 
@@ -85,6 +86,7 @@ class Predictor:
         self.device, self.seed = torch.device(device), seed
         self._lock = threading.Lock()
         self._snapshot: HistorySnapshot | None = None
+        self.compiled_candidates: int | None = None
 
     @property
     def dtype(self) -> torch.dtype:
@@ -95,8 +97,10 @@ class Predictor:
         return cls(load_trained_model(checkpoint, device), device=device, **kwargs)
 
     def describe(self) -> str:
+        compiled = f", compiled for {self.compiled_candidates} candidates" if self.compiled_candidates else ""
         return (f"{describe(self.trained)}; history {self.history_frames} frames, {self.euler_steps} Euler steps, "
-                f"{str(self.dtype).removeprefix('torch.')}{', unseen columns hidden' if self.hide_unseen else ''}")
+                f"{str(self.dtype).removeprefix('torch.')}{compiled}"
+                f"{', unseen columns hidden' if self.hide_unseen else ''}")
 
     # --- history -------------------------------------------------------------------------------
     @torch.inference_mode()
@@ -135,6 +139,27 @@ class Predictor:
     def set_hide_unseen(self, hide: bool | None) -> None:
         """Whether predictions hide the newly seen columns; None = the checkpoint's serving choice."""
         self.hide_unseen = bool(self.trained.serving["hide_unseen"] if hide is None else hide)
+
+    @torch.inference_mode()
+    def compile_queries(self, candidates: int) -> float:
+        """Compile the query path (`serving.compiled`) for requests of `candidates` candidates, such as the
+        planner's; other counts keep running eagerly. Returns the compile seconds, paid here and not by a request
+        (about 20 s for the embedded default on a 2-core CPU), so call it before serving."""
+        if candidates < 1:
+            raise RequestError(f"candidates to compile for must be >= 1, got {candidates}")
+        if self.model is self.trained.model:  # freezing copies the weights in: compile a private copy
+            self.model = copy.deepcopy(self.model)
+        compiled = self.model.compiled_queries = self.model.compiled_queries or CompiledQueries(self.model)
+        cfg = self.model.cfg
+        latent = torch.zeros(cfg.latent_channels, cfg.grid, cfg.grid, device=self.device)
+        first = self.model.build_cache(latent.expand(self.history_frames, *latent.shape)[None])  # as add_frame
+        later = copy.copy(first).append(latent[None])  # the window once it slides: its tensors are laid out anew
+        queries = (torch.zeros(candidates, *latent.shape, device=self.device),
+                   torch.ones(candidates, device=self.device), torch.zeros(candidates, 3, device=self.device),
+                   torch.ones(candidates, device=self.device))
+        seconds = sum(compiled.warm(*queries, cache.anchor, cache.states) for cache in (first, later))
+        self.compiled_candidates = candidates
+        return seconds
 
     def snapshot(self) -> HistorySnapshot:
         with self._lock:

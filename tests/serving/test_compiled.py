@@ -1,0 +1,51 @@
+"""Compiled serving queries: the same predictions as eager, compiled only for the warmed request shapes."""
+
+import pytest
+import torch
+
+from nwm_core.errors import RequestError
+from nwm_core.serving import Predictor
+
+from tests.serving.test_predictor import actions, frames, trained  # noqa: F401  (the module's fixture)
+
+
+def count_eager_calls(predictor: Predictor) -> list:
+    """Every query that falls back to the eager path appends its candidate count."""
+    compiled, calls = predictor.model.compiled_queries, []
+    eager = compiled.eager
+
+    def counted(x_t, *args, **kwargs):
+        calls.append(x_t.shape[0])
+        return eager(x_t, *args, **kwargs)
+
+    compiled.eager = counted
+    return calls
+
+
+@pytest.mark.parametrize("dtype", ["float32", "bfloat16"])
+def test_compiled_queries_predict_what_eager_ones_do_for_the_warmed_count_only(trained, dtype):  # noqa: F811
+    eager, compiled = Predictor(trained, dtype=dtype), Predictor(trained, dtype=dtype)
+    assert compiled.compile_queries(5) > 0 and compiled.compile_queries(5) == 0  # paid once
+    assert compiled.model is not trained.model and trained.model.compiled_queries is None  # a private copy
+    assert "compiled for 5 candidates" in compiled.describe()
+    fallbacks = count_eager_calls(compiled)
+    reference = Predictor(trained, dtype="float32")
+    for i, frame in enumerate(frames(4)):  # the window as first built, then sliding
+        for predictor in (eager, compiled, reference):
+            predictor.add_frame(frame, i * 250_000_000)
+        got = compiled.predict(actions(5), return_frames=False).latents
+        expected = eager.predict(actions(5), return_frames=False).latents
+        exact = reference.predict(actions(5), return_frames=False).latents
+        assert fallbacks == [], "a warmed request ran eagerly"
+        if dtype == "float32":  # inductor only reorders float32 arithmetic
+            torch.testing.assert_close(got, expected, rtol=1e-4, atol=1e-4)
+        # bfloat16: the bound eager bfloat16 meets (test_predictor), compiled kernels round no worse
+        assert ((got - exact).norm() / exact.norm()).item() < 0.02
+    other = compiled.predict(actions(3), return_frames=False).latents  # not warmed: eager, no compile
+    assert fallbacks == [3] * compiled.euler_steps
+    torch.testing.assert_close(other, eager.predict(actions(3), return_frames=False).latents, rtol=0, atol=0)
+
+
+def test_compile_queries_refuses_an_empty_batch(trained):  # noqa: F811
+    with pytest.raises(RequestError, match="candidates to compile for must be >= 1"):
+        Predictor(trained, dtype="float32").compile_queries(0)
