@@ -13,6 +13,7 @@ nwm_node:
     # read at configure: may be set only while the node is unconfigured
     history_frames: 0         # 0 = the checkpoint's serving default
     dtype: "auto"             # auto (bfloat16 on AMX / AVX512-BF16 CPUs and bf16 GPUs, else float32), float32, bfloat16
+    compile_candidates: 0     # compile the query path for requests of this many candidates (120: the planner's); 0 = never
     # apply at once when set at run time (ros2 param set /nwm_node <name> <value>)
     sample_rate_hz: 4.0       # rate at which camera frames enter the history (the model's 4 Hz)
     unseen_columns: "serving" # new view a turn brings in: predicted, hidden (grey) or serving (the checkpoint's choice)

@@ -88,6 +88,10 @@ PARAMETERS = {
                                                       "it natively: AMX / AVX512-BF16 CPUs, bf16 CUDA GPUs; else "
                                                       "float32), float32 or bfloat16; set while unconfigured (read "
                                                       "at configure)")),
+    "compile_candidates": (0, _int_param("compile the query path at configure for requests of this many "
+                                         "candidates (120: the planner's); other counts run eagerly; 0 = never. "
+                                         "About 1.25x faster in bfloat16 for about 20 s at configure; set while "
+                                         "unconfigured (read at configure)", 0, 4096)),
     "sample_rate_hz": (4.0, _float_param("rate at which camera frames enter the history (the model's 4 Hz)",
                                          0.5, 30.0)),
     "unseen_columns": ("serving", ParameterDescriptor(description="predicted frames where a candidate's turn brings "
@@ -126,7 +130,7 @@ PARAMETERS = {
 }
 UNSEEN_COLUMNS = {"serving": None, "predicted": False, "hidden": True}  # None: the checkpoint's serving choice
 # settable only while unconfigured; everything not read-only applies at once
-CONFIGURE_TIME = {"history_frames", "dtype"}
+CONFIGURE_TIME = {"history_frames", "dtype", "compile_candidates"}
 
 
 class LatencyWindow:
@@ -281,6 +285,7 @@ class NwmNode(LifecycleNode):
                                             history_frames=self.param("history_frames"),
                                             euler_steps=self.param("euler_steps"), dtype=self.param("dtype"),
                                             hide_unseen=UNSEEN_COLUMNS[self.param("unseen_columns")])
+            self._compile_queries()
         except NwmError as error:
             self.get_logger().error(f"configure failed: {error}")
             self.predictor, self.state_label = None, "unconfigured"
@@ -294,6 +299,20 @@ class NwmNode(LifecycleNode):
         self.get_logger().info(f"configured: {self.predictor.describe()}")
         self.state_label = "inactive"
         return TransitionCallbackReturn.SUCCESS
+
+    def _compile_queries(self) -> None:
+        """What `compile_candidates` asks for. A compile that fails (no C++ compiler, an inductor bug) costs the
+        speed-up, not the node: it serves eagerly and says why."""
+        candidates = self.param("compile_candidates")
+        if not candidates:
+            return
+        self.get_logger().info(f"compiling the query path for {candidates} candidates ...")
+        try:
+            seconds = self.predictor.compile_queries(candidates)
+        except Exception as error:  # inductor raises many kinds; any of them leaves the eager path intact
+            self.get_logger().warning(f"compiling failed, serving eagerly: {type(error).__name__}: {error}")
+            return
+        self.get_logger().info(f"compiled the query path for {candidates} candidates in {seconds:.1f} s")
 
     def on_activate(self, state: LifecycleState) -> TransitionCallbackReturn:
         kind = self.param("image_topic_type")

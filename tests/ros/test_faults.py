@@ -1,4 +1,4 @@
-"""Faults: a client that vanishes mid-call, Ctrl-C during a prediction, a truncated source bag."""
+"""Faults: a client that vanishes mid-call, a compile that fails, Ctrl-C during a prediction, a truncated bag."""
 
 from __future__ import annotations
 
@@ -13,9 +13,11 @@ from rclpy.context import Context
 from rclpy.executors import SingleThreadedExecutor
 from rclpy.lifecycle import TransitionCallbackReturn
 from rclpy.node import Node
+from rclpy.parameter import Parameter
 from ros_graph import TIMEOUT_S, call, camera_frame, candidates, stream
 
 from nwm_msgs.srv import PredictFutures
+from nwm_core.serving import Predictor
 from nwm_ros.cli import main as nwm
 from nwm_ros.conversions import ns_to_stamp, rgb_to_image
 
@@ -40,6 +42,23 @@ def test_a_client_that_disappears_mid_call_does_not_hurt_the_node(graph):
     response = call(executor, staying, PredictFutures.Request(candidates=candidates(2)))
     assert response.success, response.message
     assert node.counters["requests"] == requests_before + 2
+
+
+def test_a_compile_that_fails_leaves_the_node_serving_eagerly(graph, monkeypatch):
+    executor, node, client_node = graph
+
+    def no_compiler(self, candidates):
+        raise RuntimeError("no C++ compiler")
+
+    monkeypatch.setattr(Predictor, "compile_queries", no_compiler)
+    assert node.set_parameters([Parameter("compile_candidates", value=2)])[0].successful
+    assert node.trigger_configure() == TransitionCallbackReturn.SUCCESS  # the speed-up is lost, not the node
+    node.trigger_activate()
+    assert node.predictor.compiled_candidates is None and node.predictor.model.compiled_queries is None
+    stream(executor, node, client_node, 2)
+    service = client_node.create_client(PredictFutures, "/nwm_node/predict_futures")
+    response = call(executor, service, PredictFutures.Request(candidates=candidates(2)))
+    assert response.success, response.message
 
 
 def test_ctrl_c_during_a_prediction_shuts_down_cleanly(checkpoint):

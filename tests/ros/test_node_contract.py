@@ -227,16 +227,19 @@ def test_runtime_parameter_sets_take_effect_or_are_refused_with_a_reason(graph):
     (unknown,) = set_parameters(dtype="float16")
     assert not unknown.successful and "bfloat16" in unknown.reason
     set_parameters(sample_rate_hz=4.0)  # every frame of `stream` enters the history
-    for round_, dtype in enumerate(("float32", "bfloat16"), 1):  # the precision round-trips into the served model
-        (accepted,) = set_parameters(dtype=dtype)
-        assert accepted.successful, accepted.reason
+    # the precision and the compiled batch round-trip into the served model
+    for round_, (dtype, compiled) in enumerate((("float32", 0), ("bfloat16", 2)), 1):
+        (accepted, compile_accepted) = set_parameters(dtype=dtype, compile_candidates=compiled)
+        assert accepted.successful and compile_accepted.successful, (accepted.reason, compile_accepted.reason)
         activate(node)
         assert node.predictor.history_frames == 8 and node.predictor.model.dtype == getattr(torch, dtype)
+        assert node.predictor.compiled_candidates == (compiled or None)
         stream(executor, node, client_node, 2, start=10 * round_)  # stamps after the earlier streams'
         response = call(executor, service, PredictFutures.Request(candidates=candidates(2)))
         assert response.success, response.message
-        (refused,) = set_parameters(dtype="float32")
-        assert not refused.successful and "configure" in refused.reason
+        for name, value in (("dtype", "float32"), ("compile_candidates", 3)):
+            (refused,) = set_parameters(**{name: value})
+            assert not refused.successful and "configure" in refused.reason
         assert node.trigger_deactivate() == TransitionCallbackReturn.SUCCESS
         assert node.trigger_cleanup() == TransitionCallbackReturn.SUCCESS
 
