@@ -1,15 +1,17 @@
 """`nwm bench serving`: what the node's two requests cost, float32 and bfloat16 side by side.
 
     nwm bench serving                                    # the embedded default, 120 candidates
-    nwm bench serving --json docs/bench/serving.json
+    nwm bench serving --compile --json docs/bench/serving.json
 
 Requests as the node serves them: a `Predictor` over a full history window of the serving
 length; predict = 120 candidates of 8 steps in direct mode with the serving Euler steps and
 no frames decoded; plan = one CEM call (120 candidates, top-3, 1 update) toward a goal frame.
+`--compile` adds each dtype's compiled query path (`Predictor.compile_queries` for the candidate
+count, as the node's `compile_candidates` does) and reports its one-off compile seconds.
 Like the node's process, the bench keeps freed memory for reuse (`serving.memory`).
-The dtypes alternate within every repeat, so both see the same machine load, and the
-reported ratio is of medians from this one run. The predicted latents of the two dtypes
-come from the same noise; their relative difference is reported beside the times.
+The variants alternate within every repeat, so all see the same machine load, and the
+reported ratios are of medians from this one run. The predicted latents of every variant
+come from the same noise; their relative difference from the first is reported beside the times.
 """
 
 from __future__ import annotations
@@ -35,6 +37,8 @@ REQUESTS = ("predict", "plan")
 def add_arguments(parser) -> None:
     parser.add_argument("--checkpoint", help="world model to serve (default: the embedded one)")
     parser.add_argument("--dtypes", nargs="+", default=list(DTYPES), choices=list(DTYPES))
+    parser.add_argument("--compile", action="store_true",
+                        help="also time each dtype with its query path compiled for --candidates")
     parser.add_argument("--candidates", type=int, default=120)
     parser.add_argument("--steps", type=int, default=8, help="0.25 s action steps per candidate")
     parser.add_argument("--repeats", type=int, default=7)
@@ -62,35 +66,41 @@ def measure(args) -> dict:
     size = trained.representation.image_size
     frames = rng.integers(0, 256, (trained.serving["history_frames"] + 1, size, size, 3), dtype=np.uint8)
     actions = (rng.normal(size=(args.candidates, args.steps, 3)) * [0.15, 0.05, 0.1]).astype(np.float32)
-    predictors, calls = {}, {}
-    for name in args.dtypes:
-        predictor = Predictor(trained, dtype=name, seed=args.seed)
+    variants = list(args.dtypes) + [f"{name} compiled" for name in args.dtypes if args.compile]
+    calls, compile_seconds = {}, {}
+    for variant in variants:
+        dtype, _, compiled = variant.partition(" ")
+        predictor = Predictor(trained, dtype=dtype, seed=args.seed)
+        if compiled:
+            compile_seconds[variant] = predictor.compile_queries(args.candidates)
         for i, frame in enumerate(frames[:-1]):
             predictor.add_frame(frame, i * 250_000_000, np.zeros(3))
-        predictors[name], calls[name] = predictor, _requests(predictor, args, frames[-1], actions)
-        for call in calls[name].values():  # warm-up: one-off allocations and oneDNN primitive creation
+        calls[variant] = _requests(predictor, args, frames[-1], actions)
+        for call in calls[variant].values():  # warm-up: one-off allocations and oneDNN primitive creation
             call()
-    seconds = {(name, request): [] for name in args.dtypes for request in REQUESTS}
+    seconds = {(variant, request): [] for variant in variants for request in REQUESTS}
     for _ in tqdm(range(args.repeats), desc="bench serving", unit="repeat"):
         for request in REQUESTS:
-            for name in args.dtypes:
+            for variant in variants:
                 started = time.perf_counter()
-                calls[name][request]()
-                seconds[name, request].append(time.perf_counter() - started)
-    rows = [{"dtype": name, "request": request, "median_s": float(np.median(seconds[name, request])),
-             "min_s": float(np.min(seconds[name, request])), "repeats": args.repeats}
-            for request in REQUESTS for name in args.dtypes]
-    reference = args.dtypes[0]
+                calls[variant][request]()
+                seconds[variant, request].append(time.perf_counter() - started)
+    rows = [{"variant": variant, "dtype": variant.split()[0], "compiled": variant in compile_seconds,
+             "request": request, "median_s": float(np.median(seconds[variant, request])),
+             "min_s": float(np.min(seconds[variant, request])), "repeats": args.repeats}
+            for request in REQUESTS for variant in variants]
+    reference = variants[0]
     for row in rows:
-        row["speedup_vs_" + reference] = next(r["median_s"] for r in rows if r["dtype"] == reference
+        row["speedup_vs_" + reference] = next(r["median_s"] for r in rows if r["variant"] == reference
                                               and r["request"] == row["request"]) / row["median_s"]
-    profiles = {name: _profile(calls[name]["predict"]) for name in args.dtypes} if args.profile else {}
-    outputs = {name: calls[name]["predict"]().float() for name in args.dtypes}
-    difference = {name: float((outputs[name] - outputs[reference]).norm() / outputs[reference].norm())
-                  for name in args.dtypes}
+    profiles = {variant: _profile(calls[variant]["predict"]) for variant in variants} if args.profile else {}
+    outputs = {variant: calls[variant]["predict"]().float() for variant in variants}
+    difference = {variant: float((outputs[variant] - outputs[reference]).norm() / outputs[reference].norm())
+                  for variant in variants}
     return {
         "model": describe(trained), "serving": trained.serving, "candidates": args.candidates, "steps": args.steps,
-        "rows": rows, "relative_difference_vs_" + reference: difference, "profiles": profiles,
+        "rows": rows, "relative_difference_vs_" + reference: difference, "compile_seconds": compile_seconds,
+        "profiles": profiles,
         "retained_freed_memory": retained,
         "machine": {"cpu_count": os.cpu_count(), "threads": torch.get_num_threads(), "torch": torch.__version__,
                     "platform": platform.platform()},
@@ -108,17 +118,20 @@ def _profile(call, rows: int = 20) -> str:
 
 
 def markdown(report: dict) -> str:
-    reference = report["rows"][0]["dtype"]
+    reference = report["rows"][0]["variant"]
     lines = [f"{report['model']}; history {report['serving']['history_frames']}, Euler "
              f"{report['serving']['euler_steps']}; {report['candidates']} candidates x {report['steps']} steps, "
              f"{report['machine']['threads']} threads, median of {report['rows'][0]['repeats']}", "",
-             f"| request | dtype | median (s) | min (s) | speed-up vs {reference} | latent difference vs {reference} |",
+             f"| request | variant | median (s) | min (s) | speed-up vs {reference} "
+             f"| latent difference vs {reference} |",
              "|---|---|---:|---:|---:|---:|"]
     difference = report["relative_difference_vs_" + reference]
     for row in report["rows"]:
-        latent = f"{difference[row['dtype']]:.2%}" if row["request"] == "predict" else ""
-        lines.append(f"| {row['request']} | {row['dtype']} | {row['median_s']:.3f} | {row['min_s']:.3f} | "
+        latent = f"{difference[row['variant']]:.2%}" if row["request"] == "predict" else ""
+        lines.append(f"| {row['request']} | {row['variant']} | {row['median_s']:.3f} | {row['min_s']:.3f} | "
                      f"{row['speedup_vs_' + reference]:.2f}x | {latent} |")
+    compiled = report["compile_seconds"]
+    lines += [f"\n{variant}: compiled once, in {seconds:.1f} s" for variant, seconds in compiled.items()]
     return "\n".join(lines)
 
 
@@ -127,8 +140,8 @@ def run(args) -> int:
     print(markdown(report))
     if args.profile:
         args.profile.parent.mkdir(parents=True, exist_ok=True)
-        args.profile.write_text("\n".join(f"## predict, {name}\n\n```\n{table}\n```\n"
-                                          for name, table in report["profiles"].items()))
+        args.profile.write_text("\n".join(f"## predict, {variant}\n\n```\n{table}\n```\n"
+                                          for variant, table in report["profiles"].items()))
         print(f"wrote {args.profile}")
     if args.json:
         args.json.parent.mkdir(parents=True, exist_ok=True)

@@ -19,6 +19,7 @@ from nwm_core.evaluate.protocol import load_eval_sets
 from nwm_core.evaluate.report import label, markdown, save_grids, summarise
 from nwm_core.evaluate.run import evaluate_model
 from nwm_core.model.precision import CHOICES
+from nwm_core.serving.compiled import CompiledQueries
 from nwm_core.trained_model import describe, load_trained_model
 
 DEFAULT_DATA = eval_sources()
@@ -41,6 +42,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--threads", type=int, default=1, help="torch CPU threads")
     parser.add_argument("--dtype", default="auto", choices=CHOICES,
                         help="model precision: auto = bfloat16 where the hardware runs it natively (as nwm_node)")
+    parser.add_argument("--compile", action="store_true",
+                        help="run the cached queries through the compiled path (`serving.compiled`, as the node's "
+                        "compile_candidates does), compiling each query shape when it first comes")
     parser.add_argument("--grid-rows", type=int, default=4)
     parser.add_argument("--counterfactual-worlds", type=int, default=24,
                         help="held-out synthetic worlds for the action fan; "
@@ -54,6 +58,8 @@ def run(args: argparse.Namespace) -> int:
     results, sets, representation_name = {}, None, None
     for checkpoint in args.checkpoint or [None]:
         trained = load_trained_model(checkpoint).in_dtype(args.dtype)
+        if args.compile:
+            trained.model.compiled_queries = CompiledQueries(trained.model, on_demand=True)
         if sets is None or trained.representation_name != representation_name:
             sets, representation_name = (load_eval_sets(list(args.data or DEFAULT_DATA), trained.representation),
                                          trained.representation_name)
@@ -62,7 +68,8 @@ def run(args: argparse.Namespace) -> int:
         hide = trained.serving["hide_unseen"] if args.hide_unseen is None else args.hide_unseen
         name = trained.model.cfg.mixer
         shown = f"{euler} Euler steps, history {history}" + (", unseen columns hidden" if hide else "")
-        print(f"evaluating {describe(trained)}: {shown}, {trained.model.dtype}", flush=True)
+        compiled = ", compiled" if args.compile else ""
+        print(f"evaluating {describe(trained)}: {shown}, {trained.model.dtype}{compiled}", flush=True)
         model_run = evaluate_model(trained, sets, args.horizons, args.samples, euler, history, tuple(args.modes),
                                    args.seed, args.grid_rows, hide)
         summary = summarise(model_run, tuple(args.avg4))

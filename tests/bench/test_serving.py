@@ -13,7 +13,7 @@ def test_bench_serving_times_both_dtypes_side_by_side_and_writes_json_and_a_prof
             "--json", str(out), "--profile", str(profile)]
     assert main(argv) == 0
     table = capsys.readouterr().out
-    assert "| request | dtype | median (s) |" in table and "| plan | bfloat16 |" in table
+    assert "| request | variant | median (s) |" in table and "| plan | bfloat16 |" in table
     report = json.loads(out.read_text())
     cells = {(r["request"], r["dtype"]): r for r in report["rows"]}
     assert set(cells) == {(q, d) for q in ("predict", "plan") for d in ("float32", "bfloat16")}
@@ -22,3 +22,15 @@ def test_bench_serving_times_both_dtypes_side_by_side_and_writes_json_and_a_prof
     difference = report["relative_difference_vs_float32"]
     assert difference["float32"] == 0.0 and 0.0 <= difference["bfloat16"] < 0.05
     assert "## predict, bfloat16" in profile.read_text() and "Self CPU" in profile.read_text()
+
+
+def test_bench_serving_compiled_times_the_compiled_path_beside_the_eager_one(checkpoint, tmp_path, capsys):
+    out = tmp_path / "serving.json"
+    argv = ["bench", "serving", "--checkpoint", checkpoint, "--candidates", "4", "--steps", "2", "--repeats", "2",
+            "--dtypes", "bfloat16", "--compile", "--json", str(out)]
+    assert main(argv) == 0
+    assert "| predict | bfloat16 compiled |" in capsys.readouterr().out
+    report = json.loads(out.read_text())
+    assert {(r["variant"], r["compiled"]) for r in report["rows"]} == {("bfloat16", False), ("bfloat16 compiled", True)}
+    assert report["compile_seconds"]["bfloat16 compiled"] > 0
+    assert 0.0 <= report["relative_difference_vs_bfloat16"]["bfloat16 compiled"] < 0.05

@@ -30,7 +30,8 @@ def rows(report: dict):
 
 def table(reference_path: str, other_path: str) -> str:
     reference, other = (json.load(open(path)) for path in (reference_path, other_path))
-    labels = [f"{r['settings']['dtype']} ({path})" for r, path in ((reference, reference_path), (other, other_path))]
+    labels = [f"{r['settings']['dtype']}{' compiled' if r['settings'].get('compile') else ''} ({path})"
+              for r, path in ((reference, reference_path), (other, other_path))]
     lines = [f"| cell | metric | {labels[0]} | {labels[1]} | difference | reference interval width | inside |",
              "|---|---|---|---|---:|---:|---|"]
     theirs = {(cell, metric): value for cell, metric, value in rows(other)}
