@@ -88,6 +88,11 @@ def run(args: argparse.Namespace) -> int:
             summary["counterfactual"] = counterfactual(trained, real, args.counterfactual_worlds, euler, history,
                                                        args.seed, args.samples, folder, hide_unseen=hide)
             text += "\n" + counterfactual_markdown(summary["counterfactual"])
+        if args.compile:  # how many query shapes ran compiled, and what compiling them cost
+            seconds = trained.model.compiled_queries.seconds.values()
+            summary["model"]["compiled"] = {"shapes": len(seconds), "compile_seconds": round(sum(seconds), 1)}
+            text += (f"\nCompiled query path: {len(seconds)} query shapes, compiled as they came "
+                     f"in {sum(seconds):.0f} s in all.\n")
         (folder / "eval.json").write_text(json.dumps(summary, indent=1) + "\n")
         (folder / "eval.md").write_text(text)
         save_grids(model_run, folder)

@@ -1,5 +1,7 @@
 """Compiled serving queries: the same predictions as eager, compiled only for the warmed request shapes."""
 
+import copy
+
 import pytest
 import torch
 
@@ -49,3 +51,18 @@ def test_compiled_queries_predict_what_eager_ones_do_for_the_warmed_count_only(t
 def test_compile_queries_refuses_an_empty_batch(trained):  # noqa: F811
     with pytest.raises(RequestError, match="candidates to compile for must be >= 1"):
         Predictor(trained, dtype="float32").compile_queries(0)
+
+
+def test_on_demand_compiles_each_new_shape_as_it_comes(trained):  # noqa: F811  (nwm eval --compile)
+    from nwm_core.serving.compiled import CompiledQueries
+
+    predictor = Predictor(trained, dtype="float32")
+    reference = Predictor(trained, dtype="float32")
+    predictor.model = copy.deepcopy(predictor.model)
+    predictor.model.compiled_queries = CompiledQueries(predictor.model, on_demand=True)
+    fallbacks = count_eager_calls(predictor)
+    for p in (predictor, reference):
+        p.add_frame(frames(1)[0], 0)
+    got = predictor.predict(actions(2), return_frames=False).latents
+    assert fallbacks == [] and len(predictor.model.compiled_queries.seconds) == 1
+    torch.testing.assert_close(got, reference.predict(actions(2), return_frames=False).latents, rtol=1e-4, atol=1e-4)
