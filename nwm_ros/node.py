@@ -90,7 +90,7 @@ PARAMETERS = {
                                                       "at configure)")),
     "compile_candidates": (0, _int_param("compile the query path at configure for requests of this many "
                                          "candidates (120: the planner's); other counts run eagerly; 0 = never. "
-                                         "About 1.25x faster in bfloat16 for about 20 s at configure; set while "
+                                         "About 1.2x faster in bfloat16 for 12-17 s at configure; set while "
                                          "unconfigured (read at configure)", 0, 4096)),
     "sample_rate_hz": (4.0, _float_param("rate at which camera frames enter the history (the model's 4 Hz)",
                                          0.5, 30.0)),
