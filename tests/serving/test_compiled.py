@@ -8,7 +8,7 @@ import torch
 from nwm_core.errors import RequestError
 from nwm_core.serving import Predictor
 
-from tests.serving.test_predictor import actions, frames, trained  # noqa: F401  (the module's fixture)
+from tests.serving.conftest import actions, frames
 
 
 def count_eager_calls(predictor: Predictor) -> list:
@@ -25,7 +25,7 @@ def count_eager_calls(predictor: Predictor) -> list:
 
 
 @pytest.mark.parametrize("dtype", ["float32", "bfloat16"])
-def test_compiled_queries_predict_what_eager_ones_do_for_the_warmed_count_only(trained, dtype):  # noqa: F811
+def test_compiled_queries_predict_what_eager_ones_do_for_the_warmed_count_only(trained, dtype):
     eager, compiled = Predictor(trained, dtype=dtype), Predictor(trained, dtype=dtype)
     assert compiled.compile_queries(5) > 0 and compiled.compile_queries(5) == 0  # paid once
     assert compiled.model is not trained.model and trained.model.compiled_queries is None  # a private copy
@@ -48,12 +48,12 @@ def test_compiled_queries_predict_what_eager_ones_do_for_the_warmed_count_only(t
     torch.testing.assert_close(other, eager.predict(actions(3), return_frames=False).latents, rtol=0, atol=0)
 
 
-def test_compile_queries_refuses_an_empty_batch(trained):  # noqa: F811
+def test_compile_queries_refuses_an_empty_batch(trained):
     with pytest.raises(RequestError, match="candidates to compile for must be >= 1"):
         Predictor(trained, dtype="float32").compile_queries(0)
 
 
-def test_on_demand_compiles_each_new_shape_as_it_comes(trained):  # noqa: F811  (nwm eval --compile)
+def test_on_demand_compiles_each_new_shape_as_it_comes(trained):  # nwm eval --compile
     from nwm_core.serving.compiled import CompiledQueries
 
     predictor = Predictor(trained, dtype="float32")
