@@ -144,7 +144,7 @@ class Predictor:
     def compile_queries(self, candidates: int) -> float:
         """Compile the query path (`serving.compiled`) for requests of `candidates` candidates, such as the
         planner's; other counts keep running eagerly. Returns the compile seconds, paid here and not by a request
-        (about 20 s for the embedded default on a 2-core CPU), so call it before serving."""
+        (12-17 s for the embedded default in bfloat16 on a 2-core CPU), so call it before serving."""
         if candidates < 1:
             raise RequestError(f"candidates to compile for must be >= 1, got {candidates}")
         if self.model is self.trained.model:  # freezing copies the weights in: compile a private copy
