@@ -39,23 +39,30 @@ class CompiledQueries:
 
     def warm(self, x_t, t, action, horizon, anchor, states) -> float:
         """Compile for these inputs' signature (once); returns the seconds it took (0 when already warm)."""
-        x_t, t, action, horizon = (q.contiguous() for q in (x_t, t, action, horizon))
-        key = signature(x_t, t, action, horizon, anchor, states)
-        if key not in self.seconds:
-            started = time.perf_counter()
-            with inductor_config.patch(freezing=True):  # options={"freezing": True} did not freeze (torch 2.13)
-                self.compiled(x_t, t, action, horizon, anchor, states=states)
-            self.seconds[key] = time.perf_counter() - started
-            return self.seconds[key]
-        return 0.0
+        queries = _contiguous(x_t, t, action, horizon)
+        key = signature(*queries, anchor, states)
+        return 0.0 if key in self.seconds else self._compile(key, queries, anchor, states)
 
-    def __call__(self, x_t, t, action, horizon, anchor, ctx=None, states=None, return_repa=False):
-        # the per-query inputs are small: made contiguous, a query matches however its caller sliced them
-        queries = [q.contiguous() for q in (x_t, t, action, horizon)]
-        if ctx is None and not return_repa and self.on_demand:
-            self.warm(*queries, anchor, states)
-        if ctx is None and not return_repa and signature(*queries, anchor, states) in self.seconds:
-            x_t, t, action, horizon = queries
-            with torch.compiler.set_stance("eager_on_recompile"):  # should a guard still fail: eager, no compile
-                return self.compiled(x_t, t, action, horizon, anchor, states=states)
-        return self.eager(x_t, t, action, horizon, anchor, ctx, states, return_repa)
+    def _compile(self, key: tuple, queries: list, anchor, states) -> float:
+        started = time.perf_counter()
+        with inductor_config.patch(freezing=True):  # options={"freezing": True} did not freeze (torch 2.13)
+            self.compiled(*queries, anchor, states=states)
+        self.seconds[key] = time.perf_counter() - started
+        return self.seconds[key]
+
+    def __call__(self, x_t, t, action, horizon, anchor, states, return_repa=False):
+        if return_repa:  # training's path: never compiled
+            return self.eager(x_t, t, action, horizon, anchor, states=states, return_repa=True)
+        queries = _contiguous(x_t, t, action, horizon)
+        key = signature(*queries, anchor, states)
+        if key not in self.seconds and self.on_demand:
+            self._compile(key, queries, anchor, states)
+        if key not in self.seconds:
+            return self.eager(x_t, t, action, horizon, anchor, states=states)
+        with torch.compiler.set_stance("eager_on_recompile"):  # should a guard still fail: eager, no compile
+            return self.compiled(*queries, anchor, states=states)
+
+
+def _contiguous(*queries: torch.Tensor) -> list[torch.Tensor]:
+    """The per-query inputs are small: made contiguous, a query matches however its caller sliced them."""
+    return [q.contiguous() for q in queries]
