@@ -218,6 +218,20 @@ def pair_accuracy(s: FanScores, pairs, seen: bool = False) -> dict:
     return _per_sample(np.concatenate([_pair_correct(cross, i, j) for i, j in pairs], axis=1), s.episodes)
 
 
+def pair_table(scores: dict[float, dict[str, FanScores]]) -> str:
+    """Markdown: each predictor's pair accuracy per horizon (seconds -> name -> scores), pooled and per
+    mirrored pair, with world-bootstrap intervals; the turn each pair makes at that horizon in its name."""
+    names = list(next(iter(scores.values())))
+    lines = ["| horizon | pair | " + " | ".join(names) + " |", "|---|---|" + "---|" * len(names)]
+    for h, by_name in scores.items():
+        for pair, chosen in [("pooled", list(PAIRS.values())), *((p, [ij]) for p, ij in PAIRS.items())]:
+            turn = f" (±{abs(FAN[chosen[0][0]].yaw_degrees) * h:g}°)" if pair != "pooled" else ""
+            cells = [pair_accuracy(by_name[name], chosen) for name in names]
+            lines.append(f"| {h:g} s | {pair}{turn} | " + " | ".join(
+                f"{c['mean']:.3f} [{c['low']:.3f}, {c['high']:.3f}]" for c in cells) + " |")
+    return "\n".join(lines)
+
+
 def _accuracies(s: FanScores) -> dict:
     """Fan and pooled pair accuracy with intervals, and the mean distance between predictions of the fan."""
     return {"fan_accuracy": _per_sample(_fan_correct(s.cross), s.episodes),

@@ -7,6 +7,8 @@ New column c' therefore shows old position x(c') = G/2 - f tan(phi(c') + dtheta)
 linear interpolation between old column centres; directions outside the old view (or behind
 the camera) read nothing. As a matrix A (N, G, G): new[c'] = sum_c A[c', c] old[c], and each
 row's sum is how much of that column was seen before (1 inside, 0 where the view is new).
+`pose_warp_matrix` adds the move (dx, dy) for points at one assumed range; the model's anchor is the
+turn alone (the move's effect, measured: docs/results/ablations/pose_warp.md).
 """
 
 from __future__ import annotations
@@ -16,16 +18,41 @@ import math
 import torch
 
 
+def _bearings(grid: int, fov_degrees: float) -> tuple[float, torch.Tensor, torch.Tensor]:
+    """(focal, column centres (G,), the bearing each column looks along (G,)) of a G-column pinhole view."""
+    focal = (grid / 2) / math.tan(math.radians(fov_degrees) / 2)
+    centres = torch.arange(grid, dtype=torch.float32) + 0.5
+    return focal, centres, torch.atan((grid / 2 - centres) / focal)
+
+
+def _resample(source: torch.Tensor, in_front: torch.Tensor, focal: float, centres: torch.Tensor) -> torch.Tensor:
+    """Old bearings (N, G') read by the new columns -> (N, G', G) hat-interpolation weights over old columns."""
+    grid = len(centres)
+    x = grid / 2 - focal * torch.tan(source.clamp(-1.5, 1.5))  # (N, G') old column position
+    weights = (1 - (x[..., None] - centres.to(x.device)).abs()).clamp(min=0)  # (N, G', G)
+    return weights * in_front[..., None]
+
+
 def yaw_warp_matrix(dtheta: torch.Tensor, grid: int, fov_degrees: float) -> torch.Tensor:
     """(N,) turns in radians -> (N, G, G) column-resampling matrices (rows: new columns)."""
-    focal = (grid / 2) / math.tan(math.radians(fov_degrees) / 2)
-    centres = torch.arange(grid, dtype=torch.float32, device=dtheta.device) + 0.5
-    bearing = torch.atan((grid / 2 - centres) / focal)  # (G,)
-    source = bearing[None, :] + dtheta.float()[:, None]  # (N, G): old bearing seen by each new column
-    in_front = source.abs() < math.pi / 2
-    x = grid / 2 - focal * torch.tan(source.clamp(-1.5, 1.5))  # (N, G) old column position
-    weights = (1 - (x[..., None] - centres).abs()).clamp(min=0)  # (N, G', G) hat interpolation
-    return weights * in_front[..., None]
+    focal, centres, bearing = _bearings(grid, fov_degrees)
+    source = bearing.to(dtheta.device)[None, :] + dtheta.float()[:, None]  # (N, G): old bearing of each new column
+    return _resample(source, source.abs() < math.pi / 2, focal, centres)
+
+
+def pose_warp_matrix(actions: torch.Tensor, grid: int, fov_degrees: float, range_m: float) -> torch.Tensor:
+    """(N, 3) actions (dx, dy, dtheta) -> (N, G, G): the yaw warp with the move, every point `range_m` away.
+
+    New column c' sees the point `range_m` along its ray from the new pose; it reads the old column at
+    that point's bearing from the old pose, and nothing if the point is behind the old camera. As
+    `range_m` grows this becomes `yaw_warp_matrix`. An arc drives toward the side it turns to, so near
+    content stays in sight longer than the turn alone says, at other columns.
+    """
+    focal, centres, bearing = _bearings(grid, fov_degrees)
+    dx, dy, dtheta = actions.float().unbind(-1)  # (N,) each
+    ray = bearing.to(actions.device)[None, :] + dtheta[:, None]  # (N, G): new column's direction, old frame
+    px, py = dx[:, None] + range_m * torch.cos(ray), dy[:, None] + range_m * torch.sin(ray)  # the point seen
+    return _resample(torch.atan2(py, px), px > 0, focal, centres)
 
 
 def seen_fraction(dtheta: torch.Tensor, grid: int, fov_degrees: float) -> torch.Tensor:

@@ -230,6 +230,49 @@ def test_yaw_warp_is_the_identity_without_a_turn_and_sees_less_the_more_it_turns
             and matrix[2, -1, : G // 2 + 1].sum() > 0.99)
 
 
+def naive_pose_warp(tokens, action, grid, fov_degrees, range_m):
+    """Per new column: the point range_m along its ray from the moved pose, its bearing from the old pose."""
+    import math
+
+    dx, dy, dtheta = action
+    focal = (grid / 2) / math.tan(math.radians(fov_degrees) / 2)
+    rows = tokens[0].unflatten(0, (grid, grid))  # (rows, cols, D)
+    out = torch.zeros_like(rows)
+    for col in range(grid):
+        ray = math.atan((grid / 2 - col - 0.5) / focal) + dtheta
+        px, py = dx + range_m * math.cos(ray), dy + range_m * math.sin(ray)
+        if px <= 0:
+            continue
+        x = grid / 2 - focal * py / px - 0.5  # tan of the old bearing is py / px
+        for old in (math.floor(x), math.floor(x) + 1):
+            if 0 <= old < grid:
+                out[:, col] += max(0.0, 1 - abs(x - old)) * rows[:, old]
+    return out.flatten(0, 1)
+
+
+@pytest.mark.parametrize("action", [(1.2, 0.75, 1.117), (1.2, -0.75, -1.117), (0.5, 0.0, 0.0), (0.0, 0.3, -0.4)])
+@pytest.mark.parametrize("range_m", [1.5, 4.0])
+def test_pose_warp_matches_a_loop(action, range_m):
+    from nwm_core.ops.warp import pose_warp_matrix, yaw_warp
+
+    tokens = torch.randn(1, G * G, 5, generator=torch.Generator().manual_seed(5))
+    warped = yaw_warp(tokens, pose_warp_matrix(torch.tensor([action]), G, 73.74, range_m), G)[0]
+    torch.testing.assert_close(warped, naive_pose_warp(tokens, action, G, 73.74, range_m), rtol=1e-4, atol=1e-4)
+
+
+def test_pose_warp_is_the_yaw_warp_without_a_move_or_far_away_and_keeps_more_in_sight_on_an_arc():
+    from nwm_core.ops.warp import pose_warp_matrix, yaw_warp_matrix
+
+    arcs = torch.tensor([[1.2, 0.75, 1.117], [1.2, -0.75, -1.117], [0.6, 0.1, 0.35]])
+    yaw = yaw_warp_matrix(arcs[:, 2], G, 73.74)
+    turns_only = arcs * torch.tensor([0.0, 0.0, 1.0])
+    torch.testing.assert_close(pose_warp_matrix(turns_only, G, 73.74, 2.0), yaw, atol=1e-5, rtol=0)
+    torch.testing.assert_close(pose_warp_matrix(arcs, G, 73.74, 1e6), yaw, atol=1e-4, rtol=0)
+    # an arc drives toward the side it turns to: near content stays in sight longer than the turn alone says
+    near, far = (pose_warp_matrix(arcs, G, 73.74, r).sum((-1, -2)) for r in (1.5, 6.0))
+    assert (near > far).all() and (far > yaw.sum((-1, -2)) + 0.1).all()
+
+
 def test_yaw_warp_of_a_rendered_view_predicts_the_turned_view():
     """Pixel latents (space-to-depth, exact) of a synthetic camera: the warp by +dtheta matches the
     view rendered after turning +dtheta on the columns still in sight, far better than the mirror turn."""

@@ -14,9 +14,7 @@ from __future__ import annotations
 
 import torch
 
-from nwm_core.evaluate.counterfactual import (
-    FAN, PAIRS, copy_last, fan_starts, model_predictor, pair_accuracy, score_fan,
-)
+from nwm_core.evaluate.counterfactual import copy_last, fan_starts, model_predictor, pair_table, score_fan
 from nwm_core.ops.warp import yaw_warp_latent, yaw_warp_matrix
 from nwm_core.trained_model import load_trained_model
 
@@ -38,16 +36,8 @@ def main() -> None:
                   "turn-only": turn_only(trained.model.cfg.fov_degrees), "copy-last": copy_last}
     print(f"Pair accuracy on {len(starts)} starts in {WORLDS} held-out worlds (history {HISTORY}); "
           "95% world-bootstrap intervals.\n")
-    print("| horizon | pair | " + " | ".join(predictors) + " |")
-    print("|---|---|" + "---|" * len(predictors))
-    for h in HORIZONS:
-        scores = {name: score_fan(starts, p, trained.representation, h, image_metrics=False)
-                  for name, p in predictors.items()}
-        for pair, chosen in [("pooled", list(PAIRS.values())), *((p, [ij]) for p, ij in PAIRS.items())]:
-            cells = [pair_accuracy(s, chosen) for s in scores.values()]
-            turn = f" (±{abs(FAN[chosen[0][0]].yaw_degrees) * h:g}°)" if pair != "pooled" else ""
-            print(f"| {h:g} s | {pair}{turn} | " + " | ".join(
-                f"{c['mean']:.3f} [{c['low']:.3f}, {c['high']:.3f}]" for c in cells) + " |")
+    print(pair_table({h: {name: score_fan(starts, p, trained.representation, h, image_metrics=False)
+                          for name, p in predictors.items()} for h in HORIZONS}))
 
 
 if __name__ == "__main__":
