@@ -38,19 +38,30 @@ def _sha256(path: Path) -> str:
 
 
 def save_checkpoint(path: str | Path, weights: torch.nn.Module | dict[str, torch.Tensor], config: dict) -> Path:
-    """Write the tensors and the sidecar (config, sha256, tensor shapes); returns the tensor path."""
+    """Write the tensors and the sidecar (config, sha256, tensor shapes); returns the tensor path.
+
+    Both are written beside their targets first and renamed over them only once complete, so a run
+    killed while saving keeps the checkpoint (or resume state) it had before.
+    """
     state = weights.state_dict() if isinstance(weights, torch.nn.Module) else weights
     state = {name: tensor.detach().cpu().contiguous() for name, tensor in state.items()}
     tensors_path, config_path = checkpoint_paths(path)
     tensors_path.parent.mkdir(parents=True, exist_ok=True)
-    save_file(state, str(tensors_path))
-    sidecar = {
-        "format": FORMAT,
-        "sha256": _sha256(tensors_path),
-        "tensors": {name: list(tensor.shape) for name, tensor in sorted(state.items())},
-        "config": config,
-    }
-    config_path.write_text(json.dumps(sidecar, indent=2) + "\n")
+    partial_tensors, partial_config = (p.with_name(p.name + ".partial") for p in (tensors_path, config_path))
+    try:
+        save_file(state, str(partial_tensors))
+        sidecar = {
+            "format": FORMAT,
+            "sha256": _sha256(partial_tensors),
+            "tensors": {name: list(tensor.shape) for name, tensor in sorted(state.items())},
+            "config": config,
+        }
+        partial_config.write_text(json.dumps(sidecar, indent=2) + "\n")
+        partial_tensors.replace(tensors_path)
+        partial_config.replace(config_path)
+    finally:
+        partial_tensors.unlink(missing_ok=True)
+        partial_config.unlink(missing_ok=True)
     return tensors_path
 
 

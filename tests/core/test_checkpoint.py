@@ -1,6 +1,7 @@
 import hashlib
 import json
 import pickle
+from pathlib import Path
 
 import pytest
 import torch
@@ -32,6 +33,35 @@ def test_sidecar_records_sha256_and_shapes(tmp_path):
     sidecar = json.loads((tmp_path / "net.json").read_text())
     assert len(sidecar["sha256"]) == 64
     assert sidecar["tensors"]["0.weight"] == [4, 3]
+
+
+@pytest.mark.parametrize("dies_in", ["tensors", "sidecar"])
+def test_a_save_that_dies_midway_keeps_the_previous_checkpoint(tmp_path, monkeypatch, dies_in):
+    """A training run killed while it saves its resume state must be able to --resume from the last one."""
+    import nwm_core.checkpoint as checkpoint
+
+    save_checkpoint(tmp_path / "net", _module(4), {"step": 100})
+    real_save_file, real_write_text = checkpoint.save_file, Path.write_text
+
+    def half_then_die(state, filename):
+        real_save_file(state, filename)
+        Path(filename).write_bytes(Path(filename).read_bytes()[: 40])  # what a kill leaves on disk
+        raise KeyboardInterrupt
+
+    def sidecar_dies(self, text, *args, **kwargs):
+        real_write_text(self, text[: len(text) // 2])
+        raise KeyboardInterrupt
+
+    if dies_in == "tensors":
+        monkeypatch.setattr(checkpoint, "save_file", half_then_die)
+    else:
+        monkeypatch.setattr(Path, "write_text", sidecar_dies)
+    with pytest.raises(KeyboardInterrupt):
+        save_checkpoint(tmp_path / "net", _module(8), {"step": 200})
+    monkeypatch.undo()
+    state, config = read_checkpoint(tmp_path / "net")
+    assert config == {"step": 100} and state["0.weight"].shape == (4, 3)
+    assert sorted(f.name for f in tmp_path.iterdir()) == ["net.json", "net.safetensors"]
 
 
 def test_changed_tensor_file_fails_the_sha256_check(tmp_path):
