@@ -51,7 +51,7 @@ def main() -> None:
         worlds = {starts[i].episode for (i, _, _), m in zip(checks, missed) if m}
         turn = torch.tensor([np.radians(FAN[left].yaw_degrees * SECONDS)])
         in_sight = float(seen_fraction(turn, grid, trained.model.cfg.fov_degrees).sum())
-        print(f"| {name} (±{FAN[left].yaw_degrees * SECONDS:g}°) | {in_sight:.1f} of 16 | {len(checks)} | "
+        print(f"| {name} (±{FAN[left].yaw_degrees * SECONDS:g}°) | {in_sight:.1f} of {grid} | {len(checks)} | "
               f"{int(missed.sum())} | {len(worlds)} | {np.median(gap[~missed]):.3f} | "
               f"{np.median(gap[missed]) if missed.any() else float('nan'):.3f} | "
               f"{int((missed & smallest).sum())} of {int(missed.sum())} |")

@@ -5,8 +5,8 @@ The model's anchor (`ops.warp`) turns the last latent's columns by the action's 
 to, so near content stays in sight longer than the turn alone says, at other columns. The pose warp
 (`ops.warp.pose_warp_matrix`) reads each new column along its ray from the new pose, at an assumed
 range of D metres, and looks up the old column at that point's bearing (D -> infinity is the
-turn-only warp). Both know nothing the last frame did not show, and
-the columns they cannot read stay 0, the normalised latents' mean, as served.
+turn-only warp). Both know nothing the last frame did not show, and the columns they cannot read
+stay 0, the normalised latents' mean, as served.
 
 Measured on the tuning worlds (seeds 900000+, history 1), never the test worlds, so the range is
 chosen where it may be:
