@@ -43,6 +43,7 @@ class ModelConfig:
     anchor: str = "last"  # "last": the last frame's embedding; "yaw_warp": it turned by the action's dtheta
     prediction: str = "latent"  # what the flow generates: the latent, or its residual from the turned last frame
     fov_degrees: float = 73.74  # horizontal field of view of a latent (the synthetic camera's 96-px crop)
+    anchor_ranges: tuple[float, ...] = ()  # metres: the anchor also warped by the whole action, points this far
     repa_dim: int = 0  # iREPA projection width; 0 = no iREPA branch
     repa_block: int | None = None  # target block whose output iREPA aligns; None = depth // 2
 
@@ -53,6 +54,10 @@ class ModelConfig:
             raise NwmError(f"ModelConfig.anchor must be one of {ANCHORS}, got {self.anchor!r}")
         if self.prediction not in PREDICTIONS:
             raise NwmError(f"ModelConfig.prediction must be one of {PREDICTIONS}, got {self.prediction!r}")
+        object.__setattr__(self, "anchor_ranges", tuple(float(r) for r in self.anchor_ranges))  # JSON gives a list
+        if self.anchor_ranges and (self.anchor != "yaw_warp" or min(self.anchor_ranges) <= 0):
+            raise NwmError(f"ModelConfig.anchor_ranges must be positive metres over anchor='yaw_warp', got "
+                           f"{self.anchor_ranges} with anchor={self.anchor!r}")
         if not 0 < self.fov_degrees < 180:
             raise NwmError(f"ModelConfig.fov_degrees must be in (0, 180), got {self.fov_degrees}")
         if self.mixer == "balanced_gdn" and self.depth % 4:

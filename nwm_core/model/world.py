@@ -15,6 +15,10 @@ With `prediction="warp_residual"` the same warp moves to the output too: the flo
 z - origin, where the origin is the last latent itself turned by dtheta (new columns 0, the
 latents' mean), so what the picture already shows survives the turn sharply and the network
 spends itself on what moving forward and the newly seen columns change.
+`anchor_ranges` adds the move to the anchor: for each assumed range the last frame's embedding is
+warped by the whole action (`ops.warp.pose_warp_matrix`) and enters through its own projection, so
+each token sees where its content would come from if it were that far away, and the network picks
+per token. The projections start at zero: a model grown from one without them starts as it was.
 
 The context stream sees no action, horizon or flow time, so everything computed from the
 history is reused by all candidates, Euler steps and horizons. It never mixes frames
@@ -36,7 +40,7 @@ from nwm_core.model.config import ModelConfig
 from nwm_core.model.embed import ConditionEmbed, sincos_2d
 from nwm_core.model.layers import Linear
 from nwm_core.model.mixers import GatedDeltaNet, HistoryMixer
-from nwm_core.ops.warp import seen_fraction, yaw_warp, yaw_warp_latent, yaw_warp_matrix
+from nwm_core.ops.warp import pose_warp_matrix, seen_fraction, yaw_warp, yaw_warp_latent, yaw_warp_matrix
 
 
 def _init_linear(module: nn.Module) -> None:
@@ -53,6 +57,7 @@ class WorldModel(nn.Module):
         self.embed = Linear(cfg.latent_channels, dim)  # shared by both streams: one latent space
         self.anchor = Linear(cfg.latent_channels, dim)
         self.unseen = nn.Parameter(torch.zeros(dim)) if cfg.anchor == "yaw_warp" else None
+        self.range_anchors = nn.ModuleList(Linear(dim, dim) for _ in cfg.anchor_ranges)
         self.register_buffer("pos", sincos_2d(cfg.grid, dim), persistent=False)
         self.register_buffer("head_pos", sincos_2d(cfg.grid, cfg.head_width), persistent=False)
         self.cond = ConditionEmbed(dim, cfg.fourier_features, cfg.fourier_scale)
@@ -75,6 +80,9 @@ class WorldModel(nn.Module):
             nn.init.zeros_(module.ada[1].bias)
         nn.init.zeros_(self.head.out.weight)
         nn.init.zeros_(self.head.out.bias)
+        for project in self.range_anchors:
+            nn.init.zeros_(project.weight)
+            nn.init.zeros_(project.bias)
         for _, _, mixer in self.history_mixers():
             if isinstance(mixer, GatedDeltaNet):
                 nn.init.constant_(mixer.alpha.bias, 3.0)  # GDN retention starts near 1
@@ -116,7 +124,11 @@ class WorldModel(nn.Module):
         grid = self.cfg.grid
         matrix = yaw_warp_matrix(action[:, 2], grid, self.cfg.fov_degrees)  # (N, G, G)
         seen = matrix.sum(-1)[:, None, :].expand(-1, grid, -1).flatten(1)  # (N, P): 1 where the old view reaches
-        return yaw_warp(anchor, matrix, grid) + (1 - seen)[..., None].to(anchor.dtype) * self.unseen
+        turned = yaw_warp(anchor, matrix, grid) + (1 - seen)[..., None].to(anchor.dtype) * self.unseen
+        for range_m, project in zip(self.cfg.anchor_ranges, self.range_anchors):
+            moved = pose_warp_matrix(action, grid, self.cfg.fov_degrees, range_m)  # (N, G, G)
+            turned = turned + project(yaw_warp(anchor, moved, grid))
+        return turned
 
     def origin(self, last: torch.Tensor, action: torch.Tensor) -> torch.Tensor:
         """What the flow's samples are offsets from, for last latents (B, C, G, G) and N actions.

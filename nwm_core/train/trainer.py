@@ -244,19 +244,26 @@ def checkpoint_sha256(path: Path) -> str | None:
     return json.loads(sidecar.read_text()).get("sha256") if sidecar.is_file() else None
 
 
+# ModelConfig fields that add a zero-initialised pathway -> its module: a start without it may grow it
+GROWABLE = {"anchor_ranges": "range_anchors"}
+
+
 def initialise_from(path: Path, model: WorldModel, representation: str) -> dict:
-    """Load a finished checkpoint's weights into `model`; refuses one of another shape or representation.
+    """Load a finished checkpoint's weights into `model`; refuses one of another shape or representation,
+    except that the run may add a `GROWABLE` pathway the start lacks (it begins at zero, so as the start).
 
     Returns the lineage the new checkpoint records: what the starting weights had already seen."""
     start = load_trained_model(path)
     theirs, ours = start.model.cfg.to_dict(), model.cfg.to_dict()
-    if theirs != ours:
-        differ = sorted(k for k, v in ours.items() if theirs.get(k) != v)
-        raise NwmError(f"--init {path}: its model differs from this run's in {differ}")
+    differ = sorted(k for k, v in ours.items() if theirs.get(k) != v)
+    grown = [k for k in differ if k in GROWABLE and not theirs[k]]
+    if differ != grown:
+        raise NwmError(f"--init {path}: its model differs from this run's in {sorted(set(differ) - set(grown))}")
     if start.representation_name != representation:
         raise NwmError(f"--init {path}: trained on representation {start.representation_name!r}, "
                        f"this run uses {representation!r}")
-    model.load_state_dict(start.model.state_dict())
+    new = model.load_state_dict(start.model.state_dict(), strict=not grown).missing_keys
+    assert all(k.split(".")[0] in GROWABLE.values() for k in new), new  # only the grown pathways start fresh
     seen = start.training
     return {"path": str(path), "sha256": checkpoint_sha256(Path(path)),
             **{k: seen.get(k) for k in ("recipe", "step", "samples_seen", "optimisation_seconds", "wall_seconds")},
