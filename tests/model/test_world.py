@@ -12,7 +12,7 @@ from nwm_core.cache import tree_tensors
 from nwm_core.errors import NwmError, RequestError
 from nwm_core.flow import flow_matching_loss, rollout, sample
 from nwm_core.model import MIXERS, ModelConfig, WorldModel
-from nwm_core.ops.warp import yaw_warp_matrix
+from nwm_core.ops.warp import pose_warp_matrix, yaw_warp, yaw_warp_matrix
 
 from .conftest import C, latents, make_model, queries
 
@@ -269,6 +269,30 @@ def test_yaw_warp_anchor_turns_with_the_action_and_is_the_last_frame_without_a_t
     assert (left - right).abs().mean() > 0.1 * cache.anchor.abs().mean()
     unseen = left.unflatten(1, (16, 16))[0, :, 0]  # the left edge after a left turn is new: every row reads `unseen`
     torch.testing.assert_close(unseen, model.unseen.expand_as(unseen))
+
+
+@torch.no_grad()
+def test_range_anchors_add_the_last_frame_warped_by_the_whole_action_at_each_range():
+    ranged = make_model("cached_linear", anchor="yaw_warp", anchor_ranges=[1.5, 4.0])
+    turned_only = WorldModel(dataclasses.replace(ranged.cfg, anchor_ranges=())).eval()
+    turned_only.load_state_dict(ranged.state_dict(), strict=False)
+    anchor, actions = ranged.build_cache(latents(1, 2)).anchor, torch.tensor([[1.2, 0.6, 0.9], [0.8, -0.2, -0.3]])
+    expected = turned_only.query_anchor(anchor, actions)
+    for range_m, project in zip((1.5, 4.0), ranged.range_anchors):
+        expected = expected + project(yaw_warp(anchor, pose_warp_matrix(actions, 16, ranged.cfg.fov_degrees, range_m),
+                                               16))
+    torch.testing.assert_close(ranged.query_anchor(anchor, actions), expected)
+    assert ranged.cfg.anchor_ranges == (1.5, 4.0)  # JSON's list becomes the frozen config's tuple
+    with pytest.raises(NwmError, match="anchor_ranges"):
+        ModelConfig(anchor="yaw_warp", anchor_ranges=(0.0,))
+    with pytest.raises(NwmError, match="anchor_ranges"):
+        ModelConfig(anchor="last", anchor_ranges=(2.0,))
+
+
+def test_range_anchors_start_at_zero_so_a_fresh_model_is_the_one_without_them():
+    torch.manual_seed(3)
+    ranged = WorldModel(ModelConfig.preset("tiny", latent_channels=C, anchor="yaw_warp", anchor_ranges=[2.0]))
+    assert all((p == 0).all() for p in ranged.range_anchors.parameters())
 
 
 def test_old_checkpoint_configs_keep_the_plain_anchor():

@@ -125,6 +125,20 @@ def test_the_counterfactual_worlds_can_weigh_more_and_turn_wider(tiny_config):
         build_datasets(tiny_config(counterfactual_worlds=1, counterfactual_weight=0), representation)
 
 
+def test_init_may_grow_a_zero_initialised_pathway_but_not_take_one_away(tiny_config, tmp_path):
+    turned = dict(tiny_config().overrides, anchor="yaw_warp")
+    first = train(tiny_config(out=tmp_path / "first" / "model", steps=2, lr=3e-3, final_lr=3e-3, overrides=turned))
+    grown = train(tiny_config(out=tmp_path / "grown" / "model", steps=1, lr=0.0, final_lr=0.0,
+                              overrides={**turned, "anchor_ranges": [2.0]},
+                              init=tmp_path / "first" / "model.safetensors"))
+    for name, a in first.model.state_dict().items():
+        torch.testing.assert_close(grown.model.state_dict()[name], a, rtol=0, atol=0, msg=name)
+    assert all((p == 0).all() for p in grown.model.range_anchors.parameters())
+    with pytest.raises(NwmError, match=r"differs from this run's in \['anchor_ranges'\]"):
+        train(tiny_config(out=tmp_path / "shrunk" / "model", overrides=turned,
+                          init=tmp_path / "grown" / "model.safetensors"))
+
+
 def test_init_starts_from_a_checkpoint_and_refuses_one_of_another_shape(tiny_config, tmp_path):
     first = train(tiny_config(out=tmp_path / "first" / "model", steps=3, lr=3e-3, final_lr=3e-3))
     # zero learning rate: the run cannot move the weights, so the EMA checkpoint is the starting one, bitwise
