@@ -69,8 +69,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--mirror", action=argparse.BooleanOptionalAction, default=None,
                         help="add each trajectory's left-right mirror image (frames flipped, dy and dtheta negated)")
     parser.add_argument("--bf16", action=argparse.BooleanOptionalAction, default=None,
-                        help="bfloat16 autocast (on by itself on CUDA; "
-                        "on this CPU's AMX a tiny-preset step is 1.1-1.2x faster)")
+                        help="bfloat16 autocast where the hardware has it (AMX or AVX512-BF16; on by itself on "
+                        "CUDA): a tiny-preset step is 1.1-1.2x faster on AMX; elsewhere the run stays float32")
     parser.add_argument("--resume", action="store_true", default=None, help="continue from <out>.resume")
     parser.add_argument("--init", type=Path, metavar="CHECKPOINT",
                         help="start from a finished checkpoint's weights (same model and representation) with a fresh "

@@ -30,6 +30,7 @@ from nwm_core.data.trajectory import STEP_SECONDS
 from nwm_core.errors import NwmError
 from nwm_core.flow import flow_matching_loss
 from nwm_core.model import ModelConfig, WorldModel
+from nwm_core.model.precision import native_bfloat16
 from nwm_core.representation import load_representation
 from nwm_core.representation.autoencoder import BUILTIN_WEIGHTS
 from nwm_core.trained_model import SERVING_DEFAULTS, TrainedModel, load_trained_model
@@ -56,7 +57,7 @@ class TrainConfig:
     counterfactual_per_anchor: int = 2  # targets drawn at each path step
     counterfactual_weight: int = 1  # the counterfactual worlds weigh this many datasets in a batch
     counterfactual_max_yaw_rate: float = 0.6  # rad/s, the action prior's widest turn (0.6: +-69 degrees in 2 s)
-    bf16: bool = False  # bfloat16 autocast on the CPU too (always on CUDA where supported)
+    bf16: bool = False  # bfloat16 autocast on the CPU too, where it is native (always on CUDA that has it)
     batch_size: int = 16  # global: split across DDP ranks
     steps: int = 1000
     minutes: float | None = None  # optimisation wall-clock budget; the LR schedule completes within it
@@ -178,8 +179,8 @@ def _train(cfg: TrainConfig, world: World, started: float) -> TrainedModel | Non
     loss_module = FlowLoss(model, cfg.repa_weight)
     if world.size > 1:
         loss_module = DistributedDataParallel(loss_module)
-    autocast = torch.autocast(world.device.type, dtype=torch.bfloat16,
-                              enabled=cfg.bf16 or (world.device.type == "cuda" and torch.cuda.is_bf16_supported()))
+    bf16 = bfloat16_autocast(cfg.bf16, world)
+    autocast = torch.autocast(world.device.type, dtype=torch.bfloat16, enabled=bf16)
     log_path = cfg.state_base.with_name(cfg.out.name + ".train.jsonl")
     if world.main:
         log_path.parent.mkdir(parents=True, exist_ok=True)
@@ -222,7 +223,7 @@ def _train(cfg: TrainConfig, world: World, started: float) -> TrainedModel | Non
             progress = {"step": step, "optimisation_seconds": round(seconds, 2),
                         "wall_seconds": round(resumed_wall + time.perf_counter() - run_started, 2)}
             trained = _save(cfg, model, ema, optimiser, representation, data_summary, progress, logged_loss, world.size,
-                            started_from)
+                            started_from, bf16)
     bar.close()
     if log:
         log.close()
@@ -236,6 +237,17 @@ def _train(cfg: TrainConfig, world: World, started: float) -> TrainedModel | Non
 def representation_sha256(name: str) -> str | None:
     """The sha256 of a checkpoint-backed representation: a world model is only valid with the exact encoder it saw."""
     return None if name == "pixel" else checkpoint_sha256(BUILTIN_WEIGHTS if name == "ae" else Path(name))
+
+
+def bfloat16_autocast(asked: bool, world: World) -> bool:
+    """Autocast where bfloat16 is native (always on CUDA that has it). A CPU without AMX or AVX512-BF16
+    emulates it: a tiny-preset step took 13 s instead of 0.85 s in float32 on such a 2-core CPU, so an
+    asking run says so and stays float32."""
+    native = native_bfloat16(world.device)
+    if asked and not native and world.main:
+        tqdm.write("nwm train: bfloat16 is emulated on this CPU (no AMX or AVX512-BF16) and many times slower than "
+                   "float32: training in float32")
+    return native and (asked or world.device.type == "cuda")
 
 
 def checkpoint_sha256(path: Path) -> str | None:
@@ -271,7 +283,7 @@ def initialise_from(path: Path, model: WorldModel, representation: str) -> dict:
 
 
 def _save(cfg, model, ema, optimiser, representation, data_summary, progress, loss, world_size,
-          started_from=None) -> TrainedModel:
+          started_from=None, bf16=False) -> TrainedModel:
     save_state(cfg.state_base, model, ema, optimiser, progress)
     averaged = ema.copy_to(copy.deepcopy(model)).eval().requires_grad_(False)
     training = {
@@ -279,6 +291,7 @@ def _save(cfg, model, ema, optimiser, representation, data_summary, progress, lo
         "representation_sha256": representation_sha256(cfg.representation),
         "samples_seen": progress["step"] * cfg.batch_size, "final_loss": loss,
         "ema": {"decay": cfg.ema_decay, "updates": ema.updates}, "world_size": world_size, "torch": torch.__version__,
+        "bfloat16_autocast": bf16,  # what ran: `arguments.bf16` asks, the hardware decides (`bfloat16_autocast`)
         **({"init": started_from} if started_from else {}),
     }
     trained = TrainedModel(averaged, representation, cfg.representation, dict(SERVING_DEFAULTS), training)

@@ -8,6 +8,7 @@ from nwm_core.errors import CheckpointError, NwmError
 from nwm_core.model import WorldModel
 from nwm_core.representation import load_representation
 from nwm_core.trained_model import load_trained_model
+import nwm_core.train.trainer as trainer
 from nwm_core.train.trainer import FlowLoss, World, batch_at, build_datasets, noise_generator, train
 
 
@@ -97,7 +98,7 @@ def test_the_irepa_variant_trains_and_its_checkpoint_loads(tiny_config):
     assert load_trained_model(cfg.out).model.cfg.repa_dim == 48
 
 
-def test_counterfactual_worlds_and_mirrors_join_as_datasets_and_train_in_bf16(tiny_config):
+def test_counterfactual_worlds_and_mirrors_join_as_datasets_and_train_in_bf16_where_native(tiny_config):
     cfg = tiny_config(counterfactual_worlds=2, counterfactual_steps=12, mirror=True, focus_horizon=2, bf16=True,
                       overrides={**tiny_config().overrides, "anchor": "yaw_warp"})
     samples, summary = build_datasets(cfg, load_representation(cfg.representation))
@@ -106,6 +107,7 @@ def test_counterfactual_worlds_and_mirrors_join_as_datasets_and_train_in_bf16(ti
     assert summary["counterfactual"]["samples"] == 4 * 11 * 2  # anchors 1..11, two targets each
     trained = train(cfg)
     assert trained.model.cfg.anchor == "yaw_warp" and trained.training["arguments"]["bf16"]
+    assert trained.training["bfloat16_autocast"] is trainer.native_bfloat16("cpu")
     assert load_trained_model(cfg.out).model.unseen is not None
 
 
@@ -153,3 +155,14 @@ def test_init_starts_from_a_checkpoint_and_refuses_one_of_another_shape(tiny_con
     with pytest.raises(NwmError, match=r"differs from this run's in \['width'\]"):
         train(tiny_config(out=tmp_path / "wide" / "model", overrides=wider,
                           init=tmp_path / "first" / "model.safetensors"))
+
+
+@pytest.mark.parametrize("native", [True, False])
+def test_bfloat16_autocast_only_where_the_hardware_has_it(native, monkeypatch, capsys):
+    """Emulated bfloat16 made a step 15x slower than float32 on a CPU without AMX: an asking run stays float32."""
+    monkeypatch.setattr(trainer, "native_bfloat16", lambda device: native)
+    cpu = World()
+    assert trainer.bfloat16_autocast(True, cpu) is native
+    assert "emulated" in capsys.readouterr().out or native
+    assert trainer.bfloat16_autocast(False, cpu) is False
+    assert trainer.bfloat16_autocast(False, World(device=torch.device("cuda"))) is native
