@@ -50,7 +50,7 @@ def main() -> None:
         other = mirrored(whole[0](mirrored_history[start.history.data_ptr()], actions * MIRROR, seconds))
         return model.hide_unseen((whole[0](history, actions, seconds) + other) / 2, actions[:, 2])
 
-    flips = [float(goal_distance(representation.encode(s.image[None, :, ::-1].copy()), s.history[-1:].flip(-1)))
+    flips = [float(goal_distance(representation.encode(s.image[None, :, ::-1].copy()), s.history[-1].flip(-1)))
              for s in starts]
     print(f"Autoencoder flip-equivariance: 1 - cos between the flipped frame's latent and the flipped latent, "
           f"mean over {len(starts)} starts: {np.mean(flips):.3f} (two mirrored 2 s truths differ by about 0.6-1.1).\n")

@@ -1,0 +1,49 @@
+"""Confirm on fresh worlds what the tuning worlds suggested: the range-anchor fine-tune served with 4 frames.
+
+`nwm tune-serving` kept history 1 for the range-anchor fine-tune (its rule: the shortest history within
+0.02 of the best mean of 1 s and 2 s pairs), and by that serving it missed the adoption rule (+0.014 at
+2 s). Read at 4 frames on the same tuning worlds it reached 0.952 at 2 s, but that reading was chosen
+after looking. So the question is asked again on worlds nobody has looked at (`splits.CONFIRM_SEED`),
+with the rule of `finetune_rule.md` fixed before this ran. Both models see the same starts and the same
+noise: the starts are drawn for 4 history frames and the default, served with 1, reads only the last.
+
+    .venv/bin/python docs/results/training/confirm.py out/ft_ranges/world_model.safetensors \
+      > docs/results/training/confirm.md
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import sys
+
+import torch
+
+from nwm_core.data.splits import CONFIRM_SEED
+from nwm_core.evaluate.counterfactual import PAIRS, counterfactual_accuracy, fan_starts
+from nwm_core.trained_model import describe, load_trained_model
+
+WORLDS, HISTORY = 48, 4
+
+
+def main(candidate: str) -> None:
+    torch.set_num_threads(2)
+    default, grown = load_trained_model(None), load_trained_model(candidate)
+    starts = fan_starts(default.representation, WORLDS, HISTORY, first_seed=CONFIRM_SEED)
+    last_only = [dataclasses.replace(s, history=s.history[-1:]) for s in starts]
+    rows = {"embedded default, as served (history 1)": counterfactual_accuracy(default, starts=last_only, history=1),
+            "range-anchor fine-tune, history 4": counterfactual_accuracy(grown, starts=starts, history=HISTORY)}
+    print(f"Fresh worlds (seeds {CONFIRM_SEED}+, {WORLDS} worlds, {len(starts)} starts), Euler 1, new columns hidden, "
+          f"the same starts and noise for both; 95% world-bootstrap intervals.\n\ndefault: {describe(default)}\n"
+          f"candidate: {describe(grown)}\n")
+    pairs = [p.split("/")[0] for p in PAIRS]
+    print("| model | 1 s pairs | 1 s fan | 2 s pairs | 2 s fan | " + " | ".join(f"2 s {p}" for p in pairs) + " |")
+    print("|---|---|---|---|---|" + "---|" * len(pairs))
+    for name, r in rows.items():
+        cells = [f"{r[c][k]['mean']:.3f} [{r[c][k]['low']:.3f}, {r[c][k]['high']:.3f}]" for c in ("1s", "2s")
+                 for k in ("pair_accuracy", "fan_accuracy")]
+        print(f"| {name} | " + " | ".join(cells) + " | "
+              + " | ".join(f"{r['2s']['pairs'][p]['mean']:.3f}" for p in PAIRS) + " |")
+
+
+if __name__ == "__main__":
+    main(sys.argv[1])
