@@ -20,3 +20,7 @@ class CheckpointError(NwmError):
 
 class RequestError(NwmError):
     """A request (candidates, horizons, images) that is malformed or over its limits."""
+
+
+class Interrupted(NwmError):
+    """A model call stopped between Euler steps because its server is shutting down (`Predictor.stop`)."""

@@ -14,11 +14,13 @@ action's turn brings into view to the latents' mean (`WorldModel.hide_unseen`).
 from __future__ import annotations
 
 import copy
+import threading
 
 import torch
 import torch.nn.functional as F
 
 from nwm_core.cache import HistoryCache
+from nwm_core.errors import Interrupted
 
 
 def flow_matching_loss(
@@ -58,11 +60,14 @@ def sample(
     generator: torch.Generator | None = None,
     shared_noise: bool = False,
     hide_unseen: bool = False,
+    stop: threading.Event | None = None,
 ) -> torch.Tensor:
     """Euler from noise at t = 1 to a latent at t = 0 for N = len(action) candidates -> (N, C, G, G).
 
     `shared_noise` starts every candidate from the same noise, so their predictions differ by the action
     alone and a candidate's result does not depend on its row or on the others in the batch.
+    `stop`, once set, ends the call before its next Euler step (`Interrupted`): a server shutting down
+    does not wait out a request of many candidates and steps.
     """
     cfg = model.cfg
     n = action.shape[0]
@@ -70,6 +75,8 @@ def sample(
                     device=action.device).expand(n, -1, -1, -1).contiguous()
     dt = 1.0 / steps
     for i in range(steps):
+        if stop is not None and stop.is_set():
+            raise Interrupted(f"stopped after {i} of {steps} Euler steps: shutting down")
         t = torch.full((n,), 1.0 - i * dt, device=action.device)
         x = x - dt * model.velocity(x, t, action, horizon, cache)
     x = x + model.origin(cache.last, action)
@@ -86,6 +93,7 @@ def rollout(
     generator: torch.Generator | None = None,
     shared_noise: bool = False,
     hide_unseen: bool = False,
+    stop: threading.Event | None = None,
 ) -> torch.Tensor:
     """Latents (N, C, G, G) after every step of `step_actions` (N, S, 3), one sample per step (see `sample`).
 
@@ -97,7 +105,7 @@ def rollout(
     rows = cache.fork(n) if cache.batch == 1 else copy.copy(cache)  # append rebinds, never writes in place
     horizon = torch.full((n,), step_seconds, device=step_actions.device)
     for k in range(steps):
-        latent = sample(model, rows, step_actions[:, k], horizon, euler_steps, generator, shared_noise)
+        latent = sample(model, rows, step_actions[:, k], horizon, euler_steps, generator, shared_noise, stop=stop)
         if k + 1 < steps:  # the last prediction is the endpoint; nothing reads past it
             rows.append(latent)
     return model.hide_unseen(latent, step_actions[..., 2].sum(1)) if hide_unseen else latent

@@ -33,6 +33,7 @@ from rclpy.executors import (
 from nwm_core.serving.memory import retain_freed_memory
 
 QUEUED_WAIT_S = 0.05  # how long the spin thread waits for a queued handler to start before looking again
+SHUTDOWN_WAIT_S = 10.0  # how long Ctrl-C waits for running callbacks, once `interrupt` has told them to end
 
 
 class ServingExecutor(MultiThreadedExecutor):
@@ -80,10 +81,12 @@ class ServingExecutor(MultiThreadedExecutor):
 
 
 def run_node(make_node: Callable[[], object], args: list[str] | None = None,
-             start: Callable[[object], bool] = lambda node: True) -> int:
+             start: Callable[[object], bool] = lambda node: True,
+             interrupt: Callable[[object], None] = lambda node: None) -> int:
     """The one `main` of every nwm node: init, spin on a ServingExecutor until Ctrl-C, tear down in order.
 
-    `start` runs before spinning (the lifecycle bring-up); False ends with exit code 1. The process keeps
+    `start` runs before spinning (the lifecycle bring-up); False ends with exit code 1. On Ctrl-C,
+    `interrupt` tells long callbacks to end, and the node is destroyed only once they have. The process keeps
     freed memory for reuse (`serving.memory`): requests then stop page-faulting their temporaries in.
     """
     retain_freed_memory()
@@ -96,9 +99,10 @@ def run_node(make_node: Callable[[], object], args: list[str] | None = None,
             return 1
         executor.spin()
     except (KeyboardInterrupt, ExternalShutdownException):
-        pass
+        if node is not None:
+            interrupt(node)
     finally:
-        executor.shutdown(timeout_sec=1.0)
+        executor.shutdown(timeout_sec=SHUTDOWN_WAIT_S)
         if node is not None:
             node.destroy_node()
         rclpy.try_shutdown()

@@ -340,6 +340,11 @@ class NwmNode(LifecycleNode):
         self.predictor, self.state_label = None, "unconfigured"
         return TransitionCallbackReturn.SUCCESS
 
+    def interrupt(self) -> None:
+        """Ctrl-C: model calls in flight end at their next Euler step or CEM update, answered as failed."""
+        if self.predictor is not None:
+            self.predictor.stop()
+
     def on_shutdown(self, state: LifecycleState) -> TransitionCallbackReturn:
         self._destroy_runtime_entities()
         self.state_label = "finalized"
@@ -714,7 +719,7 @@ def bring_up(node: NwmNode) -> bool:
 
 def main(args: list[str] | None = None) -> int:
     """Run the node, bring it up (configure and activate unless autostart is false), and spin until Ctrl-C."""
-    return run_node(NwmNode, args, start=bring_up)
+    return run_node(NwmNode, args, start=bring_up, interrupt=NwmNode.interrupt)
 
 
 if __name__ == "__main__":

@@ -28,6 +28,7 @@ Prediction modes (`predict`):
 
 from __future__ import annotations
 
+import threading
 import time
 from dataclasses import dataclass, replace
 from typing import Callable
@@ -102,19 +103,21 @@ class PlanResult:
 
 
 def predict(model, cache, actions: torch.Tensor, mode: str, euler_steps: int, generator: torch.Generator,
-            step_seconds: float = STEP_SECONDS, shared_noise: bool = False, hide_unseen: bool = False) -> torch.Tensor:
+            step_seconds: float = STEP_SECONDS, shared_noise: bool = False, hide_unseen: bool = False,
+            stop: threading.Event | None = None) -> torch.Tensor:
     """Predicted latents (N, C, 16, 16) at the end of each action sequence (N, T, 3).
 
     `cache` holds one history (B = 1) and is left as it was: rollout works on forks of it.
     `shared_noise`: every candidate starts from the same flow noise (see `flow.sample`).
     `hide_unseen`: the columns the whole turn brings into view become the latents' mean (see `flow`).
+    `stop`: see `flow.sample`.
     """
     n, steps, _ = actions.shape
     if mode == "direct":
         endpoint = torch.as_tensor(compose_steps(actions.cpu())[:, -1], dtype=actions.dtype, device=actions.device)
         horizon = torch.full((n,), steps * step_seconds, device=actions.device)
-        return flow.sample(model, cache, endpoint, horizon, euler_steps, generator, shared_noise, hide_unseen)
-    return flow.rollout(model, cache, actions, step_seconds, euler_steps, generator, shared_noise, hide_unseen)
+        return flow.sample(model, cache, endpoint, horizon, euler_steps, generator, shared_noise, hide_unseen, stop)
+    return flow.rollout(model, cache, actions, step_seconds, euler_steps, generator, shared_noise, hide_unseen, stop)
 
 
 def pooled_goal_distance(predicted: torch.Tensor, goal: torch.Tensor, pools: tuple[int, ...] = (1,)) -> torch.Tensor:

@@ -18,7 +18,7 @@ import numpy as np
 import torch
 
 from nwm_core.data.trajectory import STEP_SECONDS, compose_pose
-from nwm_core.errors import RequestError
+from nwm_core.errors import Interrupted, RequestError
 from nwm_core.planning import PRIORS, PlanConfig, compose_steps, goal_distance, plan, predict
 from nwm_core.planning.paths import path_step_actions
 from nwm_core.serving.compiled import CompiledQueries
@@ -87,6 +87,7 @@ class Predictor:
         self._lock = threading.Lock()
         self._snapshot: HistorySnapshot | None = None
         self.compiled_candidates: int | None = None
+        self._stop = threading.Event()
 
     @property
     def dtype(self) -> torch.dtype:
@@ -176,6 +177,11 @@ class Predictor:
         snapshot = self._snapshot
         return 0 if snapshot is None else snapshot.cache.nbytes()
 
+    def stop(self) -> None:
+        """End the model calls in flight at their next Euler step (or CEM update) with `Interrupted`, and
+        refuse new ones: at shutdown, a request of 120 candidates x 50 Euler steps need not be waited out."""
+        self._stop.set()
+
     # --- requests ------------------------------------------------------------------------------
     def _generator(self) -> torch.Generator:
         return torch.Generator(self.device).manual_seed(self.seed)  # same noise for every call: paired comparisons
@@ -199,7 +205,7 @@ class Predictor:
         steps = euler_steps or self.euler_steps
         actions = torch.from_numpy(actions).to(self.device)
         latents = predict(self.model, snapshot.cache, actions, mode, steps, self._generator(), STEP_SECONDS,
-                          shared_noise)
+                          shared_noise, stop=self._stop)
         scores = None if goal is None else goal_distance(latents, goal).cpu().numpy()  # the whole guess ranks
         if self.hide_unseen:
             latents = self.model.hide_unseen(latents, actions[..., 2].sum(1))
@@ -241,7 +247,13 @@ class Predictor:
                             euler_steps=euler_steps or self.euler_steps, mode=mode, prior=self.action_prior,
                             motion_prior_weight=(defaults.motion_prior_weight if motion_prior_weight is None
                                                  else motion_prior_weight))
-        result = plan(self.model, snapshot.cache, self.encode(goal_rgb), config, self._generator(), on_iteration,
+        def each_update(done: int, best: float) -> None:
+            if self._stop.is_set():
+                raise Interrupted(f"plan stopped after {done} CEM updates: shutting down")
+            if on_iteration is not None:
+                on_iteration(done, best)
+
+        result = plan(self.model, snapshot.cache, self.encode(goal_rgb), config, self._generator(), each_update,
                       velocity)
         # relative (start frame) -> odom frame; without odometry the poses stay in the robot's frame
         origin = snapshot.pose if snapshot.pose_known else np.zeros(3)

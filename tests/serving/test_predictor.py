@@ -5,7 +5,7 @@ import pytest
 import torch
 
 from nwm_core.data.trajectory import arc_action
-from nwm_core.errors import RequestError
+from nwm_core.errors import Interrupted, RequestError
 from nwm_core.serving import Predictor
 from nwm_core.trained_model import TrainedModel
 
@@ -77,3 +77,25 @@ def test_hide_unseen_shows_the_mean_where_the_view_is_new_but_scores_the_whole_p
     np.testing.assert_array_equal(a.scores, b.scores)  # ranking reads the model's guess at the new columns too
     assert not np.array_equal(a.frames, b.frames)
     assert Predictor(trained).hide_unseen is False  # the fixture's serving dict predates the choice: off
+
+
+def test_stop_ends_a_request_between_euler_steps_and_refuses_the_next(trained, monkeypatch):
+    """Ctrl-C on the node calls `stop`: a long prediction ends at its next Euler step instead of running out."""
+    predictor = filled(trained, "float32")
+    model, calls = predictor.model, []
+    real_velocity = model.velocity
+
+    def velocity(*args, **kwargs):  # the stop arrives while the second Euler step runs
+        calls.append(1)
+        if len(calls) == 2:
+            predictor.stop()
+        return real_velocity(*args, **kwargs)
+
+    monkeypatch.setattr(model, "velocity", velocity)
+    with pytest.raises(Interrupted, match="after 2 of 50 Euler steps"):
+        predictor.predict(actions(), euler_steps=50, return_frames=False)
+    assert len(calls) == 2
+    with pytest.raises(Interrupted, match="after 0 of 1 Euler steps"):
+        predictor.predict(actions(), euler_steps=1, return_frames=False)
+    with pytest.raises(Interrupted, match="plan stopped after 1 CEM updates"):
+        predictor.plan(frames(1)[0], num_candidates=8, top_k=2, iterations=5)
