@@ -99,9 +99,10 @@ def run_node(make_node: Callable[[], object], args: list[str] | None = None,
             return 1
         executor.spin()
     except (KeyboardInterrupt, ExternalShutdownException):
-        if node is not None:
-            interrupt(node)
+        pass
     finally:
+        if node is not None:  # however spinning ended: rclpy's own SIGINT handler may end it with no exception
+            interrupt(node)
         executor.shutdown(timeout_sec=SHUTDOWN_WAIT_S)
         if node is not None:
             node.destroy_node()

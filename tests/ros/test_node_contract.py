@@ -25,7 +25,7 @@ from rclpy.lifecycle import TransitionCallbackReturn
 from rclpy.node import Node
 from rclpy.parameter import Parameter
 from rclpy.parameter_client import AsyncParameterClient
-from rclpy.qos import QoSProfile, qos_profile_sensor_data
+from rclpy.qos import DurabilityPolicy, QoSProfile, qos_profile_sensor_data
 from ros_graph import (
     STEP_NS,
     TIMEOUT_S,
@@ -249,7 +249,10 @@ def test_a_clock_jump_back_resets_the_history_with_a_log_line_and_diagnostics(gr
     executor, node, client_node = graph
     activate(node)
     logs: list[Log] = []
-    client_node.create_subscription(Log, "/rosout", logs.append, QoSProfile(depth=100))
+    # rosout publishes transient-local: a subscription matched after the log line still gets it (discovery
+    # can take longer than the node takes to log on a busy machine)
+    client_node.create_subscription(Log, "/rosout", logs.append,
+                                    QoSProfile(depth=100, durability=DurabilityPolicy.TRANSIENT_LOCAL))
     stream(executor, node, client_node, 3)
     assert node.predictor.history_length == 3
     stream(executor, node, client_node, 2, base_ns=10**9 * 5)  # a bag --loop or a sim reset: 95 s back
