@@ -19,13 +19,12 @@ from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus
 from lifecycle_msgs.msg import State, Transition
 from lifecycle_msgs.srv import ChangeState, GetState
 from nav_msgs.msg import Odometry
-from rcl_interfaces.msg import Log
 from rclpy.action import ActionClient
 from rclpy.lifecycle import TransitionCallbackReturn
 from rclpy.node import Node
 from rclpy.parameter import Parameter
 from rclpy.parameter_client import AsyncParameterClient
-from rclpy.qos import DurabilityPolicy, QoSProfile, qos_profile_sensor_data
+from rclpy.qos import qos_profile_sensor_data
 from ros_graph import (
     STEP_NS,
     TIMEOUT_S,
@@ -245,14 +244,9 @@ def test_runtime_parameter_sets_take_effect_or_are_refused_with_a_reason(graph):
 
 
 # --- 5, 7: time -----------------------------------------------------------------------------------
-def test_a_clock_jump_back_resets_the_history_with_a_log_line_and_diagnostics(graph):
+def test_a_clock_jump_back_resets_the_history_with_a_log_line_and_diagnostics(graph, capfd):
     executor, node, client_node = graph
     activate(node)
-    logs: list[Log] = []
-    # rosout publishes transient-local: a subscription matched after the log line still gets it (discovery
-    # can take longer than the node takes to log on a busy machine)
-    client_node.create_subscription(Log, "/rosout", logs.append,
-                                    QoSProfile(depth=100, durability=DurabilityPolicy.TRANSIENT_LOCAL))
     stream(executor, node, client_node, 3)
     assert node.predictor.history_length == 3
     stream(executor, node, client_node, 2, base_ns=10**9 * 5)  # a bag --loop or a sim reset: 95 s back
@@ -260,7 +254,13 @@ def test_a_clock_jump_back_resets_the_history_with_a_log_line_and_diagnostics(gr
     service = client_node.create_client(PredictFutures, "/nwm_node/predict_futures")
     response = call(executor, service, PredictFutures.Request(candidates=candidates(1)))
     assert response.success and stamp_to_ns(response.history_stamp) == 10**9 * 5 + STEP_NS
-    assert spin_until(executor, lambda: any("history reset" in m.msg and m.name == "nwm_node" for m in logs))
+    # the node's console log, read at the file descriptor: /rosout is keyed by logger name across the process,
+    # and the many `nwm_node`s this suite creates made its delivery to a test subscriber unreliable
+    console = []
+    def logged() -> bool:
+        console.append(capfd.readouterr().err)
+        return "[nwm_node]: history reset: odometry stamp jumped back 95.500 s" in "".join(console)
+    assert spin_until(executor, logged), "".join(console)
     values = {v.key: v.value for v in node.diagnostics().values}
     assert values["history_resets"] == "1" and "back" in values["last_history_reset"]
 
