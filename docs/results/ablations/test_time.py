@@ -19,12 +19,12 @@ import numpy as np
 import torch
 
 from nwm_core.data.splits import SERVING_SEED
+from nwm_core.data.trajectory import mirror_action
 from nwm_core.evaluate.counterfactual import fan_starts, model_predictor, pair_table, score_fan
 from nwm_core.planning.scoring import goal_distance
 from nwm_core.trained_model import load_trained_model
 
 WORLDS, HISTORY, HORIZONS = 24, 1, (1.0, 2.0)
-MIRROR = torch.tensor([1.0, -1.0, -1.0])  # (dx, dy, dtheta) in the left-right mirrored world
 
 
 def main() -> None:
@@ -32,7 +32,7 @@ def main() -> None:
     model, representation, euler = trained.model, trained.representation, trained.serving["euler_steps"]
     starts = fan_starts(representation, WORLDS, HISTORY, HORIZONS, first_seed=SERVING_SEED)
     mirrored_history = {s.history.data_ptr(): representation.encode(s.image[None, :, ::-1].copy())[None]
-                        for s in starts}  # (1, 1, C, G, G): the last frame's mirror image, encoded
+                        for s in starts}  # (1, 1, C, G, G): the last frame's mirror image, encoded; by start
 
     def mirrored(latents: torch.Tensor) -> torch.Tensor:
         return representation.encode(representation.decode(latents)[:, :, ::-1].copy())
@@ -46,11 +46,11 @@ def main() -> None:
 
     @torch.inference_mode()
     def mirror_average(history, actions, seconds):
-        start = next(s for s in starts if s.history.data_ptr() == history.data_ptr())
-        other = mirrored(whole[0](mirrored_history[start.history.data_ptr()], actions * MIRROR, seconds))
+        mirror = torch.as_tensor(mirror_action(actions.numpy()), dtype=actions.dtype)
+        other = mirrored(whole[0](mirrored_history[history.data_ptr()], mirror, seconds))
         return model.hide_unseen((whole[0](history, actions, seconds) + other) / 2, actions[:, 2])
 
-    flips = [float(goal_distance(representation.encode(s.image[None, :, ::-1].copy()), s.history[-1].flip(-1)))
+    flips = [float(goal_distance(mirrored_history[s.history.data_ptr()][0], s.history[-1].flip(-1)))
              for s in starts]
     print(f"Autoencoder flip-equivariance: 1 - cos between the flipped frame's latent and the flipped latent, "
           f"mean over {len(starts)} starts: {np.mean(flips):.3f} (two mirrored 2 s truths differ by about 0.6-1.1).\n")

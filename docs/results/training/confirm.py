@@ -19,7 +19,8 @@ import sys
 import torch
 
 from nwm_core.data.splits import CONFIRM_SEED
-from nwm_core.evaluate.counterfactual import PAIRS, counterfactual_accuracy, fan_starts
+from nwm_core.evaluate.action_eval import table
+from nwm_core.evaluate.counterfactual import counterfactual_accuracy, fan_starts
 from nwm_core.trained_model import describe, load_trained_model
 
 WORLDS, HISTORY = 48, 4
@@ -32,17 +33,12 @@ def main(candidate: str) -> None:
     last_only = [dataclasses.replace(s, history=s.history[-1:]) for s in starts]
     rows = {"embedded default, as served (history 1)": counterfactual_accuracy(default, starts=last_only, history=1),
             "range-anchor fine-tune, history 4": counterfactual_accuracy(grown, starts=starts, history=HISTORY)}
+    for row, trained in zip(rows.values(), (default, grown)):
+        row["train_steps"] = trained.training.get("step")
     print(f"Fresh worlds (seeds {CONFIRM_SEED}+, {WORLDS} worlds, {len(starts)} starts), Euler 1, new columns hidden, "
           f"the same starts and noise for both; 95% world-bootstrap intervals.\n\ndefault: {describe(default)}\n"
           f"candidate: {describe(grown)}\n")
-    pairs = [p.split("/")[0] for p in PAIRS]
-    print("| model | 1 s pairs | 1 s fan | 2 s pairs | 2 s fan | " + " | ".join(f"2 s {p}" for p in pairs) + " |")
-    print("|---|---|---|---|---|" + "---|" * len(pairs))
-    for name, r in rows.items():
-        cells = [f"{r[c][k]['mean']:.3f} [{r[c][k]['low']:.3f}, {r[c][k]['high']:.3f}]" for c in ("1s", "2s")
-                 for k in ("pair_accuracy", "fan_accuracy")]
-        print(f"| {name} | " + " | ".join(cells) + " | "
-              + " | ".join(f"{r['2s']['pairs'][p]['mean']:.3f}" for p in PAIRS) + " |")
+    print(table(rows), end="")  # per-pair columns name the left action (yaw rate deg/s)
 
 
 if __name__ == "__main__":
