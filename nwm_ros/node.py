@@ -341,7 +341,7 @@ class NwmNode(LifecycleNode):
         return TransitionCallbackReturn.SUCCESS
 
     def interrupt(self) -> None:
-        """Ctrl-C: model calls in flight end at their next Euler step or CEM update, answered as failed."""
+        """Ctrl-C: model calls in flight (predictions and plans) end at their next Euler step, answered as failed."""
         if self.predictor is not None:
             self.predictor.stop()
 

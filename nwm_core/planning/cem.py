@@ -138,13 +138,15 @@ def motion_deviation(knots: torch.Tensor, keep: torch.Tensor, std: torch.Tensor)
 def plan(model, cache, goal_latent: torch.Tensor, config: PlanConfig = PlanConfig(),
          generator: torch.Generator | None = None,
          on_iteration: Callable[[int, float], None] | None = None,
-         velocity: tuple[float, float] | None = None) -> PlanResult:
+         velocity: tuple[float, float] | None = None,
+         stop: threading.Event | None = None) -> PlanResult:
     """CEM toward `goal_latent` (C, 16, 16) from the history in `cache` (built once by the caller).
 
     `on_iteration(iterations_done, best_score_so_far)` is called after each CEM update, e.g.
     for ROS action feedback. The node keeps its cache current and passes it here as is.
     `velocity`: the robot's (speed m/s, yaw rate rad/s) from odometry; samples are centred on it
     and keeping it is a candidate (without it: the prior's mean step).
+    `stop`: see `flow.sample`; a plan ends at its next Euler step, in whichever CEM round.
     """
     if goal_latent.ndim != 3:
         raise RequestError(f"goal latent must be (C, 16, 16), got {tuple(goal_latent.shape)}")
@@ -155,7 +157,7 @@ def plan(model, cache, goal_latent: torch.Tensor, config: PlanConfig = PlanConfi
     def score(actions: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
         t0 = time.perf_counter()
         latents = predict(model, cache, actions, config.mode, config.euler_steps, generator, config.step_seconds,
-                          hide_unseen=config.hide_unseen)
+                          hide_unseen=config.hide_unseen, stop=stop)
         t1 = time.perf_counter()
         if latents.shape[1:] != goal_latent.shape:
             raise RequestError(f"goal latent is {tuple(goal_latent.shape)}, "

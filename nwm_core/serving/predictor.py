@@ -18,7 +18,7 @@ import numpy as np
 import torch
 
 from nwm_core.data.trajectory import STEP_SECONDS, compose_pose
-from nwm_core.errors import Interrupted, RequestError
+from nwm_core.errors import RequestError
 from nwm_core.planning import PRIORS, PlanConfig, compose_steps, goal_distance, plan, predict
 from nwm_core.planning.paths import path_step_actions
 from nwm_core.serving.compiled import CompiledQueries
@@ -178,7 +178,7 @@ class Predictor:
         return 0 if snapshot is None else snapshot.cache.nbytes()
 
     def stop(self) -> None:
-        """End the model calls in flight at their next Euler step (or CEM update) with `Interrupted`, and
+        """End the model calls in flight (predictions and plans) at their next Euler step with `Interrupted`, and
         refuse new ones: at shutdown, a request of 120 candidates x 50 Euler steps need not be waited out."""
         self._stop.set()
 
@@ -247,14 +247,8 @@ class Predictor:
                             euler_steps=euler_steps or self.euler_steps, mode=mode, prior=self.action_prior,
                             motion_prior_weight=(defaults.motion_prior_weight if motion_prior_weight is None
                                                  else motion_prior_weight))
-        def each_update(done: int, best: float) -> None:
-            if self._stop.is_set():
-                raise Interrupted(f"plan stopped after {done} CEM updates: shutting down")
-            if on_iteration is not None:
-                on_iteration(done, best)
-
-        result = plan(self.model, snapshot.cache, self.encode(goal_rgb), config, self._generator(), each_update,
-                      velocity)
+        result = plan(self.model, snapshot.cache, self.encode(goal_rgb), config, self._generator(), on_iteration,
+                      velocity, stop=self._stop)
         # relative (start frame) -> odom frame; without odometry the poses stay in the robot's frame
         origin = snapshot.pose if snapshot.pose_known else np.zeros(3)
         def to_world(poses):

@@ -97,5 +97,24 @@ def test_stop_ends_a_request_between_euler_steps_and_refuses_the_next(trained, m
     assert len(calls) == 2
     with pytest.raises(Interrupted, match="after 0 of 1 Euler steps"):
         predictor.predict(actions(), euler_steps=1, return_frames=False)
-    with pytest.raises(Interrupted, match="plan stopped after 1 CEM updates"):
-        predictor.plan(frames(1)[0], num_candidates=8, top_k=2, iterations=5)
+    with pytest.raises(Interrupted, match="after 0 of 1 Euler steps"):
+        predictor.plan(frames(1)[0], num_candidates=8, top_k=2, iterations=5, euler_steps=1)
+
+
+def test_stop_ends_a_plan_at_its_next_euler_step_mid_round(trained, monkeypatch):
+    """A plan stopped while its second CEM round samples ends at that round's next Euler step, not after it."""
+    predictor = filled(trained, "float32")
+    model, calls, updates = predictor.model, [], []
+    real_velocity = model.velocity
+
+    def velocity(*args, **kwargs):  # round 1 runs Euler steps 1-2; the stop arrives in round 2's first
+        calls.append(1)
+        if len(calls) == 3:
+            predictor.stop()
+        return real_velocity(*args, **kwargs)
+
+    monkeypatch.setattr(model, "velocity", velocity)
+    with pytest.raises(Interrupted, match="after 1 of 2 Euler steps"):
+        predictor.plan(frames(1)[0], num_candidates=8, top_k=2, iterations=5, euler_steps=2,
+                       on_iteration=lambda done, best: updates.append(done))
+    assert len(calls) == 3 and updates == [1]
