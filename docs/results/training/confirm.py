@@ -9,6 +9,11 @@ noise: the starts are drawn for 4 history frames and the default, served with 1,
 
     .venv/bin/python docs/results/training/confirm.py out/ft_ranges/world_model.safetensors \
       > docs/results/training/confirm.md
+
+The fine-tune trained for 4 frames is asked the same way (its row named by the second argument):
+
+    .venv/bin/python docs/results/training/confirm.py out/ft_ranges_h4/world_model.safetensors \
+      "range-anchor fine-tune trained for 4 frames" > docs/results/training/confirm_h4.md
 """
 
 from __future__ import annotations
@@ -26,13 +31,13 @@ from nwm_core.trained_model import describe, load_trained_model
 WORLDS, HISTORY = 48, 4
 
 
-def main(candidate: str) -> None:
+def main(candidate: str, name: str = "range-anchor fine-tune") -> None:
     torch.set_num_threads(2)
     default, grown = load_trained_model(None), load_trained_model(candidate)
     starts = fan_starts(default.representation, WORLDS, HISTORY, first_seed=CONFIRM_SEED)
     last_only = [dataclasses.replace(s, history=s.history[-1:]) for s in starts]
     rows = {"embedded default, as served (history 1)": counterfactual_accuracy(default, starts=last_only, history=1),
-            "range-anchor fine-tune, history 4": counterfactual_accuracy(grown, starts=starts, history=HISTORY)}
+            f"{name}, history 4": counterfactual_accuracy(grown, starts=starts, history=HISTORY)}
     for row, trained in zip(rows.values(), (default, grown)):
         row["train_steps"] = trained.training.get("step")
     print(f"Fresh worlds (seeds {CONFIRM_SEED}+, {WORLDS} worlds, {len(starts)} starts), Euler 1, new columns hidden, "
@@ -42,4 +47,4 @@ def main(candidate: str) -> None:
 
 
 if __name__ == "__main__":
-    main(sys.argv[1])
+    main(*sys.argv[1:3])
