@@ -79,19 +79,25 @@ def test_hide_unseen_shows_the_mean_where_the_view_is_new_but_scores_the_whole_p
     assert Predictor(trained).hide_unseen is False  # the fixture's serving dict predates the choice: off
 
 
-def test_stop_ends_a_request_between_euler_steps_and_refuses_the_next(trained, monkeypatch):
-    """Ctrl-C on the node calls `stop`: a long prediction ends at its next Euler step instead of running out."""
-    predictor = filled(trained, "float32")
+def stop_at_velocity_call(predictor: Predictor, monkeypatch, k: int) -> list[int]:
+    """Spy on the model's velocity calls (the list it returns) and call `predictor.stop` while the k-th one runs."""
     model, calls = predictor.model, []
     real_velocity = model.velocity
 
-    def velocity(*args, **kwargs):  # the stop arrives while the second Euler step runs
+    def velocity(*args, **kwargs):
         calls.append(1)
-        if len(calls) == 2:
+        if len(calls) == k:
             predictor.stop()
         return real_velocity(*args, **kwargs)
 
     monkeypatch.setattr(model, "velocity", velocity)
+    return calls
+
+
+def test_stop_ends_a_request_between_euler_steps_and_refuses_the_next(trained, monkeypatch):
+    """Ctrl-C on the node calls `stop`: a long prediction ends at its next Euler step instead of running out."""
+    predictor = filled(trained, "float32")
+    calls = stop_at_velocity_call(predictor, monkeypatch, 2)  # the stop arrives while the second Euler step runs
     with pytest.raises(Interrupted, match="after 2 of 50 Euler steps"):
         predictor.predict(actions(), euler_steps=50, return_frames=False)
     assert len(calls) == 2
@@ -103,17 +109,8 @@ def test_stop_ends_a_request_between_euler_steps_and_refuses_the_next(trained, m
 
 def test_stop_ends_a_plan_at_its_next_euler_step_mid_round(trained, monkeypatch):
     """A plan stopped while its second CEM round samples ends at that round's next Euler step, not after it."""
-    predictor = filled(trained, "float32")
-    model, calls, updates = predictor.model, [], []
-    real_velocity = model.velocity
-
-    def velocity(*args, **kwargs):  # round 1 runs Euler steps 1-2; the stop arrives in round 2's first
-        calls.append(1)
-        if len(calls) == 3:
-            predictor.stop()
-        return real_velocity(*args, **kwargs)
-
-    monkeypatch.setattr(model, "velocity", velocity)
+    predictor, updates = filled(trained, "float32"), []
+    calls = stop_at_velocity_call(predictor, monkeypatch, 3)  # round 1 runs Euler steps 1-2; round 2's first stops
     with pytest.raises(Interrupted, match="after 1 of 2 Euler steps"):
         predictor.plan(frames(1)[0], num_candidates=8, top_k=2, iterations=5, euler_steps=2,
                        on_iteration=lambda done, best: updates.append(done))
