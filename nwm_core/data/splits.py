@@ -36,7 +36,7 @@ NAV_SEED = 940_000  # `nwm nav-eval`: closed-loop navigation episodes, one world
 NAV_TUNING_SEED = 950_000  # `nwm nav-eval --split tuning`: choosing the closed-loop planner's settings
 PLAN_TUNING_SEED = 960_000  # `nwm plan-eval --split tuning`: choosing the open-loop planner's settings
 CONFIRM_SEED = 970_000  # confirming, on worlds no choice has seen, a setting found on the tuning worlds
-ADOPTION_SEED = 980_000  # `nwm action-eval --split adoption`: the paired test of a candidate default, read once per candidate
+ADOPTION_SEED = 980_000  # `nwm action-eval --split adoption`: a candidate default's paired test, read once each
 
 
 def synth_source(count: int, first_seed: int, steps: int) -> str:

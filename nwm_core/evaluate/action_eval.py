@@ -3,8 +3,11 @@
     nwm action-eval --checkpoint runs/a --checkpoint runs/b --split tuning --markdown table.md
 
 Model choices (ablations, serving settings) are made on the `tuning` worlds (`splits.SERVING_SEED`);
-the `test` worlds (`splits.COUNTERFACTUAL_SEED`) are for the final report only, as `nwm eval` uses them.
-Every checkpoint sees the same starts and the same flow noise.
+the `test` worlds (`splits.COUNTERFACTUAL_SEED`) are for the final report only, as `nwm eval` uses them,
+and the `adoption` worlds (`splits.ADOPTION_SEED`) decide once whether a candidate replaces the default.
+Every checkpoint sees the same starts (drawn for the longest history any of them reads; the others read
+their last frames) and the same flow noise, so each one after the first also gets its paired gain over
+the first: per-start differences, worlds resampled together.
 """
 
 from __future__ import annotations
@@ -15,12 +18,13 @@ from pathlib import Path
 
 import torch
 
-from nwm_core.data.splits import COUNTERFACTUAL_SEED, SERVING_SEED
-from nwm_core.evaluate.counterfactual import HORIZONS, PAIRS, counterfactual_accuracy
+from nwm_core.data.splits import ADOPTION_SEED, COUNTERFACTUAL_SEED, SERVING_SEED
+from nwm_core.errors import CheckpointError
+from nwm_core.evaluate.counterfactual import HORIZONS, PAIRS, accuracy_scores, accuracy_summary, fan_starts, paired_gain
 from nwm_core.evaluate.report import _fmt
 from nwm_core.trained_model import describe, load_trained_model
 
-SPLITS = {"tuning": SERVING_SEED, "test": COUNTERFACTUAL_SEED}
+SPLITS = {"tuning": SERVING_SEED, "test": COUNTERFACTUAL_SEED, "adoption": ADOPTION_SEED}
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
@@ -53,19 +57,45 @@ def table(results: dict[str, dict]) -> str:
     return "\n".join(lines) + "\n"
 
 
+def gain_table(gains: dict[str, dict], baseline: str) -> str:
+    cells = [f"{h:g}s" for h in HORIZONS]
+    lines = [f"| gain over {baseline} | " + " | ".join(f"{c} pair acc | {c} fan acc" for c in cells) + " |",
+             "|---|" + "---|" * (2 * len(cells))]
+    lines += [f"| {name} | " + " | ".join(f"{_fmt(g[c]['pair_accuracy'], ci=True)} | "
+                                         f"{_fmt(g[c]['fan_accuracy'], ci=True)}" for c in cells) + " |"
+              for name, g in gains.items()]
+    return "\n".join(lines) + "\n"
+
+
 def run(args: argparse.Namespace) -> int:
     torch.set_num_threads(args.threads)
-    results = {}
-    for checkpoint in args.checkpoint or [None]:
-        trained = load_trained_model(checkpoint)
+    models = [load_trained_model(checkpoint) for checkpoint in args.checkpoint or [None]]
+    if len({(m.representation_name, m.representation.channels) for m in models}) > 1:
+        raise CheckpointError("action-eval compares checkpoints on one representation; these use "
+                              + ", ".join(sorted({m.representation_name for m in models})))
+    histories = [args.history or m.serving["history_frames"] for m in models]
+    starts = fan_starts(models[0].representation, args.worlds, max(histories), seed=args.seed,
+                        first_seed=SPLITS[args.split])
+    results, gains, first = {}, {}, None
+    for trained, history in zip(models, histories):
         print(f"action-eval {describe(trained)}", flush=True)
-        result = counterfactual_accuracy(trained, args.worlds, euler_steps=args.euler_steps, history=args.history,
-                                         seed=args.seed, first_seed=SPLITS[args.split], hide_unseen=args.hide_unseen)
+        settings, read, scores = accuracy_scores(trained, args.worlds, euler_steps=args.euler_steps, history=history,
+                                                 seed=args.seed, first_seed=SPLITS[args.split], starts=starts,
+                                                 hide_unseen=args.hide_unseen)
         name = Path(trained.source).stem if Path(trained.source).stem not in results else trained.source
-        results[name] = {**result, "split": args.split, "train_steps": trained.training.get("step")}
+        results[name] = {**accuracy_summary(settings, read, scores), "split": args.split,
+                         "train_steps": trained.training.get("step")}
+        if first is None:
+            first = name, scores
+        else:
+            gains[name] = results[name]["gain_over_first"] = paired_gain(scores, first[1])
     text = (f"Counterfactual action accuracy on the {args.split} worlds (seeds {SPLITS[args.split]}+, {args.worlds} "
-            f"worlds); pair accuracy pools the four mirrored pairs, per-pair columns name the left action "
-            f"(yaw rate deg/s); chance: pair 0.5, fan 0.1; 95% world-bootstrap intervals.\n\n" + table(results))
+            f"worlds, {len(starts)} starts); pair accuracy pools the four mirrored pairs, per-pair columns name the "
+            f"left action (yaw rate deg/s); chance: pair 0.5, fan 0.1; 95% world-bootstrap intervals.\n\n"
+            + table(results))
+    if gains:
+        text += ("\nPaired gain (each checkpoint minus the first, per start on the same starts and noise; 95% "
+                 "world-bootstrap interval of the difference):\n\n" + gain_table(gains, first[0]))
     print(text)
     if args.json:
         args.json.parent.mkdir(parents=True, exist_ok=True)

@@ -23,7 +23,7 @@ The worlds are `splits.COUNTERFACTUAL_SEED` onwards, a range no training or tuni
 from __future__ import annotations
 
 import time
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from itertools import islice
 from pathlib import Path
 from typing import Callable
@@ -334,24 +334,58 @@ def counterfactual_accuracy(trained, worlds: int = 24, horizons=HORIZONS, euler_
     the sharpness of the predictions (`metrics.sharpness`, mean over the fan); no real data.
 
     Tuning passes `first_seed=splits.SERVING_SEED`: worlds of its own, never the evaluation's. `starts` reuses
-    rendered starts across calls (they depend on the history length only).
+    rendered starts across calls; starts drawn for a longer history are read by their last `history` frames.
     """
+    return accuracy_summary(*accuracy_scores(trained, worlds, horizons, euler_steps, history, seed, first_seed,
+                                             starts, hide_unseen))
+
+
+def accuracy_scores(trained, worlds: int = 24, horizons=HORIZONS, euler_steps: int | None = None,
+                    history: int | None = None, seed: int = 0, first_seed: int = COUNTERFACTUAL_SEED,
+                    starts: list[FanStart] | None = None, hide_unseen: bool | None = None
+                    ) -> tuple[dict, list[FanStart], dict[float, FanScores]]:
+    """(settings, starts, horizon -> scores) behind `counterfactual_accuracy`, kept for `paired_gain`."""
     started = time.perf_counter()
     euler_steps, history = euler_steps or trained.serving["euler_steps"], history or trained.serving["history_frames"]
     hide_unseen = trained.serving["hide_unseen"] if hide_unseen is None else hide_unseen
     starts = starts or fan_starts(trained.representation, worlds, history, horizons, seed=seed, first_seed=first_seed)
+    if len(starts[0].history) < history:
+        raise ValueError(f"starts hold {len(starts[0].history)} history frames, {history} asked for")
+    starts = [replace(s, history=s.history[-history:]) for s in starts]
     predict = model_predictor(trained.model, euler_steps, seed, hide_unseen)
-    result = {"worlds": worlds, "first_world_seed": first_seed, "starts": len(starts), "euler_steps": euler_steps,
-              "history": history, "hide_unseen": hide_unseen, "chance": {"fan": 1 / len(FAN), "pair": 0.5}}
-    for h in horizons:
-        s = score_fan(starts, predict, trained.representation, h)
+    scores = {h: score_fan(starts, predict, trained.representation, h) for h in horizons}
+    settings = {"worlds": worlds, "first_world_seed": first_seed, "starts": len(starts), "euler_steps": euler_steps,
+                "history": history, "hide_unseen": hide_unseen, "chance": {"fan": 1 / len(FAN), "pair": 0.5},
+                "seconds": round(time.perf_counter() - started, 1)}
+    return settings, starts, scores
+
+
+def accuracy_summary(settings: dict, starts: list[FanStart], scores: dict[float, FanScores]) -> dict:
+    result = dict(settings)
+    for h, s in scores.items():
         truth_images = np.stack([start.truth_images[h] for start in starts])  # (S, K, S', S', 3)
         result[f"{h:g}s"] = {**_accuracies(s),
                              "sharpness": float(sharpness(s.images.reshape(-1, *s.images.shape[2:]),
                                                           truth_images.reshape(-1, *truth_images.shape[2:])).mean()),
                              "pairs": {p: pair_accuracy(s, [pair]) for p, pair in PAIRS.items()}}
-    result["seconds"] = round(time.perf_counter() - started, 1)
     return result
+
+
+def paired_gain(candidate: dict[float, FanScores], baseline: dict[float, FanScores]) -> dict:
+    """Candidate minus baseline per start, on the same starts and noise, worlds resampled together: the
+    interval of a difference, narrower and more honest than comparing two separate intervals."""
+    gains = {}
+    for h, c in candidate.items():
+        b = baseline[h]
+        if not np.array_equal(c.episodes, b.episodes):
+            raise ValueError("a paired gain needs both predictors scored on the same starts")
+        pairs = list(PAIRS.values())
+        pooled = [np.concatenate([_pair_correct(s.cross, i, j) for i, j in pairs], axis=1) for s in (c, b)]
+        gains[f"{h:g}s"] = {"pair_accuracy": _per_sample(pooled[0] - pooled[1], c.episodes),
+                            "fan_accuracy": _per_sample(_fan_correct(c.cross) - _fan_correct(b.cross), c.episodes),
+                            "pairs": {p: _per_sample(_pair_correct(c.cross, i, j) - _pair_correct(b.cross, i, j),
+                                                     c.episodes) for p, (i, j) in PAIRS.items()}}
+    return gains
 
 
 def counterfactual_markdown(section: dict) -> str:

@@ -8,8 +8,9 @@ latent distance alone rewards blur. The choice is the cheapest Euler count withi
 of the best pair accuracy (at the training history), then `hide_unseen` (`flow`) if it raises the
 pair accuracy there by more than `tolerance` (it costs latent distance and PSNR wherever the
 model's guess at the new columns was right), then the shortest history within `tolerance` of the
-best, measured with the unseen columns as they will be served. Cost is the wall time of one
-planning-style query (32 candidates over one history cache).
+best, measured with the unseen columns as they will be served. A history fixed by the caller (a rule set
+before the tuning ran, say) replaces the training history in the first two steps and skips the third.
+Cost is the wall time of one planning-style query (32 candidates over one history cache).
 """
 
 from __future__ import annotations
@@ -26,6 +27,7 @@ from nwm_core.data.trajectory import STEP_SECONDS
 from nwm_core.evaluate.counterfactual import counterfactual_accuracy, fan_starts
 from nwm_core.evaluate.metrics import latent_distance
 from nwm_core.evaluate.protocol import choose_anchors, direct, load_eval_sets, make_batch
+from nwm_core.errors import RequestError
 from nwm_core.flow import sample
 from nwm_core.trained_model import DEFAULT_CHECKPOINT, describe, load_trained_model
 
@@ -59,13 +61,16 @@ def query_ms(model, history: int, euler: int, candidates: int = 32, repeats: int
     return 1e3 * min(times)
 
 
-def tune_serving(trained, seed: int = 42, tolerance: float = 0.02, limit: int = 24) -> tuple[dict, dict]:
-    """(serving dict, the measurements behind it, including the seconds it took)."""
+def tune_serving(trained, seed: int = 42, tolerance: float = 0.02, limit: int = 24,
+                 history: int | None = None) -> tuple[dict, dict]:
+    """(serving dict, the measurements behind it, including the seconds it took); `history` fixes the
+    served history instead of choosing it."""
     started = time.perf_counter()
-    model, train_history = trained.model, trained.training.get("arguments", {}).get("history", 4)
+    model, train_history = trained.model, history or trained.training.get("arguments", {}).get("history", 4)
     eval_set = load_eval_sets([HELD_OUT_SYNTHETIC], trained.representation)[0]
+    choices = (history,) if history else HISTORY_CHOICES
     starts = {h: fan_starts(trained.representation, TUNING_WORLDS, h, seed=seed, first_seed=SERVING_SEED)
-              for h in sorted({train_history, *HISTORY_CHOICES})}
+              for h in sorted({train_history, *choices})}
 
     def measure(euler: int, history: int, hide_unseen: bool = False) -> dict:
         fan = counterfactual_accuracy(trained, TUNING_WORLDS, euler_steps=euler, history=history, seed=seed,
@@ -84,18 +89,19 @@ def tune_serving(trained, seed: int = 42, tolerance: float = 0.02, limit: int = 
     unseen = {"predicted": shown, "hidden": measure(steps, train_history, hide_unseen=True)}
     hide = unseen["hidden"]["pair_accuracy"] > unseen["predicted"]["pair_accuracy"] + tolerance
     chosen = unseen["hidden" if hide else "predicted"]  # the training history, already measured as served
-    history = {h: chosen if h == train_history else measure(steps, h, hide) for h in HISTORY_CHOICES}
-    best_h = max(v["pair_accuracy"] for v in history.values())
-    frames = min(h for h, v in history.items() if v["pair_accuracy"] >= best_h - tolerance)
+    by_history = {h: chosen if h == train_history else measure(steps, h, hide) for h in choices}
+    best_h = max(v["pair_accuracy"] for v in by_history.values())
+    frames = min(h for h, v in by_history.items() if v["pair_accuracy"] >= best_h - tolerance)
     measurement = {"data": {"fan_worlds": [SERVING_SEED, SERVING_SEED + TUNING_WORLDS - 1],
                             "paths": HELD_OUT_SYNTHETIC},
                    "metric": "counterfactual pair accuracy at 1 s and 2 s (sharpness, fan accuracy and Direct@1s,2s "
                              "latent_cos reported beside it)",
                    "rule": f"cheapest Euler count within {tolerance} of the best pair accuracy, then hide_unseen if "
-                           f"it gains more than {tolerance} there, then the shortest history within {tolerance} "
-                           "with the unseen columns as chosen",
-                   "train_history": train_history,
-                   "euler_steps": euler, "history_frames_at_chosen_steps": history, "unseen_columns": unseen,
+                           f"it gains more than {tolerance} there, then "
+                           + (f"history {history}, fixed by the caller" if history else
+                              f"the shortest history within {tolerance} with the unseen columns as chosen"),
+                   "train_history": trained.training.get("arguments", {}).get("history", 4),
+                   "euler_steps": euler, "history_frames_at_chosen_steps": by_history, "unseen_columns": unseen,
                    "seconds": round(time.perf_counter() - started, 1)}
     return {**trained.serving, "euler_steps": steps, "history_frames": frames, "hide_unseen": hide}, measurement
 
@@ -105,6 +111,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--seed", type=int, help="fan and anchor seed (default: the checkpoint's training seed)")
     parser.add_argument("--write", action="store_true",
                         help="store the chosen serving settings and their measurement in the checkpoint")
+    parser.add_argument("--history", type=int,
+                        help="serve this many history frames instead of choosing (Euler steps and unseen columns "
+                             "are tuned at it)")
     parser.add_argument("--threads", type=int, default=2, help="torch CPU threads")
 
 
@@ -115,7 +124,9 @@ def run(args: argparse.Namespace) -> int:
     trained = load_trained_model(args.checkpoint)
     seed = args.seed if args.seed is not None else trained.training.get("arguments", {}).get("seed", 0)
     print(f"tune-serving {describe(trained)}: seed {seed}", flush=True)
-    serving, measurement = tune_serving(trained, seed=seed)
+    if args.history is not None and args.history < 1:
+        raise RequestError(f"--history must be at least 1 frame, got {args.history}")
+    serving, measurement = tune_serving(trained, seed=seed, history=args.history)
     print(json.dumps(measurement, indent=1))
     print(f"serving: {trained.serving} -> {serving}")
     if args.write:

@@ -2,8 +2,13 @@
 
 import json
 
+import pytest
+
 from nwm_core.cli import main
-from nwm_core.data.splits import SERVING_SEED
+from nwm_core.data.splits import ADOPTION_SEED, SERVING_SEED
+from nwm_core.model import ModelConfig, WorldModel
+from nwm_core.representation import load_representation
+from nwm_core.trained_model import TrainedModel, load_trained_model
 
 
 def test_action_eval_writes_one_row_per_checkpoint_on_the_tuning_worlds(checkpoint, tmp_path, capsys):
@@ -17,3 +22,32 @@ def test_action_eval_writes_one_row_per_checkpoint_on_the_tuning_worlds(checkpoi
     assert result["first_world_seed"] == SERVING_SEED and 0 <= result["2s"]["pair_accuracy"]["mean"] <= 1
     assert main(["action-eval", "--checkpoint", str(tmp_path / "missing")]) == 2
     assert "missing" in capsys.readouterr().err
+
+
+def test_action_eval_pairs_checkpoints_of_different_histories_on_one_set_of_starts(checkpoint, tmp_path):
+    short = load_trained_model(checkpoint)
+    short.serving["history_frames"] = 1
+    short_path = str(short.save(tmp_path / "short"))
+    code = main(["action-eval", "--checkpoint", checkpoint, "--checkpoint", short_path, "--checkpoint", checkpoint,
+                 "--worlds", "2", "--euler-steps", "1", "--split", "adoption", "--json", str(tmp_path / "r.json"),
+                 "--markdown", str(tmp_path / "t.md")])
+    assert code == 0
+    result = json.loads((tmp_path / "r.json").read_text())
+    first, second, again = result["tiny"], result["short"], result[checkpoint]
+    assert first["first_world_seed"] == ADOPTION_SEED and (first["history"], second["history"]) == (4, 1)
+    assert first["starts"] == second["starts"] > 0 and "gain_over_first" not in first
+    # the same model on the same starts and noise gains exactly nothing, in every resampling
+    assert all(again["gain_over_first"][h][k] == {"mean": 0.0, "low": 0.0, "high": 0.0}
+               for h in ("1s", "2s") for k in ("pair_accuracy", "fan_accuracy"))
+    gain = second["gain_over_first"]["2s"]["pair_accuracy"]["mean"]
+    assert gain == pytest.approx(second["2s"]["pair_accuracy"]["mean"] - first["2s"]["pair_accuracy"]["mean"])
+    text = (tmp_path / "t.md").read_text()
+    assert "| gain over tiny |" in text and "| short |" in text
+
+
+def test_action_eval_refuses_checkpoints_on_different_representations(checkpoint, tmp_path, capsys):
+    ae = load_representation("ae")  # the embedded autoencoder: other latents than the pixel one's
+    model = WorldModel(ModelConfig.preset("tiny", latent_channels=ae.channels))
+    other_path = str(TrainedModel(model, ae, "ae").save(tmp_path / "other"))
+    assert main(["action-eval", "--checkpoint", checkpoint, "--checkpoint", other_path]) == 2
+    assert "one representation; these use ae, pixel" in capsys.readouterr().err

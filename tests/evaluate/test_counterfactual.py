@@ -1,3 +1,4 @@
+import dataclasses
 import json
 
 import numpy as np
@@ -9,8 +10,8 @@ from nwm_core.data.synth.generate import synthetic_run, synthetic_trajectory
 from nwm_core.data.synth.render import Renderer
 from nwm_core.data.trajectory import compose_pose, mirror_action
 from nwm_core.evaluate.counterfactual import (FAN, LATENT_FOV_DEGREES, PAIRS, copy_last, counterfactual,
-                                              counterfactual_markdown, fan_actions, fan_starts, mirror_test,
-                                              score_fan, summarise_fan)
+                                              accuracy_scores, counterfactual_markdown, fan_actions, fan_starts,
+                                              mirror_test, paired_gain, score_fan, summarise_fan)
 from nwm_core.ops.warp import seen_columns
 from nwm_core.evaluate.protocol import EvalSet
 from nwm_core.model import ModelConfig, WorldModel
@@ -79,6 +80,36 @@ def test_a_model_that_swaps_left_and_right_scores_zero_on_pairs(starts, pixel):
     summary = fan_summary(starts, pixel, rendering_oracle(pixel, places, mirror_action))
     assert summary["pair_accuracy"]["mean"] == 0.0
     assert summary["fan_accuracy"]["mean"] == pytest.approx(2 / len(FAN))  # straight and stop are their own mirrors
+
+
+def test_a_paired_gain_is_the_per_start_difference_on_the_same_starts(starts, pixel):
+    places = {s.history[None].numpy().tobytes(): (s.world, s.pose) for s in starts}
+    scored = {name: {2.0: score_fan(starts, predict, pixel, 2.0, image_metrics=False)} for name, predict in
+              (("oracle", rendering_oracle(pixel, places)), ("copy_last", copy_last),
+               ("swapped", rendering_oracle(pixel, places, mirror_action)))}
+    over_copy = paired_gain(scored["oracle"], scored["copy_last"])["2s"]
+    # every start: the oracle gets both checks of each pair, copy-last one, so the gain is 0.5 in every draw
+    assert over_copy["pair_accuracy"] == {"mean": 0.5, "low": 0.5, "high": 0.5}
+    assert all(p == {"mean": 0.5, "low": 0.5, "high": 0.5} for p in over_copy["pairs"].values())
+    swapped = paired_gain(scored["swapped"], scored["oracle"])["2s"]
+    assert swapped["pair_accuracy"]["mean"] == -1.0
+    assert swapped["fan_accuracy"]["mean"] == pytest.approx(2 / len(FAN) - 1)
+    with pytest.raises(ValueError, match="same starts"):
+        paired_gain({2.0: score_fan(starts[1:], copy_last, pixel, 2.0, image_metrics=False)}, scored["oracle"])
+
+
+def test_starts_drawn_for_a_longer_history_are_read_by_their_last_frames(starts, pixel):
+    torch.manual_seed(0)
+    model = WorldModel(ModelConfig.preset("tiny", latent_channels=pixel.channels, width=32, heads=2, head_width=32,
+                                          head_heads=2)).eval()
+    trained = TrainedModel(model, pixel, "pixel", {"history_frames": 1, "euler_steps": 1})
+    _, read, scores = accuracy_scores(trained, horizons=(1.0,), starts=starts)
+    assert all(r.history.shape[0] == 1 and torch.equal(r.history[0], s.history[-1]) for r, s in zip(read, starts))
+    last_only = [dataclasses.replace(s, history=s.history[-1:]) for s in starts]
+    np.testing.assert_array_equal(accuracy_scores(trained, horizons=(1.0,), starts=last_only)[2][1.0].cross,
+                                  scores[1.0].cross)
+    with pytest.raises(ValueError, match=f"hold {HISTORY} history frames, 3 asked"):
+        accuracy_scores(trained, horizons=(1.0,), starts=starts, history=3)
 
 
 def test_seen_columns_are_what_the_last_frame_still_shows_after_each_turn():

@@ -18,7 +18,6 @@ The fine-tune trained for 4 frames is asked the same way (its row named by the s
 
 from __future__ import annotations
 
-import dataclasses
 import sys
 
 import torch
@@ -35,8 +34,7 @@ def main(candidate: str, name: str = "range-anchor fine-tune") -> None:
     torch.set_num_threads(2)
     default, grown = load_trained_model(None), load_trained_model(candidate)
     starts = fan_starts(default.representation, WORLDS, HISTORY, first_seed=CONFIRM_SEED)
-    last_only = [dataclasses.replace(s, history=s.history[-1:]) for s in starts]
-    rows = {"embedded default, as served (history 1)": counterfactual_accuracy(default, starts=last_only, history=1),
+    rows = {"embedded default, as served (history 1)": counterfactual_accuracy(default, starts=starts, history=1),
             f"{name}, history 4": counterfactual_accuracy(grown, starts=starts, history=HISTORY)}
     for row, trained in zip(rows.values(), (default, grown)):
         row["train_steps"] = trained.training.get("step")
