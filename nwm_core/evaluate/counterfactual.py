@@ -31,6 +31,7 @@ from typing import Callable
 import cv2
 import numpy as np
 import torch
+from tqdm import tqdm
 
 from nwm_core.data.splits import COUNTERFACTUAL_SEED
 from nwm_core.data.synth.generate import render_along, synthetic_run
@@ -312,7 +313,7 @@ def counterfactual(trained, real_sets: list[EvalSet], worlds: int, euler_steps: 
                             "ties": "count as wrong",
                             "chance": {"fan": 1 / len(FAN), "pair": 0.5},
                             "fan": [vars(a) for a in FAN]}, "fan": {}, "mirror": {}}
-    for h in horizons:
+    for h in tqdm(horizons, desc="counterfactual fan", unit="horizon"):
         scores = {"model": score_fan(starts, predict, representation, h),
                   "copy_last": score_fan(starts, copy_last, representation, h)}
         section["fan"][f"{h:g}s"] = summarise_fan(starts, scores, h)
@@ -320,7 +321,7 @@ def counterfactual(trained, real_sets: list[EvalSet], worlds: int, euler_steps: 
             shown = [i for i, s in enumerate(starts) if i == 0 or s.episode != starts[i - 1].episode][:2]
             save_fan_picture([starts[i] for i in shown], scores["model"].images[shown], h,
                              out / f"counterfactual_{h:g}s.png")
-    for eval_set in real_sets:
+    for eval_set in tqdm(real_sets, desc="mirror test", unit="dataset"):
         section["mirror"][eval_set.name] = {f"{h:g}s": mirror_test(eval_set, predict, representation, history, h,
                                                                    limit, seed) for h in horizons}
     section["seconds"] = round(time.perf_counter() - started, 1)

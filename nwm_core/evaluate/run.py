@@ -12,6 +12,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 import torch
+from tqdm import tqdm
 
 from nwm_core.data.trajectory import STEP_SECONDS
 from nwm_core.evaluate.metrics import all_metrics
@@ -57,7 +58,7 @@ def evaluate_model(trained, eval_sets: list[EvalSet], horizons: list[float], sam
     for eval_set in eval_sets:
         anchors = choose_anchors(eval_set, history, sorted(set(steps_of.values())), samples, seed)
         run.skipped[eval_set.name] = {h: anchors.skipped[steps_of[h]] for h in horizons}
-        for h in horizons:
+        for h in tqdm(horizons, desc=f"eval {eval_set.name}", unit="horizon"):
             k = steps_of[h]
             if not anchors.chosen[k]:
                 continue
