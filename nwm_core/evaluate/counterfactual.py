@@ -100,7 +100,9 @@ def fan_starts(representation, worlds: int, history: int, horizons=HORIZONS, per
                camera: Camera = Camera(), first_seed: int = COUNTERFACTUAL_SEED) -> list[FanStart]:
     """Up to `per_world` starts per world, at seeded path indices where every fan action is collision free.
 
-    A truth from inside a box is no view the robot could reach, so such starts are skipped.
+    A truth from inside a box is no view the robot could reach, so such starts are skipped. The indices
+    drawn depend on `history` (a start needs that many frames), so models that read different histories
+    are compared on starts drawn for the longest, the others reading their last frames (`accuracy_scores`).
     """
     starts = []
     for seed_ in range(first_seed, first_seed + worlds):
