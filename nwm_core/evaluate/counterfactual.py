@@ -377,12 +377,11 @@ def accuracy_summary(settings: dict, starts: list[FanStart], scores: dict[float,
 def paired_gain(candidate: dict[float, FanScores], baseline: dict[float, FanScores]) -> dict:
     """Candidate minus baseline per start, on the same starts and noise, worlds resampled together: the
     interval of a difference, narrower and more honest than comparing two separate intervals."""
-    gains = {}
+    gains, pairs = {}, list(PAIRS.values())
     for h, c in candidate.items():
         b = baseline[h]
         if not np.array_equal(c.episodes, b.episodes):
             raise ValueError("a paired gain needs both predictors scored on the same starts")
-        pairs = list(PAIRS.values())
         pooled = [np.concatenate([_pair_correct(s.cross, i, j) for i, j in pairs], axis=1) for s in (c, b)]
         gains[f"{h:g}s"] = {"pair_accuracy": _per_sample(pooled[0] - pooled[1], c.episodes),
                             "fan_accuracy": _per_sample(_fan_correct(c.cross) - _fan_correct(b.cross), c.episodes),

@@ -66,11 +66,12 @@ def tune_serving(trained, seed: int = 42, tolerance: float = 0.02, limit: int = 
     """(serving dict, the measurements behind it, including the seconds it took); `history` fixes the
     served history instead of choosing it."""
     started = time.perf_counter()
-    model, train_history = trained.model, history or trained.training.get("arguments", {}).get("history", 4)
+    train_history = trained.training.get("arguments", {}).get("history", 4)
+    model, tuned_at = trained.model, history or train_history  # the history Euler and hide_unseen are chosen at
     eval_set = load_eval_sets([HELD_OUT_SYNTHETIC], trained.representation)[0]
     choices = (history,) if history else HISTORY_CHOICES
     starts = {h: fan_starts(trained.representation, TUNING_WORLDS, h, seed=seed, first_seed=SERVING_SEED)
-              for h in sorted({train_history, *choices})}
+              for h in sorted({tuned_at, *choices})}
 
     def measure(euler: int, history: int, hide_unseen: bool = False) -> dict:
         fan = counterfactual_accuracy(trained, TUNING_WORLDS, euler_steps=euler, history=history, seed=seed,
@@ -81,15 +82,15 @@ def tune_serving(trained, seed: int = 42, tolerance: float = 0.02, limit: int = 
                 "sharpness": float(np.mean([c["sharpness"] for c in cells])),
                 "latent_cos": _latent_distance(model, eval_set, history, euler, limit, seed, hide_unseen)}
 
-    euler = {e: {**measure(e, train_history), "query_ms_32_candidates": query_ms(model, train_history, e)}
+    euler = {e: {**measure(e, tuned_at), "query_ms_32_candidates": query_ms(model, tuned_at, e)}
              for e in EULER_CHOICES}
     best = max(v["pair_accuracy"] for v in euler.values())
     steps = min(e for e, v in euler.items() if v["pair_accuracy"] >= best - tolerance)
     shown = {k: v for k, v in euler[steps].items() if k != "query_ms_32_candidates"}
-    unseen = {"predicted": shown, "hidden": measure(steps, train_history, hide_unseen=True)}
+    unseen = {"predicted": shown, "hidden": measure(steps, tuned_at, hide_unseen=True)}
     hide = unseen["hidden"]["pair_accuracy"] > unseen["predicted"]["pair_accuracy"] + tolerance
-    chosen = unseen["hidden" if hide else "predicted"]  # the training history, already measured as served
-    by_history = {h: chosen if h == train_history else measure(steps, h, hide) for h in choices}
+    chosen = unseen["hidden" if hide else "predicted"]  # the tuned-at history, already measured as served
+    by_history = {h: chosen if h == tuned_at else measure(steps, h, hide) for h in choices}
     best_h = max(v["pair_accuracy"] for v in by_history.values())
     frames = min(h for h, v in by_history.items() if v["pair_accuracy"] >= best_h - tolerance)
     measurement = {"data": {"fan_worlds": [SERVING_SEED, SERVING_SEED + TUNING_WORLDS - 1],
@@ -100,7 +101,7 @@ def tune_serving(trained, seed: int = 42, tolerance: float = 0.02, limit: int = 
                            f"it gains more than {tolerance} there, then "
                            + (f"history {history}, fixed by the caller" if history else
                               f"the shortest history within {tolerance} with the unseen columns as chosen"),
-                   "train_history": trained.training.get("arguments", {}).get("history", 4),
+                   "train_history": train_history,
                    "euler_steps": euler, "history_frames_at_chosen_steps": by_history, "unseen_columns": unseen,
                    "seconds": round(time.perf_counter() - started, 1)}
     return {**trained.serving, "euler_steps": steps, "history_frames": frames, "hide_unseen": hide}, measurement
