@@ -70,7 +70,7 @@ def gain_table(gains: dict[str, dict], baseline: str) -> str:
 def run(args: argparse.Namespace) -> int:
     torch.set_num_threads(args.threads)
     models = [load_trained_model(checkpoint) for checkpoint in args.checkpoint or [None]]
-    if len({(m.representation_name, m.representation.channels) for m in models}) > 1:
+    if len({m.representation_name for m in models}) > 1:
         raise CheckpointError("action-eval compares checkpoints on one representation; these use "
                               + ", ".join(sorted({m.representation_name for m in models})))
     histories = [args.history or m.serving["history_frames"] for m in models]

@@ -73,14 +73,14 @@ def tune_serving(trained, seed: int = 42, tolerance: float = 0.02, limit: int = 
     starts = {h: fan_starts(trained.representation, TUNING_WORLDS, h, seed=seed, first_seed=SERVING_SEED)
               for h in sorted({tuned_at, *choices})}
 
-    def measure(euler: int, history: int, hide_unseen: bool = False) -> dict:
-        fan = counterfactual_accuracy(trained, TUNING_WORLDS, euler_steps=euler, history=history, seed=seed,
-                                      first_seed=SERVING_SEED, starts=starts[history], hide_unseen=hide_unseen)
+    def measure(euler: int, length: int, hide_unseen: bool = False) -> dict:
+        fan = counterfactual_accuracy(trained, TUNING_WORLDS, euler_steps=euler, history=length, seed=seed,
+                                      first_seed=SERVING_SEED, starts=starts[length], hide_unseen=hide_unseen)
         cells = [fan[f"{h:g}s"] for h in (1.0, 2.0)]
         return {"pair_accuracy": float(np.mean([c["pair_accuracy"]["mean"] for c in cells])),
                 "fan_accuracy": float(np.mean([c["fan_accuracy"]["mean"] for c in cells])),
                 "sharpness": float(np.mean([c["sharpness"] for c in cells])),
-                "latent_cos": _latent_distance(model, eval_set, history, euler, limit, seed, hide_unseen)}
+                "latent_cos": _latent_distance(model, eval_set, length, euler, limit, seed, hide_unseen)}
 
     euler = {e: {**measure(e, tuned_at), "query_ms_32_candidates": query_ms(model, tuned_at, e)}
              for e in EULER_CHOICES}
