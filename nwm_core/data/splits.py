@@ -11,6 +11,7 @@ from __future__ import annotations
 from pathlib import Path
 from typing import Sequence
 
+from nwm_core.errors import NwmError
 from nwm_core.data.gnm import GNM_RATE_HZ, rate_suffix
 
 SHARED_DATA = Path(__file__).resolve().parents[2].parent / "shared" / "data"
@@ -37,6 +38,14 @@ NAV_TUNING_SEED = 950_000  # `nwm nav-eval --split tuning`: choosing the closed-
 PLAN_TUNING_SEED = 960_000  # `nwm plan-eval --split tuning`: choosing the open-loop planner's settings
 CONFIRM_SEED = 970_000  # confirming, on worlds no choice has seen, a setting found on the tuning worlds
 ADOPTION_SEED = 980_000  # `nwm action-eval --split adoption`: a candidate default's paired test, read once each
+ADOPTION_ROUND_WORLDS, ADOPTION_ROUNDS = 1_000, 20  # each candidate its own round of worlds (`adoption_seed`)
+
+
+def adoption_seed(round_: int) -> int:
+    """First seed of adoption round `round_`: worlds no earlier candidate was judged on (round 0 decided stage 2)."""
+    if not 0 <= round_ < ADOPTION_ROUNDS:
+        raise NwmError(f"adoption round {round_} is outside 0-{ADOPTION_ROUNDS - 1}, the rounds kept for adoption")
+    return ADOPTION_SEED + round_ * ADOPTION_ROUND_WORLDS
 
 
 def synth_source(count: int, first_seed: int, steps: int) -> str:

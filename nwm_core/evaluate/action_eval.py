@@ -4,9 +4,10 @@
 
 Model choices (ablations, serving settings) are made on the `tuning` worlds (`splits.SERVING_SEED`);
 the `test` worlds (`splits.COUNTERFACTUAL_SEED`) are for the final report only, as `nwm eval` uses them,
-and the `adoption` worlds (`splits.ADOPTION_SEED`) decide once whether a candidate replaces the default.
-Every checkpoint sees the same starts (drawn for the longest history any of them reads; the others read
-their last frames) and the same flow noise, so each one after the first also gets its paired gain over
+and the `adoption` worlds (`splits.adoption_seed`, a round of its own per candidate) decide once whether
+a candidate replaces the default. Every checkpoint sees the same starts (drawn for the longest history
+any of them reads, and on the test worlds for at least `TEST_START_HISTORY` as in `nwm eval`; the others
+read their last frames) and the same flow noise, so each one after the first also gets its paired gain over
 the first: per-start differences, worlds resampled together.
 """
 
@@ -18,20 +19,21 @@ from pathlib import Path
 
 import torch
 
-from nwm_core.data.splits import ADOPTION_SEED, COUNTERFACTUAL_SEED, SERVING_SEED
-from nwm_core.errors import CheckpointError
-from nwm_core.evaluate.counterfactual import HORIZONS, PAIRS, accuracy_scores, accuracy_summary, fan_starts, paired_gain
+from nwm_core.data.splits import COUNTERFACTUAL_SEED, SERVING_SEED, adoption_seed
+from nwm_core.errors import CheckpointError, NwmError
+from nwm_core.evaluate.counterfactual import (HORIZONS, PAIRS, TEST_START_HISTORY, accuracy_scores, accuracy_summary,
+                                             fan_starts, paired_gain)
 from nwm_core.evaluate.report import _fmt
 from nwm_core.trained_model import describe, load_trained_model
 
-SPLITS = {"tuning": SERVING_SEED, "test": COUNTERFACTUAL_SEED, "adoption": ADOPTION_SEED}
+SPLITS = ("tuning", "test", "adoption")
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--checkpoint", action="append",
                         help="world-model checkpoint, repeatable (default: the embedded one)")
-    parser.add_argument("--split", choices=sorted(SPLITS), default="tuning",
-                        help="which held-out worlds (default: tuning)")
+    parser.add_argument("--split", choices=SPLITS, default="tuning", help="which held-out worlds (default: tuning)")
+    parser.add_argument("--round", type=int, help="adoption round: each candidate default is judged on its own")
     parser.add_argument("--worlds", type=int, default=24)
     parser.add_argument("--euler-steps", type=int, help="default: each checkpoint's serving value")
     parser.add_argument("--history", type=int, help="history frames (default: each checkpoint's serving value)")
@@ -67,31 +69,41 @@ def gain_table(gains: dict[str, dict], baseline: str) -> str:
     return "\n".join(lines) + "\n"
 
 
+def first_world_seed(split: str, round_: int | None) -> int:
+    if split == "adoption":
+        return adoption_seed(round_ or 0)
+    if round_ is not None:
+        raise NwmError(f"--round picks adoption worlds; the {split} worlds have no rounds")
+    return {"tuning": SERVING_SEED, "test": COUNTERFACTUAL_SEED}[split]
+
+
 def run(args: argparse.Namespace) -> int:
     torch.set_num_threads(args.threads)
+    first_seed = first_world_seed(args.split, args.round)
     models = [load_trained_model(checkpoint) for checkpoint in args.checkpoint or [None]]
     if len({m.representation_name for m in models}) > 1:
         raise CheckpointError("action-eval compares checkpoints on one representation; these use "
                               + ", ".join(sorted({m.representation_name for m in models})))
     histories = [args.history or m.serving["history_frames"] for m in models]
-    starts = fan_starts(models[0].representation, args.worlds, max(histories), seed=args.seed,
-                        first_seed=SPLITS[args.split])
+    start_history = max(histories + ([TEST_START_HISTORY] if args.split == "test" else []))
+    starts = fan_starts(models[0].representation, args.worlds, start_history, seed=args.seed, first_seed=first_seed)
     results, gains, first = {}, {}, None
     for trained, history in zip(models, histories):
         print(f"action-eval {describe(trained)}", flush=True)
         settings, read, scores = accuracy_scores(trained, args.worlds, euler_steps=args.euler_steps, history=history,
-                                                 seed=args.seed, first_seed=SPLITS[args.split], starts=starts,
+                                                 seed=args.seed, first_seed=first_seed, starts=starts,
                                                  hide_unseen=args.hide_unseen)
         name = Path(trained.source).stem if Path(trained.source).stem not in results else trained.source
         results[name] = {**accuracy_summary(settings, read, scores), "split": args.split,
-                         "train_steps": trained.training.get("step")}
+                         "start_history": start_history, "train_steps": trained.training.get("step")}
         if first is None:
             first = name, scores
         else:
             gains[name] = results[name]["gain_over_first"] = paired_gain(scores, first[1])
-    text = (f"Counterfactual action accuracy on the {args.split} worlds (seeds {SPLITS[args.split]}+, {args.worlds} "
-            f"worlds, {len(starts)} starts); pair accuracy pools the four mirrored pairs, per-pair columns name the "
-            f"left action (yaw rate deg/s); chance: pair 0.5, fan 0.1; 95% world-bootstrap intervals.\n\n"
+    text = (f"Counterfactual action accuracy on the {args.split} worlds (seeds {first_seed}+, {args.worlds} "
+            f"worlds, {len(starts)} starts drawn for {start_history} history frames); pair accuracy pools the four "
+            f"mirrored pairs, per-pair columns name the left action (yaw rate deg/s); chance: pair 0.5, fan 0.1; 95% "
+            f"world-bootstrap intervals.\n\n"
             + table(results))
     if gains:
         text += ("\nPaired gain (each checkpoint minus the first, per start on the same starts and noise; 95% "

@@ -14,7 +14,7 @@ import torch
 
 from nwm_core.data.splits import eval_sources
 from nwm_core.evaluate.cost import serving_cost
-from nwm_core.evaluate.counterfactual import counterfactual, counterfactual_markdown
+from nwm_core.evaluate.counterfactual import TEST_START_HISTORY, TEST_WORLDS, counterfactual, counterfactual_markdown
 from nwm_core.evaluate.protocol import load_eval_sets
 from nwm_core.evaluate.report import label, markdown, save_grids, summarise
 from nwm_core.evaluate.run import evaluate_model
@@ -46,8 +46,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                         help="run the cached queries through the compiled path (`serving.compiled`, as the node's "
                         "compile_candidates does), compiling each query shape when it first comes")
     parser.add_argument("--grid-rows", type=int, default=4)
-    parser.add_argument("--counterfactual-worlds", type=int, default=24,
-                        help="held-out synthetic worlds for the action fan; "
+    parser.add_argument("--counterfactual-worlds", type=int, default=TEST_WORLDS,
+                        help="held-out synthetic worlds for the action fan, starts drawn for "
+                        f"{TEST_START_HISTORY} history frames whatever the model serves; "
                         "the real mirror test runs beside it (0: neither)")
     parser.add_argument("--out", type=Path, default=Path("docs/results/default"), help="output folder")
 

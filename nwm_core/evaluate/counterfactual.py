@@ -17,7 +17,9 @@ A second reading scores only the columns the last frame still shows after each a
 content the history showed, so a prediction that fills new columns with anything familiar leans
 toward the mirrored truth there whatever it knows about the action; at +-64 degrees that is most
 of the view. The seen reading asks only what the history can vouch for.
-The worlds are `splits.COUNTERFACTUAL_SEED` onwards, a range no training or tuning draws from.
+The worlds are `splits.COUNTERFACTUAL_SEED` onwards, a range no training or tuning draws from. Their
+starts are drawn for `TEST_START_HISTORY` frames whatever a model serves, so every model is reported
+on the same starts.
 """
 
 from __future__ import annotations
@@ -51,6 +53,7 @@ from nwm_core.representation.base import centre_square
 
 PATH_STEPS = 48  # controller path per world; starts are drawn on it
 HORIZONS = (1.0, 2.0)
+TEST_WORLDS, TEST_START_HISTORY = 96, 8  # `nwm eval`'s fan: at 24 worlds the +-64 deg interval was 0.10 wide
 MIN_TURN_DEGREES = {1.0: 8.0, 2.0: 15.0}  # real mirror test: |dtheta| of the true endpoint at each horizon
 
 # (history (1, H, C, G, G), actions (K, 3), horizon seconds) -> predicted latents (K, C, G, G)
@@ -128,6 +131,13 @@ def fan_starts(representation, worlds: int, history: int, horizons=HORIZONS, per
     if not starts:
         raise DataError(f"no start in {worlds} held-out worlds has every fan action collision free")
     return starts
+
+
+def read_last(starts: list[FanStart], history: int) -> list[FanStart]:
+    """The starts as a model reading `history` frames sees them: the last frames of those they were drawn for."""
+    if len(starts[0].history) < history:
+        raise ValueError(f"starts hold {len(starts[0].history)} history frames, {history} asked for")
+    return [replace(s, history=s.history[-history:]) for s in starts]
 
 
 def model_predictor(model, euler_steps: int, seed: int = 0, hide_unseen: bool = False) -> Predictor:
@@ -309,8 +319,10 @@ def counterfactual(trained, real_sets: list[EvalSet], worlds: int, euler_steps: 
     """The `nwm eval` section: the fan with copy-last beside the model, the real mirror test, PNGs in `out`."""
     started, representation = time.perf_counter(), trained.representation
     predict = model_predictor(trained.model, euler_steps, seed, hide_unseen)
-    starts = fan_starts(representation, worlds, history, horizons, seed=seed)
+    start_history = max(history, TEST_START_HISTORY)
+    starts = read_last(fan_starts(representation, worlds, start_history, horizons, seed=seed), history)
     section = {"settings": {"worlds": worlds, "first_world_seed": COUNTERFACTUAL_SEED, "history": history,
+                            "start_history": start_history,
                             "euler_steps": euler_steps, "hide_unseen": hide_unseen, "seed": seed,
                             "ties": "count as wrong",
                             "chance": {"fan": 1 / len(FAN), "pair": 0.5},
@@ -351,10 +363,8 @@ def accuracy_scores(trained, worlds: int = 24, horizons=HORIZONS, euler_steps: i
     started = time.perf_counter()
     euler_steps, history = euler_steps or trained.serving["euler_steps"], history or trained.serving["history_frames"]
     hide_unseen = trained.serving["hide_unseen"] if hide_unseen is None else hide_unseen
-    starts = starts or fan_starts(trained.representation, worlds, history, horizons, seed=seed, first_seed=first_seed)
-    if len(starts[0].history) < history:
-        raise ValueError(f"starts hold {len(starts[0].history)} history frames, {history} asked for")
-    starts = [replace(s, history=s.history[-history:]) for s in starts]
+    starts = read_last(starts or fan_starts(trained.representation, worlds, history, horizons, seed=seed,
+                                            first_seed=first_seed), history)
     predict = model_predictor(trained.model, euler_steps, seed, hide_unseen)
     scores = {h: score_fan(starts, predict, trained.representation, h) for h in horizons}
     settings = {"worlds": worlds, "first_world_seed": first_seed, "starts": len(starts), "euler_steps": euler_steps,
@@ -394,7 +404,8 @@ def counterfactual_markdown(section: dict) -> str:
     s = section["settings"]
     lines = ["## Counterfactual actions", "",
              f"Synthetic fan: {len(s['fan'])} actions from each start in {s['worlds']} held-out worlds (seeds "
-             f"{s['first_world_seed']}+); each prediction is scored against every action's rendered truth. Chance: fan "
+             f"{s['first_world_seed']}+, starts drawn for {s['start_history']} history frames, the model reading the "
+             f"last {s['history']}); each prediction is scored against every action's rendered truth. Chance: fan "
              f"{s['chance']['fan']:.3f}, pair {s['chance']['pair']:.1f}; ties count as wrong. d = latent distance; "
              "episode (world) bootstrap 95% intervals. Seen columns: the pair test on the columns the last frame "
              "still shows after each action's turn (the rest of a turned view is new).", ""]

@@ -1,5 +1,8 @@
+import pytest
+
 from nwm_core.data import splits
 from nwm_core.data.sources import DataSource
+from nwm_core.errors import NwmError
 
 
 def test_train_and_held_out_names_partition_each_real_dataset(shared_data):
@@ -21,3 +24,12 @@ def test_specs_are_optional_real_sources_and_disjoint_synthetic_seed_ranges():
     seeds = [splits.TRAIN_SEED, splits.SERVING_SEED, splits.EVAL_SEED, splits.COUNTERFACTUAL_SEED, splits.PROBE_SEED,
              splits.NAV_SEED]
     assert seeds == sorted(set(seeds))
+
+
+def test_each_adoption_round_has_worlds_of_its_own_after_every_other_range():
+    firsts = [splits.adoption_seed(r) for r in range(splits.ADOPTION_ROUNDS)]
+    assert firsts[0] == splits.ADOPTION_SEED > splits.CONFIRM_SEED
+    assert all(b - a == splits.ADOPTION_ROUND_WORLDS for a, b in zip(firsts, firsts[1:]))
+    for wrong in (-1, splits.ADOPTION_ROUNDS):
+        with pytest.raises(NwmError, match=f"adoption round {wrong} is outside"):
+            splits.adoption_seed(wrong)

@@ -5,7 +5,8 @@ import json
 import pytest
 
 from nwm_core.cli import main
-from nwm_core.data.splits import ADOPTION_SEED, SERVING_SEED
+from nwm_core.data.splits import ADOPTION_ROUND_WORLDS, ADOPTION_SEED, COUNTERFACTUAL_SEED, SERVING_SEED
+from nwm_core.evaluate.counterfactual import TEST_START_HISTORY
 from nwm_core.model import ModelConfig, WorldModel
 from nwm_core.representation import load_representation
 from nwm_core.trained_model import TrainedModel, load_trained_model
@@ -35,6 +36,7 @@ def test_action_eval_pairs_checkpoints_of_different_histories_on_one_set_of_star
     result = json.loads((tmp_path / "r.json").read_text())
     first, second, again = result["tiny"], result["short"], result[checkpoint]
     assert first["first_world_seed"] == ADOPTION_SEED and (first["history"], second["history"]) == (4, 1)
+    assert first["start_history"] == second["start_history"] == 4
     assert first["starts"] == second["starts"] > 0 and "gain_over_first" not in first
     # the same model on the same starts and noise gains exactly nothing, in every resampling
     assert all(again["gain_over_first"][h][k] == {"mean": 0.0, "low": 0.0, "high": 0.0}
@@ -51,3 +53,18 @@ def test_action_eval_refuses_checkpoints_on_different_representations(checkpoint
     other_path = str(TrainedModel(model, ae, "ae").save(tmp_path / "other"))
     assert main(["action-eval", "--checkpoint", checkpoint, "--checkpoint", other_path]) == 2
     assert "one representation; these use ae, pixel" in capsys.readouterr().err
+
+
+def test_each_adoption_round_reads_its_own_worlds_and_the_test_worlds_fixed_starts(checkpoint, tmp_path, capsys):
+    common = ["action-eval", "--checkpoint", checkpoint, "--worlds", "1", "--euler-steps", "1", "--history", "1"]
+    assert main(common + ["--split", "adoption", "--round", "1", "--json", str(tmp_path / "a.json")]) == 0
+    adoption = json.loads((tmp_path / "a.json").read_text())["tiny"]
+    assert adoption["first_world_seed"] == ADOPTION_SEED + ADOPTION_ROUND_WORLDS and adoption["start_history"] == 1
+    # the test worlds' starts are drawn for TEST_START_HISTORY frames, as `nwm eval` draws them
+    assert main(common + ["--split", "test", "--json", str(tmp_path / "t.json")]) == 0
+    test = json.loads((tmp_path / "t.json").read_text())["tiny"]
+    assert test["first_world_seed"] == COUNTERFACTUAL_SEED
+    assert (test["start_history"], test["history"]) == (TEST_START_HISTORY, 1)
+    capsys.readouterr()
+    assert main(common + ["--split", "tuning", "--round", "1"]) == 2
+    assert "--round picks adoption worlds; the tuning worlds have no rounds" in capsys.readouterr().err

@@ -9,9 +9,11 @@ from nwm_core.data.samples import encode_trajectory
 from nwm_core.data.synth.generate import synthetic_run, synthetic_trajectory
 from nwm_core.data.synth.render import Renderer
 from nwm_core.data.trajectory import compose_pose, mirror_action
-from nwm_core.evaluate.counterfactual import (FAN, LATENT_FOV_DEGREES, PAIRS, copy_last, counterfactual,
-                                              accuracy_scores, counterfactual_markdown, fan_actions, fan_starts,
-                                              mirror_test, paired_gain, score_fan, summarise_fan)
+from nwm_core.evaluate import counterfactual as counterfactual_module
+from nwm_core.evaluate.counterfactual import (FAN, LATENT_FOV_DEGREES, PAIRS, TEST_START_HISTORY, copy_last,
+                                              counterfactual, accuracy_scores, counterfactual_markdown, fan_actions,
+                                              fan_starts, mirror_test, model_predictor, paired_gain, score_fan,
+                                              summarise_fan)
 from nwm_core.ops.warp import seen_columns
 from nwm_core.evaluate.protocol import EvalSet
 from nwm_core.model import ModelConfig, WorldModel
@@ -162,15 +164,37 @@ def test_real_mirror_test_favours_a_predictor_that_knows_the_true_future(real_se
     assert blind["psnr_gain"]["mean"] == 0 and blind["true_wins"]["mean"] == 0  # a tie is not a win
 
 
-def test_the_eval_section_is_json_markdown_and_pictures(real_set, tmp_path):
+def test_the_eval_section_is_json_markdown_and_pictures_on_starts_drawn_for_a_fixed_history(real_set, tmp_path,
+                                                                                            monkeypatch):
     torch.manual_seed(0)
     model = WorldModel(ModelConfig.preset("tiny", latent_channels=48, **TINY)).eval()
     trained = TrainedModel(model, load_representation("pixel"), "pixel")
+    drawn, read = [], []
+
+    def spy_draw(*args, **kwargs):
+        starts = fan_starts(*args, **kwargs)
+        drawn.append(len(starts[0].history))
+        return starts
+
+    def spy_predictor(*args):
+        predict = model_predictor(*args)
+
+        def counted(history, actions, seconds):
+            read.append(history.shape[1])
+            return predict(history, actions, seconds)
+        return counted
+
+    monkeypatch.setattr(counterfactual_module, "fan_starts", spy_draw)
+    monkeypatch.setattr(counterfactual_module, "model_predictor", spy_predictor)
     section = counterfactual(trained, [real_set[0]], worlds=2, euler_steps=1, history=HISTORY, limit=4, out=tmp_path)
     json.dumps(section)
+    # every model is scored on starts drawn for TEST_START_HISTORY frames, reading its own last HISTORY of them
+    assert drawn == [TEST_START_HISTORY] and set(read) == {HISTORY} and TEST_START_HISTORY > HISTORY
+    assert section["settings"]["start_history"] == TEST_START_HISTORY
     fan = section["fan"]["1s"]
     assert fan["copy_last"]["pair_accuracy"]["mean"] == 0.5 and set(fan["model"]["actions"]) == {a.name for a in FAN}
     assert section["mirror"]["tiny_real"]["2s"]["n"] == 4
     text = counterfactual_markdown(section)
     assert "### Fan @2s" in text and "| spin_left/spin_right |" in text and "| tiny_real | 1s | 4 (" in text
+    assert f"starts drawn for {TEST_START_HISTORY} history frames, the model reading the last {HISTORY}" in text
     assert (tmp_path / "counterfactual_1s.png").is_file() and (tmp_path / "counterfactual_2s.png").is_file()
