@@ -6,9 +6,9 @@ Model choices (ablations, serving settings) are made on the `tuning` worlds (`sp
 the `test` worlds (`splits.COUNTERFACTUAL_SEED`) are for the final report only, as `nwm eval` uses them,
 and the `adoption` worlds (`splits.adoption_seed`, a round of its own per candidate) decide once whether
 a candidate replaces the default. Every checkpoint sees the same starts (drawn for the longest history
-any of them reads, and on the test worlds for at least `TEST_START_HISTORY` as in `nwm eval`; the others
-read their last frames) and the same flow noise, so each one after the first also gets its paired gain over
-the first: per-start differences, worlds resampled together.
+any of them reads, and on the test worlds for `counterfactual.history_for_test_starts` of it, as in
+`nwm eval`; the others read their last frames) and the same flow noise, so each one after the first
+also gets its paired gain over the first: per-start differences, worlds resampled together.
 """
 
 from __future__ import annotations
@@ -21,8 +21,8 @@ import torch
 
 from nwm_core.data.splits import COUNTERFACTUAL_SEED, SERVING_SEED, adoption_seed
 from nwm_core.errors import CheckpointError, NwmError
-from nwm_core.evaluate.counterfactual import (HORIZONS, PAIRS, TEST_START_HISTORY, accuracy_scores, accuracy_summary,
-                                             fan_starts, paired_gain)
+from nwm_core.evaluate.counterfactual import (HORIZONS, PAIRS, accuracy_scores, accuracy_summary, fan_starts,
+                                             paired_gain, history_for_test_starts)
 from nwm_core.evaluate.report import _fmt
 from nwm_core.trained_model import describe, load_trained_model
 
@@ -85,7 +85,7 @@ def run(args: argparse.Namespace) -> int:
         raise CheckpointError("action-eval compares checkpoints on one representation; these use "
                               + ", ".join(sorted({m.representation_name for m in models})))
     histories = [args.history or m.serving["history_frames"] for m in models]
-    start_history = max(histories + ([TEST_START_HISTORY] if args.split == "test" else []))
+    start_history = history_for_test_starts(max(histories)) if args.split == "test" else max(histories)
     starts = fan_starts(models[0].representation, args.worlds, start_history, seed=args.seed, first_seed=first_seed)
     results, gains, first = {}, {}, None
     for trained, history in zip(models, histories):

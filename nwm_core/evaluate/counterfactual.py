@@ -133,6 +133,11 @@ def fan_starts(representation, worlds: int, history: int, horizons=HORIZONS, per
     return starts
 
 
+def history_for_test_starts(history: int) -> int:
+    """Frames the test worlds' starts are drawn for: fixed, so models of different histories share starts."""
+    return max(history, TEST_START_HISTORY)
+
+
 def read_last(starts: list[FanStart], history: int) -> list[FanStart]:
     """The starts as a model reading `history` frames sees them: the last frames of those they were drawn for."""
     if len(starts[0].history) < history:
@@ -319,7 +324,7 @@ def counterfactual(trained, real_sets: list[EvalSet], worlds: int, euler_steps: 
     """The `nwm eval` section: the fan with copy-last beside the model, the real mirror test, PNGs in `out`."""
     started, representation = time.perf_counter(), trained.representation
     predict = model_predictor(trained.model, euler_steps, seed, hide_unseen)
-    start_history = max(history, TEST_START_HISTORY)
+    start_history = history_for_test_starts(history)
     starts = read_last(fan_starts(representation, worlds, start_history, horizons, seed=seed), history)
     section = {"settings": {"worlds": worlds, "first_world_seed": COUNTERFACTUAL_SEED, "history": history,
                             "start_history": start_history,

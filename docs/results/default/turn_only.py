@@ -15,8 +15,8 @@ from __future__ import annotations
 
 import torch
 
-from nwm_core.evaluate.counterfactual import (TEST_START_HISTORY, TEST_WORLDS, copy_last, fan_starts,
-                                              model_predictor, pair_table, read_last, score_fan)
+from nwm_core.evaluate.counterfactual import (TEST_WORLDS, copy_last, fan_starts, model_predictor, pair_table,
+                                              read_last, score_fan, history_for_test_starts)
 from nwm_core.ops.warp import yaw_warp_latent, yaw_warp_matrix
 from nwm_core.trained_model import load_trained_model
 
@@ -34,12 +34,13 @@ def turn_only(fov_degrees: float):
 def main() -> None:
     trained = load_trained_model(None)
     history = trained.serving["history_frames"]
-    starts = read_last(fan_starts(trained.representation, TEST_WORLDS, TEST_START_HISTORY, HORIZONS), history)
+    start_history = history_for_test_starts(history)
+    starts = read_last(fan_starts(trained.representation, TEST_WORLDS, start_history, HORIZONS), history)
     predictors = {"model": model_predictor(trained.model, trained.serving["euler_steps"],
                                            hide_unseen=trained.serving["hide_unseen"]),
                   "turn-only": turn_only(trained.model.cfg.fov_degrees), "copy-last": copy_last}
     print(f"Pair accuracy on {len(starts)} starts in {TEST_WORLDS} held-out worlds (drawn for "
-          f"{TEST_START_HISTORY} history frames; the model, as served, reads {history}); "
+          f"{start_history} history frames; the model, as served, reads {history}); "
           "95% world-bootstrap intervals.\n")
     print(pair_table({h: {name: score_fan(starts, p, trained.representation, h, image_metrics=False)
                           for name, p in predictors.items()} for h in HORIZONS}))
