@@ -21,6 +21,7 @@ import torch.nn.functional as F
 
 from nwm_core.cache import HistoryCache
 from nwm_core.errors import Interrupted
+from nwm_core.ops.warp import seen_fraction
 
 
 def flow_matching_loss(
@@ -32,11 +33,15 @@ def flow_matching_loss(
     generator: torch.Generator | None = None,
     repa_target: torch.Tensor | None = None,
     repa_weight: float = 0.5,
+    unseen_weight: float = 1.0,
 ) -> torch.Tensor:
     """Mean velocity error on z0 (B, C, G, G) given history (B, H, C, G, G), action (B, 3), horizon (B,).
 
     With `repa_target` (B, repa_dim, G, G), the normalised clean visual feature, the iREPA
     alignment 1 - cos(projection, target) per token is added with `repa_weight`.
+    `unseen_weight` < 1 weighs the columns the action's turn brings into view that much less (boundary
+    columns in proportion): what the history never showed is a guess, hidden at serving, and at a large
+    turn it would otherwise be most of the loss of the few columns that the action decides.
     """
     z0 = z0 - model.origin(history[:, -1], action)
     noise = torch.randn(z0.shape, generator=generator, device=z0.device, dtype=z0.dtype)
@@ -44,10 +49,19 @@ def flow_matching_loss(
     z_t = (1 - t[:, None, None, None]) * z0 + t[:, None, None, None] * noise
     cache = model.build_cache(history)
     if repa_target is None:
-        return F.mse_loss(model.velocity(z_t, t, action, horizon, cache), noise - z0)
+        return _velocity_error(model, model.velocity(z_t, t, action, horizon, cache), noise - z0, action, unseen_weight)
     v, projection = model.velocity(z_t, t, action, horizon, cache, return_repa=True)
     alignment = 1 - F.cosine_similarity(projection, repa_target, dim=1).mean()
-    return F.mse_loss(v, noise - z0) + repa_weight * alignment
+    return _velocity_error(model, v, noise - z0, action, unseen_weight) + repa_weight * alignment
+
+
+def _velocity_error(model, v: torch.Tensor, target: torch.Tensor, action: torch.Tensor, unseen_weight: float):
+    """Mean squared error over (B, C, G, G); a column weighs 1 where seen before the turn, `unseen_weight` where new."""
+    if unseen_weight == 1.0:
+        return F.mse_loss(v, target)
+    seen = seen_fraction(action[:, 2], model.cfg.grid, model.cfg.fov_degrees).to(v.dtype)  # (B, G)
+    weight = (seen + unseen_weight * (1 - seen))[:, None, None, :]  # (B, 1, 1, G)
+    return ((v - target).square() * weight).mean() / weight.mean()
 
 
 @torch.no_grad()

@@ -57,8 +57,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                        ("counterfactual-per-anchor", int), ("counterfactual-weight", int),
                        ("counterfactual-max-yaw-rate", float), ("batch-size", int), ("steps", int), ("stop-at", int),
                        ("minutes", float), ("lr", float), ("final-lr", float), ("weight-decay", float),
-                       ("ema-decay", float), ("seed", int), ("repa-weight", float), ("checkpoint-every", int),
-                       ("log-every", int), ("threads", int)):
+                       ("ema-decay", float), ("seed", int), ("repa-weight", float), ("unseen-weight", float),
+                       ("checkpoint-every", int), ("log-every", int), ("threads", int)):
         parser.add_argument(f"--{name}", type=kind)
     parser.add_argument("--set", action="append", dest="overrides", metavar="FIELD=VALUE",
                         help="ModelConfig field over the preset, repeatable (e.g. --set width=64)")

@@ -340,6 +340,33 @@ def test_a_warp_residual_model_learns_the_target_less_the_turned_last_frame():
     assert not torch.isclose(losses[2], losses[1])
 
 
+def test_unseen_weight_discounts_only_the_columns_a_turn_brings_into_view(monkeypatch):
+    model = make_model("cached_linear", anchor="yaw_warp")
+    history, (_, _, _, h) = latents(2, 2), queries(2)
+    a = torch.tensor([[1.0, 0.3, 1.1], [1.0, -0.3, -1.1]])  # +-63 degrees: most columns new
+    new = yaw_warp_matrix(a[:, 2], 16, model.cfg.fov_degrees).sum(-1) == 0  # (2, G) columns never seen
+    z0 = latents(2, seed=9)
+    changed = z0 + 5 * new[:, None, None, :]  # a different target, in the new columns only
+
+    def loss(target, weight, action=a):
+        return flow_matching_loss(model, target, history, action, h, torch.Generator().manual_seed(0),
+                                  unseen_weight=weight)
+
+    with torch.no_grad():
+        torch.testing.assert_close(loss(z0, 1.0), flow_matching_loss(model, z0, history, a, h,
+                                                                     torch.Generator().manual_seed(0)))
+        assert loss(changed, 1.0) > loss(z0, 1.0) + 1
+        still = torch.tensor([[1.0, 0.0, 0.0], [0.0, 0.0, 0.0]])  # nothing turns: every weight 1
+        torch.testing.assert_close(loss(z0, 0.2, still), loss(z0, 1.0, still))
+        # with a velocity that ignores its input, only the weighting separates the targets
+        monkeypatch.setattr(model, "velocity", lambda x_t, *args, **kwargs: torch.zeros_like(x_t))
+        torch.testing.assert_close(loss(z0, 0.0), loss(changed, 0.0))  # the new columns carry no weight
+        noise = torch.randn(z0.shape, generator=torch.Generator().manual_seed(0))  # the loss's first draw
+        seen = yaw_warp_matrix(a[:, 2], 16, model.cfg.fov_degrees).sum(-1)  # (2, G)
+        weight = (seen + 0.2 * (1 - seen))[:, None, None, :].expand_as(z0)
+        torch.testing.assert_close(loss(changed, 0.2), ((noise - changed).square() * weight).sum() / weight.sum())
+
+
 @torch.no_grad()
 def test_hide_unseen_sets_the_columns_a_turn_brings_into_view_to_the_mean_and_keeps_the_rest():
     model = make_model("cached_linear")
