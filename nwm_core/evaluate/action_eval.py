@@ -21,12 +21,13 @@ import torch
 
 from nwm_core.data.splits import COUNTERFACTUAL_SEED, SERVING_SEED, adoption_seed
 from nwm_core.errors import CheckpointError, NwmError
-from nwm_core.evaluate.counterfactual import (HORIZONS, PAIRS, accuracy_scores, accuracy_summary, fan_starts,
-                                             paired_gain, history_for_test_starts)
+from nwm_core.evaluate.counterfactual import (HORIZONS, PAIRS, TEST_WORLDS, accuracy_scores, accuracy_summary,
+                                             fan_starts, paired_gain, history_for_test_starts)
 from nwm_core.evaluate.report import _fmt
 from nwm_core.trained_model import describe, load_trained_model
 
 SPLITS = ("tuning", "test", "adoption")
+TUNING_WORLDS = 24  # what `tune-serving` and the ablations chose on; test and adoption read `TEST_WORLDS`
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
@@ -34,7 +35,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                         help="world-model checkpoint, repeatable (default: the embedded one)")
     parser.add_argument("--split", choices=SPLITS, default="tuning", help="which held-out worlds (default: tuning)")
     parser.add_argument("--round", type=int, help="adoption round: each candidate default is judged on its own")
-    parser.add_argument("--worlds", type=int, default=24)
+    parser.add_argument("--worlds", type=int,
+                        help=f"how many worlds (default: {TUNING_WORLDS} tuning, {TEST_WORLDS} test or adoption, "
+                             "the protocol the reported figures use)")
     parser.add_argument("--euler-steps", type=int, help="default: each checkpoint's serving value")
     parser.add_argument("--history", type=int, help="history frames (default: each checkpoint's serving value)")
     parser.add_argument("--hide-unseen", action=argparse.BooleanOptionalAction, default=None,
@@ -77,9 +80,19 @@ def first_world_seed(split: str, round_: int | None) -> int:
     return {"tuning": SERVING_SEED, "test": COUNTERFACTUAL_SEED}[split]
 
 
+def world_count(split: str, given: int | None) -> int:
+    """The worlds asked for, else the split's protocol: a held-out figure is quoted on `TEST_WORLDS`."""
+    if given is not None:
+        if given < 1:
+            raise NwmError(f"--worlds must be at least 1, got {given}")
+        return given
+    return TUNING_WORLDS if split == "tuning" else TEST_WORLDS
+
+
 def run(args: argparse.Namespace) -> int:
     torch.set_num_threads(args.threads)
     first_seed = first_world_seed(args.split, args.round)
+    args.worlds = world_count(args.split, args.worlds)
     models = [load_trained_model(checkpoint) for checkpoint in args.checkpoint or [None]]
     if len({m.representation_name for m in models}) > 1:
         raise CheckpointError("action-eval compares checkpoints on one representation; these use "

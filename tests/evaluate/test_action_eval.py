@@ -6,7 +6,8 @@ import pytest
 
 from nwm_core.cli import main
 from nwm_core.data.splits import ADOPTION_ROUND_WORLDS, ADOPTION_SEED, COUNTERFACTUAL_SEED, SERVING_SEED
-from nwm_core.evaluate.counterfactual import TEST_START_HISTORY
+from nwm_core.evaluate.action_eval import world_count
+from nwm_core.evaluate.counterfactual import TEST_START_HISTORY, TEST_WORLDS
 from nwm_core.model import ModelConfig, WorldModel
 from nwm_core.representation import load_representation
 from nwm_core.trained_model import TrainedModel, load_trained_model
@@ -68,3 +69,10 @@ def test_each_adoption_round_reads_its_own_worlds_and_the_test_worlds_fixed_star
     capsys.readouterr()
     assert main(common + ["--split", "tuning", "--round", "1"]) == 2
     assert "--round picks adoption worlds; the tuning worlds have no rounds" in capsys.readouterr().err
+
+
+def test_held_out_splits_default_to_the_protocols_worlds_and_a_count_below_one_is_refused(capsys):
+    assert [world_count(split, None) for split in ("tuning", "test", "adoption")] == [24, TEST_WORLDS, TEST_WORLDS]
+    assert world_count("test", 3) == 3
+    assert main(["action-eval", "--worlds", "0"]) == 2
+    assert "--worlds must be at least 1, got 0" in capsys.readouterr().err
