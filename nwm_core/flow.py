@@ -34,6 +34,7 @@ def flow_matching_loss(
     repa_target: torch.Tensor | None = None,
     repa_weight: float = 0.5,
     unseen_weight: float = 1.0,
+    balance_turns: bool = False,
 ) -> torch.Tensor:
     """Mean velocity error on z0 (B, C, G, G) given history (B, H, C, G, G), action (B, 3), horizon (B,).
 
@@ -42,6 +43,8 @@ def flow_matching_loss(
     `unseen_weight` < 1 weighs the columns the action's turn brings into view that much less (boundary
     columns in proportion): what the history never showed is a guess, hidden at serving, and at a large
     turn it would otherwise be most of the loss of the few columns that the action decides.
+    `balance_turns` normalises each sample by its own column weight, not the batch's, so a large turn's few
+    seen columns count as much as a straight sample's whole view.
     """
     z0 = z0 - model.origin(history[:, -1], action)
     noise = torch.randn(z0.shape, generator=generator, device=z0.device, dtype=z0.dtype)
@@ -49,19 +52,24 @@ def flow_matching_loss(
     z_t = (1 - t[:, None, None, None]) * z0 + t[:, None, None, None] * noise
     cache = model.build_cache(history)
     if repa_target is None:
-        return _velocity_error(model, model.velocity(z_t, t, action, horizon, cache), noise - z0, action, unseen_weight)
+        v = model.velocity(z_t, t, action, horizon, cache)
+        return _velocity_error(model, v, noise - z0, action, unseen_weight, balance_turns)
     v, projection = model.velocity(z_t, t, action, horizon, cache, return_repa=True)
     alignment = 1 - F.cosine_similarity(projection, repa_target, dim=1).mean()
-    return _velocity_error(model, v, noise - z0, action, unseen_weight) + repa_weight * alignment
+    return _velocity_error(model, v, noise - z0, action, unseen_weight, balance_turns) + repa_weight * alignment
 
 
-def _velocity_error(model, v: torch.Tensor, target: torch.Tensor, action: torch.Tensor, unseen_weight: float):
+def _velocity_error(model, v: torch.Tensor, target: torch.Tensor, action: torch.Tensor, unseen_weight: float,
+                    balance_turns: bool):
     """Mean squared error over (B, C, G, G); a column weighs 1 where seen before the turn, `unseen_weight` where new."""
     if unseen_weight == 1.0:
         return F.mse_loss(v, target)
     seen = seen_fraction(action[:, 2], model.cfg.grid, model.cfg.fov_degrees).to(v.dtype)  # (B, G)
     weight = (seen + unseen_weight * (1 - seen))[:, None, None, :]  # (B, 1, 1, G)
-    return ((v - target).square() * weight).mean() / weight.mean()
+    error = (v - target).square() * weight
+    if balance_turns:  # each sample's weighted mean, then the batch's
+        return (error.mean(dim=(1, 2, 3)) / weight.mean(dim=(1, 2, 3))).mean()
+    return error.mean() / weight.mean()
 
 
 @torch.no_grad()

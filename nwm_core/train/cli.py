@@ -71,6 +71,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--bf16", action=argparse.BooleanOptionalAction, default=None,
                         help="bfloat16 autocast where the hardware has it (AMX or AVX512-BF16; on by itself on "
                         "CUDA): a tiny-preset step is 1.1-1.2x faster on AMX; elsewhere the run stays float32")
+    parser.add_argument("--balance-turns", action="store_true", default=None,
+                        help="with --unseen-weight below 1, normalise the column weights per sample, so a large "
+                             "turn's few seen columns count as much as a straight sample's whole view")
     parser.add_argument("--resume", action="store_true", default=None, help="continue from <out>.resume")
     parser.add_argument("--init", type=Path, metavar="CHECKPOINT",
                         help="start from a finished checkpoint's weights (same model and representation) with a fresh "

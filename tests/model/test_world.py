@@ -367,6 +367,29 @@ def test_unseen_weight_discounts_only_the_columns_a_turn_brings_into_view(monkey
         torch.testing.assert_close(loss(changed, 0.2), ((noise - changed).square() * weight).sum() / weight.sum())
 
 
+def test_balance_turns_gives_every_sample_the_same_weight(monkeypatch):
+    model = make_model("cached_linear", anchor="yaw_warp")
+    history, (_, _, _, h) = latents(2, 2), queries(2)
+    a = torch.tensor([[1.0, 0.3, 1.1], [1.0, 0.0, 0.0]])  # a 63-degree turn (few columns seen) and a straight move
+    z0 = latents(2, seed=9)
+
+    def loss(weight, balance):
+        return flow_matching_loss(model, z0, history, a, h, torch.Generator().manual_seed(0),
+                                  unseen_weight=weight, balance_turns=balance)
+
+    with torch.no_grad():
+        monkeypatch.setattr(model, "velocity", lambda x_t, *args, **kwargs: torch.zeros_like(x_t))
+        noise = torch.randn(z0.shape, generator=torch.Generator().manual_seed(0))  # the loss's first draw
+        seen = yaw_warp_matrix(a[:, 2], 16, model.cfg.fov_degrees).sum(-1)  # (2, G)
+        weight = (seen + 0.2 * (1 - seen))[:, None, None, :].expand_as(z0)
+        error = (noise - z0).square() * weight
+        per_sample = error.sum(dim=(1, 2, 3)) / weight.sum(dim=(1, 2, 3))
+        torch.testing.assert_close(loss(0.2, True), per_sample.mean())
+        assert not torch.isclose(loss(0.2, True), loss(0.2, False))  # the batch's normalisation weighs the turn less
+        torch.testing.assert_close(loss(0.2, False), error.sum() / weight.sum())
+        torch.testing.assert_close(loss(1.0, True), loss(1.0, False))  # uniform weights: nothing to balance
+
+
 @torch.no_grad()
 def test_hide_unseen_sets_the_columns_a_turn_brings_into_view_to_the_mean_and_keeps_the_rest():
     model = make_model("cached_linear")

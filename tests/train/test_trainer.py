@@ -89,6 +89,17 @@ def test_recipe_flags_override_the_recipe(tmp_path):
     assert cfg.lr == 2e-3 and cfg.mixer == "cached_linear" and cfg.out == tmp_path / "m"
     with pytest.raises(NwmError, match="FIELD"):
         resolve(build_parser(argv).parse_args(argv + ["--set", "nonsense=1"]))
+    balanced = argv + ["--unseen-weight", "0.2", "--balance-turns"]
+    assert resolve(build_parser(balanced).parse_args(balanced))[0].balance_turns
+    assert not cfg.balance_turns
+
+
+def test_balance_turns_without_an_unseen_discount_is_refused(tiny_config):
+    with pytest.raises(NwmError, match="needs --unseen-weight below 1"):
+        train(tiny_config(steps=1, balance_turns=True))
+    trained = train(tiny_config(steps=1, unseen_weight=0.2, balance_turns=True,
+                                overrides={**tiny_config().overrides, "anchor": "yaw_warp"}))
+    assert trained.training["arguments"]["balance_turns"]
 
 
 def test_the_irepa_variant_trains_and_its_checkpoint_loads(tiny_config):
