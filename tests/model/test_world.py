@@ -340,6 +340,14 @@ def test_a_warp_residual_model_learns_the_target_less_the_turned_last_frame():
     assert not torch.isclose(losses[2], losses[1])
 
 
+def hand_weighted_error(model, target, action, unseen_weight):
+    """The reference for a velocity of zeros: (squared error x column weight, column weight), both (B, C, G, G)."""
+    noise = torch.randn(target.shape, generator=torch.Generator().manual_seed(0))  # the loss's first draw
+    seen = yaw_warp_matrix(action[:, 2], 16, model.cfg.fov_degrees).sum(-1)  # (B, G)
+    weight = (seen + unseen_weight * (1 - seen))[:, None, None, :].expand_as(target)
+    return (noise - target).square() * weight, weight
+
+
 def test_unseen_weight_discounts_only_the_columns_a_turn_brings_into_view(monkeypatch):
     model = make_model("cached_linear", anchor="yaw_warp")
     history, (_, _, _, h) = latents(2, 2), queries(2)
@@ -361,10 +369,8 @@ def test_unseen_weight_discounts_only_the_columns_a_turn_brings_into_view(monkey
         # with a velocity that ignores its input, only the weighting separates the targets
         monkeypatch.setattr(model, "velocity", lambda x_t, *args, **kwargs: torch.zeros_like(x_t))
         torch.testing.assert_close(loss(z0, 0.0), loss(changed, 0.0))  # the new columns carry no weight
-        noise = torch.randn(z0.shape, generator=torch.Generator().manual_seed(0))  # the loss's first draw
-        seen = yaw_warp_matrix(a[:, 2], 16, model.cfg.fov_degrees).sum(-1)  # (2, G)
-        weight = (seen + 0.2 * (1 - seen))[:, None, None, :].expand_as(z0)
-        torch.testing.assert_close(loss(changed, 0.2), ((noise - changed).square() * weight).sum() / weight.sum())
+        error, weight = hand_weighted_error(model, changed, a, 0.2)
+        torch.testing.assert_close(loss(changed, 0.2), error.sum() / weight.sum())
 
 
 def test_balance_turns_gives_every_sample_the_same_weight(monkeypatch):
@@ -379,10 +385,7 @@ def test_balance_turns_gives_every_sample_the_same_weight(monkeypatch):
 
     with torch.no_grad():
         monkeypatch.setattr(model, "velocity", lambda x_t, *args, **kwargs: torch.zeros_like(x_t))
-        noise = torch.randn(z0.shape, generator=torch.Generator().manual_seed(0))  # the loss's first draw
-        seen = yaw_warp_matrix(a[:, 2], 16, model.cfg.fov_degrees).sum(-1)  # (2, G)
-        weight = (seen + 0.2 * (1 - seen))[:, None, None, :].expand_as(z0)
-        error = (noise - z0).square() * weight
+        error, weight = hand_weighted_error(model, z0, a, 0.2)
         per_sample = error.sum(dim=(1, 2, 3)) / weight.sum(dim=(1, 2, 3))
         torch.testing.assert_close(loss(0.2, True), per_sample.mean())
         assert not torch.isclose(loss(0.2, True), loss(0.2, False))  # the batch's normalisation weighs the turn less
