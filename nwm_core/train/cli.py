@@ -55,7 +55,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     for name, kind in (("history", int), ("max-horizon", int), ("focus-horizon", int), ("counterfactual-worlds", int),
                        ("counterfactual-first-seed", int), ("counterfactual-steps", int),
                        ("counterfactual-per-anchor", int), ("counterfactual-weight", int),
-                       ("counterfactual-max-yaw-rate", float), ("batch-size", int), ("steps", int), ("stop-at", int),
+                       ("counterfactual-max-yaw-rate", float), ("counterfactual-sharp", float),
+                       ("batch-size", int), ("steps", int), ("stop-at", int),
                        ("minutes", float), ("lr", float), ("final-lr", float), ("weight-decay", float),
                        ("ema-decay", float), ("seed", int), ("repa-weight", float), ("unseen-weight", float),
                        ("checkpoint-every", int), ("log-every", int), ("threads", int)):

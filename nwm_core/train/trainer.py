@@ -57,6 +57,7 @@ class TrainConfig:
     counterfactual_per_anchor: int = 2  # targets drawn at each path step
     counterfactual_weight: int = 1  # the counterfactual worlds weigh this many datasets in a batch
     counterfactual_max_yaw_rate: float = 0.6  # rad/s, the action prior's widest turn (0.6: +-69 degrees in 2 s)
+    counterfactual_sharp: float = 0.0  # share of the prior's draws that are hard-turning forward arcs
     bf16: bool = False  # bfloat16 autocast on the CPU too, where it is native (always on CUDA that has it)
     batch_size: int = 16  # global: split across DDP ranks
     steps: int = 1000
@@ -126,6 +127,8 @@ def build_datasets(cfg: TrainConfig, representation) -> tuple[InterleavedSamples
     if cfg.counterfactual_weight < 1 or not cfg.counterfactual_max_yaw_rate > 0:
         raise NwmError(f"counterfactual weight must be >= 1 and max yaw rate > 0, got {cfg.counterfactual_weight} "
                        f"and {cfg.counterfactual_max_yaw_rate}")
+    if not 0 <= cfg.counterfactual_sharp <= 1:
+        raise NwmError(f"counterfactual sharp share must lie in [0, 1], got {cfg.counterfactual_sharp}")
     spec = SampleSpec(history=cfg.history, targets=1, max_horizon=cfg.max_horizon, focus_horizon=cfg.focus_horizon)
     loaded = load_trajectories([DataSource.parse(s) for s in cfg.data])
     per_dataset, summary = {}, {}
@@ -139,7 +142,7 @@ def build_datasets(cfg: TrainConfig, representation) -> tuple[InterleavedSamples
     if cfg.counterfactual_worlds:
         runs = []
         seeds = range(cfg.counterfactual_first_seed, cfg.counterfactual_first_seed + cfg.counterfactual_worlds)
-        prior = ActionPrior(max_yaw_rate=cfg.counterfactual_max_yaw_rate)
+        prior = ActionPrior(max_yaw_rate=cfg.counterfactual_max_yaw_rate, sharp=cfg.counterfactual_sharp)
         for seed in tqdm(seeds, desc="counterfactual worlds", unit="world"):
             run = counterfactual_run(seed, cfg.counterfactual_steps, cfg.counterfactual_per_anchor, cfg.history - 1,
                                      spec.horizon_weights, prior)
@@ -148,7 +151,8 @@ def build_datasets(cfg: TrainConfig, representation) -> tuple[InterleavedSamples
         summary["counterfactual"] = {"worlds": cfg.counterfactual_worlds, "runs": len(runs),
                                      "samples": len(per_dataset["counterfactual"]),
                                      "seeds": [seeds.start, seeds.stop - 1], "weight": cfg.counterfactual_weight,
-                                     "max_yaw_rate": cfg.counterfactual_max_yaw_rate}
+                                     "max_yaw_rate": cfg.counterfactual_max_yaw_rate,
+                                     "sharp": cfg.counterfactual_sharp}
     slots = [d for name, d in per_dataset.items()
              for _ in range(cfg.counterfactual_weight if name == "counterfactual" else 1)]
     return InterleavedSamples(slots, seed=cfg.seed), summary

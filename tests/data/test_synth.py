@@ -169,3 +169,21 @@ def test_counterfactual_targets_are_the_rendered_views_of_free_actions_of_both_s
     np.testing.assert_array_equal(twice.targets, run.targets)
     np.testing.assert_allclose(twice.actions, run.actions)
     np.testing.assert_allclose(run.mirrored().actions[:, 1:], -run.actions[:, 1:])
+
+
+def test_the_sharp_share_of_the_action_prior_draws_hard_forward_turns_of_both_signs():
+    from nwm_core.data.synth.counterfactual import ActionPrior
+
+    rng = np.random.default_rng(5)
+    speed, yaw = np.array([ActionPrior(max_yaw_rate=0.9, sharp=1.0).draw(rng) for _ in range(400)]).T
+    assert (speed >= 0.4 - 1e-12).all() and (speed <= 1.2).all()  # always moving: U(max_speed / 3, max_speed)
+    assert (np.abs(yaw) >= 0.3 - 1e-12).all() and (np.abs(yaw) <= 0.9).all()
+    assert 0.4 < (yaw > 0).mean() < 0.6  # left and right alike
+    broad, half = ActionPrior(max_yaw_rate=0.9), ActionPrior(max_yaw_rate=0.9, sharp=0.5)
+    rng = np.random.default_rng(6)
+    draws = [half.draw(rng) for _ in range(2000)]
+    hard = np.mean([s >= 0.4 and abs(w) >= 0.3 for s, w in draws])
+    assert 0.5 + 0.5 * 0.75 * (2 / 3) * (2 / 3) - 0.05 < hard < 0.5 + 0.5 * 0.75 * (2 / 3) * (2 / 3) + 0.05
+    rng = np.random.default_rng(7)  # sharp 0 draws exactly the broad prior's stream, no extra number
+    kind, yaw_rate, speed = rng.random(), rng.uniform(-0.9, 0.9), rng.uniform(0, 1.2)
+    assert kind > broad.stop + broad.spin and broad.draw(np.random.default_rng(7)) == (speed, yaw_rate)

@@ -1,5 +1,6 @@
 import json
 
+import numpy as np
 import pytest
 import torch
 
@@ -136,6 +137,18 @@ def test_the_counterfactual_worlds_can_weigh_more_and_turn_wider(tiny_config):
     assert rate[0] <= 0.6 + 1e-9 < rate[1] <= 1.5 + 1e-9
     with pytest.raises(NwmError, match="counterfactual weight"):
         build_datasets(tiny_config(counterfactual_worlds=1, counterfactual_weight=0), representation)
+
+
+def test_the_sharp_share_reaches_the_counterfactual_prior_and_is_checked(tiny_config):
+    representation = load_representation("pixel")
+    broad, _ = build_datasets(tiny_config(counterfactual_worlds=2, counterfactual_steps=12), representation)
+    sharp, summary = build_datasets(tiny_config(counterfactual_worlds=2, counterfactual_steps=12,
+                                                counterfactual_sharp=1.0), representation)
+    assert summary["counterfactual"]["sharp"] == 1.0
+    stops = [(np.abs(d.runs[0].actions).sum(1) == 0).mean() for d in (broad.datasets[1], sharp.datasets[1])]
+    assert stops[1] < stops[0]  # only collisions stop a hard arc; the broad prior also stops by choice
+    with pytest.raises(NwmError, match="sharp share"):
+        build_datasets(tiny_config(counterfactual_worlds=1, counterfactual_sharp=1.5), representation)
 
 
 def test_init_may_grow_a_zero_initialised_pathway_but_not_take_one_away(tiny_config, tmp_path):

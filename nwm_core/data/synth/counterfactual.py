@@ -23,15 +23,25 @@ ATTEMPTS = 8  # draws per target before falling back to a turn in place, which i
 
 @dataclass(frozen=True)
 class ActionPrior:
-    """Unicycle arcs: P(stop), P(turn in place), else speed ~ U(0, max_speed); yaw rate ~ U(+-max_yaw_rate)."""
+    """Unicycle arcs: P(stop), P(turn in place), else speed ~ U(0, max_speed); yaw rate ~ U(+-max_yaw_rate).
+
+    A share `sharp` of the draws are instead forward arcs that turn hard: speed ~ U(max_speed / 3,
+    max_speed), |yaw rate| ~ U(max_yaw_rate / 3, max_yaw_rate), either sign. Under the broad prior
+    such arcs are rare, yet at 2 s they keep only a sliver of the last view in sight, and it is on
+    that sliver that left and right are told apart.
+    """
 
     max_speed: float = 1.2  # m/s
     max_yaw_rate: float = 0.6  # rad/s: +-69 degrees over 2 s
     stop: float = 0.1
     spin: float = 0.15
+    sharp: float = 0.0
 
     def draw(self, rng: np.random.Generator) -> tuple[float, float]:
         """(speed m/s, yaw rate rad/s)."""
+        if self.sharp and rng.random() < self.sharp:  # no extra draw at sharp 0: earlier runs stay reproducible
+            yaw_rate = float(rng.uniform(self.max_yaw_rate / 3, self.max_yaw_rate)) * rng.choice((-1.0, 1.0))
+            return float(rng.uniform(self.max_speed / 3, self.max_speed)), yaw_rate
         kind = rng.random()
         yaw_rate = float(rng.uniform(-self.max_yaw_rate, self.max_yaw_rate))
         if kind < self.stop:
