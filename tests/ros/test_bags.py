@@ -61,7 +61,8 @@ def test_replaying_a_converted_go_stanford_bag_fills_the_history(graph, go_stanf
     replay = threading.Thread(target=player.play)
     replay.start()
     try:
-        assert spin_until(executor, lambda: not replay.is_alive() and node.counters["frames_kept"] == 60)
+        assert spin_until(executor, lambda: not replay.is_alive() and node.counters["frames_kept"] == 60), \
+            node.counters
     finally:
         replay.join(TIMEOUT_S)
     assert player.published == 60 + 59 * 5 + 1  # every image and every odometry message
