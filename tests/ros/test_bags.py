@@ -57,7 +57,9 @@ def test_replaying_a_converted_go_stanford_bag_fills_the_history(graph, go_stanf
     executor, node, client_node = graph
     assert node.trigger_configure() == TransitionCallbackReturn.SUCCESS
     node.trigger_activate()
-    player = BagPlayer(client_node, go_stanford_bag, rate=8.0)
+    # 2x: 8 frames/s plus 40 odometry/s. At 8x a loaded CI machine could not take every frame
+    # before the best-effort image queue (depth 5, qos_profile_sensor_data) overflowed.
+    player = BagPlayer(client_node, go_stanford_bag, rate=2.0)
     replay = threading.Thread(target=player.play)
     replay.start()
     try:

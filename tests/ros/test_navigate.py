@@ -2,10 +2,11 @@
 
 What this proves: the three nodes, wired as `nwm navigate` wires them in one rclpy context,
 close the loop: frames and odometry reach the node's history, plans reach the follower, its
-cmd_vel moves the simulated robot, and the robot gets substantially closer to a goal 3 m
-straight ahead. It does not prove the model is any good: a tiny random-weight model plans
-here, and the goal is straight ahead, where any plan drawn from the forward-biased action
-prior makes progress. `nwm nav-eval` measures the model against baselines.
+cmd_vel moves the simulated robot, and the embedded default model's plans bring the robot
+within 1 m of a goal 3 m straight ahead. That needs a model that knows its actions: a tiny
+random-weight model's CEM keeps choosing one turn and drives circles (one clean-clone CI
+run saw it never come near the goal in 240 s). It does not prove navigation skill beyond a
+goal in view: `nwm nav-eval` measures the model against baselines in held-out worlds.
 """
 
 from __future__ import annotations
@@ -23,10 +24,10 @@ from nwm_ros.navigate import Navigation
 
 SEED = 940_000
 GOAL_M = 3.0
-PROGRESS_M = 0.75
+PROGRESS_M = 2.0  # end within 1 m: under 3x CPU load the default got there in 14-38 s
 
 
-def test_node_sim_and_follower_drive_towards_a_goal_straight_ahead(ros_context, checkpoint):
+def test_the_default_model_drives_node_sim_and_follower_to_a_goal_straight_ahead(ros_context):
     world, task = navigation_task(SEED)
     offset = task.goal[:2] - task.start[:2]
     yaw = float(np.arctan2(offset[1], offset[0]))
@@ -34,7 +35,7 @@ def test_node_sim_and_follower_drive_towards_a_goal_straight_ahead(ros_context, 
     goal = np.array([*(start[:2] + GOAL_M * np.array([np.cos(yaw), np.sin(yaw)])), yaw])
     assert segment_is_free(world, start[:2], goal[:2])  # an easy world: nothing between start and goal
 
-    navigation = Navigation(ros_context, SEED, checkpoint,
+    navigation = Navigation(ros_context, SEED, "",  # the embedded default
                             follower_parameters={"num_candidates": 16, "stop_threshold": -1.0},  # never arrive early
                             sim_parameters={"start_pose": start.tolist(), "goal_pose": goal.tolist(),
                                             "camera_width": 64, "camera_height": 48})
