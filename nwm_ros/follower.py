@@ -76,7 +76,8 @@ class FollowerNode(Node):
         self.plans, self.failures = 0, 0
         self.cmd_vel = self.create_publisher(Twist, "cmd_vel", 10)
         self.create_subscription(Image, self.param("goal_topic"), self.on_goal, LATCHED)
-        self.create_subscription(Image, self.param("image_topic"), self.on_image, qos_profile_sensor_data)
+        self.image_subscription = self.create_subscription(Image, self.param("image_topic"), self.on_image,
+                                                           qos_profile_sensor_data)
         self.planner = ActionClient(self, PlanTrajectory, self.param("plan_action"))
         self.create_timer(self.param("replan_period_s"), self.request_plan)
         self.create_timer(1.0 / self.param("control_rate_hz"), self.publish_command)
@@ -119,6 +120,10 @@ class FollowerNode(Node):
 
     def request_plan(self) -> None:
         if self.arrived or self.halted or self.goal is None or not self.idle.is_set():
+            return
+        if self.frame is None:  # arrival is judged on the newest frame, so none is planned before the first
+            self.get_logger().info(f"waiting for the first camera frame on {self.image_subscription.topic_name}",
+                                   throttle_duration_sec=5.0)
             return
         if self._arrived_by_view() or not self.planner.server_is_ready():
             return

@@ -64,7 +64,7 @@ def test_the_executor_benchmark_writes_its_figures(tmp_path, capsys):
     from nwm_ros.cli import main as nwm
 
     out = tmp_path / "executor.json"
-    assert nwm(["bench", "executor", "--rate", "100", "--seconds", "0.5", "--repeats", "1", "--json", str(out)]) == 0
+    assert nwm(["bench", "executor", "--rate", "100", "--seconds", "1", "--repeats", "3", "--json", str(out)]) == 0
     report = json.loads(out.read_text())
     assert set(report["executors"]) == {"rclpy MultiThreadedExecutor", "ServingExecutor"}
     assert report["executors"]["ServingExecutor"]["median_delivered"] > 0.9

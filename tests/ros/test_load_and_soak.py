@@ -15,6 +15,7 @@ from ros_graph import TIMEOUT_S, Camera30Hz, camera_frame, candidates, odometry,
 from nav_msgs.msg import Odometry
 from sensor_msgs.msg import Image
 
+from nwm_core.serving.memory import retain_freed_memory
 from nwm_msgs.srv import PredictFutures
 from nwm_ros.conversions import ns_to_stamp, rgb_to_image
 
@@ -52,31 +53,50 @@ def test_four_clients_while_the_camera_streams_at_30_hz(graph, record_property):
             future.started = time.perf_counter()
             future.add_done_callback(lambda done: next_call(index, done))
 
+    kept_stamps_ns: list[int] = []
+    add_frame = node.predictor.add_frame
+
+    def record_kept(rgb, stamp_ns, *args, **kwargs):
+        add_frame(rgb, stamp_ns, *args, **kwargs)
+        kept_stamps_ns.append(stamp_ns)
+    node.predictor.add_frame = record_kept
+
+    def clock_ns() -> int:
+        return node.get_clock().now().nanoseconds  # the camera's stamps are this clock
+
     try:
         with Camera30Hz(executor.context) as camera:
             assert spin_until(executor, lambda: node.counters["frames_kept"] > 2)  # the camera is matched
-            kept_before, started = node.counters["frames_kept"], time.perf_counter()
+            window_ns, started = [clock_ns()], time.perf_counter()
             for index in range(CLIENTS):
                 next_call(index)
             assert spin_until(executor, lambda: sum(answered) == CLIENTS * CALLS_PER_CLIENT, timeout_s=600)
             elapsed = time.perf_counter() - started
-            kept = node.counters["frames_kept"] - kept_before
-            kept_rate = kept / elapsed
+            window_ns.append(clock_ns())
             camera_rate = camera.rate_hz()
+            # frames queued while the last replies went out still enter: wait for one stamped after the window
+            assert spin_until(executor, lambda: kept_stamps_ns and kept_stamps_ns[-1] > window_ns[1])
     finally:
         for client_node in clients:
             executor.remove_node(client_node)
             client_node.destroy_node()
+    stamps = np.array(kept_stamps_ns)
+    first, last = np.searchsorted(stamps, window_ns[0]) - 1, np.searchsorted(stamps, window_ns[1])
+    spanning = stamps[max(first, 0): last + 1] / 1e9  # the kept frames just before, in and just after the window
+    kept_rate, gaps = (len(spanning) - 1) / (spanning[-1] - spanning[0]), np.diff(spanning)
     p50, p95 = np.percentile(np.array(latencies) * 1e3, [50, 95])
     record_property("load", dict(calls=len(latencies), p50_ms=p50, p95_ms=p95, kept_hz=kept_rate, camera_hz=camera_rate,
                                  seconds=elapsed))
     print(f"\nload: {len(latencies)} calls from {CLIENTS} clients in {elapsed:.1f} s, p50 {p50:.0f} ms, "
-          f"p95 {p95:.0f} ms; camera {camera_rate:.1f} Hz, {kept_rate:.2f} frames/s entered the history")
+          f"p95 {p95:.0f} ms; camera {camera_rate:.1f} Hz, {kept_rate:.2f} frames/s entered the history, "
+          f"their stamps at most {gaps.max():.3f} s apart")
     assert len(latencies) == CLIENTS * CALLS_PER_CLIENT
     assert camera_rate >= 25.0  # the test really streamed at about 30 Hz
-    # The 4 Hz history keeps up: every 0.25 s tick of the window gave a frame, but one at its
-    # edges, and the rate holds 95 % of 4 Hz as before.
-    assert kept >= max(4.0 * elapsed - 1, 4.0 * 0.95 * elapsed), f"{kept} frames kept in {elapsed:.1f} s"
+    # The 4 Hz history keeps up: every 0.25 s tick of the window gave a frame. Counted on the
+    # frames' own stamps, not on when the node got to them: a kept frame is at most one 30 Hz
+    # period past its tick, and a missed tick would leave a gap of at least 0.5 s - 33 ms.
+    assert first >= 0, "no frame was kept before the clients started"
+    assert gaps.max() < 0.45, f"a tick got no frame: gaps up to {gaps.max():.3f} s among {len(gaps)}"
 
 
 def rss_bytes() -> int:
@@ -86,6 +106,7 @@ def rss_bytes() -> int:
 
 @pytest.mark.slow
 def test_soak_10000_frames_with_a_prediction_every_50(graph, record_property):
+    retain_freed_memory()  # as every node process does (run_node); whether tests/bench ran first must not matter
     executor, node, client = active(graph)
     images = client.create_publisher(Image, "image", qos_profile_sensor_data)
     odom = client.create_publisher(Odometry, "odom", 50)

@@ -65,6 +65,7 @@ def test_topic_to_cache_to_service_and_action(graph):
     first = result.path.poses[0].pose.position
     step = result.actions.steps[0]
     assert (first.x, first.y) == pytest.approx((0.4 + step.dx, step.dy), abs=1e-6)
+    assert spin_until(executor, lambda: feedback)  # the result can be handed over before the feedback callback ran
     assert feedback == [1]
     assert spin_until(executor, lambda: len(plans) == 1)
 

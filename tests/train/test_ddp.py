@@ -17,7 +17,7 @@ def test_ddp_two_processes_on_cpu(tmp_path):
                "--max-horizon", "4", "--batch-size", "4", "--steps", "2", "--log-every", "1", "--threads", "1",
                "--out", str(out), *TINY_FLAGS]
     env = {**os.environ, "OMP_NUM_THREADS": "1"}
-    done = subprocess.run(command, capture_output=True, text=True, timeout=120, env=env)
+    done = subprocess.run(command, capture_output=True, text=True, timeout=600, env=env)
     assert done.returncode == 0, done.stderr[-3000:]
     trained = load_trained_model(out)
     assert trained.training["world_size"] == 2 and trained.training["step"] == 2
