@@ -1,7 +1,8 @@
 """`nwm_follower`: closes the loop between nwm_node's plans and a robot's `cmd_vel`.
 
-Every `replan_period_s` it checks whether it has arrived and otherwise sends the latest goal
-image (a latched topic, nwm_sim's `~/goal_image` by default) to nwm_node's `plan_trajectory`.
+Every `replan_period_s`, once the first camera frame has come, it checks whether it has arrived
+and otherwise sends the latest goal image (a latched topic, nwm_sim's `~/goal_image` by default)
+to nwm_node's `plan_trajectory`.
 Arrival is `nav-eval`'s rule (`nwm_core.planning.arrival.ViewArrival`): the newest camera frame (`image_topic`)
 scores at most `stop_threshold` against the goal by CEM's own pooled goal score, with the
 encoder of `checkpoint` (nwm_node's checkpoint: the same encoder nwm_node plans with). It then
