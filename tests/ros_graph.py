@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import itertools
+import os
 import threading
 import time
 
@@ -22,6 +24,16 @@ from nwm_ros.conversions import ns_to_stamp, rgb_to_image
 
 TIMEOUT_S = 60.0
 STEP_NS = 250_000_000
+
+# Domain ids 1..100 are safe on Linux; start from the pid so two suites on one host rarely collide.
+_domain_ids = itertools.cycle(range(1, 101))
+for _ in range(os.getpid() % 100):
+    next(_domain_ids)
+
+
+def next_domain_id() -> int:
+    """A domain id of its own for each graph a test starts (in process or as a subprocess)."""
+    return next(_domain_ids)
 
 
 def spin_until(executor, predicate, timeout_s: float = TIMEOUT_S) -> bool:
@@ -125,6 +137,34 @@ class ComputeProbe:
                 with self._lock:
                     self.running -= 1
         return tracked
+
+
+class KeptFrames:
+    """Wraps `node.predictor.add_frame`: the stamps of the frames that entered the history, in order.
+
+    Counting on the stamps, or waiting for the next frames, makes a test independent of how fast
+    this machine is and of when the node got to a queued frame.
+    """
+
+    def __init__(self, node):
+        self.stamps_ns: list[int] = []
+        self._entered = threading.Condition()
+        add_frame = node.predictor.add_frame
+
+        def counted(rgb, stamp_ns, *args, **kwargs):
+            add_frame(rgb, stamp_ns, *args, **kwargs)
+            with self._entered:
+                self.stamps_ns.append(stamp_ns)
+                self._entered.notify_all()
+        node.predictor.add_frame = counted
+
+    def __len__(self) -> int:
+        return len(self.stamps_ns)
+
+    def wait_for(self, count: int, timeout_s: float = TIMEOUT_S) -> bool:
+        """Block (off the spinning thread) until `count` frames have entered in all."""
+        with self._entered:
+            return self._entered.wait_for(lambda: len(self.stamps_ns) >= count, timeout=timeout_s)
 
 
 class Camera30Hz:

@@ -2,7 +2,6 @@
 
 from __future__ import annotations
 
-import itertools
 import os
 
 import pytest
@@ -15,19 +14,17 @@ from rclpy.executors import SingleThreadedExecutor
 from rclpy.node import Node
 from rclpy.parameter import Parameter
 
+from ros_graph import next_domain_id
+
 from nwm_ros.executor import ServingExecutor
 from nwm_ros.node import NwmNode
 
-# Domain ids 0..101 are safe on Linux; start from the pid so parallel sessions rarely collide.
-_domain_ids = itertools.cycle(range(1, 101))
-for _ in range(os.getpid() % 100):
-    next(_domain_ids)
 
 
 @pytest.fixture
 def ros_context():
     context = Context()
-    rclpy.init(context=context, domain_id=next(_domain_ids))
+    rclpy.init(context=context, domain_id=next_domain_id())
     try:
         yield context
     finally:

@@ -18,7 +18,7 @@ from rclpy.lifecycle import TransitionCallbackReturn
 from rclpy.node import Node
 from rclpy.parameter import Parameter
 from rclpy.qos import qos_profile_sensor_data
-from ros_graph import TIMEOUT_S, call, camera_frame, candidates, odometry, spin_until, stream
+from ros_graph import TIMEOUT_S, call, camera_frame, candidates, next_domain_id, odometry, spin_until, stream
 from sensor_msgs.msg import CompressedImage, Image
 
 from nwm_core.data.image_codecs import encode_jpeg
@@ -37,7 +37,7 @@ BACK_NS = 100_000_000  # "time going backwards": 0.1 s behind the newest stamp, 
 def served(checkpoint):
     """One active node with two frames of history, shared by the whole catalogue."""
     context = Context()
-    rclpy.init(context=context, domain_id=77)
+    rclpy.init(context=context, domain_id=next_domain_id())
     executor = ServingExecutor(context=context)
     node = NwmNode(context=context, parameter_overrides=[Parameter("checkpoint", value=checkpoint),
                                                          Parameter("max_image_bytes", value=1 << 20)])

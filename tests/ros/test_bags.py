@@ -8,7 +8,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 from rclpy.lifecycle import TransitionCallbackReturn
-from ros_graph import TIMEOUT_S, Camera30Hz, call, candidates, spin_until, stream
+from ros_graph import TIMEOUT_S, Camera30Hz, KeptFrames, call, candidates, next_domain_id, spin_until, stream
 
 import nwm_ros.bag_cli as bag_cli
 from nwm_core.data.sources import read_trajectory
@@ -80,14 +80,23 @@ def test_frames_keep_entering_the_history_while_a_prediction_runs(graph):
     node.trigger_activate()
     stream(executor, node, client_node, 4)
     client = client_node.create_client(PredictFutures, "/nwm_node/predict_futures")
+    kept, entered_during = KeptFrames(node), []
+    predict = node.predictor.predict
+
+    def long_predict(*args, **kwargs):
+        """A prediction that lasts until two more frames came, however fast this machine computes it."""
+        before = len(kept)
+        prediction = predict(*args, **kwargs)
+        kept.wait_for(before + 2)
+        entered_during.append(len(kept) - before)
+        return prediction
+    node.predictor.predict = long_predict
     with Camera30Hz(executor.context):
-        assert spin_until(executor, lambda: node.counters["frames_kept"] > 4)  # the camera is matched
-        kept_before = node.counters["frames_kept"]
+        assert spin_until(executor, lambda: len(kept) > 0)  # the camera is matched
         stamp_before = node.predictor.snapshot().stamp_ns
-        response = call(executor, client, PredictFutures.Request(candidates=candidates(64), euler_steps=4))
-        kept_during = node.counters["frames_kept"] - kept_before
+        response = call(executor, client, PredictFutures.Request(candidates=candidates(8), euler_steps=1))
     assert response.success, response.message
-    assert kept_during >= 1, "no frame entered the history while the prediction ran"
+    assert entered_during[0] >= 2, "frames did not enter the history while the prediction ran"
     # the reply describes the history it started from, not frames that arrived meanwhile (a frame
     # may still enter between reading stamp_before and the service taking the request)
     reply_stamp = response.history_stamp.sec * 10**9 + response.history_stamp.nanosec
@@ -122,13 +131,12 @@ def test_bag_predict_runs_the_model_offline(checkpoint, tmp_path, capsys):
 
 
 def test_the_demo_runs_end_to_end_and_writes_its_pictures(checkpoint, tmp_path):
-    import os
     import subprocess
     import sys
 
     result = subprocess.run([sys.executable, "-m", "nwm_ros.cli", "demo", "--checkpoint", checkpoint,
                              "--candidates", "6", "--rate", "8", "--out", str(tmp_path),
-                             "--domain-id", str(60 + os.getpid() % 20)],
+                             "--domain-id", str(next_domain_id())],
                             capture_output=True, text=True, timeout=600)
     assert result.returncode == 0, result.stderr
     assert "predict_futures, 6 candidates -> 6 frames" in result.stdout

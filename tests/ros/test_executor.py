@@ -6,7 +6,7 @@ from collections import Counter
 
 from nav_msgs.msg import Odometry
 from rclpy.node import Node
-from ros_graph import spin_until
+from ros_graph import next_domain_id, spin_until
 
 from nwm_ros.executor import ServingExecutor
 
@@ -64,7 +64,8 @@ def test_the_executor_benchmark_writes_its_figures(tmp_path, capsys):
     from nwm_ros.cli import main as nwm
 
     out = tmp_path / "executor.json"
-    assert nwm(["bench", "executor", "--rate", "100", "--seconds", "1", "--repeats", "3", "--json", str(out)]) == 0
+    assert nwm(["bench", "executor", "--rate", "100", "--seconds", "1", "--repeats", "3",
+                "--domain-id", str(next_domain_id()), "--json", str(out)]) == 0
     report = json.loads(out.read_text())
     assert set(report["executors"]) == {"rclpy MultiThreadedExecutor", "ServingExecutor"}
     assert report["executors"]["ServingExecutor"]["median_delivered"] > 0.9

@@ -14,7 +14,7 @@ from rclpy.executors import SingleThreadedExecutor
 from rclpy.lifecycle import TransitionCallbackReturn
 from rclpy.node import Node
 from rclpy.parameter import Parameter
-from ros_graph import TIMEOUT_S, call, camera_frame, candidates, stream
+from ros_graph import TIMEOUT_S, call, camera_frame, candidates, next_domain_id, stream
 
 from nwm_msgs.srv import PredictFutures
 from nwm_core.serving import Predictor
@@ -62,7 +62,7 @@ def test_a_compile_that_fails_leaves_the_node_serving_eagerly(graph, monkeypatch
 
 
 def test_ctrl_c_during_a_prediction_shuts_down_cleanly(checkpoint):
-    domain_id = 90 + os.getpid() % 10
+    domain_id = next_domain_id()
     env = {**os.environ, "ROS_DOMAIN_ID": str(domain_id), "ROS_AUTOMATIC_DISCOVERY_RANGE": "LOCALHOST"}
     process = subprocess.Popen([sys.executable, "-m", "nwm_ros.node", "--ros-args", "-p", f"checkpoint:={checkpoint}"],
                                env=env, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)

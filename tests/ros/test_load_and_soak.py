@@ -11,7 +11,7 @@ import pytest
 from rclpy.lifecycle import TransitionCallbackReturn
 from rclpy.node import Node
 from rclpy.qos import qos_profile_sensor_data
-from ros_graph import TIMEOUT_S, Camera30Hz, camera_frame, candidates, odometry, spin_until, stream
+from ros_graph import TIMEOUT_S, Camera30Hz, KeptFrames, camera_frame, candidates, odometry, spin_until, stream
 from nav_msgs.msg import Odometry
 from sensor_msgs.msg import Image
 
@@ -53,13 +53,7 @@ def test_four_clients_while_the_camera_streams_at_30_hz(graph, record_property):
             future.started = time.perf_counter()
             future.add_done_callback(lambda done: next_call(index, done))
 
-    kept_stamps_ns: list[int] = []
-    add_frame = node.predictor.add_frame
-
-    def record_kept(rgb, stamp_ns, *args, **kwargs):
-        add_frame(rgb, stamp_ns, *args, **kwargs)
-        kept_stamps_ns.append(stamp_ns)
-    node.predictor.add_frame = record_kept
+    kept = KeptFrames(node)
 
     def clock_ns() -> int:
         return node.get_clock().now().nanoseconds  # the camera's stamps are this clock
@@ -75,12 +69,12 @@ def test_four_clients_while_the_camera_streams_at_30_hz(graph, record_property):
             window_ns.append(clock_ns())
             camera_rate = camera.rate_hz()
             # frames queued while the last replies went out still enter: wait for one stamped after the window
-            assert spin_until(executor, lambda: kept_stamps_ns and kept_stamps_ns[-1] > window_ns[1])
+            assert spin_until(executor, lambda: len(kept) and kept.stamps_ns[-1] > window_ns[1])
     finally:
         for client_node in clients:
             executor.remove_node(client_node)
             client_node.destroy_node()
-    stamps = np.array(kept_stamps_ns)
+    stamps = np.array(kept.stamps_ns)
     first, last = np.searchsorted(stamps, window_ns[0]) - 1, np.searchsorted(stamps, window_ns[1])
     spanning = stamps[max(first, 0): last + 1] / 1e9  # the kept frames just before, in and just after the window
     kept_rate, gaps = (len(spanning) - 1) / (spanning[-1] - spanning[0]), np.diff(spanning)

@@ -8,6 +8,7 @@ parameter services from a client node) on its own Context and domain id (see con
 from __future__ import annotations
 
 import ast
+import threading
 import time
 import xml.etree.ElementTree as ET
 from pathlib import Path
@@ -157,25 +158,35 @@ def test_requests_compute_one_at_a_time_and_a_second_plan_is_rejected(graph):
     executor, node, client_node = graph
     activate(node)
     stream(executor, node, client_node, 2)
-    probe = ComputeProbe()
-    assert node.set_parameters([Parameter("max_iterations", value=20)])[0].successful
+    probe, release = ComputeProbe(), threading.Event()
+    plan = node.predictor.plan
+
+    def held_plan(*args, **kwargs):
+        """The plan stays in compute until the test has sent the others, however fast this machine is."""
+        result = plan(*args, **kwargs)
+        release.wait(TIMEOUT_S)
+        return result
     node.predictor.predict = probe.wrap(node.predictor.predict)
-    node.predictor.plan = probe.wrap(node.predictor.plan)
+    node.predictor.plan = probe.wrap(held_plan)
     service = client_node.create_client(PredictFutures, "/nwm_node/predict_futures")
     assert service.wait_for_service(timeout_sec=TIMEOUT_S)
     action = ActionClient(client_node, PlanTrajectory, "/nwm_node/plan_trajectory")
     feedback: list[int] = []
     first = send_plan(executor, action, lambda m: feedback.append(m.feedback.iteration), goal_image=goal_image(),
-                      num_candidates=4, iterations=20)
+                      num_candidates=4, iterations=2)
     assert first.accepted
     assert spin_until(executor, lambda: feedback)  # the plan is computing: ask for a prediction and a second plan
+    requests = node.counters["requests"]
     prediction = service.call_async(PredictFutures.Request(candidates=candidates(8)))
+    assert spin_until(executor, lambda: node.counters["requests"] > requests)  # the prediction reached the node
     second = action.send_goal_async(PlanTrajectory.Goal(goal_image=goal_image(), num_candidates=4, top_k=2))
+    executor.spin_until_future_complete(second, timeout_sec=TIMEOUT_S)
+    assert not prediction.done()  # ... and waits its turn ...
+    release.set()
     assert wait_result(executor, first).status == GoalStatus.STATUS_SUCCEEDED
     executor.spin_until_future_complete(prediction, timeout_sec=TIMEOUT_S)
-    executor.spin_until_future_complete(second, timeout_sec=TIMEOUT_S)
-    assert prediction.result().success, prediction.result().message  # it waited its turn ...
-    assert not second.result().accepted  # ... a second plan while one runs is refused
+    assert prediction.result().success, prediction.result().message  # ... and is then answered
+    assert not second.result().accepted  # a second plan while one runs is refused
     assert probe.peak == 1, "two requests computed at the same time"
 
 

@@ -23,6 +23,7 @@ from ros_graph import (
     call,
     camera_frame,
     goal_image,
+    next_domain_id,
     send_plan,
     spin_until,
     stream,
@@ -209,7 +210,7 @@ def test_the_latency_benchmark_writes_its_figures(checkpoint, tmp_path, capsys):
 
     out = tmp_path / "score_paths.json"
     assert nwm(["bench", "score-paths", "--checkpoint", checkpoint, "--paths", "3", "--repeats", "1",
-                "--domain-id", "93", "--json", str(out)]) == 0
+                "--domain-id", str(next_domain_id()), "--json", str(out)]) == 0
     report = json.loads(out.read_text())
     assert report["paths"] == 3 and len(report["round_trip_ms"]["3"]) == 1 and report["euler_steps"] == 2
     assert report["median_round_trip_ms"] > 0 and np.isfinite(report["marginal_ms_per_path"])
