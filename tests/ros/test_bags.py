@@ -57,8 +57,8 @@ def test_replaying_a_converted_go_stanford_bag_fills_the_history(graph, go_stanf
     executor, node, client_node = graph
     assert node.trigger_configure() == TransitionCallbackReturn.SUCCESS
     node.trigger_activate()
-    # 2x: 8 frames/s plus 40 odometry/s. At 8x a loaded CI machine could not take every frame
-    # before the best-effort image queue (depth 5, qos_profile_sensor_data) overflowed.
+    # 2x: 8 frames/s plus 40 odometry/s. At 8x (32 + 160) one clean-clone CI run kept fewer than
+    # 60 frames; a busy node can lose frames from the best-effort image queue (depth 5).
     player = BagPlayer(client_node, go_stanford_bag, rate=2.0)
     replay = threading.Thread(target=player.play)
     replay.start()
