@@ -71,7 +71,8 @@ class FollowerNode(Node):
         self.view: ViewArrival | None = None  # the goal's arrival rule, once a goal image came
         self.frame: Image | None = None  # the newest camera frame
         self.encode = load_trained_model(self.param("checkpoint") or None).representation.encode
-        self.arrived, self.halted = False, False
+        self.arrival = threading.Event()  # set on arrival (others may wait on it); a new goal clears it
+        self.halted = False
         self.idle = threading.Event()  # set while no request is in flight
         self.idle.set()
         self.plans, self.failures = 0, 0
@@ -82,6 +83,10 @@ class FollowerNode(Node):
         self.planner = ActionClient(self, PlanTrajectory, self.param("plan_action"))
         self.create_timer(self.param("replan_period_s"), self.request_plan)
         self.create_timer(1.0 / self.param("control_rate_hz"), self.publish_command)
+
+    @property
+    def arrived(self) -> bool:
+        return self.arrival.is_set()
 
     def param(self, name: str):
         return self.get_parameter(name).value
@@ -97,7 +102,8 @@ class FollowerNode(Node):
         except NwmError as error:
             self._failed(f"goal image refused: {error}")
             return
-        self.goal, self.view, self.arrived = message, view, False
+        self.goal, self.view = message, view
+        self.arrival.clear()
 
     def on_image(self, message: Image) -> None:
         self.frame = message  # scored only when a plan is due
@@ -113,7 +119,7 @@ class FollowerNode(Node):
             return False
         if not self.view.arrived:
             return False
-        self.arrived = True
+        self.arrival.set()
         self.follower.stop()
         self.get_logger().info(f"arrived: the view scores {score:.3f} against the goal "
                                f"(stop_threshold {self.view.threshold})")

@@ -66,12 +66,8 @@ def test_follower_arrives_without_planning_when_the_view_is_the_goal(ros_context
                             sim_parameters={"start_pose": task.goal.tolist(), "goal_pose": task.goal.tolist(),
                                             "camera_width": 64, "camera_height": 48})
     try:
-        deadline = threading.Event()
-        for _ in range(300):  # nav-eval's rule: the view's pooled goal score (0 here) under stop_threshold
-            if navigation.follower.arrived:
-                break
-            deadline.wait(0.1)
-        assert navigation.follower.arrived and navigation.follower.plans == 0
+        # nav-eval's rule: the view's pooled goal score (0 here) at most stop_threshold
+        assert navigation.follower.arrival.wait(timeout=30) and navigation.follower.plans == 0
         assert navigation.follower.view.score == pytest.approx(0.0, abs=1e-4)
     finally:
         navigation.close()
