@@ -22,7 +22,7 @@ from collections.abc import Callable
 import numpy as np
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
 from nav_msgs.msg import Odometry, Path
-from rcl_interfaces.msg import FloatingPointRange, IntegerRange, ParameterDescriptor, SetParametersResult
+from rcl_interfaces.msg import ParameterDescriptor, SetParametersResult
 from rclpy.action import ActionServer, CancelResponse, GoalResponse
 from rclpy.callback_groups import MutuallyExclusiveCallbackGroup
 from rclpy.lifecycle import LifecycleNode, LifecycleState, TransitionCallbackReturn
@@ -52,6 +52,7 @@ from nwm_ros.conversions import (
     stamp_to_ns,
 )
 from nwm_ros.executor import run_node
+from nwm_ros.parameters import float_range, int_range, read_only
 
 MODES = {PredictFutures.Request.MODE_DIRECT: "direct", PredictFutures.Request.MODE_ROLLOUT: "rollout"}
 IMAGE_TOPIC_TYPES = ("raw", "compressed", "both")
@@ -62,53 +63,39 @@ ODOMETRY_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=50, reliability
                           durability=DurabilityPolicy.VOLATILE)
 
 
-def _int_param(description: str, low: int, high: int) -> ParameterDescriptor:
-    return ParameterDescriptor(description=description,
-                               integer_range=[IntegerRange(from_value=low, to_value=high, step=1)])
-
-
-def _float_param(description: str, low: float, high: float) -> ParameterDescriptor:
-    return ParameterDescriptor(description=description,
-                               floating_point_range=[FloatingPointRange(from_value=low, to_value=high)])
-
-
-def _read_only(description: str) -> ParameterDescriptor:
-    return ParameterDescriptor(description=description, read_only=True)
-
-
 PARAMETERS = {
-    "checkpoint": ("", _read_only("world-model checkpoint (.safetensors with its .json); "
-                                  "empty = the embedded default")),
-    "device": ("cpu", _read_only("torch device for the model, e.g. cpu or cuda:0")),
-    "image_topic_type": ("both", _read_only("camera input: raw (image), compressed (image/compressed) or both")),
-    "autostart": (True, _read_only("configure and activate at start-up (false: wait for a lifecycle manager)")),
-    "history_frames": (0, _int_param("history frames kept in the cache; 0 = the checkpoint's serving default; "
-                                     "set while unconfigured (read at configure)", 0, 128)),
+    "checkpoint": ("", read_only("world-model checkpoint (.safetensors with its .json); "
+                                 "empty = the embedded default")),
+    "device": ("cpu", read_only("torch device for the model, e.g. cpu or cuda:0")),
+    "image_topic_type": ("both", read_only("camera input: raw (image), compressed (image/compressed) or both")),
+    "autostart": (True, read_only("configure and activate at start-up (false: wait for a lifecycle manager)")),
+    "history_frames": (0, int_range("history frames kept in the cache; 0 = the checkpoint's serving default; "
+                                    "set while unconfigured (read at configure)", 0, 128)),
     "dtype": ("auto", ParameterDescriptor(description="model precision: auto (bfloat16 where the hardware runs "
                                                       "it natively: AMX / AVX512-BF16 CPUs, bf16 CUDA GPUs; else "
                                                       "float32), float32 or bfloat16; set while unconfigured (read "
                                                       "at configure)")),
-    "compile_candidates": (0, _int_param("compile the query path at configure for requests of this many "
-                                         "candidates (120: the planner's); other counts run eagerly; 0 = never. "
-                                         "About 1.2x faster in bfloat16 for 12-17 s at configure; set while "
-                                         "unconfigured (read at configure)", 0, 4096)),
-    "sample_rate_hz": (4.0, _float_param("rate at which camera frames enter the history (the model's 4 Hz)",
-                                         0.5, 30.0)),
+    "compile_candidates": (0, int_range("compile the query path at configure for requests of this many "
+                                        "candidates (120: the planner's); other counts run eagerly; 0 = never. "
+                                        "About 1.2x faster in bfloat16 for 12-17 s at configure; set while "
+                                        "unconfigured (read at configure)", 0, 4096)),
+    "sample_rate_hz": (4.0, float_range("rate at which camera frames enter the history (the model's 4 Hz)",
+                                        0.5, 30.0)),
     "unseen_columns": ("serving", ParameterDescriptor(description="predicted frames where a candidate's turn brings "
                                                                   "new view in: predicted (the model's guess), "
                                                                   "hidden (the latents' mean, grey) or serving (the "
                                                                   "checkpoint's choice); scores and plans always read "
                                                                   "the whole prediction")),
-    "euler_steps": (0, _int_param("Euler steps when a request says 0; 0 = the checkpoint's serving default", 0, 200)),
-    "max_candidates": (256, _int_param("largest candidate batch a request may carry", 1, 4096)),
-    "max_steps": (16, _int_param("most action steps per candidate", 1, 64)),
-    "max_iterations": (100, _int_param("most CEM iterations a plan goal may ask for", 1, 1000)),
+    "euler_steps": (0, int_range("Euler steps when a request says 0; 0 = the checkpoint's serving default", 0, 200)),
+    "max_candidates": (256, int_range("largest candidate batch a request may carry", 1, 4096)),
+    "max_steps": (16, int_range("most action steps per candidate", 1, 64)),
+    "max_iterations": (100, int_range("most CEM iterations a plan goal may ask for", 1, 1000)),
     "plan_motion_prior_weight": (PlanConfig().motion_prior_weight,
-                                 _float_param("CEM's prior on keeping the current motion: elites minimise goal score "
-                                              "+ weight x squared deviation in prior stds (0 = goal score alone)",
-                                              0.0, 100.0)),
-    "max_image_bytes": (8 * 1024 * 1024, _int_param("largest image (raw or compressed, bytes) accepted on any input",
-                                                    1024, 256 * 1024 * 1024)),
+                                 float_range("CEM's prior on keeping the current motion: elites minimise goal score "
+                                             "+ weight x squared deviation in prior stds (0 = goal score alone)",
+                                             0.0, 100.0)),
+    "max_image_bytes": (8 * 1024 * 1024, int_range("largest image (raw or compressed, bytes) accepted on any input",
+                                                   1024, 256 * 1024 * 1024)),
     "base_frame": ("base_link", ParameterDescriptor(description="robot frame: odometry child_frame_id must match it "
                                                                 "(empty child_frame_id is taken as it); plans without "
                                                                 "odometry use it")),
@@ -118,15 +105,15 @@ PARAMETERS = {
                                                              "first message of a stream may be stamped 0) or "
                                                              "receive_time (stamp them with the node clock on "
                                                              "arrival)")),
-    "time_jump_threshold_s": (1.0, _float_param("an image or odometry stamp this far behind the newest one resets the "
-                                                "history (bag --loop, sim reset); smaller steps back are rejected",
-                                                0.01, 3600.0)),
-    "diagnostics_period_s": (1.0, _float_param("period of /diagnostics messages", 0.1, 60.0)),
-    "rate_window_s": (5.0, _float_param("window of the input rates reported in /diagnostics", 0.5, 60.0)),
-    "stale_warn_s": (1.0, _float_param("diagnostics WARN when no frame entered the history for this long",
-                                       0.05, 600.0)),
-    "stale_error_s": (5.0, _float_param("diagnostics ERROR when no frame entered the history for this long",
-                                        0.1, 3600.0)),
+    "time_jump_threshold_s": (1.0, float_range("an image or odometry stamp this far behind the newest one resets the "
+                                               "history (bag --loop, sim reset); smaller steps back are rejected",
+                                               0.01, 3600.0)),
+    "diagnostics_period_s": (1.0, float_range("period of /diagnostics messages", 0.1, 60.0)),
+    "rate_window_s": (5.0, float_range("window of the input rates reported in /diagnostics", 0.5, 60.0)),
+    "stale_warn_s": (1.0, float_range("diagnostics WARN when no frame entered the history for this long",
+                                      0.05, 600.0)),
+    "stale_error_s": (5.0, float_range("diagnostics ERROR when no frame entered the history for this long",
+                                       0.1, 3600.0)),
 }
 UNSEEN_COLUMNS = {"serving": None, "predicted": False, "hidden": True}  # None: the checkpoint's serving choice
 # settable only while unconfigured; everything not read-only applies at once

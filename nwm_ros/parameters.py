@@ -1,7 +1,4 @@
-"""Parameter descriptors with ranges, shared by the nodes so every tunable says what it is and what it accepts.
-
-`nwm_ros.node` declares the same shapes with private helpers of its own; new nodes use these.
-"""
+"""Parameter descriptors with ranges, shared by the nodes so every tunable says what it is and what it accepts."""
 
 from __future__ import annotations
 
