@@ -47,16 +47,19 @@ PARAMETERS = {
     "image_topic": ("image", read_only("camera topic (sensor_msgs/Image, raw) whose newest frame decides arrival")),
     "checkpoint": ("", read_only("world-model checkpoint whose encoder scores the view (nwm_node's); "
                                  "empty = the embedded default")),
-    "replan_period_s": (1.0, float_range("seconds between plan requests (one in flight at a time)", 0.1, 60.0)),
-    "execute_steps": (4, int_range("0.25 s plan steps executed before standing still for the next plan", 1, 64)),
-    "control_rate_hz": (20.0, float_range("cmd_vel publishing rate", 1.0, 200.0)),
+    "replan_period_s": (1.0, float_range("seconds between plan requests (one in flight at a time)", 0.1, 60.0,
+                                         read_only=True)),
+    "execute_steps": (4, int_range("0.25 s plan steps executed before standing still for the next plan", 1, 64,
+                                   read_only=True)),
+    "control_rate_hz": (20.0, float_range("cmd_vel publishing rate", 1.0, 200.0, read_only=True)),
     "num_candidates": (0, int_range("CEM candidates per plan; 0 = nwm_node's default", 0, 4096)),
     "top_k": (0, int_range("CEM elites; 0 = nwm_node's default", 0, 4096)),
     "iterations": (0, int_range("CEM updates; 0 = nwm_node's default", 0, 100)),
     "euler_steps": (0, int_range("Euler steps; 0 = nwm_node's default", 0, 200)),
     "stop_threshold": (STOP_THRESHOLD, float_range("arrive when the newest view's pooled goal score is at most this "
                                                    "(nav-eval's --stop-threshold; scores lie in 0..2, so a negative "
-                                                   "value never arrives)", -1.0, 2.0)),
+                                                   "value never arrives); read with each new goal image",
+                                                   -1.0, 2.0)),
 }
 MAX_IMAGE_BYTES = 64 << 20
 
