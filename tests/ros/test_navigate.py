@@ -24,7 +24,7 @@ from nwm_ros.navigate import Navigation
 
 SEED = 940_000
 GOAL_M = 3.0
-PROGRESS_M = 2.0  # end within 1 m: under 3x CPU load the default got there in 14-38 s
+PROGRESS_M = 2.0  # end within 1 m: under 3x CPU load the default got there within 26 s
 
 
 def test_the_default_model_drives_node_sim_and_follower_to_a_goal_straight_ahead(ros_context):
