@@ -20,7 +20,6 @@ from nwm_ros.executor import ServingExecutor
 from nwm_ros.node import NwmNode
 
 
-
 @pytest.fixture
 def ros_context():
     context = Context()
