@@ -112,9 +112,7 @@ class FollowerNode(Node):
         self.frame = message  # scored only when a plan is due
 
     def _arrived_by_view(self) -> bool:
-        """nav-eval's CEM rule: the newest view's pooled goal score at most stop_threshold."""
-        if self.frame is None:
-            return False
+        """nav-eval's CEM rule: the newest view's pooled goal score at most stop_threshold (a frame has come)."""
         try:
             score = self.view.observe(image_to_rgb(self.frame, MAX_IMAGE_BYTES, "camera image"))
         except NwmError as error:

@@ -61,21 +61,21 @@ def test_four_clients_while_the_camera_streams_at_30_hz(graph, record_property):
     try:
         with Camera30Hz(executor.context) as camera:
             assert spin_until(executor, lambda: node.counters["frames_kept"] > 2)  # the camera is matched
-            window_ns, started = [clock_ns()], time.perf_counter()
+            window_start_ns, started = clock_ns(), time.perf_counter()
             for index in range(CLIENTS):
                 next_call(index)
             assert spin_until(executor, lambda: sum(answered) == CLIENTS * CALLS_PER_CLIENT, timeout_s=600)
             elapsed = time.perf_counter() - started
-            window_ns.append(clock_ns())
+            window_end_ns = clock_ns()
             camera_rate = camera.rate_hz()
             # frames queued while the last replies went out still enter: wait for one stamped after the window
-            assert spin_until(executor, lambda: len(kept) and kept.stamps_ns[-1] > window_ns[1])
+            assert spin_until(executor, lambda: len(kept) and kept.stamps_ns[-1] > window_end_ns)
     finally:
         for client_node in clients:
             executor.remove_node(client_node)
             client_node.destroy_node()
     stamps = np.array(kept.stamps_ns)
-    first, last = np.searchsorted(stamps, window_ns[0]) - 1, np.searchsorted(stamps, window_ns[1])
+    first, last = np.searchsorted(stamps, window_start_ns) - 1, np.searchsorted(stamps, window_end_ns)
     spanning = stamps[max(first, 0): last + 1] / 1e9  # the kept frames just before, in and just after the window
     kept_rate, gaps = (len(spanning) - 1) / (spanning[-1] - spanning[0]), np.diff(spanning)
     p50, p95 = np.percentile(np.array(latencies) * 1e3, [50, 95])
