@@ -273,22 +273,32 @@ def checkpoint_sha256(path: Path) -> str | None:
 GROWABLE = {"anchor_ranges": "range_anchors"}
 
 
+def _grows_depth(theirs: ModelConfig, ours: ModelConfig) -> bool:
+    """True if `ours` is `theirs` with target blocks appended: each new block is adaLN-Zero, so the identity at
+    its start, and the grown model computes exactly what the start did. The start's blocks must keep their kinds
+    (balanced_gdn's schedule changes with depth, cached_linear's and global_softmax's do not)."""
+    return ours.depth > theirs.depth and ours.schedule()[:theirs.depth] == theirs.schedule()
+
+
 def initialise_from(path: Path, model: WorldModel, representation: str) -> dict:
     """Load a finished checkpoint's weights into `model`; refuses one of another shape or representation,
-    except that the run may add a `GROWABLE` pathway the start lacks (it begins at zero, so as the start).
+    except that the run may add a `GROWABLE` pathway the start lacks or append target blocks (`_grows_depth`):
+    both begin as the identity, so the grown model begins as the start.
 
     Returns the lineage the new checkpoint records: what the starting weights had already seen."""
     start = load_trained_model(path)
     theirs, ours = start.model.cfg.to_dict(), model.cfg.to_dict()
     differ = sorted(k for k, v in ours.items() if theirs.get(k) != v)
     grown = [k for k in differ if k in GROWABLE and not theirs[k]]
-    if differ != grown:
+    grown += ["depth"] if "depth" in differ and _grows_depth(start.model.cfg, model.cfg) else []
+    if sorted(grown) != differ:
         raise NwmError(f"--init {path}: its model differs from this run's in {sorted(set(differ) - set(grown))}")
     if start.representation_name != representation:
         raise NwmError(f"--init {path}: trained on representation {start.representation_name!r}, "
                        f"this run uses {representation!r}")
     new = model.load_state_dict(start.model.state_dict(), strict=not grown).missing_keys
-    assert all(k.split(".")[0] in GROWABLE.values() for k in new), new  # only the grown pathways start fresh
+    fresh = {*GROWABLE.values(), *(f"blocks.{i}" for i in range(start.model.cfg.depth, model.cfg.depth))}
+    assert all(k.split(".")[0] in fresh or ".".join(k.split(".")[:2]) in fresh for k in new), new
     seen = start.training
     return {"path": str(path), "sha256": checkpoint_sha256(Path(path)),
             **{k: seen.get(k) for k in ("recipe", "step", "samples_seen", "optimisation_seconds", "wall_seconds")},
