@@ -165,6 +165,33 @@ def test_init_may_grow_a_zero_initialised_pathway_but_not_take_one_away(tiny_con
                           init=tmp_path / "grown" / "model.safetensors"))
 
 
+def test_init_may_append_target_blocks_that_start_as_the_identity(tiny_config, tmp_path):
+    first = train(tiny_config(out=tmp_path / "first" / "model", steps=2, lr=3e-3, final_lr=3e-3))
+    deeper = dict(tiny_config().overrides, depth=4)
+    grown = train(tiny_config(out=tmp_path / "grown" / "model", steps=1, lr=0.0, final_lr=0.0, overrides=deeper,
+                              init=tmp_path / "first" / "model.safetensors"))
+    for name, a in first.model.state_dict().items():
+        torch.testing.assert_close(grown.model.state_dict()[name], a, rtol=0, atol=0, msg=name)
+    assert all((p == 0).all() for block in grown.model.blocks[2:] for p in block.ada.parameters())
+    g, c = first.model.cfg.grid, first.model.cfg.latent_channels
+    torch.manual_seed(0)
+    history, x_t = torch.randn(1, 2, c, g, g), torch.randn(3, c, g, g)
+    query = (torch.rand(3), torch.randn(3, 3), torch.full((3,), 2.0))
+    with torch.no_grad():
+        before, after = (m.eval().velocity(x_t, *query, m.build_cache(history)) for m in (first.model, grown.model))
+    torch.testing.assert_close(after, before, rtol=0, atol=0)  # the new blocks add nothing until trained
+    with pytest.raises(NwmError, match=r"differs from this run's in \['depth'\]"):
+        train(tiny_config(out=tmp_path / "shallower" / "model", init=tmp_path / "grown" / "model.safetensors"))
+
+
+def test_init_refuses_depth_that_changes_the_start_blocks_kinds(tiny_config, tmp_path):
+    gdn = dict(tiny_config().overrides, depth=4)  # balanced_gdn's last group of 4 ends in full attention
+    train(tiny_config(out=tmp_path / "first" / "model", steps=1, mixer="balanced_gdn", overrides=gdn))
+    with pytest.raises(NwmError, match=r"differs from this run's in \['depth'\]"):
+        train(tiny_config(out=tmp_path / "deeper" / "model", mixer="balanced_gdn", overrides=dict(gdn, depth=8),
+                          init=tmp_path / "first" / "model.safetensors"))
+
+
 def test_init_starts_from_a_checkpoint_and_refuses_one_of_another_shape(tiny_config, tmp_path):
     first = train(tiny_config(out=tmp_path / "first" / "model", steps=3, lr=3e-3, final_lr=3e-3))
     # zero learning rate: the run cannot move the weights, so the EMA checkpoint is the starting one, bitwise
