@@ -78,7 +78,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--resume", action="store_true", default=None, help="continue from <out>.resume")
     parser.add_argument("--init", type=Path, metavar="CHECKPOINT",
                         help="start from a finished checkpoint's weights (same model and representation) with a fresh "
-                             "optimiser, LR schedule and EMA: fine-tuning when the resume state is gone")
+                             "optimiser, LR schedule and EMA: fine-tuning when the resume state is gone. The run may "
+                             "grow the start: add anchor_ranges or append target blocks (--set depth=N), which "
+                             "begin as the identity")
     parser.add_argument("--tune-serving", action=argparse.BooleanOptionalAction, default=None,
                         help="measure Euler steps / history length on held-out synthetic data and store the choice")
 
