@@ -297,8 +297,8 @@ def initialise_from(path: Path, model: WorldModel, representation: str) -> dict:
         raise NwmError(f"--init {path}: trained on representation {start.representation_name!r}, "
                        f"this run uses {representation!r}")
     new = model.load_state_dict(start.model.state_dict(), strict=not grown).missing_keys
-    fresh = {*GROWABLE.values(), *(f"blocks.{i}" for i in range(start.model.cfg.depth, model.cfg.depth))}
-    assert all(k.split(".")[0] in fresh or ".".join(k.split(".")[:2]) in fresh for k in new), new
+    fresh = (*GROWABLE.values(), *(f"blocks.{i}" for i in range(start.model.cfg.depth, model.cfg.depth)))
+    assert all(k.startswith(tuple(f"{part}." for part in fresh)) for k in new), new  # only grown parts start fresh
     seen = start.training
     return {"path": str(path), "sha256": checkpoint_sha256(Path(path)),
             **{k: seen.get(k) for k in ("recipe", "step", "samples_seen", "optimisation_seconds", "wall_seconds")},

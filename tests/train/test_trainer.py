@@ -172,7 +172,8 @@ def test_init_may_append_target_blocks_that_start_as_the_identity(tiny_config, t
                               init=tmp_path / "first" / "model.safetensors"))
     for name, a in first.model.state_dict().items():
         torch.testing.assert_close(grown.model.state_dict()[name], a, rtol=0, atol=0, msg=name)
-    assert all((p == 0).all() for block in grown.model.blocks[2:] for p in block.ada.parameters())
+    appended = grown.model.blocks[first.model.cfg.depth:]
+    assert len(appended) == 2 and all((p == 0).all() for block in appended for p in block.ada.parameters())
     g, c = first.model.cfg.grid, first.model.cfg.latent_channels
     torch.manual_seed(0)
     history, x_t = torch.randn(1, 2, c, g, g), torch.randn(3, c, g, g)
