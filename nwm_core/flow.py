@@ -35,6 +35,7 @@ def flow_matching_loss(
     repa_weight: float = 0.5,
     unseen_weight: float = 1.0,
     balance_turns: bool = False,
+    t1_share: float = 0.0,
 ) -> torch.Tensor:
     """Mean velocity error on z0 (B, C, G, G) given history (B, H, C, G, G), action (B, 3), horizon (B,).
 
@@ -45,10 +46,15 @@ def flow_matching_loss(
     turn it would otherwise be most of the loss of the few columns that the action decides.
     `balance_turns` normalises each sample by its own column weight, not the batch's, so a large turn's few
     seen columns count as much as a straight sample's whole view.
+    `t1_share` of the samples (each drawn with that chance) are taken at t = 1, pure noise: the only time a
+    one-step Euler sampler ever asks about, where the velocity error is the error of the served latent itself.
     """
     z0 = z0 - model.origin(history[:, -1], action)
     noise = torch.randn(z0.shape, generator=generator, device=z0.device, dtype=z0.dtype)
     t = torch.rand(z0.shape[0], generator=generator, device=z0.device, dtype=z0.dtype)
+    if t1_share > 0:  # drawn only then, so a run without it keeps its noise stream
+        at_noise = torch.rand(z0.shape[0], generator=generator, device=z0.device) < t1_share
+        t = torch.where(at_noise, torch.ones_like(t), t)
     z_t = (1 - t[:, None, None, None]) * z0 + t[:, None, None, None] * noise
     cache = model.build_cache(history)
     if repa_target is None:

@@ -75,6 +75,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--balance-turns", action="store_true", default=None,
                         help="with --unseen-weight below 1, normalise the column weights per sample, so a large "
                              "turn's few seen columns count as much as a straight sample's whole view")
+    parser.add_argument("--t1-share", type=float,
+                        help="chance (0-1) that a sample is trained at t = 1, pure noise: the one time a one-step "
+                             "Euler sampler queries the model (default 0: t uniform on [0, 1])")
     parser.add_argument("--resume", action="store_true", default=None, help="continue from <out>.resume")
     parser.add_argument("--init", type=Path, metavar="CHECKPOINT",
                         help="start from a finished checkpoint's weights (same model and representation) with a fresh "

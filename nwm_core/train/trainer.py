@@ -73,6 +73,7 @@ class TrainConfig:
     repa_weight: float = 0.5
     unseen_weight: float = 1.0  # loss weight of the columns an action's turn brings into view (`flow_matching_loss`)
     balance_turns: bool = False  # normalise that weight per sample, so a large turn's seen columns count fully
+    t1_share: float = 0.0  # chance a sample is taken at t = 1, where one Euler step queries the model
     checkpoint_every: int = 100
     log_every: int = 10
     threads: int = 2
@@ -95,10 +96,12 @@ class TrainConfig:
 class FlowLoss(nn.Module):
     """The loss as a module, so DDP can wrap it: WorldModel is driven through build_cache/velocity, not forward."""
 
-    def __init__(self, model: WorldModel, repa_weight: float, unseen_weight: float = 1.0, balance_turns: bool = False):
+    def __init__(self, model: WorldModel, repa_weight: float, unseen_weight: float = 1.0, balance_turns: bool = False,
+                 t1_share: float = 0.0):
         super().__init__()
         self.model, self.repa_weight, self.unseen_weight, self.balance_turns = (model, repa_weight, unseen_weight,
                                                                                 balance_turns)
+        self.t1_share = t1_share
 
     def forward(self, batch: dict, generator: torch.Generator) -> torch.Tensor:
         z0 = batch["targets"][:, 0]
@@ -106,7 +109,8 @@ class FlowLoss(nn.Module):
         target = z0 if self.model.repa is not None else None
         return flow_matching_loss(self.model, z0, batch["history"], batch["actions"][:, 0], horizon, generator,
                                   repa_target=target, repa_weight=self.repa_weight,
-                                  unseen_weight=self.unseen_weight, balance_turns=self.balance_turns)
+                                  unseen_weight=self.unseen_weight, balance_turns=self.balance_turns,
+                                  t1_share=self.t1_share)
 
 
 def batch_at(samples, step: int, cfg: TrainConfig, world: World) -> dict[str, torch.Tensor]:
@@ -173,6 +177,8 @@ def train(cfg: TrainConfig) -> TrainedModel | None:
 def _train(cfg: TrainConfig, world: World, started: float) -> TrainedModel | None:
     if not 0.0 <= cfg.unseen_weight <= 1.0:
         raise NwmError(f"unseen weight must be in [0, 1], got {cfg.unseen_weight}")
+    if not 0.0 <= cfg.t1_share <= 1.0:
+        raise NwmError(f"--t1-share is a probability: it must be in [0, 1], got {cfg.t1_share}")
     if cfg.balance_turns and cfg.unseen_weight == 1.0:
         raise NwmError("--balance-turns balances the unseen columns' weight across samples: it needs --unseen-weight "
                        "below 1 (with every column at weight 1 it would change nothing)")
@@ -189,7 +195,7 @@ def _train(cfg: TrainConfig, world: World, started: float) -> TrainedModel | Non
         if not resume_path(cfg.state_base).with_name(resume_path(cfg.state_base).name + ".json").is_file():
             raise NwmError(f"--resume: no training state at {resume_path(cfg.state_base)}.json")
         progress = load_state(cfg.state_base, model, ema, optimiser)
-    loss_module = FlowLoss(model, cfg.repa_weight, cfg.unseen_weight, cfg.balance_turns)
+    loss_module = FlowLoss(model, cfg.repa_weight, cfg.unseen_weight, cfg.balance_turns, cfg.t1_share)
     if world.size > 1:
         loss_module = DistributedDataParallel(loss_module)
     bf16 = bfloat16_autocast(cfg.bf16, world)

@@ -394,6 +394,37 @@ def test_balance_turns_gives_every_sample_the_same_weight(monkeypatch):
 
 
 @torch.no_grad()
+def test_t1_share_one_trains_the_latent_that_one_euler_step_serves():
+    model = make_model("cached_linear", anchor="yaw_warp", prediction="warp_residual")
+    history, (_, _, a, h) = latents(3, 2), queries(3)
+    z0 = latents(3, seed=9)
+    loss = flow_matching_loss(model, z0, history, a, h, torch.Generator().manual_seed(0), t1_share=1.0)
+    served = sample(model, model.build_cache(history), a, h, steps=1, generator=torch.Generator().manual_seed(0))
+    torch.testing.assert_close(loss, (served - z0).square().mean(), **TIGHT)  # the loss's noise is the sample's
+    unchanged = flow_matching_loss(model, z0, history, a, h, torch.Generator().manual_seed(0), t1_share=0.0)
+    assert torch.equal(unchanged, flow_matching_loss(model, z0, history, a, h, torch.Generator().manual_seed(0)))
+    assert not torch.isclose(unchanged, loss)
+
+
+def test_t1_share_takes_that_share_of_samples_at_t_1_and_the_rest_uniform(monkeypatch):
+    model = make_model("cached_linear")
+    times = []
+    monkeypatch.setattr(model, "velocity", lambda x_t, t, *args, **kwargs: times.append(t) or torch.zeros_like(x_t))
+    n = 2000
+    history, a, h = torch.zeros(n, 1, C, 16, 16), torch.zeros(n, 3), torch.ones(n)
+    with torch.no_grad():
+        for share in (0.0, 0.5):
+            flow_matching_loss(model, torch.zeros(n, C, 16, 16), history, a, h, torch.Generator().manual_seed(3),
+                               t1_share=share)
+    uniform, mixed = times
+    assert (uniform == 1).sum() == 0
+    at_one = (mixed == 1).float().mean()
+    assert 0.45 < at_one < 0.55  # 2000 draws: the share's standard error is 0.011
+    rest = mixed[mixed < 1]
+    assert 0.45 < rest.mean() < 0.55 and rest.min() < 0.05 and rest.max() > 0.95  # still uniform on [0, 1)
+
+
+@torch.no_grad()
 def test_hide_unseen_sets_the_columns_a_turn_brings_into_view_to_the_mean_and_keeps_the_rest():
     model = make_model("cached_linear")
     predicted = latents(3, seed=4)

@@ -103,6 +103,12 @@ def test_balance_turns_without_an_unseen_discount_is_refused(tiny_config):
     assert trained.training["arguments"]["balance_turns"]
 
 
+def test_a_t1_share_outside_0_1_is_refused_and_a_valid_one_is_recorded(tiny_config):
+    with pytest.raises(NwmError, match="t1-share is a probability"):
+        train(tiny_config(steps=1, t1_share=1.5))
+    assert train(tiny_config(steps=1, t1_share=0.5)).training["arguments"]["t1_share"] == 0.5
+
+
 def test_the_irepa_variant_trains_and_its_checkpoint_loads(tiny_config):
     cfg = tiny_config(steps=2, repa=True)
     trained = train(cfg)
