@@ -12,7 +12,7 @@ import numpy as np
 from builtin_interfaces.msg import Time
 from geometry_msgs.msg import PoseStamped
 from nav_msgs.msg import Odometry, Path
-from sensor_msgs.msg import CompressedImage, Image
+from sensor_msgs.msg import CameraInfo, CompressedImage, Image
 
 from nwm_core.data.image_codecs import decode_jpeg, raw_image_to_rgb
 from nwm_core.data.trajectory import STEP_SECONDS
@@ -62,6 +62,17 @@ def rgb_to_image(rgb: np.ndarray, stamp: Time, frame_id: str) -> Image:
     image.header.frame_id = frame_id
     image.data = np.ascontiguousarray(rgb, dtype=np.uint8).tobytes()
     return image
+
+
+def predicted_camera_info(image: Image, fov_degrees: float) -> CameraInfo:
+    """A pinhole CameraInfo for a predicted frame: its own size, square pixels, `fov_degrees` across its width,
+    no distortion; header (stamp and frame id) as the image's."""
+    focal = (image.width / 2) / math.tan(math.radians(fov_degrees) / 2)
+    cx, cy = image.width / 2, image.height / 2
+    return CameraInfo(header=image.header, width=image.width, height=image.height, distortion_model="plumb_bob",
+                      d=[0.0] * 5, k=[focal, 0.0, cx, 0.0, focal, cy, 0.0, 0.0, 1.0],
+                      r=[1.0, 0.0, 0.0, 0.0, 1.0, 0.0, 0.0, 0.0, 1.0],
+                      p=[focal, 0.0, cx, 0.0, 0.0, focal, cy, 0.0, 0.0, 0.0, 1.0, 0.0])
 
 
 def planar_pose(pose, what: str = "odometry pose") -> np.ndarray:

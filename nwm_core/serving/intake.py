@@ -49,6 +49,22 @@ class FrameSampler:
         return self._last_ns
 
 
+class StreamCopies:
+    """Copies of one camera's frames on several streams (a driver publishing raw and compressed): a frame stamped
+    at or before the newest one taken from another stream is a copy, or older than what was taken."""
+
+    def __init__(self):
+        self._newest_ns: dict[str, int] = {}
+
+    def is_copy(self, stream: str, stamp_ns: int) -> bool:
+        others = [stamp for name, stamp in self._newest_ns.items() if name != stream]
+        return bool(others) and stamp_ns <= max(others)
+
+    def taken(self, stream: str, stamp_ns: int) -> None:
+        """`stamp_ns` came from `stream` and was offered to the sampler (kept or not)."""
+        self._newest_ns[stream] = max(stamp_ns, self._newest_ns.get(stream, stamp_ns))
+
+
 class OdometryBuffer:
     """The last few seconds of poses, queried by time."""
 

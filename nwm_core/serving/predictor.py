@@ -173,6 +173,11 @@ class Predictor:
         snapshot = self._snapshot
         return 0 if snapshot is None else snapshot.length
 
+    @property
+    def fov_degrees(self) -> float:
+        """Horizontal field of view of a predicted frame (the model's latent view)."""
+        return self.model.cfg.fov_degrees
+
     def cache_nbytes(self) -> int:
         snapshot = self._snapshot
         return 0 if snapshot is None else snapshot.cache.nbytes()
@@ -242,7 +247,9 @@ class Predictor:
         snapshot = self.snapshot()
         snapshot.check_goal(goal_rgb)
         defaults = PlanConfig()
-        config = PlanConfig(candidates=num_candidates or defaults.candidates, top_k=top_k or defaults.top_k,
+        candidates = num_candidates or defaults.candidates
+        # top_k 0 / None: the default number of elites, at most the candidates asked for
+        config = PlanConfig(candidates=candidates, top_k=top_k or min(defaults.top_k, candidates),
                             iterations=iterations or defaults.iterations, steps=num_steps or defaults.steps,
                             euler_steps=euler_steps or self.euler_steps, mode=mode, prior=self.action_prior,
                             motion_prior_weight=(defaults.motion_prior_weight if motion_prior_weight is None
