@@ -28,14 +28,14 @@ from rclpy.callback_groups import MutuallyExclusiveCallbackGroup
 from rclpy.lifecycle import LifecycleNode, LifecycleState, TransitionCallbackReturn
 from rclpy.parameter import Parameter
 from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy, qos_profile_sensor_data
-from sensor_msgs.msg import CompressedImage, Image
+from sensor_msgs.msg import CameraInfo, CompressedImage, Image
 
 from nwm_core.data.trajectory import STEP_SECONDS
 from nwm_core.errors import NwmError
 from nwm_core.model.precision import CHOICES as DTYPE_CHOICES
 from nwm_core.planning import PlanConfig
 from nwm_core.planning.paths import resample_path
-from nwm_core.serving import FrameSampler, OdometryBuffer, Predictor
+from nwm_core.serving import FrameSampler, OdometryBuffer, Predictor, StreamCopies
 from nwm_msgs.action import PlanTrajectory
 from nwm_msgs.srv import PredictFutures, ScorePaths
 from nwm_ros.conversions import (
@@ -48,10 +48,13 @@ from nwm_ros.conversions import (
     path_poses,
     path_stamps_s,
     poses_to_path,
+    predicted_camera_info,
     rgb_to_image,
     stamp_to_ns,
 )
 from nwm_ros.executor import run_node
+from nwm_ros.lifecycle import guard_transition_ids
+from nwm_ros.parameter_rules import ParameterRules, declare_parameters
 from nwm_ros.parameters import float_range, int_range, read_only
 
 MODES = {PredictFutures.Request.MODE_DIRECT: "direct", PredictFutures.Request.MODE_ROLLOUT: "rollout"}
@@ -99,8 +102,12 @@ PARAMETERS = {
     "base_frame": ("base_link", ParameterDescriptor(description="robot frame: odometry child_frame_id must match it "
                                                                 "(empty child_frame_id is taken as it); plans without "
                                                                 "odometry use it")),
-    "predicted_frame_id": ("", ParameterDescriptor(description="frame id of predicted images; "
+    "predicted_frame_id": ("", ParameterDescriptor(description="frame id of predicted images and their CameraInfo; "
                                                                "empty = the camera's frame id")),
+    "plan_action_name": ("~/plan_trajectory", read_only("name of the PlanTrajectory action server (rclpy applies "
+                                                        "no -r remap to action names; set this instead)")),
+    "hardware_id": ("nwm", ParameterDescriptor(description="hardware_id of the /diagnostics status (the status is "
+                                                          "named after the node's fully qualified name)")),
     "zero_stamp": ("reject", ParameterDescriptor(description="inputs stamped 0 (unset): reject (counted; only the "
                                                              "first message of a stream may be stamped 0) or "
                                                              "receive_time (stamp them with the node clock on "
@@ -118,6 +125,9 @@ PARAMETERS = {
 UNSEEN_COLUMNS = {"serving": None, "predicted": False, "hidden": True}  # None: the checkpoint's serving choice
 # settable only while unconfigured; everything not read-only applies at once
 CONFIGURE_TIME = {"history_frames", "dtype", "compile_candidates"}
+RULES = ParameterRules(choices={"image_topic_type": IMAGE_TOPIC_TYPES, "dtype": DTYPE_CHOICES,
+                                "unseen_columns": tuple(UNSEEN_COLUMNS), "zero_stamp": ZERO_STAMP_POLICIES},
+                       configure_time=frozenset(CONFIGURE_TIME), ordered=(("stale_warn_s", "stale_error_s"),))
 
 
 class LatencyWindow:
@@ -173,8 +183,9 @@ class PlanCanceled(Exception):
 class NwmNode(LifecycleNode):
     def __init__(self, **kwargs):
         super().__init__("nwm_node", **kwargs)
-        for name, (default, descriptor) in PARAMETERS.items():
-            self.declare_parameter(name, default, descriptor)
+        guard_transition_ids(self)
+        # start-up values rclpy refuses (type, range) are declared at their defaults; configure refuses them
+        self.startup_problems = declare_parameters(self, PARAMETERS)
         self.add_on_set_parameters_callback(self._check_parameters)
         self.add_post_set_parameters_callback(self._apply_parameters)
         self.predictor: Predictor | None = None
@@ -192,7 +203,9 @@ class NwmNode(LifecycleNode):
         self.odometry_twist: tuple[float, float] | None = None  # (speed, yaw rate) of the newest odometry: CEM's centre
         self.sampler = FrameSampler()
         self._input_subscriptions: list = []
-        self.plan_publisher = self.image_publisher = self.diagnostics_publisher = self.diagnostics_timer = None
+        self.copies = StreamCopies()
+        self.plan_publisher = self.image_publisher = self.image_info_publisher = None
+        self.diagnostics_publisher = self.diagnostics_timer = None
         self._warned_child_frame = False
 
         # One request computes at a time (two cores gain nothing from concurrent model calls):
@@ -211,10 +224,17 @@ class NwmNode(LifecycleNode):
         self.create_service(PredictFutures, "~/predict_futures", self.on_predict_futures,
                             callback_group=self.request_group)
         self.create_service(ScorePaths, "~/score_paths", self.on_score_paths, callback_group=self.request_group)
-        self.plan_server = ActionServer(self, PlanTrajectory, "~/plan_trajectory", execute_callback=self.on_plan,
-                                        goal_callback=self._on_plan_goal,
-                                        cancel_callback=lambda _: CancelResponse.ACCEPT,
-                                        callback_group=self.action_group)
+        self.plan_server = self._plan_server(self.param("plan_action_name"))
+
+    def _plan_server(self, name: str) -> ActionServer:
+        """The action at `name`; a name rcl refuses leaves it at ~/plan_trajectory and fails configure."""
+        try:
+            return ActionServer(self, PlanTrajectory, name, execute_callback=self.on_plan,
+                                goal_callback=self._on_plan_goal, cancel_callback=lambda _: CancelResponse.ACCEPT,
+                                callback_group=self.action_group)
+        except ValueError as error:  # rclpy's "invalid topic name"
+            self.startup_problems["plan_action_name"] = f"plan_action_name: {error}"
+            return self._plan_server("~/plan_trajectory")
 
     def param(self, name: str):
         return self.get_parameter(name).value
@@ -222,33 +242,15 @@ class NwmNode(LifecycleNode):
     # --- parameters --------------------------------------------------------------------------
     def _check_parameters(self, parameters: list[Parameter]) -> SetParametersResult:
         """Refuse, with a reason, what cannot take effect now; ranges are checked by the descriptors."""
-        proposed = {name: self.param(name) for name in ("stale_warn_s", "stale_error_s")}
-        for parameter in parameters:
-            name, value = parameter.name, parameter.value
-            if name in CONFIGURE_TIME and self.state_label != "unconfigured":
-                return SetParametersResult(successful=False, reason=(
-                    f"{name} is read at configure and the node is {self.state_label}: deactivate and clean up the "
-                    f"node, set {name}, then configure it again"))
-            if name == "dtype" and value not in DTYPE_CHOICES:
-                return SetParametersResult(successful=False,
-                                           reason=f"dtype must be one of {DTYPE_CHOICES}, got '{value}'")
-            if name == "unseen_columns" and value not in UNSEEN_COLUMNS:
-                return SetParametersResult(successful=False, reason=(
-                    f"unseen_columns must be one of {tuple(UNSEEN_COLUMNS)}, got '{value}'"))
-            if name == "zero_stamp" and value not in ZERO_STAMP_POLICIES:
-                return SetParametersResult(successful=False,
-                                           reason=f"zero_stamp must be one of {ZERO_STAMP_POLICIES}, got '{value}'")
-            if name in proposed:
-                proposed[name] = value
-        if proposed["stale_warn_s"] >= proposed["stale_error_s"]:
-            return SetParametersResult(successful=False, reason=(
-                f"stale_warn_s ({proposed['stale_warn_s']}) must be below stale_error_s ({proposed['stale_error_s']})"))
-        return SetParametersResult(successful=True)
+        current = {name: self.param(name) for name in ("stale_warn_s", "stale_error_s")}
+        reason = RULES.refusal({p.name: p.value for p in parameters}, current, self.state_label)
+        return SetParametersResult(successful=reason is None, reason=reason or "")
 
     def _apply_parameters(self, parameters: list[Parameter]) -> None:
         """Apply accepted sets at once; the limits (max_*, frames, policies) are read on every use."""
         for parameter in parameters:
             name, value = parameter.name, parameter.value
+            self.startup_problems.pop(name, None)  # a set that passed replaces a refused start-up value
             if name == "sample_rate_hz":
                 self.sampler.rate_hz = value
             elif name == "euler_steps" and self.predictor is not None:
@@ -262,12 +264,10 @@ class NwmNode(LifecycleNode):
     def on_configure(self, state: LifecycleState) -> TransitionCallbackReturn:
         self.state_label = "configuring"
         try:
-            if self.param("image_topic_type") not in IMAGE_TOPIC_TYPES:
-                raise NwmError(f"image_topic_type must be one of {IMAGE_TOPIC_TYPES}, "
-                               f"got '{self.param('image_topic_type')}'")
-            if self.param("unseen_columns") not in UNSEEN_COLUMNS:  # a start-up value skips the set callback
-                raise NwmError(f"unseen_columns must be one of {tuple(UNSEEN_COLUMNS)}, "
-                               f"got '{self.param('unseen_columns')}'")
+            # start-up values skip the set callback: the same rules here, one line naming the parameter
+            refusal = RULES.startup_refusal({name: self.param(name) for name in PARAMETERS}, self.startup_problems)
+            if refusal:
+                raise NwmError(refusal)
             self.predictor = Predictor.load(self.param("checkpoint") or None, device=self.param("device"),
                                             history_frames=self.param("history_frames"),
                                             euler_steps=self.param("euler_steps"), dtype=self.param("dtype"),
@@ -280,6 +280,7 @@ class NwmNode(LifecycleNode):
         self._reset_inputs()
         self.plan_publisher = self.create_lifecycle_publisher(Path, "~/plan", 10)
         self.image_publisher = self.create_lifecycle_publisher(Image, "~/predicted_image", 10)
+        self.image_info_publisher = self.create_lifecycle_publisher(CameraInfo, "~/predicted_image/camera_info", 10)
         self.diagnostics_publisher = self.create_publisher(DiagnosticArray, "/diagnostics", 10)
         self.diagnostics_timer = self.create_timer(self.param("diagnostics_period_s"), self.publish_diagnostics,
                                                    callback_group=self.diagnostics_group)
@@ -328,7 +329,10 @@ class NwmNode(LifecycleNode):
         return TransitionCallbackReturn.SUCCESS
 
     def interrupt(self) -> None:
-        """Ctrl-C: model calls in flight (predictions and plans) end at their next Euler step, answered as failed."""
+        """SIGINT / SIGTERM, with the context still up: model calls in flight (predictions and plans) end at their
+        next Euler step and a plan between CEM iterations at once, each answered as failed; later requests are
+        refused."""
+        self.state_label = "shutting down"
         if self.predictor is not None:
             self.predictor.stop()
 
@@ -352,19 +356,21 @@ class NwmNode(LifecycleNode):
 
     def _destroy_runtime_entities(self) -> None:
         self._destroy_subscriptions()
-        for publisher in (self.plan_publisher, self.image_publisher):
+        for publisher in (self.plan_publisher, self.image_publisher, self.image_info_publisher):
             if publisher is not None:
                 self.destroy_lifecycle_publisher(publisher)
         if self.diagnostics_publisher is not None:
             self.destroy_publisher(self.diagnostics_publisher)
         if self.diagnostics_timer is not None:
             self.destroy_timer(self.diagnostics_timer)
-        self.plan_publisher = self.image_publisher = self.diagnostics_publisher = self.diagnostics_timer = None
+        self.plan_publisher = self.image_publisher = self.image_info_publisher = None
+        self.diagnostics_publisher = self.diagnostics_timer = None
 
     # --- inputs ------------------------------------------------------------------------------
     def _reset_inputs(self) -> None:
         self.sampler = FrameSampler(rate_hz=self.param("sample_rate_hz"))
         self.odometry = OdometryBuffer()
+        self.copies = StreamCopies()
         for window in self.arrivals.values():
             window.clear()
 
@@ -397,19 +403,25 @@ class NwmNode(LifecycleNode):
         self.get_logger().warning(f"history reset: {reason}")
 
     def on_image(self, message: Image) -> None:
-        self._take_frame(message, lambda: image_to_rgb(message, self.param("max_image_bytes")))
+        self._take_frame(message, "raw", lambda: image_to_rgb(message, self.param("max_image_bytes")))
 
     def on_compressed_image(self, message: CompressedImage) -> None:
-        self._take_frame(message, lambda: compressed_to_rgb(message, self.param("max_image_bytes")))
+        self._take_frame(message, "compressed", lambda: compressed_to_rgb(message, self.param("max_image_bytes")))
 
-    def _take_frame(self, message, decode) -> None:
-        """Decode, sample to 4 Hz, pair with odometry, and add to the history once; reject bad frames."""
+    def _take_frame(self, message, transport: str, decode) -> None:
+        """Decode, sample to 4 Hz, pair with odometry, and add to the history once; reject bad frames. With both
+        transports, a frame stamped at or before the newest one taken from the other is its copy: skipped."""
         self.counters["images_received"] += 1
         self.arrivals["image"].add(self.monotonic())
         try:  # both camera callbacks and odometry share one exclusive group
             stamp_ns = self._input_stamp(message.header, "image", self.sampler.last_stamp_ns)
             self._check_time_jump(stamp_ns, self.sampler.last_stamp_ns, "image")
-            if not self.sampler.offer(stamp_ns):
+            if self.copies.is_copy(transport, stamp_ns):
+                self.counters["images_skipped"] += 1
+                return
+            kept = self.sampler.offer(stamp_ns)
+            self.copies.taken(transport, stamp_ns)
+            if not kept:
                 self.counters["images_skipped"] += 1
                 return
             rgb = decode()
@@ -446,6 +458,8 @@ class NwmNode(LifecycleNode):
     # --- requests ----------------------------------------------------------------------------
     def _ready_predictor(self) -> Predictor:
         predictor = self.predictor
+        if self.state_label in ("finalized", "shutting down"):
+            raise NwmError(f"not serving: node is {self.state_label} and takes no more requests; start it again")
         if predictor is None or self.state_label != "active":
             raise NwmError(f"not ready: node is {self.state_label}; configure and activate it first")
         if predictor.history_length == 0:
@@ -626,10 +640,11 @@ class NwmNode(LifecycleNode):
         result.score = float(plan.score)
         result.predicted_goal = self._predicted_frame(plan.predicted_goal, plan.history_stamp_ns, len(plan.actions),
                                                       plan.frame_id)
-        plan_publisher, image_publisher = self.plan_publisher, self.image_publisher
-        if self.state_label == "active" and plan_publisher is not None and image_publisher is not None:
-            plan_publisher.publish(result.path)
-            image_publisher.publish(result.predicted_goal)
+        publishers = (self.plan_publisher, self.image_publisher, self.image_info_publisher)
+        if self.state_label == "active" and None not in publishers:
+            publishers[0].publish(result.path)
+            publishers[1].publish(result.predicted_goal)
+            publishers[2].publish(predicted_camera_info(result.predicted_goal, self.predictor.fov_degrees))
         self.latency.add((time.perf_counter() - started) * 1e3)
         goal_handle.succeed()
         return result
@@ -681,7 +696,9 @@ class NwmNode(LifecycleNode):
                   "last_history_reset": self.last_history_reset,
                   "latency_p50_ms": f"{p50:.1f}", "latency_p95_ms": f"{p95:.1f}", "state": self.state_label}
         level, message = self._health(now)
-        return DiagnosticStatus(level=level, name="nwm_node: world model", hardware_id="nwm", message=message,
+        # named as diagnostic_updater names a status with use_fqn: two robots' nodes stay apart
+        return DiagnosticStatus(level=level, name=f"{self.get_fully_qualified_name()}: world model",
+                                hardware_id=self.param("hardware_id"), message=message,
                                 values=[KeyValue(key=k, value=str(v)) for k, v in values.items()])
 
     def publish_diagnostics(self) -> None:
