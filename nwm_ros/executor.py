@@ -18,6 +18,7 @@ from __future__ import annotations
 
 import concurrent.futures
 import threading
+import time
 from typing import Callable
 
 import rclpy
@@ -29,11 +30,14 @@ from rclpy.executors import (
     ShutdownException,
     TimeoutException,
 )
+from rclpy.signals import SignalHandlerOptions
 
 from nwm_core.serving.memory import retain_freed_memory
+from nwm_ros.shutdown import ignore_stop_signals, stop_signals
 
+DRAIN_POLL_S = 0.02  # how often `drain` looks at the tasks while the spinning thread works through them
 QUEUED_WAIT_S = 0.05  # how long the spin thread waits for a queued handler to start before looking again
-SHUTDOWN_WAIT_S = 10.0  # how long Ctrl-C waits for running callbacks, once `interrupt` has told them to end
+SHUTDOWN_WAIT_S = 10.0  # how long SIGINT / SIGTERM waits for running callbacks, once `interrupt` has told them to end
 
 
 class ServingExecutor(MultiThreadedExecutor):
@@ -43,12 +47,34 @@ class ServingExecutor(MultiThreadedExecutor):
         self._queued_changed = threading.Condition()
         self._running: set[concurrent.futures.Future] = set()  # pool work not yet finished
 
+    def drain(self, timeout_sec: float) -> bool:
+        """Keep spinning (on another thread) until no callback runs and no task waits, at most `timeout_sec`.
+
+        What a callback leaves behind runs as a task of its own: a plan's result reaches its client from a
+        task that the plan's end creates. So at SIGINT the executor drains before it shuts down."""
+        deadline = time.monotonic() + timeout_sec
+        while time.monotonic() < deadline:
+            with self._tasks_lock:
+                waiting = any(not task.done() for task, _, _ in self._tasks)
+            running = [f for f in list(self._running) if not f.done()]
+            if not waiting and not running:
+                return True
+            concurrent.futures.wait(running or [concurrent.futures.Future()], timeout=DRAIN_POLL_S)
+        return False
+
     def shutdown(self, timeout_sec: float | None = None) -> bool:
-        """Stop taking callbacks, then wait up to `timeout_sec` (None: forever) for the running ones."""
-        stopped = super().shutdown(timeout_sec)
+        """Stop taking callbacks, wait up to `timeout_sec` (None: forever) for the running ones, then clean up.
+
+        The wait comes before rclpy's clean-up: a callback that finishes (a plan answering at SIGINT) creates
+        tasks through the executor's guard condition, which the clean-up destroys."""
+        with self._shutdown_lock:  # what rclpy's shutdown does first: spin() ends at its next look
+            if not self._is_shutdown:
+                self._is_shutdown = True
+                self._guard.trigger()
         pending = [f for f in list(self._running) if not f.done()]
         timeout = None if timeout_sec is None or timeout_sec < 0 else timeout_sec
-        return stopped and not concurrent.futures.wait(pending, timeout=timeout).not_done
+        finished = not concurrent.futures.wait(pending, timeout=timeout).not_done
+        return super().shutdown(timeout_sec) and finished
 
     def _start(self, handler) -> None:
         with self._queued_changed:
@@ -83,28 +109,51 @@ class ServingExecutor(MultiThreadedExecutor):
 def run_node(make_node: Callable[[], object], args: list[str] | None = None,
              start: Callable[[object], bool] = lambda node: True,
              interrupt: Callable[[object], None] = lambda node: None) -> int:
-    """The one `main` of every nwm node: init, spin on a ServingExecutor until Ctrl-C, tear down in order.
+    """The one `main` of every nwm node: init, spin on a ServingExecutor until SIGINT or SIGTERM, tear down in order.
 
-    `start` runs before spinning (the lifecycle bring-up); False ends with exit code 1. On Ctrl-C,
-    `interrupt` tells long callbacks to end, and the node is destroyed only once they have. The process keeps
-    freed memory for reuse (`serving.memory`): requests then stop page-faulting their temporaries in.
+    `start` runs before spinning (the lifecycle bring-up); False ends with exit code 1. The executor spins on a
+    thread of its own while the main thread waits for a signal (`nwm_ros.shutdown`). Then, with the context still
+    up, `interrupt` tells long callbacks to end and answer, the executor drains (their answers go out), shuts
+    down, and the node and the context go down in that order. The process keeps freed memory for reuse
+    (`serving.memory`): requests then stop page-faulting their temporaries in.
     """
     retain_freed_memory()
-    rclpy.init(args=args)
-    executor, node = ServingExecutor(), None
-    try:
-        node = make_node()
-        executor.add_node(node)
-        if not start(node):
-            return 1
-        executor.spin()
-    except (KeyboardInterrupt, ExternalShutdownException):
-        pass
-    finally:
-        if node is not None:  # however spinning ended: rclpy's own SIGINT handler may end it with no exception
-            interrupt(node)
-        executor.shutdown(timeout_sec=SHUTDOWN_WAIT_S)
-        if node is not None:
-            node.destroy_node()
-        rclpy.try_shutdown()
+    rclpy.init(args=args, signal_handler_options=SignalHandlerOptions.NO)
+    executor, node, spinner, failures, spun = ServingExecutor(), None, None, [], threading.Event()
+
+    def spin() -> None:
+        try:
+            executor.spin()
+        except BaseException as error:  # raised again in the main thread, after the teardown
+            failures.append(error)
+        finally:
+            spun.set()
+
+    with stop_signals():
+        try:
+            node = make_node()
+            executor.add_node(node)
+            if not start(node):
+                return 1
+            spinner = threading.Thread(target=spin, name="nwm-spin", daemon=True)
+            spinner.start()
+            # until a signal raises KeyboardInterrupt here, or spinning ends by itself (not join(): Python 3.11
+            # marks a thread stopped when a signal interrupts joining it)
+            spun.wait()
+        except (KeyboardInterrupt, ExternalShutdownException):
+            pass
+        finally:
+            ignore_stop_signals()
+            if node is not None:
+                interrupt(node)
+            if spinner is not None and spinner.is_alive():
+                executor.drain(SHUTDOWN_WAIT_S)  # the answers to what was in flight go out
+            executor.shutdown(timeout_sec=SHUTDOWN_WAIT_S)
+            if spinner is not None:
+                spinner.join(SHUTDOWN_WAIT_S)
+            if node is not None:
+                node.destroy_node()
+            rclpy.try_shutdown()
+    if failures:
+        raise failures[0]
     return 0
