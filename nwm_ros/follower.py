@@ -9,7 +9,9 @@ encoder of `checkpoint` (nwm_node's checkpoint: the same encoder nwm_node plans 
 stops for good. Otherwise it executes the plan's first `execute_steps` 0.25 s steps as `cmd_vel`
 at `control_rate_hz` (`nwm_core.sim.PlanFollower`, the logic `nwm nav-eval` runs) and stands
 still when they run out before the next plan arrives. One request is in flight at a time: on a
-slow CPU the plan period is the planning time, not the timer's.
+slow CPU the plan period is the planning time, not the timer's. A plan that fails (aborted by
+nwm_node, canceled, rejected), `halt`, SIGINT / SIGTERM and destroying the node each publish a
+zero Twist at once: a base without a cmd_vel watchdog would otherwise keep the last command.
 
 (`nwm nav-eval` can also arrive when CEM's stop candidate beats its plan by `--stop-margin`;
 its default turns that off, and PlanTrajectory's result does not carry the stop candidate's score.)
@@ -17,6 +19,7 @@ its default turns that off, and PlanTrajectory's result does not carry the stop 
     nwm_follower --ros-args -p goal_topic:=/my_goal_image -p replan_period_s:=2.0
 
 The three names are parameters, not remappings: rclpy 7.1.6 does not apply `-r` rules to action names.
+Relative names resolve in the follower's namespace, so `-r __ns:=/robot2` finds `/robot2/nwm_node`.
 """
 
 from __future__ import annotations
@@ -27,6 +30,7 @@ import threading
 import numpy as np
 from geometry_msgs.msg import Twist
 from rclpy.action import ActionClient
+from rclpy.duration import Duration
 from rclpy.node import Node
 from rclpy.qos import qos_profile_sensor_data
 from sensor_msgs.msg import Image
@@ -42,8 +46,8 @@ from nwm_ros.parameters import float_range, int_range, read_only
 from nwm_ros.sim import LATCHED
 
 PARAMETERS = {
-    "goal_topic": ("/nwm_sim/goal_image", read_only("latched sensor_msgs/Image topic with the goal view")),
-    "plan_action": ("/nwm_node/plan_trajectory", read_only("nwm_node's PlanTrajectory action")),
+    "goal_topic": ("nwm_sim/goal_image", read_only("latched sensor_msgs/Image topic with the goal view")),
+    "plan_action": ("nwm_node/plan_trajectory", read_only("nwm_node's PlanTrajectory action")),
     "image_topic": ("image", read_only("camera topic (sensor_msgs/Image, raw) whose newest frame decides arrival")),
     "checkpoint": ("", read_only("world-model checkpoint whose encoder scores the view (nwm_node's); "
                                  "empty = the embedded default")),
@@ -78,6 +82,7 @@ class FollowerNode(Node):
         self.halted = False
         self.idle = threading.Event()  # set while no request is in flight
         self.idle.set()
+        self.plan_handle = None  # the goal in flight, canceled at shutdown
         self.plans, self.failures = 0, 0
         self.cmd_vel = self.create_publisher(Twist, "cmd_vel", 10)
         self.create_subscription(Image, self.param("goal_topic"), self.on_goal, LATCHED)
@@ -146,9 +151,11 @@ class FollowerNode(Node):
         if not handle.accepted:
             self._failed("plan goal rejected")
             return
+        self.plan_handle = handle
         handle.get_result_async().add_done_callback(self.on_plan)
 
     def on_plan(self, future) -> None:
+        self.plan_handle = None
         result = future.result().result
         if not result.success:
             self._failed(f"plan failed: {result.message}")
@@ -161,12 +168,33 @@ class FollowerNode(Node):
         self.follower.accept(actions, self.now_s())
 
     def halt(self, timeout_s: float = 60.0) -> bool:
-        """Send no more requests and wait for the one in flight, so the graph can shut down cleanly."""
+        """Stop the robot, send no more requests and wait for the one in flight, so the graph can shut down
+        cleanly."""
         self.halted = True
-        self.follower.stop()
+        self.stop_robot()
         return self.idle.wait(timeout_s)
 
+    def interrupt(self) -> None:
+        """SIGINT / SIGTERM, with the context still up: stop the robot and cancel the plan in flight."""
+        self.halted = True
+        self.stop_robot()
+        handle = self.plan_handle
+        if handle is not None:
+            handle.cancel_goal_async()
+        self.cmd_vel.wait_for_all_acked(Duration(seconds=1.0))  # the zero Twist reaches the base before exit
+
+    def stop_robot(self) -> None:
+        """Drop the plan being executed and publish a zero Twist now (the timer keeps publishing zero)."""
+        self.follower.stop()
+        self.cmd_vel.publish(Twist())
+
+    def destroy_node(self):
+        if self.context.ok():
+            self.stop_robot()
+        return super().destroy_node()
+
     def _failed(self, why: str) -> None:
+        self.stop_robot()  # the plan being executed was made for a view that is now older than the failed one
         self.idle.set()
         self.failures += 1
         self.get_logger().warning(why, throttle_duration_sec=2.0)
@@ -180,7 +208,7 @@ class FollowerNode(Node):
 
 def main(args: list[str] | None = None) -> int:
     """Run nwm_follower until Ctrl-C."""
-    return run_node(FollowerNode, args)
+    return run_node(FollowerNode, args, interrupt=FollowerNode.interrupt)
 
 
 if __name__ == "__main__":
