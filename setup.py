@@ -15,7 +15,8 @@ setup(
     data_files=[
         ("share/ament_index/resource_index/packages", [f"resource/{PACKAGE}"]),
         (f"share/{PACKAGE}", ["package.xml"]),
-        (f"share/{PACKAGE}/config", ["config/nwm_node.yaml"]),  # example parameters: --params-file
+        # example parameters (--params-file), one file a node
+        (f"share/{PACKAGE}/config", [f"config/{name}.yaml" for name in ("nwm_node", "nwm_sim", "nwm_follower")]),
     ],
     install_requires=[],  # pinned in requirements.txt; ROS packages come from the workspace
     tests_require=["pytest"],

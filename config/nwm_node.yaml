@@ -2,14 +2,16 @@
 #   nwm_node --ros-args --params-file config/nwm_node.yaml
 #   ros2 run nwm nwm_node --ros-args --params-file $(ros2 pkg prefix nwm)/share/nwm/config/nwm_node.yaml
 # Every value here is the default; ranges and meanings are in the README's node section
-# (or `ros2 param describe /nwm_node <name>`).
-nwm_node:
+# (or `ros2 param describe /nwm_node <name>`). Keyed `/**/nwm_node`, so it applies in any namespace
+# (`-r __ns:=/robot2`); a key without the wildcard matches only the root namespace.
+/**/nwm_node:
   ros__parameters:
     # read-only: fixed for the life of the process
     checkpoint: ""            # .safetensors with its .json; empty = the embedded default model
     device: "cpu"             # torch device, e.g. cpu or cuda:0
     image_topic_type: "both"  # raw (image), compressed (image/compressed) or both
     autostart: true           # false: stay unconfigured until a lifecycle manager (Nav2) configures it
+    plan_action_name: "~/plan_trajectory"  # the action's name (rclpy applies no -r remap to actions)
     # read at configure: may be set only while the node is unconfigured
     history_frames: 0         # 0 = the checkpoint's serving default
     dtype: "auto"             # auto (bfloat16 on AMX / AVX512-BF16 CPUs and bf16 GPUs, else float32), float32, bfloat16
@@ -24,7 +26,8 @@ nwm_node:
     plan_motion_prior_weight: 0.0  # CEM's prior on keeping the current motion (0 = goal score alone)
     max_image_bytes: 8388608
     base_frame: "base_link"   # odometry child_frame_id must match; frame of plans made without odometry
-    predicted_frame_id: ""    # frame id of predicted images; empty = the camera's frame id
+    predicted_frame_id: ""    # frame id of predicted images and their CameraInfo; empty = the camera's frame id
+    hardware_id: "nwm"        # hardware_id of the /diagnostics status "<node's full name>: world model"
     zero_stamp: "reject"      # inputs stamped 0: reject (counted) or receive_time
     time_jump_threshold_s: 1.0
     diagnostics_period_s: 1.0

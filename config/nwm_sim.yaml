@@ -1,0 +1,19 @@
+# Example parameters for nwm_sim (installed to share/nwm/config/nwm_sim.yaml).
+#   nwm_sim --ros-args --params-file config/nwm_sim.yaml
+# Every value here is the default (start_pose and goal_pose are unset: the task drawn for world_seed;
+# set them as [x, y, yaw]). Keyed `/**/nwm_sim`, so it applies in any namespace.
+/**/nwm_sim:
+  ros__parameters:
+    world_seed: 940000        # synthetic world and task; nav-eval's held-out worlds start at 940000
+    min_goal_m: 2.0
+    max_goal_m: 6.0
+    camera_width: 128
+    camera_height: 96
+    camera_rate_hz: 10.0
+    odom_rate_hz: 20.0
+    physics_rate_hz: 50.0     # at least the other rates
+    max_linear_speed: 1.0
+    max_angular_speed: 1.5
+    robot_radius: 0.3
+    cmd_vel_timeout_s: 0.5    # stop when no cmd_vel came for this long; 0 = hold the last one
+    publish_clock: false
