@@ -1,4 +1,5 @@
-"""Faults: a client that vanishes mid-call, a compile that fails, Ctrl-C during a prediction, a truncated bag."""
+"""Faults: a client that vanishes mid-call, a compile that fails, SIGINT / SIGTERM during a prediction, during a
+plan and while a follower drives, a truncated bag."""
 
 from __future__ import annotations
 
@@ -6,20 +7,30 @@ import os
 import signal
 import subprocess
 import sys
+from contextlib import contextmanager
 
 import pytest
 import rclpy
+from action_msgs.msg import GoalStatus
+from diagnostic_msgs.msg import DiagnosticArray
+from geometry_msgs.msg import Twist
+from rclpy.action import ActionClient, ActionServer
 from rclpy.context import Context
 from rclpy.executors import SingleThreadedExecutor
 from rclpy.lifecycle import TransitionCallbackReturn
 from rclpy.node import Node
 from rclpy.parameter import Parameter
-from ros_graph import TIMEOUT_S, call, camera_frame, candidates, next_domain_id, stream
+from rclpy.qos import qos_profile_sensor_data
+from ros_graph import TIMEOUT_S, call, camera_frame, candidates, next_domain_id, send_plan, spin_until, stream
+from sensor_msgs.msg import Image
 
+from nwm_msgs.action import PlanTrajectory
+from nwm_msgs.msg import ActionSequence, PlanarAction
 from nwm_msgs.srv import PredictFutures
 from nwm_core.serving import Predictor
 from nwm_ros.cli import main as nwm
 from nwm_ros.conversions import ns_to_stamp, rgb_to_image
+from nwm_ros.sim import LATCHED
 
 
 # rclpy warns that the vanished client will not get its response: that is the fault being injected
@@ -61,20 +72,39 @@ def test_a_compile_that_fails_leaves_the_node_serving_eagerly(graph, monkeypatch
     assert response.success, response.message
 
 
-def test_ctrl_c_during_a_prediction_shuts_down_cleanly(checkpoint):
+@contextmanager
+def node_process(module: str, *parameters: str):
+    """`python -m module --ros-args -p ...` on a domain id of its own, and (process, client node, executor) beside
+    it; the process is killed if it is still running at the end."""
     domain_id = next_domain_id()
     env = {**os.environ, "ROS_DOMAIN_ID": str(domain_id), "ROS_AUTOMATIC_DISCOVERY_RANGE": "LOCALHOST"}
-    process = subprocess.Popen([sys.executable, "-m", "nwm_ros.node", "--ros-args", "-p", f"checkpoint:={checkpoint}"],
-                               env=env, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    command = [sys.executable, "-m", module, "--ros-args", *(a for p in parameters for a in ("-p", p))]
+    process = subprocess.Popen(command, env=env, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
     context = Context()
     rclpy.init(context=context, domain_id=domain_id)
-    client = Node("sigint_client", context=context)
+    client = Node("signal_client", context=context)
     executor = SingleThreadedExecutor(context=context)
     executor.add_node(client)
     try:
+        yield process, client, executor
+    finally:
+        if process.poll() is None:
+            process.kill()
+        executor.shutdown(timeout_sec=1.0)
+        client.destroy_node()
+        context.try_shutdown()
+
+
+@pytest.mark.parametrize("request_kind", ["predict", "plan"])
+@pytest.mark.parametrize("signal_number", [signal.SIGINT, signal.SIGTERM], ids=["SIGINT", "SIGTERM"])
+def test_a_signal_during_a_request_answers_it_as_failed_and_exits_cleanly(checkpoint, signal_number, request_kind):
+    with node_process("nwm_ros.node", f"checkpoint:={checkpoint}") as (process, client, executor):
+        requests = [0]  # the node's request count, from its diagnostics
+        client.create_subscription(DiagnosticArray, "/diagnostics", lambda message: requests.__setitem__(
+            0, int({v.key: v.value for v in message.status[0].values}["requests"])), 10)
         service = client.create_client(PredictFutures, "/nwm_node/predict_futures")
         assert service.wait_for_service(timeout_sec=TIMEOUT_S), "nwm_node did not come up"
-        images = client.create_publisher(type(rgb_to_image(camera_frame(0), ns_to_stamp(0), "c")), "image", 10)
+        images = client.create_publisher(Image, "image", 10)
         ready = None
         for i in range(50):  # until the node has a frame: each answer tells
             images.publish(rgb_to_image(camera_frame(i), ns_to_stamp(10**9 * (1 + i)), "camera"))
@@ -82,19 +112,65 @@ def test_ctrl_c_during_a_prediction_shuts_down_cleanly(checkpoint):
             if ready.success:
                 break
         assert ready is not None and ready.success, ready.message if ready else "no answer"
-        heavy = service.call_async(PredictFutures.Request(candidates=candidates(120), euler_steps=50))
-        executor.spin_once(timeout_sec=1.0)  # the node is now inside the prediction
-        assert not heavy.done()
-        process.send_signal(signal.SIGINT)
+        answered = i + 1
+        if request_kind == "predict":  # 120 candidates x 50 Euler steps: long enough to be inside it
+            answer = service.call_async(PredictFutures.Request(candidates=candidates(120), euler_steps=50))
+        else:
+            action = ActionClient(client, PlanTrajectory, "/nwm_node/plan_trajectory")
+            handle = send_plan(executor, action, goal_image=rgb_to_image(camera_frame(99), ns_to_stamp(0), "camera"),
+                               num_candidates=120, euler_steps=50, iterations=100)
+            assert handle.accepted
+            answer = handle.get_result_async()
+        assert spin_until(executor, lambda: requests[0] > answered), "the node never started the request"
+        assert not answer.done()  # the node is inside the request
+        process.send_signal(signal_number)
+        executor.spin_until_future_complete(answer, timeout_sec=TIMEOUT_S)
         _, stderr = process.communicate(timeout=120)
-    finally:
-        if process.poll() is None:
-            process.kill()
-        executor.shutdown(timeout_sec=1.0)
-        client.destroy_node()
-        context.try_shutdown()
+    assert process.returncode == 0, stderr
+    assert "Traceback" not in stderr and "publisher is invalid" not in stderr, stderr
+    assert "Goal state not set" not in stderr, stderr
+    assert answer.done(), "the request in flight got no answer"
+    if request_kind == "predict":
+        response = answer.result()
+        assert not response.success and "shutting down" in response.message, response.message
+    else:
+        outcome = answer.result()
+        assert outcome.status == GoalStatus.STATUS_ABORTED and not outcome.result.success, outcome.result.message
+
+
+class PlanServer:
+    """Stands in for nwm_node's action: every goal gets a 16 s plan at 1 m/s."""
+
+    def __init__(self, node: Node):
+        steps = [PlanarAction(dx=0.25, dy=0.0, dtheta=0.0)] * 64
+        self.result = PlanTrajectory.Result(success=True, actions=ActionSequence(steps=steps, step_dt=0.25))
+        self.server = ActionServer(node, PlanTrajectory, "/nwm_node/plan_trajectory", execute_callback=self.execute)
+
+    def execute(self, goal_handle):
+        goal_handle.succeed()
+        return self.result
+
+
+@pytest.mark.parametrize("signal_number", [signal.SIGINT, signal.SIGTERM], ids=["SIGINT", "SIGTERM"])
+def test_a_signal_to_a_driving_follower_leaves_cmd_vel_at_zero(checkpoint, signal_number):
+    parameters = (f"checkpoint:={checkpoint}", "stop_threshold:=-1.0", "execute_steps:=64")
+    with node_process("nwm_ros.follower", *parameters) as (process, robot, executor):
+        commands: list[Twist] = []
+        PlanServer(robot)  # the node keeps its action server
+        robot.create_subscription(Twist, "cmd_vel", commands.append, 100)
+        goal = robot.create_publisher(Image, "/nwm_sim/goal_image", LATCHED)
+        goal.publish(rgb_to_image(camera_frame(99), ns_to_stamp(0), "camera"))
+        camera = robot.create_publisher(Image, "image", qos_profile_sensor_data)
+        frame = rgb_to_image(camera_frame(0), ns_to_stamp(10**9), "camera")
+        robot.create_timer(0.2, lambda: camera.publish(frame))  # a 5 Hz camera
+        assert spin_until(executor, lambda: commands and commands[-1].linear.x > 0.5), "the follower never drove"
+        process.send_signal(signal_number)
+        _, stderr = process.communicate(timeout=120)
+        stopped = spin_until(executor, lambda: commands[-1].linear.x == 0.0 and commands[-1].angular.z == 0.0,
+                             timeout_s=5.0)  # what it sent before exiting may still be on its way
     assert process.returncode == 0, stderr
     assert "Traceback" not in stderr, stderr
+    assert stopped, f"the last cmd_vel is {commands[-1]}"
 
 
 def test_a_truncated_source_bag_is_reported_and_nothing_is_written(shared_data, tmp_path, capsys):

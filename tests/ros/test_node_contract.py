@@ -426,7 +426,7 @@ def test_the_example_parameter_file_loads_and_is_installed(ros_context, checkpoi
     import yaml
 
     example = ROOT / "config" / "nwm_node.yaml"
-    values = yaml.safe_load(example.read_text())["nwm_node"]["ros__parameters"]
+    values = yaml.safe_load(example.read_text())["/**/nwm_node"]["ros__parameters"]
     node = NwmNode(context=ros_context, cli_args=["--ros-args", "--params-file", str(example)],
                    parameter_overrides=[Parameter("checkpoint", value=checkpoint)])
     try:
@@ -447,3 +447,4 @@ def test_the_example_parameter_file_loads_and_is_installed(ros_context, checkpoi
         setuptools.setup = original
     installed = {(folder, f) for folder, files in captured["data_files"] for f in files}
     assert ("share/nwm/config", "config/nwm_node.yaml") in installed
+    assert {("share/nwm/config", f"config/{p.name}") for p in (ROOT / "config").glob("*.yaml")} <= installed
