@@ -410,16 +410,14 @@ class NwmNode(LifecycleNode):
 
     def _take_frame(self, message, transport: str, decode) -> None:
         """Decode, sample to 4 Hz, pair with odometry, and add to the history once; reject bad frames. With both
-        transports, a frame stamped at or before the newest one taken from the other is its copy: skipped."""
+        transports, a frame stamped like one just taken from the other is its copy: skipped (`StreamCopies`)."""
         self.counters["images_received"] += 1
         self.arrivals["image"].add(self.monotonic())
         try:  # both camera callbacks and odometry share one exclusive group
             stamp_ns = self._input_stamp(message.header, "image", self.sampler.last_stamp_ns)
             self._check_time_jump(stamp_ns, self.sampler.last_stamp_ns, "image")
-            if self.copies.is_copy(transport, stamp_ns):
-                self.counters["images_skipped"] += 1
-                return
-            kept = self.sampler.offer(stamp_ns)
+            copy = self.copies.is_copy(transport, stamp_ns)
+            kept = not copy and self.sampler.offer(stamp_ns)
             self.copies.taken(transport, stamp_ns)
             if not kept:
                 self.counters["images_skipped"] += 1

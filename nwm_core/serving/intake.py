@@ -50,19 +50,27 @@ class FrameSampler:
 
 
 class StreamCopies:
-    """Copies of one camera's frames on several streams (a driver publishing raw and compressed): a frame stamped
-    at or before the newest one taken from another stream is a copy, or older than what was taken."""
+    """Copies of one camera's frames on several streams (a driver publishing raw and compressed, each copy with the
+    frame's stamp, in either order and often late).
 
-    def __init__(self):
-        self._newest_ns: dict[str, int] = {}
+    A frame is a copy when its stamp is that of a frame recently taken from another stream, and its own stream
+    has not gone back: the copy that arrives after the next frame of the other stream is not time going backwards.
+    A frame that goes back on its own stream, or to a stamp no other stream had, is no copy: `FrameSampler`
+    rejects it."""
+
+    def __init__(self, recent: int = 64):
+        self._recent = recent
+        self._taken: dict[str, deque[int]] = {}  # stream -> the stamps of its last frames, oldest first
 
     def is_copy(self, stream: str, stamp_ns: int) -> bool:
-        others = [stamp for name, stamp in self._newest_ns.items() if name != stream]
-        return bool(others) and stamp_ns <= max(others)
+        own = self._taken.get(stream)
+        if own and stamp_ns < own[-1]:
+            return False
+        return any(stamp_ns in stamps for name, stamps in self._taken.items() if name != stream)
 
     def taken(self, stream: str, stamp_ns: int) -> None:
-        """`stamp_ns` came from `stream` and was offered to the sampler (kept or not)."""
-        self._newest_ns[stream] = max(stamp_ns, self._newest_ns.get(stream, stamp_ns))
+        """A frame stamped `stamp_ns` came from `stream`: offered to the sampler, or skipped as a copy."""
+        self._taken.setdefault(stream, deque(maxlen=self._recent)).append(stamp_ns)
 
 
 class OdometryBuffer:

@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 
 from nwm_core.errors import DataError
-from nwm_core.serving.intake import FrameSampler, OdometryBuffer
+from nwm_core.serving.intake import FrameSampler, OdometryBuffer, StreamCopies
 
 MS = 1_000_000
 
@@ -47,3 +47,15 @@ def test_odometry_rejects_nan_and_backwards_time_and_forgets_old_poses():
     for i in range(1, 30):
         buffer.add(i * 100 * MS, np.zeros(3))
     assert len(buffer) == 11  # 1 s of 10 Hz odometry, both ends included
+
+
+def test_a_frame_stamped_like_one_from_the_other_stream_is_its_copy_even_when_late():
+    copies = StreamCopies()
+    seen = []
+    for stream, stamp in (("raw", 0), ("raw", 1), ("compressed", 0), ("raw", 2), ("compressed", 1), ("compressed", 2)):
+        seen.append(copies.is_copy(stream, stamp))
+        copies.taken(stream, stamp)
+    assert seen == [False, False, True, False, True, True]  # each compressed copy after the next raw frame
+    assert not copies.is_copy("raw", 3)  # a new frame
+    assert not copies.is_copy("raw", 1)  # back on its own stream: time going backwards, not a copy
+    assert not copies.is_copy("compressed", 3) and not copies.is_copy("raw", 2.5)  # stamps the other never had
