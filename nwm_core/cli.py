@@ -20,6 +20,8 @@ COMMANDS: dict[str, tuple[str, str]] = {
     "data": ("nwm_core.train.data_cli", "dataset tools: synthesise trajectories"),
     "train-ae": ("nwm_core.train.ae", "train the built-in `ae` autoencoder representation"),
     "train": ("nwm_core.train.cli", "train a world model (flow matching; recipes, resume, DDP under torchrun)"),
+    "train-distance": ("nwm_core.train.distance",
+        "train the learned goal distance (CEM's goal_score 'learned', arrival) on synthetic view/goal pairs"),
     "eval": ("nwm_core.evaluate.cli", "evaluate a world model: Direct/Rollout@h, baselines, diagnostics"),
     "action-eval": ("nwm_core.evaluate.action_eval",
         "counterfactual action accuracy of checkpoints side by side (ablations)"),

@@ -39,6 +39,7 @@ PLAN_TUNING_SEED = 960_000  # `nwm plan-eval --split tuning`: choosing the open-
 CONFIRM_SEED = 970_000  # confirming, on worlds no choice has seen, a setting found on the tuning worlds
 ADOPTION_SEED = 980_000  # `nwm action-eval --split adoption`: a candidate default's paired test, read once each
 ADOPTION_ROUND_WORLDS, ADOPTION_ROUNDS = 1_000, 20  # each candidate its own round of worlds (`adoption_seed`)
+DISTANCE_VAL_SEED = 1_010_000  # `nwm train-distance`'s validation worlds (its training worlds are TRAIN_SEED's)
 
 
 def adoption_seed(round_: int) -> int:

@@ -20,6 +20,18 @@ Gaussian prior on the robot keeping its motion, so a weak goal score moves the p
 it has evidence for. It is off by default: with one elite and weight 1 it makes open-loop plans better
 forecasts than constant velocity, and it costs closed-loop success (README, Planning).
 
+The goal score (`PlanConfig.goal_score`): "cosine", the pooled 1 - cos above, a similarity that is flat
+past a few metres; or "learned", a `GoalDistance` network's estimate of the metres still to drive from
+the predicted endpoint to the goal (`nwm train-distance`): the terminal cost that lets a 2 s horizon
+head for a goal 6 m away or around a corner.
+
+Two more inputs make the same CEM the planner's own ceiling and keep it safe:
+- `forecast`: any function from candidates to endpoint latents in place of the world model, e.g. the
+  synthetic renderer's true view (`nwm nav-eval --predictions truth`), scored by the very same rule;
+- `obstacles`: scan returns in the start frame; candidates whose swept footprint reaches one are
+  dropped before the elites are chosen (`planning.safety`), and a plan whose elite mean would is
+  replaced by its best elite. Standing still is always safe.
+
 Prediction modes (`predict`):
 - direct: one prediction of the endpoint, the 8 steps composed in SE(2), at horizon 2 s;
 - rollout: 8 predictions of 0.25 s, each candidate extending its own fork of the cache with its
@@ -41,6 +53,7 @@ from nwm_core import flow
 from nwm_core.data.trajectory import STEP_SECONDS
 from nwm_core.errors import RequestError
 from nwm_core.planning.poses import compose_steps
+from nwm_core.planning.safety import safe_candidates
 from nwm_core.planning.samplers import (
     KNOTS, PRIORS, ActionPrior, first_round_knots, fixed_knots, initial_knots, knots_to_steps, sample_knots,
     velocity_step,
@@ -48,6 +61,8 @@ from nwm_core.planning.samplers import (
 from nwm_core.planning.scoring import goal_distance
 
 MODES = ("direct", "rollout")
+GOAL_SCORES = ("cosine", "learned")
+CLEARANCE_M = 0.4  # robot radius (0.3 m, `sim.robot.ROBOT_RADIUS`) + the node's default safety_margin (0.1 m)
 
 
 @dataclass(frozen=True)
@@ -68,6 +83,8 @@ class PlanConfig:
     # elites minimise goal score + motion_prior_weight * motion_deviation (0: the goal score alone)
     motion_prior_weight: float = 0.0
     hide_unseen: bool = False  # score predictions with the newly seen columns at the latents' mean (see `predict`)
+    goal_score: str = "cosine"  # see GOAL_SCORES; "learned" needs a GoalDistance passed to `plan`
+    clearance_m: float = CLEARANCE_M  # with obstacles: the swept footprint keeps this far from every return
 
     def __post_init__(self) -> None:
         if not 1 <= self.top_k <= self.candidates:
@@ -81,6 +98,10 @@ class PlanConfig:
             raise RequestError(f"unknown sampler {self.sampler!r}; choose one of: {', '.join(KNOTS)}")
         if self.mode not in MODES:
             raise RequestError(f"unknown mode {self.mode!r}; choose one of: {', '.join(MODES)}")
+        if self.goal_score not in GOAL_SCORES:
+            raise RequestError(f"unknown goal_score {self.goal_score!r}; choose one of: {', '.join(GOAL_SCORES)}")
+        if not (np.isfinite(self.clearance_m) and self.clearance_m >= 0):
+            raise RequestError(f"clearance_m must be finite and non-negative, got {self.clearance_m}")
         if not (np.isfinite(self.motion_prior_weight) and self.motion_prior_weight >= 0):
             raise RequestError(f"motion_prior_weight must be finite and non-negative, got {self.motion_prior_weight}")
         if not self.goal_pools or any(k < 1 or 16 % k for k in self.goal_pools):
@@ -93,13 +114,15 @@ class PlanResult:
 
     actions: np.ndarray  # (steps, 3) per-step (dx, dy, dtheta): the mean of the last elites
     poses: np.ndarray  # (steps, 3) compose_steps(actions), start frame
-    score: float  # pooled_goal_distance of the plan's own prediction
+    score: float  # the goal score (config.goal_score) of the plan's own prediction
     stop_score: float  # the same score of standing still in the last round (nan with fewer than 3 candidates)
     predicted_goal_latent: torch.Tensor  # (C, 16, 16) the plan's predicted endpoint
     candidates: np.ndarray  # (iterations, N, steps, 3); the last two rows keep the motion and stand still (N > 2)
     scores: np.ndarray  # (iterations, N) goal scores (elites minimise them plus the motion prior term)
     elites: np.ndarray  # (top_k, steps, 3) the last round's elites, best first
     timings: dict[str, float]  # sampling_s, scoring_s, total_s (+ cache_build_s from plan_from_history)
+    unsafe: int = 0  # candidates of the last round dropped by the obstacle filter
+    checked_obstacles: bool = False  # planned with obstacles given (possibly none near)
 
 
 def predict(model, cache, actions: torch.Tensor, mode: str, euler_steps: int, generator: torch.Generator,
@@ -139,7 +162,10 @@ def plan(model, cache, goal_latent: torch.Tensor, config: PlanConfig = PlanConfi
          generator: torch.Generator | None = None,
          on_iteration: Callable[[int, float], None] | None = None,
          velocity: tuple[float, float] | None = None,
-         stop: threading.Event | None = None) -> PlanResult:
+         stop: threading.Event | None = None,
+         distance: Callable[[torch.Tensor, torch.Tensor], torch.Tensor] | None = None,
+         forecast: Callable[[torch.Tensor], torch.Tensor] | None = None,
+         obstacles: np.ndarray | None = None) -> PlanResult:
     """CEM toward `goal_latent` (C, 16, 16) from the history in `cache` (built once by the caller).
 
     `on_iteration(iterations_done, best_score_so_far)` is called after each CEM update, e.g.
@@ -147,25 +173,40 @@ def plan(model, cache, goal_latent: torch.Tensor, config: PlanConfig = PlanConfi
     `velocity`: the robot's (speed m/s, yaw rate rad/s) from odometry; samples are centred on it
     and keeping it is a candidate (without it: the prior's mean step).
     `stop`: see `flow.sample`; a plan ends at its next Euler step, in whichever CEM round.
+    `distance`: the learned goal distance, (N, C, 16, 16), (C, 16, 16) -> (N,) metres; needed for
+    config.goal_score "learned".
+    `forecast`: actions (N, T, 3) -> endpoint latents (N, C, 16, 16), used instead of `model` and `cache`.
+    `obstacles`: (P, 2) scan returns in the start frame (`safety.scan_points`); candidates that sweep
+    within config.clearance_m of one are never elites.
     """
     if goal_latent.ndim != 3:
         raise RequestError(f"goal latent must be (C, 16, 16), got {tuple(goal_latent.shape)}")
+    if config.goal_score == "learned" and distance is None:
+        raise RequestError("goal_score 'learned' needs a goal distance model; none is loaded")
     generator = generator if generator is not None else torch.Generator(goal_latent.device)
     timings = {"sampling_s": 0.0, "scoring_s": 0.0}
     start = time.perf_counter()
 
     def score(actions: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
         t0 = time.perf_counter()
-        latents = predict(model, cache, actions, config.mode, config.euler_steps, generator, config.step_seconds,
-                          hide_unseen=config.hide_unseen, stop=stop)
+        latents = (forecast(actions) if forecast is not None else
+                   predict(model, cache, actions, config.mode, config.euler_steps, generator, config.step_seconds,
+                           hide_unseen=config.hide_unseen, stop=stop))
         t1 = time.perf_counter()
         if latents.shape[1:] != goal_latent.shape:
             raise RequestError(f"goal latent is {tuple(goal_latent.shape)}, "
                                f"the model predicts {tuple(latents.shape[1:])}")
-        scores = pooled_goal_distance(latents, goal_latent.to(latents), config.goal_pools)
+        goal = goal_latent.to(latents)
+        scores = (distance(latents, goal).float() if config.goal_score == "learned"
+                  else pooled_goal_distance(latents, goal, config.goal_pools))
         timings["sampling_s"] += t1 - t0
         timings["scoring_s"] += time.perf_counter() - t1
         return latents, scores
+
+    def is_safe(actions: torch.Tensor) -> torch.Tensor:
+        if obstacles is None:
+            return torch.ones(len(actions), dtype=torch.bool)
+        return safe_candidates(actions, obstacles, config.clearance_m).cpu()
 
     keep = torch.tensor(config.prior.mean) if velocity is None else velocity_step(velocity, config.step_seconds)
     fixed = fixed_knots(keep, config.sampler) if config.candidates > 2 else torch.zeros(0, KNOTS[config.sampler], 3)
@@ -179,18 +220,22 @@ def plan(model, cache, goal_latent: torch.Tensor, config: PlanConfig = PlanConfi
         knots = torch.cat([samples, fixed.to(samples)])  # (N, K, 3): keep and stop last
         actions = knots_to_steps(knots, config.steps)  # (N, steps, 3)
         _, scores = score(actions)
+        safe = is_safe(actions).to(scores.device)
         objective = scores + config.motion_prior_weight * motion_deviation(knots, keep, prior_std)
-        elite = objective.topk(config.top_k, largest=False).indices  # best first
+        objective = torch.where(safe, objective, torch.full_like(objective, float("inf")))
+        elite = objective.topk(min(config.top_k, max(1, int(safe.sum()))), largest=False).indices  # best first
         mean, std = knots[elite].mean(0), knots[elite].std(0, correction=0)
-        rounds.append((actions, scores, elite))
+        rounds.append((actions, scores, elite, int((~safe).sum())))
         best = min(best, scores[elite[0]].item())
         if on_iteration is not None:
             on_iteration(iteration + 1, best)
 
+    actions, scores, elite, unsafe = rounds[-1]
     final = knots_to_steps(mean.unsqueeze(0), config.steps)  # (1, steps, 3)
+    if not is_safe(final)[0]:  # the mean of safe elites can cut a corner: keep the best elite itself
+        final = actions[elite[0]][None]
     latent, final_score = score(final)
     timings["total_s"] = time.perf_counter() - start
-    actions, scores, elite = rounds[-1]
     plan_actions = final[0].double().cpu().numpy()
     return PlanResult(
         actions=plan_actions,
@@ -202,6 +247,8 @@ def plan(model, cache, goal_latent: torch.Tensor, config: PlanConfig = PlanConfi
         scores=torch.stack([r[1] for r in rounds]).double().cpu().numpy(),
         elites=actions[elite].double().cpu().numpy(),
         timings=timings,
+        unsafe=unsafe,
+        checked_obstacles=obstacles is not None,
     )
 
 

@@ -13,6 +13,7 @@ import copy
 import threading
 import time
 from dataclasses import dataclass
+from typing import Callable
 
 import numpy as np
 import torch
@@ -20,6 +21,7 @@ import torch
 from nwm_core.data.trajectory import STEP_SECONDS, compose_pose
 from nwm_core.errors import RequestError
 from nwm_core.planning import PRIORS, PlanConfig, compose_steps, goal_distance, plan, predict
+from nwm_core.planning.goal_distance import GoalDistance, load_goal_distance
 from nwm_core.planning.paths import path_step_actions
 from nwm_core.serving.compiled import CompiledQueries
 from nwm_core.trained_model import TrainedModel, describe, load_trained_model
@@ -67,17 +69,24 @@ class Plan:
     timings: dict
     in_odometry_frame: bool = True  # False without odometry: poses are relative to the robot at the history stamp
     stop_score: float = float("nan")  # the plan's score of standing still (the candidate CEM always scores)
+    goal_score: str = "cosine"  # what `score` and `stop_score` are (PlanConfig.goal_score)
+    unsafe: int = 0  # candidates the obstacle filter dropped in the last CEM round
+    checked_obstacles: bool = False  # planned with a scan (`obstacles`) given
 
 
 class Predictor:
     def __init__(self, trained: TrainedModel, history_frames: int | None = None, euler_steps: int | None = None,
-                 device: str = "cpu", seed: int = 0, dtype: str = "auto", hide_unseen: bool | None = None):
+                 device: str = "cpu", seed: int = 0, dtype: str = "auto", hide_unseen: bool | None = None,
+                 goal_distance: GoalDistance | None = None):
         """`dtype`: 'float32', 'bfloat16' (a bfloat16 copy of the weights, `model.precision`) or 'auto'
         (bfloat16 where the hardware runs it natively). Latents in and out stay float32 either way.
         `hide_unseen`: predicted latents and frames show the latents' mean in the columns each candidate's turn
         brings into view (`flow`); None = the checkpoint's serving choice. Goal scores and plans always read the
-        model's whole prediction: its guess at the new columns ranks candidates better (README, Planning)."""
+        model's whole prediction: its guess at the new columns ranks candidates better (README, Planning).
+        `goal_distance`: the learned goal distance for plans with goal_score "learned" (None: the embedded one,
+        loaded on first use)."""
         self.trained = trained
+        self._goal_distance = goal_distance
         self.model, self.representation = trained.in_dtype(dtype).model, trained.representation
         self.history_frames = history_frames or trained.serving["history_frames"]
         self.euler_steps = euler_steps or trained.serving["euler_steps"]
@@ -92,6 +101,13 @@ class Predictor:
     @property
     def dtype(self) -> torch.dtype:
         return self.model.dtype
+
+    @property
+    def goal_distance(self) -> GoalDistance:
+        """The learned goal distance (`planning.goal_distance`), checked against this model's representation."""
+        if self._goal_distance is None:
+            self._goal_distance = load_goal_distance(representation=self.trained.representation_name).to(self.device)
+        return self._goal_distance
 
     @classmethod
     def load(cls, checkpoint: str | None = None, device: str = "cpu", **kwargs) -> Predictor:
@@ -233,11 +249,15 @@ class Predictor:
     def plan(self, goal_rgb: np.ndarray, num_candidates: int | None = None, num_steps: int | None = None,
              top_k: int | None = None, iterations: int | None = None, euler_steps: int | None = None,
              mode: str = "direct", on_iteration=None, velocity: tuple[float, float] | None = None,
-             motion_prior_weight: float | None = None) -> Plan:
+             motion_prior_weight: float | None = None, goal_score: str | None = None,
+             obstacles: np.ndarray | None = None, clearance_m: float | None = None,
+             forecast: Callable[[torch.Tensor], torch.Tensor] | None = None) -> Plan:
         """CEM toward a goal frame over the current history; poses come back in the odometry frame.
 
         `velocity`: the robot's current (speed m/s, yaw rate rad/s) from odometry, the centre of CEM's samples.
-        `motion_prior_weight`: see `PlanConfig` (None: its default)."""
+        `motion_prior_weight`, `goal_score`, `clearance_m`: see `PlanConfig` (None: its default).
+        `obstacles`: (P, 2) scan returns in the robot's frame at the newest history frame (`planning.safety`).
+        `forecast`: candidates -> endpoint latents in place of the world model (`planning.plan`), e.g. true views."""
         started = time.perf_counter()
         snapshot = self.snapshot()
         snapshot.check_goal(goal_rgb)
@@ -246,9 +266,12 @@ class Predictor:
                             iterations=iterations or defaults.iterations, steps=num_steps or defaults.steps,
                             euler_steps=euler_steps or self.euler_steps, mode=mode, prior=self.action_prior,
                             motion_prior_weight=(defaults.motion_prior_weight if motion_prior_weight is None
-                                                 else motion_prior_weight))
+                                                 else motion_prior_weight),
+                            goal_score=goal_score or defaults.goal_score,
+                            clearance_m=defaults.clearance_m if clearance_m is None else clearance_m)
+        distance = self.goal_distance if config.goal_score == "learned" else None
         result = plan(self.model, snapshot.cache, self.encode(goal_rgb), config, self._generator(), on_iteration,
-                      velocity, stop=self._stop)
+                      velocity, stop=self._stop, distance=distance, forecast=forecast, obstacles=obstacles)
         # relative (start frame) -> odom frame; without odometry the poses stay in the robot's frame
         origin = snapshot.pose if snapshot.pose_known else np.zeros(3)
         def to_world(poses):
@@ -257,4 +280,5 @@ class Predictor:
                     self.representation.decode(result.predicted_goal_latent[None])[0],
                     to_world(compose_steps(result.elites)),
                     snapshot.stamp_ns, snapshot.frame_id, (time.perf_counter() - started) * 1e3, result.timings,
-                    snapshot.pose_known, result.stop_score)
+                    snapshot.pose_known, result.stop_score, config.goal_score, result.unsafe,
+                    result.checked_obstacles)

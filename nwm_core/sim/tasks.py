@@ -48,42 +48,70 @@ def segment_is_free(world: World, a: np.ndarray, b: np.ndarray, clearance: float
     return bool(free_points(world, np.linspace(a, b, count), clearance).all())
 
 
+@dataclass(frozen=True)
+class FreeGrid:
+    """The world's free cells at `clearance`: centres `xs` (I,), `ys` (J,) and `free` (I, J)."""
+
+    xs: np.ndarray
+    ys: np.ndarray
+    free: np.ndarray
+
+    @classmethod
+    def of(cls, world: World, clearance: float = PATH_CLEARANCE) -> FreeGrid:
+        low = np.minimum(world.starts, world.ends).min(axis=0)
+        high = np.maximum(world.starts, world.ends).max(axis=0)
+        xs = np.arange(low[0] + GRID_METRES / 2, high[0], GRID_METRES)  # cell centres, never on a wall
+        ys = np.arange(low[1] + GRID_METRES / 2, high[1], GRID_METRES)
+        centres = np.stack(np.meshgrid(xs, ys, indexing="ij"), axis=-1)
+        return cls(xs, ys, free_points(world, centres.reshape(-1, 2), clearance).reshape(len(xs), len(ys)))
+
+    def cell(self, p: np.ndarray) -> tuple[int, int]:
+        return (int(np.clip(round((p[0] - self.xs[0]) / GRID_METRES), 0, len(self.xs) - 1)),
+                int(np.clip(round((p[1] - self.ys[0]) / GRID_METRES), 0, len(self.ys) - 1)))
+
+    def centre(self, cell: tuple[int, int]) -> np.ndarray:
+        return np.array([self.xs[cell[0]], self.ys[cell[1]]])
+
+    def dijkstra(self, source: tuple[int, int], target: tuple[int, int] | None = None) -> tuple[dict, dict]:
+        """(distance, previous) over 8-connected free cells from `source`, until `target` (None: all)."""
+        free = self.free
+        distance, previous, queue = {source: 0.0}, {}, [(0.0, source)]
+        while queue:
+            d, (i, j) = heapq.heappop(queue)
+            if (i, j) == target:
+                break
+            if d > distance[(i, j)]:
+                continue
+            for di, dj in ((1, 0), (-1, 0), (0, 1), (0, -1), (1, 1), (1, -1), (-1, 1), (-1, -1)):
+                n = (i + di, j + dj)
+                if 0 <= n[0] < free.shape[0] and 0 <= n[1] < free.shape[1] and free[n]:
+                    nd = d + GRID_METRES * np.hypot(di, dj)
+                    if nd < distance.get(n, np.inf):
+                        distance[n], previous[n] = nd, (i, j)
+                        heapq.heappush(queue, (nd, n))
+        return distance, previous
+
+
 def shortest_path(world: World, start: np.ndarray, goal: np.ndarray,
                   clearance: float = PATH_CLEARANCE) -> np.ndarray | None:
     """(K, 2) waypoints from `start` to `goal` (positions) through free space, or None when unreachable."""
     if segment_is_free(world, start, goal, clearance):
         return np.stack([start, goal])
-    low = np.minimum(world.starts, world.ends).min(axis=0)
-    high = np.maximum(world.starts, world.ends).max(axis=0)
-    xs = np.arange(low[0] + GRID_METRES / 2, high[0], GRID_METRES)  # cell centres, never on a wall
-    ys = np.arange(low[1] + GRID_METRES / 2, high[1], GRID_METRES)
-    centres = np.stack(np.meshgrid(xs, ys, indexing="ij"), axis=-1)
-    free = free_points(world, centres.reshape(-1, 2), clearance).reshape(len(xs), len(ys))
-    def cell(p):
-        return (int(np.clip(round((p[0] - xs[0]) / GRID_METRES), 0, len(xs) - 1)),
-                int(np.clip(round((p[1] - ys[0]) / GRID_METRES), 0, len(ys) - 1)))
-    source, target = cell(start), cell(goal)
-    free[source] = free[target] = True  # the exact points were checked by the caller; their cells may straddle
-    distance, previous, queue = {source: 0.0}, {}, [(0.0, source)]
-    while queue:
-        d, (i, j) = heapq.heappop(queue)
-        if (i, j) == target:
-            break
-        if d > distance[(i, j)]:
-            continue
-        for di, dj in ((1, 0), (-1, 0), (0, 1), (0, -1), (1, 1), (1, -1), (-1, 1), (-1, -1)):
-            n = (i + di, j + dj)
-            if 0 <= n[0] < len(xs) and 0 <= n[1] < len(ys) and free[n]:
-                nd = d + GRID_METRES * np.hypot(di, dj)
-                if nd < distance.get(n, np.inf):
-                    distance[n], previous[n] = nd, (i, j)
-                    heapq.heappush(queue, (nd, n))
+    grid = FreeGrid.of(world, clearance)
+    source, target = grid.cell(start), grid.cell(goal)
+    grid.free[source] = grid.free[target] = True  # the exact points were checked by the caller; cells may straddle
+    distance, previous = grid.dijkstra(source, target)
     if target not in distance:
         return None
     cells = [target]
     while cells[-1] != source:
         cells.append(previous[cells[-1]])
-    points = [start] + [centres[c] for c in cells[::-1][1:-1]] + [goal]
+    points = [start] + [grid.centre(c) for c in cells[::-1][1:-1]] + [goal]
+    return string_pull(world, points, clearance)
+
+
+def string_pull(world: World, points: list[np.ndarray], clearance: float = PATH_CLEARANCE) -> np.ndarray:
+    """(K, 2) the polyline through `points` with every point dropped that a free segment can skip."""
     pulled = [points[0]]
     index = 0
     while index < len(points) - 1:  # string pulling: jump to the farthest point still in free line of sight

@@ -1,0 +1,209 @@
+"""`nwm train-distance`: train the learned goal distance on view/goal pairs of synthetic training worlds.
+
+    nwm train-distance                                   # the embedded default (nwm_core/weights/goal_distance)
+    nwm train-distance --worlds 40 --minutes 2 --out out/distance/goal_distance
+
+Each training world (seeds from `splits.TRAIN_SEED`) gets `--goals` goal poses; each goal gets
+`--views` views: along the way to it (heading down the path, give or take), near it (within 1.5 m,
+yaw near the goal's) and anywhere within 8 m of path (any yaw). A pair's target is
+`GoalField.metres_to_go`, the free-space path plus the turns still to make. Views and goals are
+rendered by the synthetic camera and encoded by the representation once; the pairs are cached as
+latents in `--state-dir`, so a second run with the same data arguments trains at once. Validation
+worlds (`splits.DISTANCE_VAL_SEED` on) are never trained on; their Spearman correlation and mean
+error are logged and stored in the checkpoint's config.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import math
+import time
+from pathlib import Path
+
+import numpy as np
+import torch
+import torch.nn.functional as F
+from tqdm import tqdm
+
+from nwm_core.data.splits import DISTANCE_VAL_SEED, TRAIN_SEED
+from nwm_core.data.synth.paths import free_points, is_free, random_free_point
+from nwm_core.data.synth.render import Camera, Renderer
+from nwm_core.data.synth.world import random_world
+from nwm_core.errors import DataError
+from nwm_core.evaluate.plan import rank_correlation
+from nwm_core.planning.goal_distance import DEFAULT_GOAL_DISTANCE, DistanceConfig, GoalDistance
+from nwm_core.representation import load_representation
+from nwm_core.sim.goal_field import GoalField
+from nwm_core.sim.robot import ROBOT_RADIUS
+from nwm_core.sim.tasks import PATH_CLEARANCE
+
+MAX_PATH_M = 8.0  # views farther than this from their goal are not drawn
+NEAR_M = 1.5
+SHARES = {"toward": 0.45, "near": 0.25, "anywhere": 0.30}  # of each goal's views
+
+
+def _view(world, field: GoalField, kind: str, rng: np.random.Generator) -> np.ndarray | None:
+    """One view pose of `kind` for the goal of `field`, or None when the draw missed."""
+    goal = field.goal
+    if kind == "near":
+        radius, angle = NEAR_M * np.sqrt(rng.uniform()), rng.uniform(-np.pi, np.pi)
+        position = goal[:2] + radius * np.array([np.cos(angle), np.sin(angle)])
+    else:
+        position = random_free_point(world, rng)
+    if not is_free(world, position, ROBOT_RADIUS) or not field.path_m(position) <= MAX_PATH_M:
+        return None
+    if kind == "near":
+        yaw = goal[2] + rng.normal(0, 0.8)
+    elif kind == "toward":
+        yaw = field.first_leg_bearing(position) + rng.normal(0, 0.5)
+    else:
+        yaw = rng.uniform(-np.pi, np.pi)
+    return np.array([*position, yaw])
+
+
+def world_pairs(seed: int, goals: int, views: int, camera: Camera = Camera()) -> tuple[np.ndarray, ...]:
+    """(goal frames (G, H, W, 3), view frames (G * V, H, W, 3), goal index (G * V,), metres to go (G * V,))."""
+    world = random_world(seed)
+    rng = np.random.default_rng((seed, 21))
+    renderer = Renderer(world, camera)
+    goal_poses, view_poses, owners, targets = [], [], [], []
+    kinds = list(SHARES)
+    for g in range(goals):
+        position = random_free_point(world, rng)
+        while not free_points(world, position, PATH_CLEARANCE + 0.2)[0]:
+            position = random_free_point(world, rng)
+        field = GoalField(world, np.array([*position, rng.uniform(-np.pi, np.pi)]))
+        goal_poses.append(field.goal)
+        drawn = 0
+        for _ in range(views * 20):
+            if drawn == views:
+                break
+            pose = _view(world, field, kinds[rng.choice(len(kinds), p=list(SHARES.values()))], rng)
+            if pose is None:
+                continue
+            view_poses.append(pose)
+            owners.append(g)
+            targets.append(field.metres_to_go(pose))
+            drawn += 1
+    return (renderer.render(np.array(goal_poses)), renderer.render(np.array(view_poses)),
+            np.array(owners), np.array(targets, dtype=np.float32))
+
+
+def encode_pairs(representation, first_seed: int, worlds: int, goals: int, views: int,
+                 desc: str) -> dict[str, torch.Tensor]:
+    """Latents of every pair of `worlds` worlds from `first_seed`: views (M, C, 16, 16) half precision,
+    goals (W * G, C, 16, 16), goal_index (M,), metres (M,), world (M,)."""
+    parts = {"views": [], "goals": [], "goal_index": [], "metres": [], "world": []}
+    offset = 0
+    for w in tqdm(range(worlds), desc=desc, unit="world"):
+        goal_frames, view_frames, owners, metres = world_pairs(first_seed + w, goals, views)
+        parts["goals"].append(representation.encode(goal_frames).half())
+        parts["views"].append(torch.cat([representation.encode(view_frames[i:i + 64]).half()
+                                         for i in range(0, len(view_frames), 64)]))
+        parts["goal_index"].append(torch.from_numpy(owners + offset))
+        parts["metres"].append(torch.from_numpy(metres))
+        parts["world"].append(torch.full((len(metres),), w))
+        offset += len(goal_frames)
+    return {k: torch.cat(v) for k, v in parts.items()}
+
+
+def cached_pairs(path: Path, representation, first_seed: int, worlds: int, goals: int, views: int,
+                 desc: str) -> dict[str, torch.Tensor]:
+    """`encode_pairs`, read from `path` when it was made with the same arguments (safetensors, no pickle)."""
+    from safetensors.torch import load_file, save_file
+
+    key = json.dumps({"seed": first_seed, "worlds": worlds, "goals": goals, "views": views,
+                      "representation": representation.name})
+    meta = path.with_suffix(".json")
+    if path.is_file() and meta.is_file() and meta.read_text() == key:
+        return load_file(str(path))
+    pairs = encode_pairs(representation, first_seed, worlds, goals, views, desc)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    save_file({k: v.contiguous() for k, v in pairs.items()}, str(path))
+    meta.write_text(key)
+    return pairs
+
+
+@torch.no_grad()
+def validate(model: GoalDistance, pairs: dict[str, torch.Tensor]) -> dict[str, float]:
+    """Mean absolute error (m) and the mean per-goal Spearman correlation of the prediction with the target."""
+    predicted = torch.cat([model(pairs["views"][i:i + 512].float(), pairs["goals"][pairs["goal_index"][i:i + 512]]
+                                 .float()) for i in range(0, len(pairs["views"]), 512)])
+    truth = pairs["metres"]
+    per_goal = [rank_correlation(predicted[pairs["goal_index"] == g].numpy(), truth[pairs["goal_index"] == g].numpy())
+                for g in pairs["goal_index"].unique()]
+    return {"mae_m": float((predicted - truth).abs().mean()), "spearman": float(np.nanmean(per_goal)),
+            "pairs": len(truth)}
+
+
+def add_arguments(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument("--out", type=Path, default=DEFAULT_GOAL_DISTANCE.with_suffix(""),
+                        help="checkpoint path without suffix (default: the embedded goal distance)")
+    parser.add_argument("--representation", default="ae", help="the world model's representation")
+    parser.add_argument("--worlds", type=int, default=400, help=f"training worlds, seeds {TRAIN_SEED} on")
+    parser.add_argument("--val-worlds", type=int, default=24, help=f"validation worlds, seeds {DISTANCE_VAL_SEED} on")
+    parser.add_argument("--goals", type=int, default=3, help="goal poses per world")
+    parser.add_argument("--views", type=int, default=32, help="views per goal")
+    parser.add_argument("--width", type=int, default=DistanceConfig().width)
+    parser.add_argument("--steps", type=int, default=6000, help="optimiser steps")
+    parser.add_argument("--minutes", type=float, default=15.0, help="wall-clock budget for the optimisation")
+    parser.add_argument("--batch-size", type=int, default=256)
+    parser.add_argument("--lr", type=float, default=2e-3)
+    parser.add_argument("--seed", type=int, default=0)
+    parser.add_argument("--threads", type=int, default=2, help="torch CPU threads")
+    parser.add_argument("--state-dir", type=Path, default=Path("out/distance"), help="cached pair latents")
+
+
+def run(args: argparse.Namespace) -> int:
+    if min(args.worlds, args.val_worlds, args.goals, args.views, args.steps, args.batch_size) < 1:
+        raise DataError("--worlds, --val-worlds, --goals, --views, --steps and --batch-size must be at least 1")
+    started = time.perf_counter()
+    torch.manual_seed(args.seed)
+    torch.set_num_threads(args.threads)
+    representation = load_representation(args.representation)
+    data = (args.goals, args.views)
+    train = cached_pairs(args.state_dir / f"train_{args.worlds}.safetensors", representation, TRAIN_SEED,
+                         args.worlds, *data, "pairs (train)")
+    val = cached_pairs(args.state_dir / f"val_{args.val_worlds}.safetensors", representation, DISTANCE_VAL_SEED,
+                       args.val_worlds, *data, "pairs (val)")
+    data_s = time.perf_counter() - started
+    cfg = DistanceConfig(channels=representation.channels, width=args.width, representation=args.representation)
+    model = GoalDistance(cfg)
+    optimiser = torch.optim.AdamW(model.parameters(), lr=args.lr, weight_decay=1e-4)
+    generator = torch.Generator().manual_seed(args.seed)
+    log_path = args.out.with_name(args.out.name + ".train.jsonl")
+    log_path.parent.mkdir(parents=True, exist_ok=True)
+    optimising_since, budget, step, progress = time.perf_counter(), args.minutes * 60, 0, 0.0
+    with open(log_path, "w") as log, tqdm(total=args.steps, desc="train-distance", unit="step") as bar:
+        while progress < 1.0:
+            lr = args.lr * min(1.0, (progress + 1e-3) / 0.05) * 0.5 * (1 + math.cos(math.pi * progress))
+            for group in optimiser.param_groups:
+                group["lr"] = lr
+            index = torch.randint(len(train["metres"]), (args.batch_size,), generator=generator)
+            views, goals = train["views"][index].float(), train["goals"][train["goal_index"][index]].float()
+            flip = torch.rand(len(index), generator=generator) < 0.5  # a mirrored pair is as far apart
+            views[flip], goals[flip] = views[flip].flip(-1), goals[flip].flip(-1)
+            target = torch.log1p(train["metres"][index])
+            loss = F.smooth_l1_loss(F.softplus(model.log_metres(views, goals)), target, beta=0.1)
+            optimiser.zero_grad(set_to_none=True)
+            loss.backward()
+            optimiser.step()
+            step += 1
+            progress = max(step / args.steps, (time.perf_counter() - optimising_since) / budget)
+            bar.update()
+            if step % 250 == 0 or progress >= 1.0:
+                record = {"step": step, "loss": loss.item(), "lr": lr,
+                          "seconds": round(time.perf_counter() - started, 1), **validate(model.eval(), val)}
+                model.train()
+                bar.set_postfix(loss=f"{record['loss']:.4f}", val_spearman=f"{record['spearman']:.3f}")
+                log.write(json.dumps(record) + "\n")
+                log.flush()
+    metrics = validate(model.eval(), val)
+    training = {"args": {k: str(v) if isinstance(v, Path) else v for k, v in vars(args).items() if k != "_run"},
+                "steps": step, "data_s": round(data_s, 1), "wall_s": round(time.perf_counter() - started, 1),
+                "train_pairs": len(train["metres"]), "validation": metrics}
+    path = model.save(args.out, training)
+    print(f"train-distance: {step} steps, validation Spearman {metrics['spearman']:.3f}, "
+          f"mean error {metrics['mae_m']:.2f} m on {metrics['pairs']} pairs; wrote {path}")
+    return 0
