@@ -1,4 +1,5 @@
-"""nwm_sim, launch-free: cmd_vel in, odometry that integrates it exactly out, collisions stop it, paths, goal image."""
+"""nwm_sim, launch-free: cmd_vel in, odometry that integrates it exactly out, collisions stop it, paths, goal image,
+the range scan."""
 
 from __future__ import annotations
 
@@ -10,11 +11,12 @@ from rclpy.node import Node
 from rclpy.parameter import Parameter
 from rclpy.qos import qos_profile_sensor_data
 from ros_graph import spin_until
-from sensor_msgs.msg import Image
+from sensor_msgs.msg import Image, LaserScan
 
-from nwm_core.data.synth.paths import arc_is_free
+from nwm_core.data.synth.paths import arc_is_free, free_points
 from nwm_core.data.trajectory import arc_action, compose_pose
 from nwm_core.errors import NwmError
+from nwm_core.sim.scan import ScanConfig, simulated_scan
 from nwm_core.sim.tasks import navigation_task
 from nwm_ros.conversions import image_to_rgb, odometry_pose, poses_to_path, stamp_to_ns
 from nwm_ros.sim import LATCHED, SimNode
@@ -94,8 +96,42 @@ def test_the_sim_drives_a_path_and_publishes_camera_and_goal_image(executor, ros
     assert (images[0].width, images[0].height) == (32, 24)
 
 
+def facing_the_east_wall(world, distance: float) -> np.ndarray:
+    """A pose `distance` m west of the arena's east wall, facing it, with nothing else within 0.3 m of the line."""
+    east = world.ends[:, 0].max()
+    along = np.arange(east - distance, east - 0.3, 0.05)
+    for y in np.linspace(-8.0, 8.0, 65):
+        if free_points(world, np.stack([along, np.full_like(along, y)], axis=-1), 0.3).all():
+            return np.array([east - distance, y, 0.0])
+    raise AssertionError("no clear line to the east wall")
+
+
+def test_the_scan_is_the_ray_caster_at_the_published_pose_and_reads_the_wall_ahead(executor, ros_context):
+    world, _ = navigation_task(SEED)
+    start = facing_the_east_wall(world, 1.5)
+    sim, client, odometry, _ = start_sim(executor, ros_context, start_pose=start.tolist(), scan_beams=180,
+                                         scan_range_max=6.0, scan_frame_id="laser")
+    scans: list[LaserScan] = []
+    client.create_subscription(LaserScan, "scan", scans.append, qos_profile_sensor_data)
+    assert spin_until(executor, lambda: len(scans) >= 2)
+    config = ScanConfig(beams=180, range_max=6.0)
+    for scan in scans:
+        pose = next(odometry_pose(m) for m in odometry if m.header.stamp == scan.header.stamp)
+        np.testing.assert_allclose(scan.ranges, simulated_scan(world, pose, config).astype(np.float32))
+        assert scan.header.frame_id == "laser" and len(scan.ranges) == 180
+        assert (scan.angle_min, scan.range_min, scan.range_max) == pytest.approx((-np.pi, 0.05, 6.0))
+        assert scan.angle_increment == pytest.approx(2 * np.pi / 180)
+        assert scan.angle_max == pytest.approx(scan.angle_min + 179 * scan.angle_increment)
+        assert scan.ranges[90] == pytest.approx(1.5, abs=1e-5)  # beam 90 points straight ahead, at the wall
+    assert np.isinf(np.array(scans[0].ranges)).any()  # the far walls are beyond range_max: +inf, no return
+    stamps = [stamp_to_ns(s.header.stamp) for s in scans]
+    assert np.diff(stamps).tolist() == [100_000_000] * (len(stamps) - 1)  # 10 Hz of simulated time
+
+
 def test_bad_parameters_are_one_clear_error(ros_context):
     with pytest.raises(NwmError, match="start_pose must be"):
         SimNode(context=ros_context, parameter_overrides=[Parameter("start_pose", value=[1.0, 2.0])])
     with pytest.raises(NwmError, match="not free"):
         SimNode(context=ros_context, parameter_overrides=[Parameter("start_pose", value=[100.0, 0.0, 0.0])])
+    with pytest.raises(NwmError, match="scan_range_min"):
+        SimNode(context=ros_context, parameter_overrides=[Parameter("scan_range_min", value=9.0)])
