@@ -14,6 +14,7 @@ nwm_node:
     history_frames: 0         # 0 = the checkpoint's serving default
     dtype: "auto"             # auto (bfloat16 on AMX / AVX512-BF16 CPUs and bf16 GPUs, else float32), float32, bfloat16
     compile_candidates: 0     # compile the query path for requests of this many candidates (120: the planner's); 0 = never
+    scan_topic: ""            # sensor_msgs/LaserScan whose returns plans keep clear of (e.g. scan); empty = off
     # apply at once when set at run time (ros2 param set /nwm_node <name> <value>)
     sample_rate_hz: 4.0       # rate at which camera frames enter the history (the model's 4 Hz)
     unseen_columns: "serving" # new view a turn brings in: predicted, hidden (grey) or serving (the checkpoint's choice)
@@ -22,6 +23,10 @@ nwm_node:
     max_steps: 16
     max_iterations: 100
     plan_motion_prior_weight: 0.0  # CEM's prior on keeping the current motion (0 = goal score alone)
+    goal_score: "cosine"      # what CEM ranks candidates by: cosine (pooled latent cosine) or learned (goal distance)
+    robot_radius: 0.3         # footprint radius swept along each candidate, checked against the scan (m)
+    safety_margin: 0.1        # extra distance kept from every scan return (m)
+    scan_timeout_s: 0.5       # a scan further than this from the newest frame is not used (the plan says so)
     max_image_bytes: 8388608
     base_frame: "base_link"   # odometry child_frame_id must match; frame of plans made without odometry
     predicted_frame_id: ""    # frame id of predicted images; empty = the camera's frame id

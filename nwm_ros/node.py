@@ -28,12 +28,13 @@ from rclpy.callback_groups import MutuallyExclusiveCallbackGroup
 from rclpy.lifecycle import LifecycleNode, LifecycleState, TransitionCallbackReturn
 from rclpy.parameter import Parameter
 from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy, qos_profile_sensor_data
-from sensor_msgs.msg import CompressedImage, Image
+from sensor_msgs.msg import CompressedImage, Image, LaserScan
 
 from nwm_core.data.trajectory import STEP_SECONDS
 from nwm_core.errors import NwmError
 from nwm_core.model.precision import CHOICES as DTYPE_CHOICES
 from nwm_core.planning import PlanConfig
+from nwm_core.planning.cem import GOAL_SCORES
 from nwm_core.planning.paths import resample_path
 from nwm_core.serving import FrameSampler, OdometryBuffer, Predictor
 from nwm_msgs.action import PlanTrajectory
@@ -53,6 +54,8 @@ from nwm_ros.conversions import (
 )
 from nwm_ros.executor import run_node
 from nwm_ros.parameters import float_range, int_range, read_only
+from nwm_ros.scan_intake import PARAMETERS as SCAN_PARAMETERS
+from nwm_ros.scan_intake import ScanIntake
 
 MODES = {PredictFutures.Request.MODE_DIRECT: "direct", PredictFutures.Request.MODE_ROLLOUT: "rollout"}
 IMAGE_TOPIC_TYPES = ("raw", "compressed", "both")
@@ -94,6 +97,10 @@ PARAMETERS = {
                                  float_range("CEM's prior on keeping the current motion: elites minimise goal score "
                                              "+ weight x squared deviation in prior stds (0 = goal score alone)",
                                              0.0, 100.0)),
+    "goal_score": (PlanConfig().goal_score, ParameterDescriptor(description=(
+        "what CEM ranks candidates by: cosine (1 - the pooled cosine to the goal latent) or learned (the learned "
+        "goal distance, metres to go)"))),
+    **SCAN_PARAMETERS,
     "max_image_bytes": (8 * 1024 * 1024, int_range("largest image (raw or compressed, bytes) accepted on any input",
                                                    1024, 256 * 1024 * 1024)),
     "base_frame": ("base_link", ParameterDescriptor(description="robot frame: odometry child_frame_id must match it "
@@ -117,7 +124,7 @@ PARAMETERS = {
 }
 UNSEEN_COLUMNS = {"serving": None, "predicted": False, "hidden": True}  # None: the checkpoint's serving choice
 # settable only while unconfigured; everything not read-only applies at once
-CONFIGURE_TIME = {"history_frames", "dtype", "compile_candidates"}
+CONFIGURE_TIME = {"history_frames", "dtype", "compile_candidates", "scan_topic"}
 
 
 class LatencyWindow:
@@ -191,6 +198,9 @@ class NwmNode(LifecycleNode):
         self.odometry_frame = "odom"
         self.odometry_twist: tuple[float, float] | None = None  # (speed, yaw rate) of the newest odometry: CEM's centre
         self.sampler = FrameSampler()
+        self.scan_intake = ScanIntake(self.param, lambda stamp_ns: self.odometry.pose_at(stamp_ns),
+                                      lambda header, last_ns: self._input_stamp(header, "scan", last_ns),
+                                      lambda: self.monotonic(), self.get_logger())
         self._input_subscriptions: list = []
         self.plan_publisher = self.image_publisher = self.diagnostics_publisher = self.diagnostics_timer = None
         self._warned_child_frame = False
@@ -235,6 +245,9 @@ class NwmNode(LifecycleNode):
             if name == "unseen_columns" and value not in UNSEEN_COLUMNS:
                 return SetParametersResult(successful=False, reason=(
                     f"unseen_columns must be one of {tuple(UNSEEN_COLUMNS)}, got '{value}'"))
+            if name == "goal_score" and value not in GOAL_SCORES:
+                return SetParametersResult(successful=False,
+                                           reason=f"goal_score must be one of {GOAL_SCORES}, got '{value}'")
             if name == "zero_stamp" and value not in ZERO_STAMP_POLICIES:
                 return SetParametersResult(successful=False,
                                            reason=f"zero_stamp must be one of {ZERO_STAMP_POLICIES}, got '{value}'")
@@ -268,6 +281,8 @@ class NwmNode(LifecycleNode):
             if self.param("unseen_columns") not in UNSEEN_COLUMNS:  # a start-up value skips the set callback
                 raise NwmError(f"unseen_columns must be one of {tuple(UNSEEN_COLUMNS)}, "
                                f"got '{self.param('unseen_columns')}'")
+            if self.param("goal_score") not in GOAL_SCORES:
+                raise NwmError(f"goal_score must be one of {GOAL_SCORES}, got '{self.param('goal_score')}'")
             self.predictor = Predictor.load(self.param("checkpoint") or None, device=self.param("device"),
                                             history_frames=self.param("history_frames"),
                                             euler_steps=self.param("euler_steps"), dtype=self.param("dtype"),
@@ -313,6 +328,10 @@ class NwmNode(LifecycleNode):
                                                                       callback_group=self.input_group))
         self._input_subscriptions.append(self.create_subscription(Odometry, "odom", self.on_odometry, ODOMETRY_QOS,
                                                             callback_group=self.input_group))
+        if self.param("scan_topic"):
+            self._input_subscriptions.append(self.create_subscription(LaserScan, self.param("scan_topic"),
+                                                                      self.scan_intake.on_scan, qos_profile_sensor_data,
+                                                                      callback_group=self.input_group))
         self.active_since = self.monotonic()
         self.state_label = "active"
         return super().on_activate(state)  # activates the lifecycle publishers
@@ -595,12 +614,15 @@ class NwmNode(LifecycleNode):
                 if goal_handle.is_cancel_requested:
                     raise PlanCanceled("canceled before planning started")
                 predictor = self._ready_predictor()
+                scan = self.scan_intake.check(predictor.snapshot())
                 plan = predictor.plan(goal_rgb, num_candidates=goal.num_candidates or None,
                                       num_steps=goal.num_steps or None,
                                       top_k=goal.top_k or None, iterations=goal.iterations or None,
                                       euler_steps=self._euler_steps(predictor, goal.euler_steps),
                                       on_iteration=between_iterations, velocity=self.odometry_twist,
-                                      motion_prior_weight=self.param("plan_motion_prior_weight"))
+                                      motion_prior_weight=self.param("plan_motion_prior_weight"),
+                                      goal_score=self.param("goal_score"), obstacles=scan.obstacles,
+                                      clearance_m=scan.clearance_m)
             if goal_handle.is_cancel_requested:
                 raise PlanCanceled("canceled during the final prediction")
         except PlanCanceled as canceled:
@@ -615,6 +637,7 @@ class NwmNode(LifecycleNode):
             return result
         stamp = ns_to_stamp(plan.history_stamp_ns)
         result.success, result.message = True, f"planned {len(plan.actions)} steps in {plan.compute_ms:.0f} ms"
+        result.message += self.scan_intake.report(scan, plan)
         if plan.in_odometry_frame:
             frame = self.odometry_frame
         else:
@@ -659,7 +682,7 @@ class NwmNode(LifecycleNode):
         if now - self.active_since >= window and kept_rate < 0.5 * self.param("sample_rate_hz"):
             return DiagnosticStatus.WARN, (f"frames enter the history at {kept_rate:.2f} Hz, "
                                            f"below sample_rate_hz={self.param('sample_rate_hz')}")
-        return DiagnosticStatus.OK, "serving"
+        return self.scan_intake.health(now) or (DiagnosticStatus.OK, "serving")
 
     def diagnostics(self) -> DiagnosticStatus:
         now = self.monotonic()
@@ -679,7 +702,8 @@ class NwmNode(LifecycleNode):
                   "history_length": self.predictor.history_length if self.predictor else 0,
                   "cache_bytes": self.predictor.cache_nbytes() if self.predictor else 0,
                   "last_history_reset": self.last_history_reset,
-                  "latency_p50_ms": f"{p50:.1f}", "latency_p95_ms": f"{p95:.1f}", "state": self.state_label}
+                  "latency_p50_ms": f"{p50:.1f}", "latency_p95_ms": f"{p95:.1f}", "state": self.state_label,
+                  **self.scan_intake.values(now)}
         level, message = self._health(now)
         return DiagnosticStatus(level=level, name="nwm_node: world model", hardware_id="nwm", message=message,
                                 values=[KeyValue(key=k, value=str(v)) for k, v in values.items()])
