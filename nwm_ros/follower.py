@@ -4,7 +4,8 @@ Every `replan_period_s`, once the first camera frame has come, it checks whether
 and otherwise sends the latest goal image (a latched topic, nwm_sim's `~/goal_image` by default)
 to nwm_node's `plan_trajectory`.
 Arrival is `nav-eval`'s rule (`nwm_core.planning.arrival.ViewArrival`): the newest camera frame (`image_topic`)
-scores at most `stop_threshold` against the goal by CEM's own pooled goal score, with the
+scores at most `stop_threshold` against the goal by CEM's own goal score (`goal_score`, which must be
+nwm_node's: the pooled cosine or the learned goal distance in metres), with the
 encoder of `checkpoint` (nwm_node's checkpoint: the same encoder nwm_node plans with). It then
 stops for good. Otherwise it executes the plan's first `execute_steps` 0.25 s steps as `cmd_vel`
 at `control_rate_hz` (`nwm_core.sim.PlanFollower`, the logic `nwm nav-eval` runs) and stands
@@ -32,7 +33,9 @@ from rclpy.qos import qos_profile_sensor_data
 from sensor_msgs.msg import Image
 
 from nwm_core.errors import NwmError
-from nwm_core.planning.arrival import STOP_THRESHOLD, ViewArrival
+from nwm_core.planning.arrival import ViewArrival, default_threshold
+from nwm_core.planning.cem import GOAL_SCORES, PlanConfig, goal_scorer
+from nwm_core.planning.learned_distance import load_goal_distance
 from nwm_core.sim.follower import PlanFollower
 from nwm_core.trained_model import load_trained_model
 from nwm_msgs.action import PlanTrajectory
@@ -56,10 +59,12 @@ PARAMETERS = {
     "top_k": (0, int_range("CEM elites; 0 = nwm_node's default", 0, 4096)),
     "iterations": (0, int_range("CEM updates; 0 = nwm_node's default", 0, 100)),
     "euler_steps": (0, int_range("Euler steps; 0 = nwm_node's default", 0, 200)),
-    "stop_threshold": (STOP_THRESHOLD, float_range("arrive when the newest view's pooled goal score is at most this "
-                                                   "(nav-eval's --stop-threshold; scores lie in 0..2, so a negative "
-                                                   "value never arrives); read with each new goal image",
-                                                   -1.0, 2.0)),
+    "goal_score": (PlanConfig().goal_score, read_only("the goal score arrival reads, nwm_node's goal_score: "
+                                                      "'cosine' (pooled, 0..2) or 'learned' (metres to go)")),
+    "stop_threshold": (0.0, float_range("arrive when the newest view's goal score is at most this; 0 = the score's "
+                                        "calibrated threshold (0.04 for cosine, the goal distance's arrival_m for "
+                                        "learned), a negative value never arrives; read with each new goal image",
+                                        -1.0, 100.0)),
 }
 MAX_IMAGE_BYTES = 64 << 20
 
@@ -73,7 +78,14 @@ class FollowerNode(Node):
         self.goal: Image | None = None
         self.view: ViewArrival | None = None  # the goal's arrival rule, once a goal image came
         self.frame: Image | None = None  # the newest camera frame
-        self.encode = load_trained_model(self.param("checkpoint") or None).representation.encode
+        if self.param("goal_score") not in GOAL_SCORES:
+            raise NwmError(f"goal_score must be one of {GOAL_SCORES}, got '{self.param('goal_score')}'")
+        trained = load_trained_model(self.param("checkpoint") or None)
+        self.encode = trained.representation.encode
+        distance = (load_goal_distance(representation=trained.representation_name)
+                    if self.param("goal_score") == "learned" else None)
+        self.score = goal_scorer(PlanConfig(goal_score=self.param("goal_score")), distance)
+        self.default_threshold = default_threshold(self.param("goal_score"), distance)
         self.arrival = threading.Event()  # set on arrival (others may wait on it); a new goal clears it
         self.halted = False
         self.idle = threading.Event()  # set while no request is in flight
@@ -101,7 +113,7 @@ class FollowerNode(Node):
         """A new goal image starts a new approach."""
         try:
             view = ViewArrival(self.encode, image_to_rgb(message, MAX_IMAGE_BYTES, "goal image"),
-                               self.param("stop_threshold"))
+                               self.param("stop_threshold") or self.default_threshold, self.score)
         except NwmError as error:
             self._failed(f"goal image refused: {error}")
             return
@@ -112,7 +124,7 @@ class FollowerNode(Node):
         self.frame = message  # scored only when a plan is due
 
     def _arrived_by_view(self) -> bool:
-        """nav-eval's CEM rule: the newest view's pooled goal score at most stop_threshold (a frame has come)."""
+        """nav-eval's CEM rule: the newest view's goal score at most stop_threshold (a frame has come)."""
         try:
             score = self.view.observe(image_to_rgb(self.frame, MAX_IMAGE_BYTES, "camera image"))
         except NwmError as error:

@@ -20,7 +20,9 @@ standing still is a sharp copy of the view while its predictions of motion are s
 pooled score standing still loses near the goal and can win far from it. Both defaults were chosen
 on the tuning split (`--split tuning`, 20 episodes per setting).
 
-Methods, all through the same loop: cem; random (CEM's own samples with random scores, and
+Methods, all through the same loop: cem; cem_truth (the same CEM, scoring and stop rule with the model's
+predictions replaced by the renderer's true view at each candidate's endpoint, `sim.truth`: the planner's own
+ceiling; `--predictions` picks which of the two CEM rows run); random (CEM's own samples with random scores, and
 a stop candidate among them: what the model's scores add); constant_velocity (keeps the
 current twist: the robot starts at 0.5 m/s along its heading where that is free); oracle
 (steers along the shortest path to the known goal pose: an upper bound).
@@ -33,7 +35,7 @@ from __future__ import annotations
 
 import argparse
 import json
-from dataclasses import asdict, dataclass
+from dataclasses import asdict, dataclass, replace
 from pathlib import Path
 
 import numpy as np
@@ -49,17 +51,23 @@ from nwm_core.data.trajectory import STEP_SECONDS
 from nwm_core.errors import DataError
 from nwm_core.evaluate.bootstrap import interval
 from nwm_core.planning import PRIORS, PlanConfig
+from nwm_core.planning.cem import CLEARANCE_M, GOAL_SCORES, goal_scorer
+from nwm_core.planning.learned_distance import DEFAULT_GOAL_DISTANCE, load_goal_distance
+from nwm_core.planning.safety import scan_points
 from nwm_core.planning.samplers import (
     first_round_knots, fixed_knots, initial_knots, knots_to_steps, sample_knots, velocity_step,
 )
 from nwm_core.serving import Predictor
-from nwm_core.planning.arrival import STOP_THRESHOLD, ViewArrival
+from nwm_core.planning.arrival import ViewArrival, default_threshold
 from nwm_core.sim.follower import OracleSteering, PlanFollower
 from nwm_core.sim.robot import Limits, SimRobot
+from nwm_core.sim.scan import ScanConfig, simulated_scan
 from nwm_core.sim.tasks import NavigationTask, navigation_task, pose_error
+from nwm_core.sim.truth import TrueForecast
 from nwm_core.trained_model import describe, load_trained_model
 
-METHODS = ("cem", "random", "constant_velocity", "oracle")
+METHODS = ("cem", "cem_truth", "random", "constant_velocity", "oracle")
+PREDICTIONS = {"model": ("cem",), "truth": ("cem_truth",), "both": ("cem", "cem_truth")}  # --predictions
 SPLITS = {"test": NAV_SEED, "tuning": NAV_TUNING_SEED}  # first seed of each split's episodes
 START_SPEED = 0.5  # m/s along the start heading: what constant velocity keeps
 
@@ -78,7 +86,10 @@ class NavSettings:
     motion_prior_weight: float = PlanConfig().motion_prior_weight  # CEM only: the random baseline's scores are random
     euler_steps: int = 0  # 0 = the checkpoint's serving default
     stop_margin: float = 2.0  # off (goal scores lie in 0..2): on the tuning split it only ever stopped short
-    stop_threshold: float = STOP_THRESHOLD  # goal score of the current view (pooled 4 x 4 and 2 x 2, see planning.cem)
+    stop_threshold: float | None = None  # goal score of the current view; None: the score's calibrated default
+    goal_score: str = PlanConfig().goal_score  # see planning.cem.GOAL_SCORES
+    scan: bool = False  # CEM drops candidates whose swept footprint reaches a simulated scan return
+    clearance_m: float = CLEARANCE_M  # with scan: robot radius + safety margin
     success_m: float = 0.5
     success_deg: float = 30.0
     camera_width: int = 128
@@ -125,14 +136,20 @@ class Replanning:
 
 class CemPolicy(Replanning):
     """CEM toward the goal image through the Predictor, exactly as nwm_node's plan_trajectory runs it; arrives by
-    `ViewArrival` (nwm_follower's rule) or when CEM's stop candidate beats its plan by `stop_margin`."""
+    `ViewArrival` (nwm_follower's rule) or when CEM's stop candidate beats its plan by `stop_margin`.
+    `truth`: the renderer's true views stand in for the model's predictions (`sim.truth.TrueForecast`)."""
 
     uses_camera = True
 
-    def __init__(self, predictor: Predictor, goal_rgb: np.ndarray, settings: NavSettings):
+    def __init__(self, predictor: Predictor, goal_rgb: np.ndarray, settings: NavSettings, truth: bool = False):
         super().__init__(settings)
-        self.predictor, self.goal_rgb = predictor, goal_rgb
-        self.view = ViewArrival(predictor.representation.encode, goal_rgb, settings.stop_threshold)
+        self.predictor, self.goal_rgb, self.truth = predictor, goal_rgb, truth
+        config = replace(PlanConfig(), goal_score=settings.goal_score)
+        distance = predictor.goal_distance if settings.goal_score == "learned" else None
+        threshold = (default_threshold(settings.goal_score, distance) if settings.stop_threshold is None
+                     else settings.stop_threshold)
+        self.view = ViewArrival(predictor.representation.encode, goal_rgb, threshold, goal_scorer(config, distance))
+        self.unsafe = 0  # candidates the scan filter dropped, over the episode
 
     def observe(self, now: float, robot: SimRobot, frame: np.ndarray) -> None:
         self.predictor.add_frame(frame, int(round(now * 1e9)), robot.pose)
@@ -143,10 +160,19 @@ class CemPolicy(Replanning):
         if self.view.arrived:
             self.stop_reason = "view"
             return None
+        forecast = TrueForecast(robot.renderer, self.predictor.representation.encode, robot.pose) if self.truth \
+            else None
+        obstacles = None
+        if s.scan:
+            scan = ScanConfig()
+            obstacles = scan_points(simulated_scan(robot.world, robot.pose, scan), scan.angle_min,
+                                    scan.angle_increment, scan.range_min, scan.range_max)
         plan = self.predictor.plan(self.goal_rgb, num_candidates=s.candidates, top_k=s.top_k, iterations=s.iterations,
                                    euler_steps=s.euler_steps or None, velocity=tuple(robot.twist),
-                                   motion_prior_weight=s.motion_prior_weight)
+                                   motion_prior_weight=s.motion_prior_weight, goal_score=s.goal_score,
+                                   obstacles=obstacles, clearance_m=s.clearance_m, forecast=forecast)
         self.plan_s += plan.compute_ms / 1e3
+        self.unsafe += plan.unsafe
         if plan.stop_score <= plan.score - s.stop_margin:
             self.stop_reason = "stop_candidate"
             return None
@@ -159,13 +185,15 @@ class RandomPolicy(Replanning):
     threshold when given the encoder and goal (so CEM and this baseline differ only in the model's scores)."""
 
     def __init__(self, config: PlanConfig, seed: int, settings: NavSettings, generator_seed: int = 0,  # Predictor's
-                 encode=None, goal_rgb: np.ndarray | None = None):
+                 encode=None, goal_rgb: np.ndarray | None = None, distance=None):
         super().__init__(settings)
         self.config, self.generator_seed = config, generator_seed
         self.rng = np.random.default_rng((seed, 1))
         self.uses_camera = encode is not None
-        self.view = ViewArrival(encode, goal_rgb, settings.stop_threshold, config.goal_pools) if self.uses_camera \
-            else None
+        threshold = (default_threshold(config.goal_score, distance) if settings.stop_threshold is None
+                     else settings.stop_threshold)
+        self.view = (ViewArrival(encode, goal_rgb, threshold, goal_scorer(config, distance)) if self.uses_camera
+                     else None)
 
     def observe(self, now: float, robot: SimRobot, frame: np.ndarray) -> None:
         self.view.observe(frame)
@@ -252,19 +280,20 @@ def run_episode(world: World, task: NavigationTask, policy, settings: NavSetting
             "duration_s": robot.time_s, "path_m": robot.distance_m, "shortest_m": shortest,
             "spl": float(success) * shortest / max(robot.distance_m, shortest), "collisions": robot.collisions,
             "final_m": final_m, "final_deg": final_deg, "plan_calls": policy.plan_calls, "plan_s": policy.plan_s,
-            "stop_reason": getattr(policy, "stop_reason", None),
+            "stop_reason": getattr(policy, "stop_reason", None), "unsafe_candidates": getattr(policy, "unsafe", 0),
             "poses": np.round(np.array(poses + [robot.pose]), 4).tolist()}
 
 
-def make_policy(method: str, world: World, task: NavigationTask, settings: NavSettings, trained):
-    if method == "cem":
-        goal_rgb = start_robot(world, task, settings).renderer.render(task.goal)[0]
-        return CemPolicy(Predictor(trained), goal_rgb, settings)
+def make_policy(method: str, world: World, task: NavigationTask, settings: NavSettings, trained, distance=None):
+    goal_rgb = start_robot(world, task, settings).renderer.render(task.goal)[0]
+    if method in ("cem", "cem_truth"):
+        return CemPolicy(Predictor(trained, goal_distance=distance), goal_rgb, settings, truth=method == "cem_truth")
     if method == "random":
         config = PlanConfig(candidates=settings.candidates, top_k=settings.top_k, iterations=settings.iterations,
-                            prior=PRIORS[trained.serving["action_prior"]])  # the prior the Predictor samples from
-        goal_rgb = start_robot(world, task, settings).renderer.render(task.goal)[0]
-        return RandomPolicy(config, task.seed, settings, encode=trained.representation.encode, goal_rgb=goal_rgb)
+                            prior=PRIORS[trained.serving["action_prior"]],  # the prior the Predictor samples from
+                            goal_score=settings.goal_score)
+        return RandomPolicy(config, task.seed, settings, encode=trained.representation.encode, goal_rgb=goal_rgb,
+                            distance=distance)
     if method == "constant_velocity":
         return ConstantVelocity()
     return Oracle(task, Limits())
@@ -272,7 +301,8 @@ def make_policy(method: str, world: World, task: NavigationTask, settings: NavSe
 
 # --- report --------------------------------------------------------------------------------------
 METRICS = ("success", "reached", "spl", "time_to_goal_s", "collisions", "final_m")
-LABELS = {"cem": "CEM", "random": "random-best CEM", "constant_velocity": "constant velocity", "oracle": "oracle"}
+LABELS = {"cem": "CEM", "cem_truth": "CEM, true predictions", "random": "random-best CEM",
+          "constant_velocity": "constant velocity", "oracle": "oracle"}
 
 
 def _interval(values, episodes) -> dict | None:
@@ -313,7 +343,8 @@ def markdown(report: dict) -> str:
              f"{s['time_limit_s']:.0f} s limit, re-plan every {s['replan_period_s']} s executing {s['execute_steps']} "
              f"steps, {s['candidates']} candidates, top-{s['top_k']}, {s['iterations']} CEM update(s), "
              f"motion prior weight {s.get('motion_prior_weight', 0.0):g}, stop margin {s['stop_margin']}, "
-             f"stop threshold {s['stop_threshold']}.\n",
+             f"stop threshold {s['stop_threshold']}, goal score {s.get('goal_score', 'cosine')}, "
+             f"scan filter {'on' if s.get('scan') else 'off'}.\n",
              f"Success = ending within {s['success_m']} m and {s['success_deg']:.0f}° of the goal pose; reached = "
              "within them at any time; time to goal over reached episodes; collisions per episode. "
              "Mean [95% bootstrap over episodes].\n",
@@ -338,7 +369,18 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--split", choices=tuple(SPLITS), default="test",
                         help=f"test: the held-out episodes, seeds {NAV_SEED} on (report these, never tune on them); "
                              f"tuning: seeds {NAV_TUNING_SEED} on, for choosing settings")
-    parser.add_argument("--methods", default=",".join(METHODS), help=f"comma-separated subset of {','.join(METHODS)}")
+    parser.add_argument("--methods", default="cem,random,constant_velocity,oracle",
+                        help=f"comma-separated subset of {','.join(METHODS)}")
+    parser.add_argument("--predictions", choices=tuple(PREDICTIONS), default="both",
+                        help="what the cem method scores: the world model's predictions, the renderer's true views "
+                             "(the planner's ceiling, row 'CEM, true predictions'), or both rows")
+    parser.add_argument("--goal-score", choices=GOAL_SCORES, default=defaults.goal_score,
+                        help="CEM's goal score and the arrival rule's: pooled cosine or the learned goal distance")
+    parser.add_argument("--goal-distance", help="goal-distance checkpoint (default: the embedded one)")
+    parser.add_argument("--scan", action="store_true",
+                        help="CEM drops candidates whose swept footprint reaches a simulated 360-degree scan return")
+    parser.add_argument("--clearance", type=float, default=defaults.clearance_m,
+                        help="with --scan: robot radius + safety margin (m)")
     parser.add_argument("--time-limit", type=float, default=defaults.time_limit_s, help="seconds of simulated time")
     parser.add_argument("--replan-period", type=float, default=defaults.replan_period_s, help="seconds between plans")
     parser.add_argument("--execute-steps", type=int, default=defaults.execute_steps,
@@ -353,7 +395,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                         help="arrive when standing still is predicted this much closer to the goal than the plan "
                              "(2, the default: never)")
     parser.add_argument("--stop-threshold", type=float, default=defaults.stop_threshold,
-                        help="arrive when the current view's goal score is at most this (CEM's pooled score)")
+                        help="arrive when the current view's goal score is at most this (default: the goal "
+                             "score's calibrated threshold, 0.04 for cosine, the goal distance's arrival_m)")
     parser.add_argument("--gif-episodes", type=int, default=1, help="animated GIFs of the first N episodes' CEM run")
     parser.add_argument("--threads", type=int, default=1, help="torch CPU threads")
     parser.add_argument("--out", type=Path, default=Path("docs/results/nav_eval"), help="output folder")
@@ -361,6 +404,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 
 def _settings_and_methods(args) -> tuple[NavSettings, list[str]]:
     methods = [m.strip() for m in args.methods.split(",") if m.strip()]
+    if "cem" in methods:  # --predictions decides which CEM rows run
+        at = methods.index("cem")
+        methods[at:at + 1] = [m for m in PREDICTIONS[args.predictions] if m == "cem" or m not in methods]
     unknown = sorted(set(methods) - set(METHODS))
     if unknown or not methods:
         raise DataError(f"--methods: unknown {', '.join(unknown) or '(none given)'}; choose from {', '.join(METHODS)}")
@@ -370,7 +416,8 @@ def _settings_and_methods(args) -> tuple[NavSettings, list[str]]:
                            execute_steps=args.execute_steps,
                            candidates=args.candidates, top_k=args.top_k, iterations=args.iterations,
                            motion_prior_weight=args.motion_prior_weight, euler_steps=args.euler_steps,
-                           stop_margin=args.stop_margin, stop_threshold=args.stop_threshold)
+                           stop_margin=args.stop_margin, stop_threshold=args.stop_threshold,
+                           goal_score=args.goal_score, scan=args.scan, clearance_m=args.clearance)
     PlanConfig(candidates=settings.candidates, top_k=settings.top_k, iterations=settings.iterations,
                motion_prior_weight=settings.motion_prior_weight)  # validates them
     return settings, methods
@@ -397,11 +444,16 @@ def run(args: argparse.Namespace) -> int:
 
     torch.set_num_threads(args.threads)
     settings, methods = _settings_and_methods(args)
-    trained = load_trained_model(args.checkpoint) if {"cem", "random"} & set(methods) else None
+    trained = load_trained_model(args.checkpoint) if {"cem", "cem_truth", "random"} & set(methods) else None
+    distance = (load_goal_distance(args.goal_distance, trained.representation_name)
+                if trained and settings.goal_score == "learned" else None)
     model = describe(trained) if trained else "no model (baselines only)"
     sha256 = json.loads(checkpoint_paths(trained.source)[1].read_text())["sha256"] if trained else None
     identity = {"settings": asdict(settings), "split": args.split, "checkpoint": trained.source if trained else None,
                 "checkpoint_sha256": sha256}
+    if distance is not None:
+        identity["goal_distance_sha256"] = json.loads(
+            checkpoint_paths(args.goal_distance or DEFAULT_GOAL_DISTANCE)[1].read_text())["sha256"]
     records = load_records(args.out, identity)
     done = {(r["method"], r["seed"]) for r in records}
     first_seed = SPLITS[args.split]
@@ -419,7 +471,8 @@ def run(args: argparse.Namespace) -> int:
     with (args.out / "episodes.jsonl").open("a") as log:
         for seed, method in tqdm(todo, desc="nav-eval", unit="episode"):
             world, task = task_of(seed)
-            record = run_episode(world, task, make_policy(method, world, task, settings, trained), settings, method)
+            record = run_episode(world, task, make_policy(method, world, task, settings, trained, distance), settings,
+                                 method)
             records.append(record)
             log.write(json.dumps(record) + "\n")
             log.flush()
@@ -433,7 +486,7 @@ def run(args: argparse.Namespace) -> int:
         episode = {r["method"]: r for r in records if r["seed"] == seed}
         plot_episode(picture, world, task, episode, settings.camera)
         if index < args.gif_episodes:
-            shown = "cem" if "cem" in episode else methods[0]
+            shown = next((m for m in ("cem", "cem_truth") if m in episode), methods[0])
             episode_gif(args.out / f"episode_{seed}_{shown}.gif", world, task, episode[shown], settings.camera)
     report = {"model": model, "checkpoint": identity["checkpoint"], "episodes": args.episodes, "methods": methods,
               "settings": asdict(settings), "split": args.split, "first_seed": first_seed,

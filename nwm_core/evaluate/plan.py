@@ -42,7 +42,12 @@ from nwm_core.evaluate.bootstrap import interval
 from nwm_core.evaluate.protocol import EvalSet, load_eval_sets
 from nwm_core.model.precision import CHOICES
 from nwm_core.planning import KNOTS, MODES, PRIORS, PlanConfig, ate, compose_steps, plan_from_history, rpe
+from nwm_core.data.synth.generate import world_of_trajectory
+from nwm_core.data.synth.render import Renderer
+from nwm_core.planning.cem import GOAL_SCORES
+from nwm_core.planning.learned_distance import load_goal_distance
 from nwm_core.sim.follower import plan_twists
+from nwm_core.sim.truth import TrueForecast
 from nwm_core.trained_model import describe, load_trained_model
 
 HORIZON_STEPS = round(2.0 / STEP_SECONDS)  # 2 s ahead (8 steps): the goal and the planned path
@@ -92,8 +97,11 @@ class DatasetRun:
 
 
 def evaluate_set(trained, eval_set: EvalSet, config: PlanConfig, history: int, starts_per_trajectory: int,
-                 seed: int = 0, progress: bool = True) -> DatasetRun:
-    """Plan from every chosen start of `eval_set`; start i of the dataset uses generator seed (seed, i)."""
+                 seed: int = 0, progress: bool = True, true_views: bool = False, distance=None) -> DatasetRun:
+    """Plan from every chosen start of `eval_set`; start i of the dataset uses generator seed (seed, i).
+
+    `true_views`: CEM scores the renderer's true view at each candidate's endpoint instead of the model's prediction
+    (synthetic sets only: `sim.truth.TrueForecast`). `distance`: the goal distance for goal_score "learned"."""
     prior = eval_set.name if eval_set.name in PRIORS else trained.serving["action_prior"]
     config = replace(config, prior=PRIORS[prior])
     chosen = [(k, s) for k, t in enumerate(eval_set.trajectories)
@@ -105,8 +113,10 @@ def evaluate_set(trained, eval_set: EvalSet, config: PlanConfig, history: int, s
         goal = trajectory.latents[s + HORIZON_STEPS]
         generator = torch.Generator().manual_seed(seed * 1_000_003 + i)
         twist = plan_twists(relative_pose(trajectory.poses[s - 1], trajectory.poses[s])[None])[0]  # current motion
+        forecast = (TrueForecast(Renderer(world_of_trajectory(trajectory.name)), trained.representation.encode,
+                                 trajectory.poses[s]) if true_views else None)
         result = plan_from_history(trained.model, trajectory.latents[s - history + 1 : s + 1], goal, config, generator,
-                                   velocity=(float(twist[0]), float(twist[1])))
+                                   velocity=(float(twist[0]), float(twist[1])), distance=distance, forecast=forecast)
         best = int(result.scores[0].argmin())
         truth = truth_path(trajectory.poses, s)
         paths = {"cem": result.poses, "random": compose_steps(result.candidates[0][best]),
@@ -235,6 +245,12 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--motion-prior-weight", type=float, default=PlanConfig().motion_prior_weight,
                         help="weight of the keep-the-current-motion prior in choosing elites (0: goal score alone)")
     parser.add_argument("--mode", default="direct", choices=MODES)
+    parser.add_argument("--predictions", choices=("model", "truth"), default="model",
+                        help="what CEM scores: the model's predictions, or the renderer's true endpoint views (the "
+                             "planner's ceiling; synthetic datasets only)")
+    parser.add_argument("--goal-score", choices=GOAL_SCORES, default=PlanConfig().goal_score,
+                        help="pooled cosine or the learned goal distance")
+    parser.add_argument("--goal-distance", help="goal-distance checkpoint (default: the embedded one)")
     parser.add_argument("--split", choices=("test", "tuning"), default="test",
                         help=f"test: held-out worlds from {COUNTERFACTUAL_SEED} and go_stanford (report these); "
                              f"tuning: synthetic worlds from {PLAN_TUNING_SEED}, for choosing settings")
@@ -284,7 +300,15 @@ def run(args: argparse.Namespace) -> int:
     history = trained.serving["history_frames"]
     config = PlanConfig(candidates=args.candidates, top_k=args.top_k, iterations=args.iterations, sampler=args.sampler,
                         motion_prior_weight=args.motion_prior_weight, hide_unseen=args.hide_unseen, mode=args.mode,
-                        euler_steps=args.euler_steps or trained.serving["euler_steps"])
+                        euler_steps=args.euler_steps or trained.serving["euler_steps"], goal_score=args.goal_score)
+    truth = args.predictions == "truth"
+    if truth and set(specs) - {"synthetic"}:
+        for name in set(specs) - {"synthetic"}:
+            skipped[name] = "--predictions truth needs the renderer: synthetic worlds only"
+            print(f"plan-eval: skipping {name}: {skipped[name]}")
+        specs = {k: v for k, v in specs.items() if k == "synthetic"}
+    distance = (load_goal_distance(args.goal_distance, trained.representation_name)
+                if args.goal_score == "learned" else None)
     print(f"plan-eval {describe(trained)}: {config.mode}, {config.candidates} candidates, "
           f"{config.iterations} update(s), Euler-{config.euler_steps}, history {history}, {trained.model.dtype}",
           flush=True)
@@ -293,7 +317,8 @@ def run(args: argparse.Namespace) -> int:
     for name, spec in specs.items():
         (eval_set,) = load_eval_sets([spec], trained.representation)
         eval_set = replace(eval_set, name=name)
-        dataset_run = evaluate_set(trained, eval_set, config, history, args.starts_per_trajectory, args.seed)
+        dataset_run = evaluate_set(trained, eval_set, config, history, args.starts_per_trajectory, args.seed,
+                                   true_views=truth, distance=distance)
         if not dataset_run.starts:
             skipped[name] = (f"all {len(dataset_run.skipped)} trajectories shorter than "
                              f"history {history} + {HORIZON_STEPS} steps")
@@ -307,7 +332,8 @@ def run(args: argparse.Namespace) -> int:
                   "training": {k: trained.training.get(k) for k in ("recipe", "step", "wall_seconds", "final_loss")}},
         "settings": {**{k: v for k, v in asdict(config).items() if k != "prior"}, "history": history,
                      "horizon_steps": HORIZON_STEPS, "starts_per_trajectory": args.starts_per_trajectory,
-                     "seed": args.seed, "threads": args.threads, "split": args.split, "data": specs},
+                     "seed": args.seed, "threads": args.threads, "split": args.split, "data": specs,
+                     "predictions": args.predictions},
         "datasets": {name: {**d, "plot": plots[name]} for name, d in datasets.items()},
         "macro": macro(datasets),
         "skipped_datasets": skipped,

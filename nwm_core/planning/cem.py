@@ -152,6 +152,17 @@ def pooled_goal_distance(predicted: torch.Tensor, goal: torch.Tensor, pools: tup
                         for k in pools]).mean(0)
 
 
+def goal_scorer(config: PlanConfig, distance: Callable[[torch.Tensor, torch.Tensor], torch.Tensor] | None = None
+                ) -> Callable[[torch.Tensor, torch.Tensor], torch.Tensor]:
+    """The goal score of `config`, latents (N, C, 16, 16) and a goal (C, 16, 16) -> (N,), lower is nearer:
+    what CEM ranks candidates by and what arrival (`planning.arrival`) thresholds, so the two agree."""
+    if config.goal_score == "learned":
+        if distance is None:
+            raise RequestError("goal_score 'learned' needs a goal distance model; none is loaded")
+        return lambda latents, goal: distance(latents, goal.to(latents)).float()
+    return lambda latents, goal: pooled_goal_distance(latents, goal.to(latents), config.goal_pools)
+
+
 def motion_deviation(knots: torch.Tensor, keep: torch.Tensor, std: torch.Tensor) -> torch.Tensor:
     """(N,) mean squared deviation of knots (N, K, 3) from the held step `keep` (3,), in units of `std` (3,)."""
     return ((knots - keep.to(knots)) / std.to(knots)).square().mean((1, 2))
@@ -181,8 +192,7 @@ def plan(model, cache, goal_latent: torch.Tensor, config: PlanConfig = PlanConfi
     """
     if goal_latent.ndim != 3:
         raise RequestError(f"goal latent must be (C, 16, 16), got {tuple(goal_latent.shape)}")
-    if config.goal_score == "learned" and distance is None:
-        raise RequestError("goal_score 'learned' needs a goal distance model; none is loaded")
+    goal_score = goal_scorer(config, distance)
     generator = generator if generator is not None else torch.Generator(goal_latent.device)
     timings = {"sampling_s": 0.0, "scoring_s": 0.0}
     start = time.perf_counter()
@@ -196,9 +206,7 @@ def plan(model, cache, goal_latent: torch.Tensor, config: PlanConfig = PlanConfi
         if latents.shape[1:] != goal_latent.shape:
             raise RequestError(f"goal latent is {tuple(goal_latent.shape)}, "
                                f"the model predicts {tuple(latents.shape[1:])}")
-        goal = goal_latent.to(latents)
-        scores = (distance(latents, goal).float() if config.goal_score == "learned"
-                  else pooled_goal_distance(latents, goal, config.goal_pools))
+        scores = goal_score(latents, goal_latent)
         timings["sampling_s"] += t1 - t0
         timings["scoring_s"] += time.perf_counter() - t1
         return latents, scores
@@ -255,8 +263,9 @@ def plan(model, cache, goal_latent: torch.Tensor, config: PlanConfig = PlanConfi
 def plan_from_history(model, history: torch.Tensor, goal_latent: torch.Tensor, config: PlanConfig = PlanConfig(),
                       generator: torch.Generator | None = None,
                       on_iteration: Callable[[int, float], None] | None = None,
-                      velocity: tuple[float, float] | None = None) -> PlanResult:
+                      velocity: tuple[float, float] | None = None, **plan_inputs) -> PlanResult:
     """`plan` for callers that hold frames, not a cache (evaluation, benchmarks): history (H, C, 16, 16).
+    `plan_inputs`: `plan`'s distance, forecast and obstacles.
 
     Builds the cache exactly once and reports its cost as timings["cache_build_s"].
     """
@@ -266,5 +275,5 @@ def plan_from_history(model, history: torch.Tensor, goal_latent: torch.Tensor, c
     with torch.inference_mode():
         cache = model.build_cache(history.unsqueeze(0))
     build_s = time.perf_counter() - start
-    result = plan(model, cache, goal_latent, config, generator, on_iteration, velocity)
+    result = plan(model, cache, goal_latent, config, generator, on_iteration, velocity, **plan_inputs)
     return replace(result, timings={"cache_build_s": build_s, **result.timings})

@@ -21,7 +21,7 @@ import torch
 from nwm_core.data.trajectory import STEP_SECONDS, compose_pose
 from nwm_core.errors import RequestError
 from nwm_core.planning import PRIORS, PlanConfig, compose_steps, goal_distance, plan, predict
-from nwm_core.planning.goal_distance import GoalDistance, load_goal_distance
+from nwm_core.planning.learned_distance import GoalDistance, load_goal_distance
 from nwm_core.planning.paths import path_step_actions
 from nwm_core.serving.compiled import CompiledQueries
 from nwm_core.trained_model import TrainedModel, describe, load_trained_model
@@ -104,7 +104,7 @@ class Predictor:
 
     @property
     def goal_distance(self) -> GoalDistance:
-        """The learned goal distance (`planning.goal_distance`), checked against this model's representation."""
+        """The learned goal distance (`planning.learned_distance`), checked against this model's representation."""
         if self._goal_distance is None:
             self._goal_distance = load_goal_distance(representation=self.trained.representation_name).to(self.device)
         return self._goal_distance

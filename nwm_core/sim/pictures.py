@@ -18,7 +18,8 @@ from nwm_core.data.synth.render import Camera, Renderer
 from nwm_core.data.synth.world import World
 from nwm_core.sim.tasks import NavigationTask
 
-COLOURS = {"cem": "tab:blue", "random": "tab:orange", "constant_velocity": "tab:purple", "oracle": "tab:green"}
+COLOURS = {"cem": "tab:blue", "cem_truth": "tab:cyan", "random": "tab:orange", "constant_velocity": "tab:purple",
+           "oracle": "tab:green"}
 STRIP_FRAMES = 6
 
 

@@ -19,6 +19,7 @@ import argparse
 import json
 import math
 import time
+from dataclasses import replace
 from pathlib import Path
 
 import numpy as np
@@ -26,21 +27,23 @@ import torch
 import torch.nn.functional as F
 from tqdm import tqdm
 
-from nwm_core.data.splits import DISTANCE_VAL_SEED, TRAIN_SEED
+from nwm_core.data.splits import DISTANCE_VAL_SEED, NAV_TUNING_SEED, TRAIN_SEED
 from nwm_core.data.synth.paths import free_points, is_free, random_free_point
 from nwm_core.data.synth.render import Camera, Renderer
 from nwm_core.data.synth.world import random_world
 from nwm_core.errors import DataError
 from nwm_core.evaluate.plan import rank_correlation
-from nwm_core.planning.goal_distance import DEFAULT_GOAL_DISTANCE, DistanceConfig, GoalDistance
+from nwm_core.checkpoint import read_checkpoint
+from nwm_core.planning.learned_distance import DEFAULT_GOAL_DISTANCE, DistanceConfig, GoalDistance, load_goal_distance
 from nwm_core.representation import load_representation
 from nwm_core.sim.goal_field import GoalField
 from nwm_core.sim.robot import ROBOT_RADIUS
-from nwm_core.sim.tasks import PATH_CLEARANCE
+from nwm_core.sim.tasks import PATH_CLEARANCE, navigation_task, pose_error
 
 MAX_PATH_M = 8.0  # views farther than this from their goal are not drawn
 NEAR_M = 1.5
 SHARES = {"toward": 0.45, "near": 0.25, "anywhere": 0.30}  # of each goal's views
+ARRIVAL_PRECISION = 0.9  # of the views the calibrated threshold calls arrived, at least this share are
 
 
 def _view(world, field: GoalField, kind: str, rng: np.random.Generator) -> np.ndarray | None:
@@ -126,6 +129,40 @@ def cached_pairs(path: Path, representation, first_seed: int, worlds: int, goals
 
 
 @torch.no_grad()
+def calibrate_arrival(model: GoalDistance, representation, first_seed: int = NAV_TUNING_SEED, tasks: int = 40,
+                      views: int = 48, precision: float = ARRIVAL_PRECISION) -> dict:
+    """The arrival threshold (metres of predicted distance) on the navigation tuning split's goals.
+
+    Around each task's goal, views within 2 m and about 45 degrees of its yaw are labelled "arrived" when
+    within nav-eval's success region (0.5 m and 30 degrees). The threshold is the largest at which at least
+    `precision` of the views predicted within it are arrived: stopping early fails an episode, and a robot
+    that has not stopped yet can still arrive.
+    """
+    predicted, inside = [], []
+    for seed in range(first_seed, first_seed + tasks):
+        world, task = navigation_task(seed)
+        rng = np.random.default_rng((seed, 22))
+        radius, angle = 2.0 * np.sqrt(rng.uniform(size=views)), rng.uniform(-np.pi, np.pi, views)
+        poses = np.stack([task.goal[0] + radius * np.cos(angle), task.goal[1] + radius * np.sin(angle),
+                          task.goal[2] + rng.normal(0, np.radians(45), views)], axis=-1)
+        poses = poses[[is_free(world, p[:2], ROBOT_RADIUS) for p in poses]]
+        renderer = Renderer(world, Camera())
+        goal = representation.encode(renderer.render(task.goal[None]))[0]
+        predicted.append(model(representation.encode(renderer.render(poses)), goal).numpy())
+        errors = np.array([pose_error(p, task.goal) for p in poses])
+        inside.append((errors[:, 0] <= 0.5) & (errors[:, 1] <= 30.0))
+    predicted, inside = np.concatenate(predicted), np.concatenate(inside)
+    order = np.argsort(predicted)
+    running = np.cumsum(inside[order]) / np.arange(1, len(order) + 1)
+    ok = np.flatnonzero(running >= precision)
+    threshold = float(predicted[order][ok[-1]]) if len(ok) else float(predicted.min())
+    within = predicted <= threshold
+    return {"arrival_m": threshold, "precision": float(inside[within].mean()) if within.any() else float("nan"),
+            "recall": float(within[inside].mean()) if inside.any() else float("nan"), "views": len(predicted),
+            "tasks": tasks, "first_seed": first_seed}
+
+
+@torch.no_grad()
 def validate(model: GoalDistance, pairs: dict[str, torch.Tensor]) -> dict[str, float]:
     """Mean absolute error (m) and the mean per-goal Spearman correlation of the prediction with the target."""
     predicted = torch.cat([model(pairs["views"][i:i + 512].float(), pairs["goals"][pairs["goal_index"][i:i + 512]]
@@ -153,9 +190,18 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--seed", type=int, default=0)
     parser.add_argument("--threads", type=int, default=2, help="torch CPU threads")
     parser.add_argument("--state-dir", type=Path, default=Path("out/distance"), help="cached pair latents")
+    parser.add_argument("--calibration-tasks", type=int, default=40,
+                        help=f"navigation tuning tasks (seeds {NAV_TUNING_SEED} on) the arrival threshold is set on")
+    parser.add_argument("--calibrate-only", type=Path, metavar="CHECKPOINT",
+                        help="re-calibrate the arrival threshold of this goal distance and rewrite it to --out")
 
 
 def run(args: argparse.Namespace) -> int:
+    torch.set_num_threads(args.threads)
+    if args.calibrate_only:
+        model = load_goal_distance(args.calibrate_only)
+        training = read_checkpoint(args.calibrate_only)[1].get("training", {})
+        return _calibrate_and_save(model, load_representation(model.cfg.representation), training, args)
     if min(args.worlds, args.val_worlds, args.goals, args.views, args.steps, args.batch_size) < 1:
         raise DataError("--worlds, --val-worlds, --goals, --views, --steps and --batch-size must be at least 1")
     started = time.perf_counter()
@@ -203,7 +249,15 @@ def run(args: argparse.Namespace) -> int:
     training = {"args": {k: str(v) if isinstance(v, Path) else v for k, v in vars(args).items() if k != "_run"},
                 "steps": step, "data_s": round(data_s, 1), "wall_s": round(time.perf_counter() - started, 1),
                 "train_pairs": len(train["metres"]), "validation": metrics}
-    path = model.save(args.out, training)
     print(f"train-distance: {step} steps, validation Spearman {metrics['spearman']:.3f}, "
-          f"mean error {metrics['mae_m']:.2f} m on {metrics['pairs']} pairs; wrote {path}")
+          f"mean error {metrics['mae_m']:.2f} m on {metrics['pairs']} pairs")
+    return _calibrate_and_save(model, representation, training, args)
+
+
+def _calibrate_and_save(model: GoalDistance, representation, training: dict, args: argparse.Namespace) -> int:
+    arrival = calibrate_arrival(model, representation, tasks=args.calibration_tasks)
+    model.cfg = replace(model.cfg, arrival_m=arrival["arrival_m"])
+    path = model.save(args.out, {**training, "arrival": arrival})
+    print(f"train-distance: arrival at {arrival['arrival_m']:.3f} m (precision {arrival['precision']:.2f}, recall "
+          f"{arrival['recall']:.2f} on {arrival['views']} views of {arrival['tasks']} tuning goals); wrote {path}")
     return 0

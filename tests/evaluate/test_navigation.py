@@ -6,6 +6,7 @@ import json
 
 import numpy as np
 import pytest
+import torch
 
 from dataclasses import replace
 
@@ -16,6 +17,7 @@ from nwm_core.evaluate.navigation import (
 )
 from nwm_core.sim.robot import Limits
 from nwm_core.sim.tasks import navigation_task
+from nwm_core.planning.learned_distance import load_goal_distance
 from nwm_core.trained_model import load_trained_model
 
 
@@ -50,7 +52,9 @@ def test_nav_eval_writes_report_and_pictures_and_resumes(tmp_path, checkpoint, c
             "--top-k", "2", "--stop-margin", "2", "--stop-threshold", "-1", "--out", str(out)]
     assert main(argv) == 0
     report = json.loads((out / "nav_eval.json").read_text())
-    assert set(report["summary"]["methods"]) == {"cem", "random", "constant_velocity", "oracle"}
+    # --predictions both (the default): CEM with the model and CEM with the renderer's true views, side by side
+    assert set(report["summary"]["methods"]) == {"cem", "cem_truth", "random", "constant_velocity", "oracle"}
+    assert "| CEM, true predictions | 1 |" in (out / "nav_eval.md").read_text()
     assert report["summary"]["methods"]["oracle"]["success"]["mean"] == 1.0
     assert report["tasks"][0]["seed"] == 940_000 and "| oracle | 1 |" in (out / "nav_eval.md").read_text()
     assert (out / "episode_940000.png").stat().st_size > 0 and (out / "episode_940000_cem.gif").stat().st_size > 0
@@ -59,8 +63,8 @@ def test_nav_eval_writes_report_and_pictures_and_resumes(tmp_path, checkpoint, c
 
     capsys.readouterr()
     assert main(argv) == 0  # resumed: nothing left to run
-    assert "0 to run (4 already" in capsys.readouterr().out
-    assert len((out / "episodes.jsonl").read_text().splitlines()) == 4
+    assert "0 to run (5 already" in capsys.readouterr().out
+    assert len((out / "episodes.jsonl").read_text().splitlines()) == 5
 
     assert main(argv[:-2] + ["--replan-period", "2", "--out", str(out)]) == 2
     assert "other settings (settings)" in capsys.readouterr().err
@@ -71,7 +75,7 @@ def test_planners_arrive_when_the_view_is_the_goal_and_tuning_has_its_own_seeds(
     at_goal = replace(task, start=task.goal.copy())  # the first view is the goal image: goal score 0
     settings = NavSettings(time_limit_s=4.0, candidates=4, top_k=2, stop_threshold=1e-6)
     trained = load_trained_model(checkpoint)
-    for method in ("cem", "random"):
+    for method in ("cem", "cem_truth", "random"):
         record = run_episode(world, at_goal, make_policy(method, world, at_goal, settings, trained), settings, method)
         assert record["arrived"] and record["plan_calls"] == 1 and record["path_m"] == 0.0, method
         assert record["success"] and record["stop_reason"] == "view"
@@ -82,3 +86,30 @@ def test_planners_arrive_when_the_view_is_the_goal_and_tuning_has_its_own_seeds(
     report = json.loads((out / "nav_eval.json").read_text())
     assert report["split"] == "tuning" and report["tasks"][0]["seed"] == NAV_TUNING_SEED
     assert f"1 tuning episodes (seeds {NAV_TUNING_SEED}+)" in (out / "nav_eval.md").read_text()
+
+
+def test_cem_with_the_scan_filter_and_the_learned_distance_runs_and_counts_what_it_dropped(tmp_path, checkpoint):
+    from nwm_core.planning.learned_distance import DistanceConfig, GoalDistance
+
+    torch.manual_seed(0)
+    trained = load_trained_model(checkpoint)
+    GoalDistance(DistanceConfig(channels=trained.representation.channels, width=8, arrival_m=0.0,
+                                representation=trained.representation_name)).save(tmp_path / "d")
+    world, task = navigation_task(940_005)  # around a corner: walls near the start
+    settings = NavSettings(time_limit_s=3.0, candidates=16, top_k=2, goal_score="learned", scan=True)
+    distance = load_goal_distance(tmp_path / "d")
+    for method in ("cem", "cem_truth"):
+        policy = make_policy(method, world, task, settings, trained, distance)
+        assert policy.view.threshold == 0.0  # the goal distance's own calibrated arrival threshold
+        record = run_episode(world, task, policy, settings, method)
+        assert record["plan_calls"] == 3 and record["collisions"] == 0
+        assert record["unsafe_candidates"] >= 0 and np.isfinite(policy.view.score)
+    out = tmp_path / "nav"
+    argv = ["nav-eval", "--checkpoint", checkpoint, "--episodes", "1", "--time-limit", "2", "--candidates", "4",
+            "--top-k", "2", "--methods", "cem", "--predictions", "truth", "--goal-score", "learned", "--goal-distance",
+            str(tmp_path / "d"), "--scan", "--out", str(out)]
+    assert main(argv) == 0
+    report = json.loads((out / "nav_eval.json").read_text())
+    assert set(report["summary"]["methods"]) == {"cem_truth"}
+    assert report["settings"]["scan"] and report["settings"]["goal_score"] == "learned"
+    assert "goal_distance_sha256" in json.loads((out / "settings.json").read_text())

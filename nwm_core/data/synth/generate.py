@@ -28,6 +28,14 @@ def synthetic_run(seed: int, steps: int) -> tuple[World, np.ndarray]:
     return world, controller_path(world, steps, rng)
 
 
+def world_of_trajectory(name: str) -> World:
+    """The world a controller trajectory named by `synthetic_trajectory` (`synth_<seed>`) was rendered in."""
+    prefix, _, seed = name.partition("_")
+    if prefix != "synth" or not seed.isdigit():
+        raise ValueError(f"{name!r} is not a synthetic trajectory's name (synth_<seed>)")
+    return random_world(int(seed))
+
+
 def synthetic_trajectory(seed: int, steps: int, camera: Camera = Camera(),
                          odometry: np.ndarray | None = None) -> Trajectory:
     """One trajectory, a pure function of its arguments.

@@ -61,7 +61,7 @@ class GoalDistance(nn.Module):
 
     def log_metres(self, z: torch.Tensor, g: torch.Tensor) -> torch.Tensor:
         """(N,) log(1 + metres), the quantity trained (relative errors: 0.2 m matters at 0.5 m, not at 6 m)."""
-        if g.ndim == 3:
+        if g.ndim == 3 and z.ndim == 4 and g.shape == z.shape[1:]:
             g = g.unsqueeze(0).expand_as(z)
         if z.shape != g.shape or z.ndim != 4 or z.shape[1] != self.cfg.channels:
             raise RequestError(f"goal distance needs (N, {self.cfg.channels}, 16, 16) views and goals, got "

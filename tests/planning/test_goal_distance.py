@@ -1,0 +1,61 @@
+"""The learned goal distance: checkpoint checks, the goal score it gives CEM, and a few seconds of training."""
+
+from __future__ import annotations
+
+import json
+
+import numpy as np
+import pytest
+import torch
+
+from nwm_core.cli import main
+from nwm_core.data.splits import NAV_TUNING_SEED
+from nwm_core.errors import CheckpointError, RequestError
+from nwm_core.planning.cem import PlanConfig, goal_scorer
+from nwm_core.planning.learned_distance import DistanceConfig, GoalDistance, load_goal_distance
+
+
+def test_a_saved_goal_distance_loads_back_and_refuses_what_it_does_not_fit(tmp_path):
+    torch.manual_seed(0)
+    model = GoalDistance(DistanceConfig(width=8, arrival_m=0.3))
+    model.save(tmp_path / "d", {"note": "test"})
+    loaded = load_goal_distance(tmp_path / "d", representation="ae")
+    z, g = torch.randn(5, 12, 16, 16), torch.randn(12, 16, 16)
+    assert torch.equal(loaded(z, g), model.eval()(z, g)) and (loaded(z, g) >= 0).all()
+    assert loaded.cfg.arrival_m == 0.3
+    with pytest.raises(CheckpointError, match="representation 'ae'"):
+        load_goal_distance(tmp_path / "d", representation="dinov2")
+    sidecar = json.loads((tmp_path / "d.json").read_text())
+    (tmp_path / "w.json").write_text(json.dumps({**sidecar, "config": {**sidecar["config"], "kind": "other"}}))
+    (tmp_path / "w.safetensors").write_bytes((tmp_path / "d.safetensors").read_bytes())
+    with pytest.raises(CheckpointError, match="not a goal-distance checkpoint"):
+        load_goal_distance(tmp_path / "w")
+    with pytest.raises(RequestError, match="views and goals"):
+        loaded(torch.randn(2, 8, 16, 16), g)
+
+
+def test_goal_scorer_needs_a_distance_for_learned_and_reads_it():
+    with pytest.raises(RequestError, match="goal distance"):
+        goal_scorer(PlanConfig(goal_score="learned"))
+    score = goal_scorer(PlanConfig(goal_score="learned"), lambda z, g: (z - g).abs().mean((1, 2, 3)))
+    z = torch.zeros(3, 12, 16, 16)
+    z[1] += 1.0
+    assert score(z, torch.zeros(12, 16, 16)).tolist() == [0.0, 1.0, 0.0]
+    with pytest.raises(RequestError, match="goal_score"):
+        PlanConfig(goal_score="euclid")
+
+
+def test_train_distance_writes_a_checkpoint_that_ranks_held_out_pairs(tmp_path):
+    out = tmp_path / "gd"
+    argv = ["train-distance", "--worlds", "3", "--val-worlds", "1", "--goals", "2", "--views", "16", "--steps", "60",
+            "--minutes", "1", "--threads", "1", "--width", "16", "--calibration-tasks", "2", "--out", str(out),
+            "--state-dir", str(tmp_path)]
+    assert main(argv) == 0
+    model = load_goal_distance(out, representation="ae")
+    training = json.loads((tmp_path / "gd.json").read_text())["config"]["training"]
+    assert training["train_pairs"] == 3 * 2 * 16 and training["validation"]["pairs"] == 2 * 16
+    assert np.isfinite(training["validation"]["mae_m"])
+    arrival = training["arrival"]  # calibrated on the navigation tuning split, stored as the config's threshold
+    assert arrival["first_seed"] == NAV_TUNING_SEED and model.cfg.arrival_m == pytest.approx(arrival["arrival_m"])
+    assert main(argv) == 0  # the second run reads the cached pairs (same data arguments)
+    assert load_goal_distance(out).cfg.width == model.cfg.width == 16

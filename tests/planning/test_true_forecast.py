@@ -1,0 +1,57 @@
+"""CEM with true predictions (`sim.truth.TrueForecast`): the planner's ceiling, and the scan filter inside CEM."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+import torch
+
+from nwm_core.data.synth.render import Camera, Renderer
+from nwm_core.data.trajectory import compose_pose, wrap_angle
+from nwm_core.planning.cem import PlanConfig, plan
+from nwm_core.planning.safety import scan_points, swept_positions
+from nwm_core.representation import load_representation
+from nwm_core.sim.scan import ScanConfig, simulated_scan
+from nwm_core.sim.tasks import navigation_task
+from nwm_core.sim.truth import TrueForecast
+
+
+@pytest.fixture(scope="module")
+def ae():
+    return load_representation("ae")
+
+
+def test_with_true_predictions_cem_picks_a_goal_one_straight_step_ahead(ae):
+    world, task = navigation_task(950_003)  # a tuning world with free space ahead of the start
+    renderer = Renderer(world, Camera())
+    goal_pose = compose_pose(task.start, np.array([1.0, 0.0, 0.0]))  # 2 s at 0.5 m/s straight on
+    goal = ae.encode(renderer.render(goal_pose[None]))[0]
+    from nwm_core.sim.truth import TrueForecast
+    # the robot drives at 0.4 m/s, so keeping its motion ends 0.2 m short: CEM has to find the goal
+    result = plan(None, None, goal, PlanConfig(), torch.Generator().manual_seed(0), velocity=(0.4, 0.0),
+                  forecast=TrueForecast(renderer, ae.encode, task.start))
+    end = result.poses[-1]
+    assert np.hypot(end[0] - 1.0, end[1]) < 0.15 and abs(np.degrees(wrap_angle(end[2]))) < 10
+    assert result.score < result.stop_score  # the view 1 m on is nearer the goal than standing still
+    assert result.score <= np.quantile(result.scores[-1], 0.05)  # and than nearly every sample
+
+
+def test_cem_never_keeps_a_candidate_that_sweeps_into_a_scanned_wall(ae):
+    world, task = navigation_task(950_003)
+    renderer = Renderer(world, Camera())
+    scan = ScanConfig()
+    ranges = simulated_scan(world, task.start, scan)
+    points = scan_points(ranges, scan.angle_min, scan.angle_increment, scan.range_min, scan.range_max)
+    # a goal far beyond the nearest wall straight ahead: driving at it means hitting that wall
+    ahead = ranges[np.argmin(np.abs(scan.angles))]
+    goal = ae.encode(renderer.render(compose_pose(task.start, np.array([ahead + 2.0, 0.0, 0.0]))[None]))[0]
+    config = PlanConfig(clearance_m=0.4)
+    result = plan(None, None, goal, config, torch.Generator().manual_seed(0), velocity=(1.0, 0.0),
+                  forecast=TrueForecast(renderer, ae.encode, task.start), obstacles=points)
+    assert result.checked_obstacles and result.unsafe > 0  # at 1 m/s for 2 s, some candidates would hit it
+    swept = swept_positions(torch.as_tensor(result.actions)[None])[0].numpy()
+    nearest = np.linalg.norm(swept[:, None] - points[None], axis=-1).min()
+    assert nearest >= min(0.4, np.linalg.norm(points, axis=1).min())
+    for elite in result.elites:
+        swept = swept_positions(torch.as_tensor(elite)[None])[0].numpy()
+        assert np.linalg.norm(swept[:, None] - points[None], axis=-1).min() >= 0.4
