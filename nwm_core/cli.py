@@ -29,6 +29,8 @@ COMMANDS: dict[str, tuple[str, str]] = {
         "CEM toward real goal frames 2 s ahead: ATE/RPE vs random and constant-velocity baselines"),
     "nav-eval": ("nwm_core.evaluate.navigation",
         "closed-loop navigation to goal images in held-out worlds: success, SPL vs baselines"),
+    "score-eval": ("nwm_core.evaluate.goal_score",
+        "does a goal score fall with the distance to go? cosine vs learned, held-out worlds and real episodes"),
     "tune-serving": ("nwm_core.evaluate.serving",
         "choose a checkpoint's serving settings (Euler steps, history, unseen columns) on tuning worlds"),
     "probe": ("nwm_core.evaluate.probe", "frozen linear SE(2) motion probe: R² of (dx, dy, dtheta) from latent pairs"),
