@@ -34,4 +34,5 @@ def test_score_eval_reports_the_cosine_on_held_out_worlds(tmp_path):
     report = json.loads((out / "score_eval.json").read_text())
     cosine = report["summary"]["synthetic"]["cosine"]
     assert cosine["goals"] == 2 and -1 <= cosine["spearman"]["mean"] <= 1
-    assert report["thresholds"]["cosine"] == 0.04 and "| synthetic | cosine | 2 |" in (out / "score_eval.md").read_text()
+    assert report["thresholds"]["cosine"] == 0.04
+    assert "| synthetic | cosine | 2 |" in (out / "score_eval.md").read_text()
