@@ -4,7 +4,9 @@ The cache build is timed once per call (the node pays it per frame, not per plan
 is the flow integration of every candidate; scoring is the goal distance. Random weights are
 enough: cost depends on the architecture alone, which `--checkpoint` takes from a trained
 model (e.g. the embedded default) instead of a preset. A small warm-up call per mode keeps
-one-off allocator and kernel set-up out of the figures.
+one-off allocator and kernel set-up out of the figures. `--goal-scores` and `--scan` add rows for the
+learned goal distance (random weights of its architecture) and for the obstacle filter (a 360-beam
+scan of a room 1-3 m around the robot), timed in the same run as the cosine rows.
 """
 
 from __future__ import annotations
@@ -12,14 +14,17 @@ from __future__ import annotations
 import json
 import os
 import platform
-from dataclasses import asdict
+from dataclasses import asdict, replace
 from pathlib import Path
 
+import numpy as np
 import torch
 
 from nwm_core.model import MIXERS, PRESETS, ModelConfig, WorldModel
 from nwm_core.model.precision import CHOICES, inference_copy, resolve_dtype
 from nwm_core.planning import KNOTS, MODES, PlanConfig, plan_from_history
+from nwm_core.planning.cem import GOAL_SCORES
+from nwm_core.planning.learned_distance import DistanceConfig, GoalDistance
 from nwm_core.trained_model import describe, load_trained_model
 
 PARTS = ("cache_build_s", "sampling_s", "scoring_s")
@@ -41,6 +46,10 @@ def add_arguments(parser) -> None:
     parser.add_argument("--seed", type=int, default=0)
     parser.add_argument("--dtype", default="float32", choices=CHOICES,
                         help="model precision (nwm_node's default: auto)")
+    parser.add_argument("--goal-scores", nargs="+", default=["cosine"], choices=GOAL_SCORES)
+    parser.add_argument("--scan", nargs="+", default=["off"], choices=("off", "on"),
+                        help="time the plan without and/or with the scan obstacle filter")
+    parser.add_argument("--repeats", type=int, default=1, help="timed calls per row, rows alternating; medians")
     parser.add_argument("--json", type=Path, help="also write the figures here")
 
 
@@ -56,24 +65,38 @@ def run(args) -> int:
     model, cfg = inference_copy(model, resolve_dtype(args.dtype)), model.cfg
     history = torch.randn(args.history, cfg.latent_channels, cfg.grid, cfg.grid)
     goal = torch.randn(cfg.latent_channels, cfg.grid, cfg.grid)
-    rows = []
-    for mode in args.modes:
-        config = PlanConfig(candidates=args.candidates, top_k=args.top_k, iterations=args.iterations,
-                            euler_steps=args.euler_steps, sampler=args.sampler, mode=mode)
-        warm_up = PlanConfig(candidates=args.top_k, top_k=args.top_k, steps=2, euler_steps=1, mode=mode)
-        plan_from_history(model, history, goal, warm_up, torch.Generator().manual_seed(args.seed))
-        result = plan_from_history(model, history, goal, config, torch.Generator().manual_seed(args.seed))
-        rows.append({"mode": mode, **{k: result.timings[k] for k in PARTS},
-                     "total_s": result.timings["cache_build_s"] + result.timings["total_s"]})
+    distance = GoalDistance(DistanceConfig(channels=cfg.latent_channels)).eval()
+    angles = torch.linspace(-torch.pi, torch.pi, 361)[:-1]
+    room = (1.0 + 2.0 * torch.rand(360, generator=torch.Generator().manual_seed(args.seed)))[:, None] * \
+        torch.stack([angles.cos(), angles.sin()], dim=-1)
+    cells = [(mode, score, scan) for mode in args.modes for score in args.goal_scores for scan in args.scan]
+    timings = {cell: [] for cell in cells}
+    for repeat in range(max(1, args.repeats)):
+        for mode, score, scan in cells:
+            config = PlanConfig(candidates=args.candidates, top_k=args.top_k, iterations=args.iterations,
+                                euler_steps=args.euler_steps, sampler=args.sampler, mode=mode, goal_score=score)
+            inputs = {"distance": distance if score == "learned" else None,
+                      "obstacles": room.numpy() if scan == "on" else None}
+            if repeat == 0:
+                warm_up = replace(config, candidates=args.top_k, steps=2, euler_steps=1)
+                plan_from_history(model, history, goal, warm_up, torch.Generator().manual_seed(args.seed), **inputs)
+            result = plan_from_history(model, history, goal, config, torch.Generator().manual_seed(args.seed),
+                                       **inputs)
+            total = result.timings["cache_build_s"] + result.timings["total_s"]
+            timings[(mode, score, scan)].append({**{k: result.timings[k] for k in PARTS}, "total_s": total})
+    rows = [{"mode": mode, "goal_score": score, "scan": scan,
+             **{k: float(np.median([t[k] for t in timings[(mode, score, scan)]])) for k in (*PARTS, "total_s")}}
+            for mode, score, scan in cells]
 
     what = describe(trained) if args.checkpoint else f"preset {args.preset}, mixer {args.mixer}"
     print(f"plan call: {what}, C={cfg.latent_channels}, H={args.history}, "
           f"{args.candidates} candidates x {args.iterations} update(s), Euler-{args.euler_steps}, {model.dtype}, "
           f"{torch.get_num_threads()} threads\n")
-    print("| mode | cache build (s) | sampling (s) | scoring (s) | total (s) |")
-    print("|---|---:|---:|---:|---:|")
+    print("| mode | goal score | scan filter | cache build (s) | sampling (s) | scoring (s) | total (s) |")
+    print("|---|---|---|---:|---:|---:|---:|")
     for row in rows:
-        print(f"| {row['mode']} | " + " | ".join(f"{row[k]:.3f}" for k in (*PARTS, "total_s")) + " |")
+        print(f"| {row['mode']} | {row['goal_score']} | {row['scan']} | "
+              + " | ".join(f"{row[k]:.3f}" for k in (*PARTS, "total_s")) + " |")
     if args.json:
         args.json.parent.mkdir(parents=True, exist_ok=True)
         report = {
