@@ -1,4 +1,5 @@
-"""The README's parameter tables say what the three nodes declare: name, default, range and when a set applies."""
+"""docs/parameters.md is what the three nodes declare: regenerating it gives the committed page byte for byte,
+and every declared parameter has its row with its default, range and when a set applies."""
 
 from __future__ import annotations
 
@@ -6,47 +7,47 @@ import re
 from pathlib import Path
 
 import pytest
-from rclpy.parameter import Parameter
 
-from nwm_ros import follower, node, sim
+from nwm_ros import follower, node, parameter_docs, sim
 
-README = (Path(__file__).resolve().parents[2] / "README.md").read_text()
-
-
-def section(start: str, end: str) -> str:
-    return README[README.index(start): README.index(end)]
+ROOT = Path(__file__).resolve().parents[2]
+PAGE = ROOT / parameter_docs.PAGE
 
 
-def cell(value) -> str:
-    if isinstance(value, Parameter.Type):
-        return "unset"
-    if isinstance(value, bool):
-        return f"`{str(value).lower()}`"
-    return f"`'{value}'`" if isinstance(value, str) else f"`{value}`"
+def test_the_page_is_generated_from_the_declarations():
+    assert PAGE.read_text() == parameter_docs.render(), f"run `{parameter_docs.COMMAND}` and commit {PAGE.name}"
 
 
-def numeric_range(descriptor) -> str | None:
-    if descriptor.integer_range:
-        bounds = descriptor.integer_range[0]
-        return f"{bounds.from_value}..{bounds.to_value}"
-    if descriptor.floating_point_range:
-        bounds = descriptor.floating_point_range[0]
-        return f"{bounds.from_value:g}..{bounds.to_value:g}"
-    return None  # a string's choices, written by hand
+def test_check_mode_tells_a_stale_page(tmp_path, capsys):
+    stale = tmp_path / "parameters.md"
+    stale.write_text(parameter_docs.render().replace("| `max_steps` |", "| `max_stepz` |"))
+    assert parameter_docs.main(["--check", "--out", str(stale)]) == 1
+    assert "out of date" in capsys.readouterr().err
+    assert parameter_docs.main(["--out", str(stale)]) == 0
+    assert parameter_docs.main(["--check", "--out", str(stale)]) == 0
 
 
-@pytest.mark.parametrize("parameters, text, configure_time", [
-    (node.PARAMETERS, section("**Parameters.**", "`config/nwm_node.yaml` (installed"), node.CONFIGURE_TIME),
-    (sim.PARAMETERS, section("`nwm_sim`:\n", "`nwm_follower` (the topic"), set()),
-    (follower.PARAMETERS, section("`nwm_follower` (the topic", "## Command line"), set()),
+def section(text: str, heading: str) -> str:
+    start = text.index(f"## {heading}\n")
+    end = text.find("\n## ", start + 1)
+    return text[start: end if end != -1 else len(text)]
+
+
+@pytest.mark.parametrize("parameters, heading, configure_time", [
+    (node.PARAMETERS, "`nwm_node`", node.CONFIGURE_TIME),
+    (sim.PARAMETERS, "`nwm_sim`", set()),
+    (follower.PARAMETERS, "`nwm_follower`", set()),
 ], ids=["nwm_node", "nwm_sim", "nwm_follower"])
-def test_every_declared_parameter_has_its_row(parameters, text, configure_time):
+def test_every_declared_parameter_has_its_row(parameters, heading, configure_time):
+    text = section(PAGE.read_text(), heading)
     rows = {m.group(1): [c.strip() for c in m.group(0).split("|")[1:]]
             for m in re.finditer(r"^\| `(\w+)` \|.*$", text, re.MULTILINE)}
-    assert rows.keys() == parameters.keys()
+    assert list(rows) == list(parameters)
     for name, (default, descriptor) in parameters.items():
-        _, written_default, written_range, when = rows[name][:4]
-        assert written_default == cell(default), name
-        assert numeric_range(descriptor) in (None, written_range), name
+        _, written_default, written_range, when, meaning = rows[name][:5]
+        assert written_default == parameter_docs.cell(default), name
+        assert written_range == parameter_docs.numeric_range(descriptor), name
         assert when == ("read-only" if descriptor.read_only else
                         "configure" if name in configure_time else "at once"), name
+        assert meaning == descriptor.description, name
+
