@@ -51,3 +51,7 @@ def test_every_declared_parameter_has_its_row(parameters, heading, configure_tim
                         "configure" if name in configure_time else "at once"), name
         assert meaning == descriptor.description, name
 
+
+
+def test_the_readme_links_the_parameter_page():
+    assert "(docs/parameters.md)" in (ROOT / "README.md").read_text()
