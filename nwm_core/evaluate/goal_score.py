@@ -26,7 +26,7 @@ from tqdm import tqdm
 from nwm_core.data.splits import GO2, GO2_HELD_OUT, GO2_RATE_HZ, GO_STANFORD, GO_STANFORD_HELD_OUT, NAV_SEED, gnm_source
 from nwm_core.data.synth.render import Camera, Renderer
 from nwm_core.evaluate.bootstrap import interval
-from nwm_core.evaluate.plan import rank_correlation
+from nwm_core.planning.metrics import rank_correlation
 from nwm_core.evaluate.protocol import load_eval_sets
 from nwm_core.planning.arrival import default_threshold
 from nwm_core.planning.cem import GOAL_SCORES, PlanConfig, goal_scorer

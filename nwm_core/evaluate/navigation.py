@@ -21,9 +21,9 @@ pooled score standing still loses near the goal and can win far from it. Both de
 on the tuning split (`--split tuning`, 20 episodes per setting).
 
 Methods, all through the same loop: cem; cem_truth (the same CEM, scoring and stop rule with the model's
-predictions replaced by the renderer's true view at each candidate's endpoint, `sim.truth`: the planner's own
-ceiling; `--predictions` picks which of the two CEM rows run); random (CEM's own samples with random scores, and
-a stop candidate among them: what the model's scores add); constant_velocity (keeps the
+predictions replaced by the renderer's true view at each candidate's endpoint, `planning.true_forecast`:
+the planner's own ceiling; `--predictions` picks which of the two CEM rows run); random (CEM's own
+samples with random scores, and a stop candidate among them: what the model's scores add); constant_velocity (keeps the
 current twist: the robot starts at 0.5 m/s along its heading where that is free); oracle
 (steers along the shortest path to the known goal pose: an upper bound).
 Success = ending within 0.5 m and 30 degrees of the goal pose; "reached" = within them at
@@ -63,7 +63,7 @@ from nwm_core.sim.follower import OracleSteering, PlanFollower
 from nwm_core.sim.robot import Limits, SimRobot
 from nwm_core.sim.scan import ScanConfig, simulated_scan
 from nwm_core.sim.tasks import NavigationTask, navigation_task, pose_error
-from nwm_core.sim.truth import TrueForecast
+from nwm_core.planning.true_forecast import TrueForecast
 from nwm_core.trained_model import describe, load_trained_model
 
 METHODS = ("cem", "cem_truth", "random", "constant_velocity", "oracle")
@@ -137,7 +137,7 @@ class Replanning:
 class CemPolicy(Replanning):
     """CEM toward the goal image through the Predictor, exactly as nwm_node's plan_trajectory runs it; arrives by
     `ViewArrival` (nwm_follower's rule) or when CEM's stop candidate beats its plan by `stop_margin`.
-    `truth`: the renderer's true views stand in for the model's predictions (`sim.truth.TrueForecast`)."""
+    `truth`: the renderer's true views stand in for the model's predictions (`planning.true_forecast.TrueForecast`)."""
 
     uses_camera = True
 

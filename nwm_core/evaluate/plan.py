@@ -42,12 +42,13 @@ from nwm_core.evaluate.bootstrap import interval
 from nwm_core.evaluate.protocol import EvalSet, load_eval_sets
 from nwm_core.model.precision import CHOICES
 from nwm_core.planning import KNOTS, MODES, PRIORS, PlanConfig, ate, compose_steps, plan_from_history, rpe
+from nwm_core.planning.metrics import rank_correlation
 from nwm_core.data.synth.generate import world_of_trajectory
 from nwm_core.data.synth.render import Renderer
 from nwm_core.planning.cem import GOAL_SCORES
 from nwm_core.planning.learned_distance import load_goal_distance
 from nwm_core.sim.follower import plan_twists
-from nwm_core.sim.truth import TrueForecast
+from nwm_core.planning.true_forecast import TrueForecast
 from nwm_core.trained_model import describe, load_trained_model
 
 HORIZON_STEPS = round(2.0 / STEP_SECONDS)  # 2 s ahead (8 steps): the goal and the planned path
@@ -75,11 +76,6 @@ def start_indices(length: int, history: int, count: int) -> np.ndarray:
     return np.unique(np.linspace(first, last, min(count, last - first + 1)).round().astype(int))
 
 
-def rank_correlation(a: np.ndarray, b: np.ndarray) -> float:
-    """Spearman's rho of two (N,) samples without ties (continuous scores and errors)."""
-    return float(np.corrcoef(np.argsort(np.argsort(a)), np.argsort(np.argsort(b)))[0, 1])
-
-
 @dataclass
 class DatasetRun:
     """Per-start paths and metrics of one dataset, plus what is needed to draw one start."""
@@ -100,8 +96,9 @@ def evaluate_set(trained, eval_set: EvalSet, config: PlanConfig, history: int, s
                  seed: int = 0, progress: bool = True, true_views: bool = False, distance=None) -> DatasetRun:
     """Plan from every chosen start of `eval_set`; start i of the dataset uses generator seed (seed, i).
 
-    `true_views`: CEM scores the renderer's true view at each candidate's endpoint instead of the model's prediction
-    (synthetic sets only: `sim.truth.TrueForecast`). `distance`: the goal distance for goal_score "learned"."""
+    `true_views`: CEM scores the renderer's true view at each candidate's endpoint instead of the model's
+    prediction (synthetic sets only: `planning.true_forecast.TrueForecast`).
+    `distance`: the goal distance for goal_score "learned"."""
     prior = eval_set.name if eval_set.name in PRIORS else trained.serving["action_prior"]
     config = replace(config, prior=PRIORS[prior])
     chosen = [(k, s) for k, t in enumerate(eval_set.trajectories)

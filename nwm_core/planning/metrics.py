@@ -29,3 +29,8 @@ def rpe(predicted: np.ndarray, truth: np.ndarray) -> np.ndarray:
     """Relative pose error (...,): RMSE over the T - 1 one-step position deltas, metres."""
     error = np.diff(_positions(predicted), axis=-2) - np.diff(_positions(truth), axis=-2)  # (..., T-1, 2)
     return np.sqrt(np.mean(np.sum(error**2, axis=-1), axis=-1))
+
+
+def rank_correlation(a: np.ndarray, b: np.ndarray) -> float:
+    """Spearman's rho of two (N,) samples without ties (continuous scores and errors)."""
+    return float(np.corrcoef(np.argsort(np.argsort(a)), np.argsort(np.argsort(b)))[0, 1])

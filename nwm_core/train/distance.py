@@ -32,7 +32,7 @@ from nwm_core.data.synth.paths import free_points, is_free, random_free_point
 from nwm_core.data.synth.render import Camera, Renderer
 from nwm_core.data.synth.world import random_world
 from nwm_core.errors import DataError
-from nwm_core.evaluate.plan import rank_correlation
+from nwm_core.planning.metrics import rank_correlation
 from nwm_core.checkpoint import read_checkpoint
 from nwm_core.planning.learned_distance import DEFAULT_GOAL_DISTANCE, DistanceConfig, GoalDistance, load_goal_distance
 from nwm_core.representation import load_representation

@@ -1,4 +1,4 @@
-"""CEM with true predictions (`sim.truth.TrueForecast`): the planner's ceiling, and the scan filter inside CEM."""
+"""CEM with true predictions (`planning.true_forecast.TrueForecast`), the planner's ceiling; the scan filter in CEM."""
 
 from __future__ import annotations
 
@@ -13,7 +13,7 @@ from nwm_core.planning.safety import scan_points, swept_positions
 from nwm_core.representation import load_representation
 from nwm_core.sim.scan import ScanConfig, simulated_scan
 from nwm_core.sim.tasks import navigation_task
-from nwm_core.sim.truth import TrueForecast
+from nwm_core.planning.true_forecast import TrueForecast
 
 
 @pytest.fixture(scope="module")
@@ -26,7 +26,7 @@ def test_with_true_predictions_cem_picks_a_goal_one_straight_step_ahead(ae):
     renderer = Renderer(world, Camera())
     goal_pose = compose_pose(task.start, np.array([1.0, 0.0, 0.0]))  # 2 s at 0.5 m/s straight on
     goal = ae.encode(renderer.render(goal_pose[None]))[0]
-    from nwm_core.sim.truth import TrueForecast
+    from nwm_core.planning.true_forecast import TrueForecast
     # the robot drives at 0.4 m/s, so keeping its motion ends 0.2 m short: CEM has to find the goal
     result = plan(None, None, goal, PlanConfig(), torch.Generator().manual_seed(0), velocity=(0.4, 0.0),
                   forecast=TrueForecast(renderer, ae.encode, task.start))
