@@ -614,7 +614,8 @@ class NwmNode(LifecycleNode):
                 if goal_handle.is_cancel_requested:
                     raise PlanCanceled("canceled before planning started")
                 predictor = self._ready_predictor()
-                scan = self.scan_intake.check(predictor.snapshot())
+                snapshot = predictor.snapshot()  # the scan's returns are placed in this history's newest frame
+                scan = self.scan_intake.check(snapshot)
                 plan = predictor.plan(goal_rgb, num_candidates=goal.num_candidates or None,
                                       num_steps=goal.num_steps or None,
                                       top_k=goal.top_k or None, iterations=goal.iterations or None,
@@ -622,7 +623,7 @@ class NwmNode(LifecycleNode):
                                       on_iteration=between_iterations, velocity=self.odometry_twist,
                                       motion_prior_weight=self.param("plan_motion_prior_weight"),
                                       goal_score=self.param("goal_score"), obstacles=scan.obstacles,
-                                      clearance_m=scan.clearance_m)
+                                      clearance_m=scan.clearance_m, snapshot=snapshot)
             if goal_handle.is_cancel_requested:
                 raise PlanCanceled("canceled during the final prediction")
         except PlanCanceled as canceled:

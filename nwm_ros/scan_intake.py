@@ -100,7 +100,6 @@ class ScanCheck:
 
     obstacles: np.ndarray | None
     clearance_m: float | None
-    history_stamp_ns: int
     reason: str = ""  # why the plan is not checked; "" when it is, or when scans are off
 
 
@@ -145,12 +144,12 @@ class ScanIntake:
     def check(self, snapshot: HistorySnapshot) -> ScanCheck:
         """The obstacles for a plan over `snapshot`: returns relative to its newest frame's pose."""
         if not self.enabled:
-            return ScanCheck(None, None, snapshot.stamp_ns)
+            return ScanCheck(None, None)
         clearance = float(self.param("robot_radius")) + float(self.param("safety_margin"))
         timeout_s, scan = self.param("scan_timeout_s"), self.latest
 
         def unchecked(reason: str) -> ScanCheck:
-            return ScanCheck(None, clearance, snapshot.stamp_ns, reason)
+            return ScanCheck(None, clearance, reason)
 
         if scan is None:
             return unchecked(f"no scan within scan_timeout_s: {NOT_CHECKED} (no valid scan on "
@@ -164,7 +163,7 @@ class ScanIntake:
             which = "the scan" if scan.pose is None else "the newest frame"
             return unchecked(f"no odometry pose for {which}: {NOT_CHECKED}")
         world = compose_pose(scan.pose, np.pad(scan.points, ((0, 0), (0, 1))))  # (P, 3), odometry frame
-        return ScanCheck(relative_pose(snapshot.pose, world)[:, :2], clearance, snapshot.stamp_ns)
+        return ScanCheck(relative_pose(snapshot.pose, world)[:, :2], clearance)
 
     def report(self, check: ScanCheck, plan: Plan) -> str:
         """What the plan's result message adds about obstacles; counted for diagnostics."""
@@ -176,11 +175,8 @@ class ScanIntake:
         if check.reason:
             self.logger.warning(f"plan made without obstacles: {check.reason}", throttle_duration_sec=5.0)
             return f"; {check.reason}"
-        note = (f"; obstacles: {plan.unsafe} candidates of the last CEM round dropped for coming within "
+        return (f"; obstacles: {plan.unsafe} candidates of the last CEM round dropped for coming within "
                 f"{check.clearance_m:.2f} m of one of {len(check.obstacles)} scan returns")
-        if plan.history_stamp_ns != check.history_stamp_ns:  # a frame entered the history between the two
-            note += " (placed at the frame before the newest)"
-        return note
 
     def health(self, now: float) -> tuple[int, str] | None:
         """A WARN for /diagnostics while plans go unchecked, else None (also when scans are off)."""

@@ -251,15 +251,17 @@ class Predictor:
              mode: str = "direct", on_iteration=None, velocity: tuple[float, float] | None = None,
              motion_prior_weight: float | None = None, goal_score: str | None = None,
              obstacles: np.ndarray | None = None, clearance_m: float | None = None,
-             forecast: Callable[[torch.Tensor], torch.Tensor] | None = None) -> Plan:
+             forecast: Callable[[torch.Tensor], torch.Tensor] | None = None,
+             snapshot: HistorySnapshot | None = None) -> Plan:
         """CEM toward a goal frame over the current history; poses come back in the odometry frame.
 
         `velocity`: the robot's current (speed m/s, yaw rate rad/s) from odometry, the centre of CEM's samples.
         `motion_prior_weight`, `goal_score`, `clearance_m`: see `PlanConfig` (None: its default).
         `obstacles`: (P, 2) scan returns in the robot's frame at the newest history frame (`planning.safety`).
-        `forecast`: candidates -> endpoint latents in place of the world model (`planning.plan`), e.g. true views."""
+        `forecast`: candidates -> endpoint latents in place of the world model (`planning.plan`), e.g. true views.
+        `snapshot`: the history to plan over (default: the current one), e.g. the one `obstacles` were placed in."""
         started = time.perf_counter()
-        snapshot = self.snapshot()
+        snapshot = snapshot or self.snapshot()
         snapshot.check_goal(goal_rgb)
         defaults = PlanConfig()
         config = PlanConfig(candidates=num_candidates or defaults.candidates, top_k=top_k or defaults.top_k,

@@ -140,19 +140,18 @@ def test_reports_and_diagnostics_follow_the_plans_and_the_scans():
     intake.on_scan(one_return(T0, 0.0, 1.0))
     assert intake.health(now[0]) is None
     check = intake.check(snapshot(T0, np.zeros(3)))
-    note = intake.report(check, SimpleNamespace(unsafe=7, history_stamp_ns=T0))
+    note = intake.report(check, SimpleNamespace(unsafe=7))
     assert note.startswith("; obstacles: 7 candidates") and "0.40 m of one of 1 scan returns" in note
-    assert "frame before" in intake.report(check, SimpleNamespace(unsafe=0, history_stamp_ns=T0 + 1))
     stale = intake.check(snapshot(T0 + 10**9, np.zeros(3)))
-    assert intake.report(stale, SimpleNamespace(unsafe=0, history_stamp_ns=T0 + 10**9)) == f"; {stale.reason}"
+    assert intake.report(stale, SimpleNamespace(unsafe=0)) == f"; {stale.reason}"
     level, message = intake.health(now[0])
     assert level == DiagnosticStatus.WARN and message.endswith(stale.reason)
-    assert intake.values(now[0])["plans_checked"] == 2 and intake.values(now[0])["plans_unchecked"] == 1
+    assert intake.values(now[0])["plans_checked"] == 1 and intake.values(now[0])["plans_unchecked"] == 1
     now[0] = 0.6  # beyond scan_timeout_s since the last valid scan arrived
     assert "for 0.6 s" in intake.health(now[0])[1]
 
     values["scan_topic"] = ""  # off: no obstacles, nothing reported, nothing in diagnostics
     off = intake.check(snapshot(T0, np.zeros(3)))
     assert (off.obstacles, off.clearance_m, off.reason) == (None, None, "")
-    assert intake.report(off, SimpleNamespace(unsafe=0, history_stamp_ns=T0)) == ""
+    assert intake.report(off, SimpleNamespace(unsafe=0)) == ""
     assert intake.health(now[0]) is None and intake.values(now[0]) == {}
