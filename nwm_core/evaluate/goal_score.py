@@ -23,7 +23,8 @@ import numpy as np
 import torch
 from tqdm import tqdm
 
-from nwm_core.data.splits import GO2, GO2_HELD_OUT, GO2_RATE_HZ, GO_STANFORD, GO_STANFORD_HELD_OUT, NAV_SEED, gnm_source
+from nwm_core.data.splits import (GO2, GO2_HELD_OUT, GO2_RATE_HZ, GO_STANFORD, GO_STANFORD_HELD_OUT, NAV_SEED,
+                                  NAV_TUNING_SEED, gnm_source)
 from nwm_core.data.synth.render import Camera, Renderer
 from nwm_core.evaluate.bootstrap import interval
 from nwm_core.planning.metrics import rank_correlation
@@ -104,10 +105,10 @@ def summarise(rows: list[dict], by: str) -> dict:
 def markdown(report: dict) -> str:
     def f(d):
         return "–" if d is None else f"{d['mean']:.2f} [{d['low']:.2f}, {d['high']:.2f}]"
-    lines = ["# nwm score-eval\n", f"{report['tasks']} held-out navigation goals (seeds {NAV_SEED}+) and the held-out "
-             "real episodes; Spearman's rho of the score with the distance still to go (1 = ranks views exactly by "
-             "it), monotonicity (share of steps toward the goal that lower the score), the farthest distance at which "
-             "the view already meets the arrival threshold. Mean [95% bootstrap over goals / episodes].\n",
+    lines = ["# nwm score-eval\n", f"{report['tasks']} {report['split']} navigation goals (seeds "
+             f"{report['first_seed']}+) and the held-out real episodes; Spearman's rho of the score with the "
+             "distance still to go (1 = ranks views exactly by it), monotonicity (share of steps toward the goal "
+             "that lower the score), the farthest distance at which the view already meets the arrival threshold. Mean [95% bootstrap over goals / episodes].\n",
              "| data | score | goals | Spearman | monotonic | arrives early (m) |", "|---|---|---:|---:|---:|---:|"]
     for data, by_score in report["summary"].items():
         for name, d in by_score.items():
@@ -117,7 +118,10 @@ def markdown(report: dict) -> str:
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
-    parser.add_argument("--tasks", type=int, default=50, help=f"held-out navigation goals, seeds {NAV_SEED} on")
+    parser.add_argument("--tasks", type=int, default=50, help="navigation goals of the split")
+    parser.add_argument("--split", choices=("test", "tuning"), default="test",
+                        help=f"test: the nav-eval test goals (seeds {NAV_SEED} on, report only); tuning: seeds "
+                             f"{NAV_TUNING_SEED} on, synthetic only, for choosing settings")
     parser.add_argument("--datasets", default="synthetic,go_stanford,go2", help="comma-separated")
     parser.add_argument("--scores", default=",".join(GOAL_SCORES), help="comma-separated goal scores to compare")
     parser.add_argument("--goal-distance", help="goal-distance checkpoint (default: the embedded one)")
@@ -135,9 +139,12 @@ def run(args: argparse.Namespace) -> int:
         scorers[name] = (torch.inference_mode()(goal_scorer(PlanConfig(goal_score=name), distance)),
                          default_threshold(name, distance))
     datasets = [d.strip() for d in args.datasets.split(",") if d.strip()]
+    if args.split == "tuning":  # the real episodes here are held out for reporting
+        datasets = [d for d in datasets if d == "synthetic"]
+    first_seed = NAV_SEED if args.split == "test" else NAV_TUNING_SEED
     summary, raw = {}, {}
     if "synthetic" in datasets:
-        raw["synthetic"] = synthetic_rows(scorers, representation, args.tasks)
+        raw["synthetic"] = synthetic_rows(scorers, representation, args.tasks, first_seed)
     real = {name: spec for name, spec in (("go_stanford", gnm_source(GO_STANFORD, GO_STANFORD_HELD_OUT)),
                                           ("go2", gnm_source(GO2, GO2_HELD_OUT, GO2_RATE_HZ)))
             if name in datasets}
@@ -150,8 +157,8 @@ def run(args: argparse.Namespace) -> int:
     for data, by_score in raw.items():
         by = "seed" if data == "synthetic" else "episode"
         summary[data] = {name: {"goals": len(rows), **summarise(rows, by)} for name, rows in by_score.items() if rows}
-    report = {"tasks": args.tasks, "thresholds": {k: v[1] for k, v in scorers.items()}, "summary": summary,
-              "rows": raw}
+    report = {"tasks": args.tasks, "split": args.split, "first_seed": first_seed,
+              "thresholds": {k: v[1] for k, v in scorers.items()}, "summary": summary, "rows": raw}
     args.out.mkdir(parents=True, exist_ok=True)
     (args.out / "score_eval.json").write_text(json.dumps(report, indent=1) + "\n")
     (args.out / "score_eval.md").write_text(markdown(report))
