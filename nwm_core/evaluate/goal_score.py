@@ -108,7 +108,8 @@ def markdown(report: dict) -> str:
     lines = ["# nwm score-eval\n", f"{report['tasks']} {report['split']} navigation goals (seeds "
              f"{report['first_seed']}+) and the held-out real episodes; Spearman's rho of the score with the "
              "distance still to go (1 = ranks views exactly by it), monotonicity (share of steps toward the goal "
-             "that lower the score), the farthest distance at which the view already meets the arrival threshold. Mean [95% bootstrap over goals / episodes].\n",
+             "that lower the score), the farthest distance at which the view already meets the arrival threshold. "
+             "Mean [95% bootstrap over goals / episodes].\n",
              "| data | score | goals | Spearman | monotonic | arrives early (m) |", "|---|---|---:|---:|---:|---:|"]
     for data, by_score in report["summary"].items():
         for name, d in by_score.items():
