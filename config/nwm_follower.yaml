@@ -15,4 +15,5 @@
     top_k: 0
     iterations: 0
     euler_steps: 0
-    stop_threshold: 0.04      # -1 never arrives
+    goal_score: "cosine"      # nwm_node's goal_score: cosine or learned
+    stop_threshold: 0.0       # 0 = the score's calibrated threshold; negative never arrives

@@ -11,6 +11,11 @@
     camera_height: 96
     camera_rate_hz: 10.0
     odom_rate_hz: 20.0
+    scan_rate_hz: 10.0
+    scan_beams: 360           # over the full turn from -pi (behind), counter-clockwise
+    scan_range_min: 0.05
+    scan_range_max: 8.0
+    scan_frame_id: "base_scan"  # the sensor sits at base_link's origin
     physics_rate_hz: 50.0     # at least the other rates
     max_linear_speed: 1.0
     max_angular_speed: 1.5

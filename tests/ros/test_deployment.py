@@ -47,9 +47,11 @@ from nwm_msgs.msg import ActionSequence, PlanarAction
 from nwm_msgs.srv import PredictFutures
 from nwm_ros.conversions import ns_to_stamp, rgb_to_image
 from nwm_ros.executor import ServingExecutor
+from nwm_ros.follower import PARAMETERS as FOLLOWER_PARAMETERS
 from nwm_ros.follower import FollowerNode
 from nwm_ros.node import PARAMETERS, NwmNode
 from nwm_ros.sim import LATCHED, SimNode
+from nwm_ros.sim import PARAMETERS as SIM_PARAMETERS
 
 ROOT = Path(__file__).resolve().parents[2]
 CONFIG = ROOT / "config"
@@ -159,15 +161,18 @@ def test_the_diagnostics_status_carries_the_full_node_name_and_the_hardware_id_p
 
 
 # --- 5: the shipped parameter files apply in a namespace ---------------------------------------------------
-@pytest.mark.parametrize("name, make, changed", [
-    ("nwm_node", NwmNode, ("max_candidates", 100)),
-    ("nwm_sim", SimNode, ("cmd_vel_timeout_s", 1.5)),
-    ("nwm_follower", FollowerNode, ("replan_period_s", 2.5)),
+@pytest.mark.parametrize("name, make, parameters, changed", [
+    ("nwm_node", NwmNode, PARAMETERS, ("max_candidates", 100)),
+    ("nwm_sim", SimNode, SIM_PARAMETERS, ("cmd_vel_timeout_s", 1.5)),
+    ("nwm_follower", FollowerNode, FOLLOWER_PARAMETERS, ("replan_period_s", 2.5)),
 ], ids=["nwm_node", "nwm_sim", "nwm_follower"])
-def test_a_shipped_parameter_file_applies_in_a_namespace(ros_context, checkpoint, tmp_path, name, make, changed):
+def test_a_shipped_parameter_file_applies_in_a_namespace(ros_context, checkpoint, tmp_path, name, make, parameters,
+                                                          changed):
     shipped = yaml.safe_load((CONFIG / f"{name}.yaml").read_text())
     assert list(shipped) == [f"/**/{name}"]
     values = shipped[f"/**/{name}"]["ros__parameters"]
+    declared = {key for key, (default, _) in parameters.items() if not isinstance(default, Parameter.Type)}
+    assert set(values) == declared  # every parameter that has a default
     parameter, value = changed
     assert values[parameter] != value
     values[parameter] = value  # one value off its default, so that applying the file shows
