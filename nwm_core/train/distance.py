@@ -6,7 +6,8 @@
 Each training world (seeds from `splits.TRAIN_SEED`) gets `--goals` goal poses; each goal gets
 `--views` views: along the way to it (heading down the path, give or take), near it (within 1.5 m,
 yaw near the goal's) and anywhere within 8 m of path (any yaw). A pair's target is
-`GoalField.metres_to_go`, the free-space path plus the turns still to make. Views and goals are
+`GoalField.metres_to_go`, the free-space path plus the turns still to make; a tenth of each batch pairs a
+goal with itself (0 m), and pairs near their goal weigh more, since arrival is decided there. Views and goals are
 rendered by the synthetic camera and encoded by the representation once; the pairs are cached as
 latents in `--state-dir`, so a second run with the same data arguments trains at once. Validation
 worlds (`splits.DISTANCE_VAL_SEED` on) are never trained on; their Spearman correlation and mean
@@ -43,6 +44,8 @@ from nwm_core.sim.tasks import PATH_CLEARANCE, navigation_task, pose_error
 MAX_PATH_M = 8.0  # views farther than this from their goal are not drawn
 NEAR_M = 1.5
 SHARES = {"toward": 0.45, "near": 0.25, "anywhere": 0.30}  # of each goal's views
+IDENTITY_SHARE = 0.1  # of each batch: the goal view itself, 0 m to go (a draw never lands exactly on the goal)
+NEAR_WEIGHT, NEAR_M_SCALE = 2.0, 0.5  # loss weight 1 + NEAR_WEIGHT * exp(-metres / NEAR_M_SCALE): arrival is near
 ARRIVAL_PRECISION = 0.9  # of the views the calibrated threshold calls arrived, at least this share are
 
 
@@ -230,8 +233,13 @@ def run(args: argparse.Namespace) -> int:
             views, goals = train["views"][index].float(), train["goals"][train["goal_index"][index]].float()
             flip = torch.rand(len(index), generator=generator) < 0.5  # a mirrored pair is as far apart
             views[flip], goals[flip] = views[flip].flip(-1), goals[flip].flip(-1)
-            target = torch.log1p(train["metres"][index])
-            loss = F.smooth_l1_loss(F.softplus(model.log_metres(views, goals)), target, beta=0.1)
+            metres = train["metres"][index].clone()
+            same = torch.rand(len(index), generator=generator) < IDENTITY_SHARE
+            views[same], metres[same] = goals[same], 0.0
+            weight = 1 + NEAR_WEIGHT * torch.exp(-metres / NEAR_M_SCALE)
+            error = F.smooth_l1_loss(F.softplus(model.log_metres(views, goals)), torch.log1p(metres), beta=0.1,
+                                     reduction="none")
+            loss = (weight * error).sum() / weight.sum()
             optimiser.zero_grad(set_to_none=True)
             loss.backward()
             optimiser.step()
