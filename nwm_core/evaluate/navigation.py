@@ -14,7 +14,7 @@ clock paused while the model computes, so results are deterministic and fast. CE
 centred on the robot's odometry twist (half; half on the prior), and keeping it and standing still are always among its
 candidates. The planner stops the episode (arrives) when the camera's current view is within
 `--stop-threshold` of the goal image by CEM's goal score (`planning.arrival.ViewArrival`, nwm_follower's rule
-too), or, when `--stop-margin` is below its default 2 (off), when standing still scores that much
+too), or, when `--stop-margin` is given (its default, inf, is off), when standing still scores that much
 better (lower) than its plan. The threshold is the rule that works: the model's prediction of
 standing still is a sharp copy of the view while its predictions of motion are smoother, so by the
 pooled score standing still loses near the goal and can win far from it. Both defaults were chosen
@@ -85,7 +85,7 @@ class NavSettings:
     iterations: int = 1
     motion_prior_weight: float = PlanConfig().motion_prior_weight  # CEM only: the random baseline's scores are random
     euler_steps: int = 0  # 0 = the checkpoint's serving default
-    stop_margin: float = 2.0  # off (goal scores lie in 0..2): on the tuning split it only ever stopped short
+    stop_margin: float = float("inf")  # off: on the tuning split it only ever stopped short (in any score's units)
     stop_threshold: float | None = None  # goal score of the current view; None: the score's calibrated default
     goal_score: str = PlanConfig().goal_score  # see planning.cem.GOAL_SCORES
     scan: bool = False  # CEM drops candidates whose swept footprint reaches a simulated scan return
@@ -393,7 +393,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--euler-steps", type=int, default=0, help="0 = the checkpoint's serving value")
     parser.add_argument("--stop-margin", type=float, default=defaults.stop_margin,
                         help="arrive when standing still is predicted this much closer to the goal than the plan "
-                             "(2, the default: never)")
+                             "(inf, the default: never)")
     parser.add_argument("--stop-threshold", type=float, default=defaults.stop_threshold,
                         help="arrive when the current view's goal score is at most this (default: the goal "
                              "score's calibrated threshold, 0.04 for cosine, the goal distance's arrival_m)")
