@@ -9,7 +9,6 @@ from __future__ import annotations
 
 import argparse
 import json
-import math
 import time
 from pathlib import Path
 
@@ -24,6 +23,7 @@ from nwm_core.data.synth.generate import synthetic_trajectory
 from nwm_core.errors import DataError
 from nwm_core.representation.autoencoder import BUILTIN_WEIGHTS, AutoencoderRepresentation, ConvAutoencoder
 from nwm_core.representation.base import Representation, centre_square, to_unit_tensor
+from nwm_core.train.schedule import budget_progress, warmup_cosine_lr
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
@@ -110,7 +110,7 @@ def run(args: argparse.Namespace) -> int:
     step, progress = 0, 0.0
     with open(log_path, "w") as log, tqdm(total=args.steps, desc="train-ae", unit="step") as bar:
         while progress < 1.0:
-            lr = args.lr * min(1.0, (progress + 1e-3) / warmup) * 0.5 * (1 + math.cos(math.pi * progress))
+            lr = warmup_cosine_lr(progress, args.lr, warmup)
             for group in optimiser.param_groups:
                 group["lr"] = lr
             images = _batch(pools, args.batch_size, generator)
@@ -119,7 +119,7 @@ def run(args: argparse.Namespace) -> int:
             loss.backward()
             optimiser.step()
             step += 1
-            progress = max(step / args.steps, (time.perf_counter() - optimising_since) / budget)
+            progress = budget_progress(step, args.steps, optimising_since, budget)
             bar.update()
             if step % 50 == 1 or progress >= 1.0:
                 bar.set_postfix(mse=f"{loss.item():.5f}")

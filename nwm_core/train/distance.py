@@ -18,7 +18,6 @@ from __future__ import annotations
 
 import argparse
 import json
-import math
 import time
 from dataclasses import replace
 from pathlib import Path
@@ -40,6 +39,7 @@ from nwm_core.representation import load_representation
 from nwm_core.sim.goal_field import GoalField
 from nwm_core.sim.robot import ROBOT_RADIUS
 from nwm_core.sim.tasks import PATH_CLEARANCE, navigation_task, pose_error
+from nwm_core.train.schedule import budget_progress, warmup_cosine_lr
 
 MAX_PATH_M = 8.0  # views farther than this from their goal are not drawn
 NEAR_M = 1.5
@@ -226,7 +226,7 @@ def run(args: argparse.Namespace) -> int:
     optimising_since, budget, step, progress = time.perf_counter(), args.minutes * 60, 0, 0.0
     with open(log_path, "w") as log, tqdm(total=args.steps, desc="train-distance", unit="step") as bar:
         while progress < 1.0:
-            lr = args.lr * min(1.0, (progress + 1e-3) / 0.05) * 0.5 * (1 + math.cos(math.pi * progress))
+            lr = warmup_cosine_lr(progress, args.lr)
             for group in optimiser.param_groups:
                 group["lr"] = lr
             index = torch.randint(len(train["metres"]), (args.batch_size,), generator=generator)
@@ -244,7 +244,7 @@ def run(args: argparse.Namespace) -> int:
             loss.backward()
             optimiser.step()
             step += 1
-            progress = max(step / args.steps, (time.perf_counter() - optimising_since) / budget)
+            progress = budget_progress(step, args.steps, optimising_since, budget)
             bar.update()
             if step % 250 == 0 or progress >= 1.0:
                 record = {"step": step, "loss": loss.item(), "lr": lr,

@@ -6,6 +6,9 @@ drive the same schedule (the trainer passes the larger of the two fractions).
 
 from __future__ import annotations
 
+import math
+import time
+
 import torch
 from torch import nn
 
@@ -14,6 +17,16 @@ def linear_lr(progress: float, peak: float, final: float) -> float:
     """Linear from `peak` at progress 0 to `final` at progress 1 (clamped outside)."""
     progress = min(max(progress, 0.0), 1.0)
     return peak + (final - peak) * progress
+
+
+def warmup_cosine_lr(progress: float, peak: float, warmup: float = 0.05) -> float:
+    """Linear warm-up over the first `warmup` of progress, then a cosine to 0 at progress 1."""
+    return peak * min(1.0, (progress + 1e-3) / warmup) * 0.5 * (1 + math.cos(math.pi * progress))
+
+
+def budget_progress(step: int, steps: int, since: float, seconds: float) -> float:
+    """The larger of the step fraction and the fraction of `seconds` spent since `since` (perf_counter)."""
+    return max(step / steps, (time.perf_counter() - since) / seconds)
 
 
 class EMA:
