@@ -1,7 +1,7 @@
 # Example parameters for nwm_node (installed to share/nwm/config/nwm_node.yaml).
 #   nwm_node --ros-args --params-file config/nwm_node.yaml
 #   ros2 run nwm nwm_node --ros-args --params-file $(ros2 pkg prefix nwm)/share/nwm/config/nwm_node.yaml
-# Every value here is the default; ranges and meanings are in the README's node section
+# Every value here is the default; ranges and meanings are in docs/parameters.md
 # (or `ros2 param describe /nwm_node <name>`). Keyed `/**/nwm_node`, so it applies in any namespace
 # (`-r __ns:=/robot2`); a key without the wildcard matches only the root namespace.
 /**/nwm_node:

@@ -18,7 +18,7 @@ Elites are chosen on the goal score plus `motion_prior_weight` times the squared
 candidate's knots from the current motion, in prior standard deviations (`motion_deviation`): a
 Gaussian prior on the robot keeping its motion, so a weak goal score moves the plan only as far as
 it has evidence for. It is off by default: with one elite and weight 1 it makes open-loop plans better
-forecasts than constant velocity, and it costs closed-loop success (README, Planning).
+forecasts than constant velocity, and it costs closed-loop success (docs/results.md, Planning).
 
 The goal score (`PlanConfig.goal_score`): "cosine", the pooled 1 - cos above, a similarity that is flat
 past a few metres; or "learned", a `GoalDistance` network's estimate of the metres still to drive from

@@ -82,7 +82,7 @@ class Predictor:
         (bfloat16 where the hardware runs it natively). Latents in and out stay float32 either way.
         `hide_unseen`: predicted latents and frames show the latents' mean in the columns each candidate's turn
         brings into view (`flow`); None = the checkpoint's serving choice. Goal scores and plans always read the
-        model's whole prediction: its guess at the new columns ranks candidates better (README, Planning).
+        model's whole prediction: its guess at the new columns ranks candidates better (docs/results.md, Planning).
         `goal_distance`: the learned goal distance for plans with goal_score "learned" (None: the embedded one,
         loaded on first use)."""
         self.trained = trained
