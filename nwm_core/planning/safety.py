@@ -14,7 +14,10 @@ from __future__ import annotations
 import numpy as np
 import torch
 
+from nwm_core.data.trajectory import arc_action, compose_pose
 from nwm_core.errors import RequestError
+from nwm_core.planning.poses import compose_steps
+from nwm_core.sim.follower import plan_twists
 
 SUBSTEPS = 4  # swept poses per 0.25 s step: 6 cm apart at 1 m/s, well under any margin
 
@@ -44,31 +47,17 @@ def scan_points(ranges: np.ndarray, angle_min: float, angle_increment: float, ra
 def swept_positions(actions: torch.Tensor, substeps: int = SUBSTEPS) -> torch.Tensor:
     """(N, T * substeps, 2) positions along each candidate's arcs, start frame; actions (N, T, 3).
 
-    Each step (dx, dy, dtheta) is driven as the arc of `plan_twists`: length chord * h / sin h with
-    h = |dtheta| / 2, so the step's end is reached exactly when dy lies on the arc.
+    Each step is driven as its `plan_twists` arc for one time unit (speed = arc length, yaw rate = turn), so
+    the sub-poses are `arc_action` fractions of it composed onto the end of the arcs before.
     """
-    actions = actions.double()
-    n, steps, _ = actions.shape
-    chord, turn = torch.hypot(actions[..., 0], actions[..., 1]), actions[..., 2]  # (N, T)
-    half = turn.abs() / 2
-    length = torch.sign(actions[..., 0]) * chord * torch.where(half < 1e-9, torch.ones_like(half),
-                                                               half / torch.sin(half.clamp_min(1e-9)))
-    fraction = torch.arange(1, substeps + 1, dtype=actions.dtype, device=actions.device) / substeps  # (S,)
-    s, phi = length[..., None] * fraction, turn[..., None] * fraction  # (N, T, S)
-    small = phi.abs() < 1e-9
-    safe_phi = torch.where(small, torch.ones_like(phi), phi)
-    local_x = torch.where(small, s, s * torch.sin(phi) / safe_phi)
-    local_y = torch.where(small, torch.zeros_like(s), s * (1 - torch.cos(phi)) / safe_phi)
-    # the start pose of every step: the composition of the steps before it
-    x = torch.zeros(n, dtype=actions.dtype, device=actions.device)
-    y, yaw = torch.zeros_like(x), torch.zeros_like(x)
-    out = []
-    for k in range(steps):
-        cos, sin = torch.cos(yaw)[:, None], torch.sin(yaw)[:, None]
-        out.append(torch.stack([x[:, None] + cos * local_x[:, k] - sin * local_y[:, k],
-                                y[:, None] + sin * local_x[:, k] + cos * local_y[:, k]], dim=-1))
-        x, y, yaw = out[-1][:, -1, 0], out[-1][:, -1, 1], yaw + turn[:, k]
-    return torch.cat(out, dim=1)
+    n = len(actions)
+    speed, turn = np.moveaxis(plan_twists(actions.double().cpu().numpy(), step_s=1.0), -1, 0)  # (N, T) each
+    ends = compose_steps(arc_action(speed, turn, 1.0))  # (N, T, 3): where each driven arc ends
+    starts = np.concatenate([np.zeros((n, 1, 3)), ends[:, :-1]], axis=1)
+    fraction = np.arange(1, substeps + 1) / substeps  # (S,)
+    sub = arc_action(speed[..., None], turn[..., None], fraction)  # (N, T, S, 3)
+    swept = compose_pose(starts[:, :, None], sub)[..., :2].reshape(n, -1, 2)
+    return torch.from_numpy(swept).to(actions.device)
 
 
 def safe_candidates(actions: torch.Tensor, points: np.ndarray | torch.Tensor, clearance: float,

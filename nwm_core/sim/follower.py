@@ -17,16 +17,16 @@ from nwm_core.sim.robot import Limits
 
 
 def plan_twists(actions: np.ndarray, step_s: float = STEP_SECONDS) -> np.ndarray:
-    """(S, 2) (speed, yaw rate) whose exact arcs best realise the per-step actions (S, 3).
+    """(..., S, 2) (speed, yaw rate) whose exact arcs best realise the per-step actions (..., S, 3).
 
     The yaw rate gives the step's dtheta exactly; the speed gives the arc through the step's
     chord (a unicycle cannot slide sideways, so a dy off the arc is not realisable).
     """
     actions = np.asarray(actions, dtype=np.float64)
-    chord, turn = np.hypot(actions[:, 0], actions[:, 1]), actions[:, 2]
+    chord, turn = np.hypot(actions[..., 0], actions[..., 1]), actions[..., 2]
     half = np.abs(turn) / 2
     arc = chord * np.where(half < 1e-9, 1.0, half / np.sin(np.maximum(half, 1e-9)))
-    return np.stack([np.sign(actions[:, 0]) * arc / step_s, turn / step_s], axis=-1)
+    return np.stack([np.sign(actions[..., 0]) * arc / step_s, turn / step_s], axis=-1)
 
 
 def path_actions(pose: np.ndarray, path_poses: np.ndarray) -> np.ndarray:
