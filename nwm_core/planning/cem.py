@@ -122,7 +122,6 @@ class PlanResult:
     elites: np.ndarray  # (top_k, steps, 3) the last round's elites, best first
     timings: dict[str, float]  # sampling_s, scoring_s, total_s (+ cache_build_s from plan_from_history)
     unsafe: int = 0  # candidates of the last round dropped by the obstacle filter
-    checked_obstacles: bool = False  # planned with obstacles given (possibly none near)
 
 
 def predict(model, cache, actions: torch.Tensor, mode: str, euler_steps: int, generator: torch.Generator,
@@ -256,7 +255,6 @@ def plan(model, cache, goal_latent: torch.Tensor, config: PlanConfig = PlanConfi
         elites=actions[elite].double().cpu().numpy(),
         timings=timings,
         unsafe=unsafe,
-        checked_obstacles=obstacles is not None,
     )
 
 

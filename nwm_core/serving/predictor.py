@@ -69,9 +69,7 @@ class Plan:
     timings: dict
     in_odometry_frame: bool = True  # False without odometry: poses are relative to the robot at the history stamp
     stop_score: float = float("nan")  # the plan's score of standing still (the candidate CEM always scores)
-    goal_score: str = "cosine"  # what `score` and `stop_score` are (PlanConfig.goal_score)
     unsafe: int = 0  # candidates the obstacle filter dropped in the last CEM round
-    checked_obstacles: bool = False  # planned with a scan (`obstacles`) given
 
 
 class Predictor:
@@ -289,5 +287,4 @@ class Predictor:
                     self.representation.decode(result.predicted_goal_latent[None])[0],
                     to_world(compose_steps(result.elites)),
                     snapshot.stamp_ns, snapshot.frame_id, (time.perf_counter() - started) * 1e3, result.timings,
-                    snapshot.pose_known, result.stop_score, config.goal_score, result.unsafe,
-                    result.checked_obstacles)
+                    snapshot.pose_known, result.stop_score, result.unsafe)

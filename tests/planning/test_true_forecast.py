@@ -48,7 +48,7 @@ def test_cem_never_keeps_a_candidate_that_sweeps_into_a_scanned_wall(ae):
     config = PlanConfig(clearance_m=0.4)
     result = plan(None, None, goal, config, torch.Generator().manual_seed(0), velocity=(1.0, 0.0),
                   forecast=TrueForecast(renderer, ae.encode, task.start), obstacles=points)
-    assert result.checked_obstacles and result.unsafe > 0  # at 1 m/s for 2 s, some candidates would hit it
+    assert result.unsafe > 0  # at 1 m/s for 2 s, some candidates would hit it
     swept = swept_positions(torch.as_tensor(result.actions)[None])[0].numpy()
     nearest = np.linalg.norm(swept[:, None] - points[None], axis=-1).min()
     assert nearest >= min(0.4, np.linalg.norm(points, axis=1).min())
