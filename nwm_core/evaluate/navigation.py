@@ -35,7 +35,7 @@ from __future__ import annotations
 
 import argparse
 import json
-from dataclasses import asdict, dataclass, replace
+from dataclasses import asdict, dataclass
 from pathlib import Path
 
 import numpy as np
@@ -134,6 +134,14 @@ class Replanning:
         raise NotImplementedError
 
 
+def view_arrival(encode, goal_rgb: np.ndarray, settings: NavSettings, distance=None) -> ViewArrival:
+    """The arrival rule of every method that reads the camera: the settings' goal score under `stop_threshold`
+    (None: that score's calibrated threshold, `planning.arrival.default_threshold`)."""
+    threshold = (default_threshold(settings.goal_score, distance) if settings.stop_threshold is None
+                 else settings.stop_threshold)
+    return ViewArrival(encode, goal_rgb, threshold, goal_scorer(PlanConfig(goal_score=settings.goal_score), distance))
+
+
 class CemPolicy(Replanning):
     """CEM toward the goal image through the Predictor, exactly as nwm_node's plan_trajectory runs it; arrives by
     `ViewArrival` (nwm_follower's rule) or when CEM's stop candidate beats its plan by `stop_margin`.
@@ -144,11 +152,8 @@ class CemPolicy(Replanning):
     def __init__(self, predictor: Predictor, goal_rgb: np.ndarray, settings: NavSettings, truth: bool = False):
         super().__init__(settings)
         self.predictor, self.goal_rgb, self.truth = predictor, goal_rgb, truth
-        config = replace(PlanConfig(), goal_score=settings.goal_score)
         distance = predictor.goal_distance if settings.goal_score == "learned" else None
-        threshold = (default_threshold(settings.goal_score, distance) if settings.stop_threshold is None
-                     else settings.stop_threshold)
-        self.view = ViewArrival(predictor.representation.encode, goal_rgb, threshold, goal_scorer(config, distance))
+        self.view = view_arrival(predictor.representation.encode, goal_rgb, settings, distance)
         self.unsafe = 0  # candidates the scan filter dropped, over the episode
 
     def observe(self, now: float, robot: SimRobot, frame: np.ndarray) -> None:
@@ -190,10 +195,7 @@ class RandomPolicy(Replanning):
         self.config, self.generator_seed = config, generator_seed
         self.rng = np.random.default_rng((seed, 1))
         self.uses_camera = encode is not None
-        threshold = (default_threshold(config.goal_score, distance) if settings.stop_threshold is None
-                     else settings.stop_threshold)
-        self.view = (ViewArrival(encode, goal_rgb, threshold, goal_scorer(config, distance)) if self.uses_camera
-                     else None)
+        self.view = view_arrival(encode, goal_rgb, settings, distance) if self.uses_camera else None
 
     def observe(self, now: float, robot: SimRobot, frame: np.ndarray) -> None:
         self.view.observe(frame)
@@ -285,7 +287,11 @@ def run_episode(world: World, task: NavigationTask, policy, settings: NavSetting
 
 
 def make_policy(method: str, world: World, task: NavigationTask, settings: NavSettings, trained, distance=None):
-    goal_rgb = start_robot(world, task, settings).renderer.render(task.goal)[0]
+    if method == "constant_velocity":
+        return ConstantVelocity()
+    if method == "oracle":
+        return Oracle(task, Limits())
+    goal_rgb = start_robot(world, task, settings).renderer.render(task.goal)[0]  # what the methods with a camera seek
     if method in ("cem", "cem_truth"):
         return CemPolicy(Predictor(trained, goal_distance=distance), goal_rgb, settings, truth=method == "cem_truth")
     if method == "random":
@@ -294,9 +300,7 @@ def make_policy(method: str, world: World, task: NavigationTask, settings: NavSe
                             goal_score=settings.goal_score)
         return RandomPolicy(config, task.seed, settings, encode=trained.representation.encode, goal_rgb=goal_rgb,
                             distance=distance)
-    if method == "constant_velocity":
-        return ConstantVelocity()
-    return Oracle(task, Limits())
+    raise DataError(f"unknown method {method!r}; choose from {', '.join(METHODS)}")
 
 
 # --- report --------------------------------------------------------------------------------------

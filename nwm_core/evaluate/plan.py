@@ -105,13 +105,17 @@ def evaluate_set(trained, eval_set: EvalSet, config: PlanConfig, history: int, s
               for s in start_indices(len(t), history, starts_per_trajectory)]
     run = DatasetRun(eval_set.name, prior, skipped=[t.name for t in eval_set.trajectories
                                                     if not len(start_indices(len(t), history, 1))])
+    renderers: dict[int, Renderer] = {}  # true views: one world and renderer per trajectory, for all its starts
     for i, (k, s) in enumerate(tqdm(chosen, desc=f"plan-eval {eval_set.name}", unit="start", disable=not progress)):
         trajectory = eval_set.trajectories[k]
         goal = trajectory.latents[s + HORIZON_STEPS]
         generator = torch.Generator().manual_seed(seed * 1_000_003 + i)
         twist = plan_twists(relative_pose(trajectory.poses[s - 1], trajectory.poses[s])[None])[0]  # current motion
-        forecast = (TrueForecast(Renderer(world_of_trajectory(trajectory.name)), trained.representation.encode,
-                                 trajectory.poses[s]) if true_views else None)
+        forecast = None
+        if true_views:
+            if k not in renderers:
+                renderers[k] = Renderer(world_of_trajectory(trajectory.name))
+            forecast = TrueForecast(renderers[k], trained.representation.encode, trajectory.poses[s])
         result = plan_from_history(trained.model, trajectory.latents[s - history + 1 : s + 1], goal, config, generator,
                                    velocity=(float(twist[0]), float(twist[1])), distance=distance, forecast=forecast)
         best = int(result.scores[0].argmin())
