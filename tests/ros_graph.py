@@ -13,6 +13,7 @@ from rclpy.action import ActionClient
 from rclpy.executors import SingleThreadedExecutor
 from rclpy.lifecycle import TransitionCallbackReturn
 from rclpy.node import Node
+from rclpy.parameter import Parameter
 from rclpy.qos import qos_profile_sensor_data
 from sensor_msgs.msg import CompressedImage, Image
 
@@ -21,6 +22,8 @@ from nwm_msgs.action import PlanTrajectory
 from nwm_msgs.msg import ActionSequence, PlanarAction
 from nwm_msgs.srv import PredictFutures
 from nwm_ros.conversions import ns_to_stamp, rgb_to_image
+from nwm_ros.executor import ServingExecutor
+from nwm_ros.node import NwmNode
 
 TIMEOUT_S = 60.0
 STEP_NS = 250_000_000
@@ -92,6 +95,17 @@ def stream(executor, node, client, count: int, start: int = 0, compressed: bool 
             message = rgb_to_image(camera_frame(i), ns_to_stamp(stamp_ns), "camera")
         images.publish(message)
         assert spin_until(executor, lambda: node.counters["frames_kept"] > kept), f"frame {i} never entered the history"
+
+
+def unconfigured_beside_manager(context, checkpoint: str) -> tuple[ServingExecutor, NwmNode, Node]:
+    """An nwm_node left unconfigured (autostart off) and a `lifecycle_manager` node to drive it, on one executor."""
+    executor = ServingExecutor(context=context)
+    node = NwmNode(context=context, parameter_overrides=[Parameter("checkpoint", value=checkpoint),
+                                                         Parameter("autostart", value=False)])
+    manager = Node("lifecycle_manager", context=context)
+    executor.add_node(node)
+    executor.add_node(manager)
+    return executor, node, manager
 
 
 def activate(node) -> None:

@@ -37,6 +37,7 @@ from ros_graph import (
     send_plan,
     spin_until,
     stream,
+    unconfigured_beside_manager,
     wait_result,
 )
 from sensor_msgs.msg import CameraInfo, CompressedImage, Image
@@ -69,12 +70,7 @@ def state_id(executor, client) -> int:
 
 # --- 1: transitions by id ---------------------------------------------------------------------------
 def test_a_transition_id_the_state_does_not_offer_is_answered_false_and_the_node_lives_on(ros_context, checkpoint):
-    executor = ServingExecutor(context=ros_context)
-    node = NwmNode(context=ros_context, parameter_overrides=[Parameter("checkpoint", value=checkpoint),
-                                                             Parameter("autostart", value=False)])
-    manager = Node("lifecycle_manager", context=ros_context)
-    executor.add_node(node)
-    executor.add_node(manager)
+    executor, node, manager = unconfigured_beside_manager(ros_context, checkpoint)
     try:
         changes = manager.create_client(ChangeState, "/nwm_node/change_state")
         states = manager.create_client(GetState, "/nwm_node/get_state")

@@ -22,7 +22,6 @@ from lifecycle_msgs.srv import ChangeState, GetState
 from nav_msgs.msg import Odometry
 from rclpy.action import ActionClient
 from rclpy.lifecycle import TransitionCallbackReturn
-from rclpy.node import Node
 from rclpy.parameter import Parameter
 from rclpy.parameter_client import AsyncParameterClient
 from rclpy.qos import qos_profile_sensor_data
@@ -39,6 +38,7 @@ from ros_graph import (
     send_plan,
     spin_until,
     stream,
+    unconfigured_beside_manager,
     wait_result,
 )
 from sensor_msgs.msg import Image
@@ -84,12 +84,7 @@ def test_a_lifecycle_manager_drives_a_node_with_autostart_off(ros_context, check
     """autostart:=false leaves the node unconfigured for Nav2's lifecycle manager, which uses these services."""
     from nwm_ros.node import bring_up
 
-    executor = ServingExecutor(context=ros_context)
-    node = NwmNode(context=ros_context, parameter_overrides=[Parameter("checkpoint", value=checkpoint),
-                                                             Parameter("autostart", value=False)])
-    manager = Node("lifecycle_manager", context=ros_context)
-    executor.add_node(node)
-    executor.add_node(manager)
+    executor, node, manager = unconfigured_beside_manager(ros_context, checkpoint)
     try:
         assert bring_up(node) is True and node.state_label == "unconfigured"
         get_state = manager.create_client(GetState, "/nwm_node/get_state")
