@@ -6,6 +6,7 @@ target low-dimensional; its weights ship in `nwm_core/weights/` so nothing downl
 
 from __future__ import annotations
 
+import copy
 from pathlib import Path
 
 import torch
@@ -63,12 +64,24 @@ class AutoencoderRepresentation(Representation):
         self.channels = model.encoder[-1].out_channels
         super().__init__(latent_mean, latent_std)
         self.model = model.eval().requires_grad_(False)
+        self.decoder = self.model.decoder  # serving_copy swaps in its own
+
+    def serving_copy(self, dtype: torch.dtype) -> AutoencoderRepresentation:
+        """A copy that decodes with a `dtype`, channels-last copy of the decoder: oneDNN's convolutions run
+        channels-last without reordering each layer's input, and bfloat16 on AMX (120 frames on one core:
+        405 ms float32, 165 ms channels-last, 87 ms bfloat16 channels-last). The encoder is shared."""
+        serving = copy.copy(self)
+        serving.decoder = copy.deepcopy(self.model.decoder).to(dtype=dtype, memory_format=torch.channels_last)
+        return serving
 
     def _encode_raw(self, images: torch.Tensor) -> torch.Tensor:
         return self.model.encoder(images)
 
     def _decode_raw(self, latents: torch.Tensor) -> torch.Tensor:
-        return self.model.decoder(latents)
+        if self.decoder is self.model.decoder:  # training and evaluation: the float32 decoder as trained
+            return self.decoder(latents)
+        dtype = self.decoder[0].weight.dtype
+        return self.decoder(latents.to(dtype).contiguous(memory_format=torch.channels_last)).float()
 
 
 def load_autoencoder(path: str | Path = BUILTIN_WEIGHTS) -> AutoencoderRepresentation:

@@ -77,6 +77,12 @@ class Representation(ABC):
         raw = self._encode_raw(to_unit_tensor(centre_square(images, self.image_size)))
         return (raw - self.latent_mean) / self.latent_std
 
+    def serving_copy(self, dtype: torch.dtype) -> Representation:
+        """This representation with its decoding in `dtype`, for a server that decodes frames at the rate its
+        `dtype` model predicts them. Encoding and every latent stay float32. Here: itself (nothing to cast);
+        representations with a decoder network override it."""
+        return self
+
     @torch.no_grad()
     def decode(self, latents: torch.Tensor) -> np.ndarray:
         """uint8 frames (N, image_size, image_size, 3) of normalised latents (N, C, 16, 16)."""

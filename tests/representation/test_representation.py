@@ -80,3 +80,22 @@ def test_unknown_representation_and_bad_latents_are_clear(tmp_path):
         load_representation("clip")
     with pytest.raises(RequestError, match=r"pixel: latents must have shape \(N, 48, 16, 16\), got \(1, 12, 16, 16\)"):
         load_representation("pixel").decode(torch.zeros(1, 12, 16, 16))
+
+
+def test_the_serving_copy_decodes_in_bfloat16_within_the_bound_and_leaves_the_trained_decoder_alone():
+    ae = load_representation("ae")
+    frames = synthetic_trajectory(3, 4).frames
+    latents = ae.encode(frames)
+    before = ae.decode(latents)
+    serving = ae.serving_copy(torch.bfloat16)
+    assert serving.decoder[0].weight.dtype == torch.bfloat16 and ae.decoder is ae.model.decoder
+    assert serving.model.encoder is ae.model.encoder  # encoding, and so every latent, stays float32
+    torch.testing.assert_close(serving.encode(frames), latents, rtol=0, atol=0)
+    half = serving.decode(latents).astype(np.float32)
+    full = ae.decode(latents).astype(np.float32)
+    np.testing.assert_array_equal(full, before)  # the trained decoder is untouched
+    # the relative-L2 bound the model's bfloat16 path meets (tests/model/test_precision.py)
+    assert np.linalg.norm(half - full) / np.linalg.norm(full) < 0.02
+    assert ae.serving_copy(torch.float32).decoder is not ae.decoder  # channels-last, float32
+    pixel = load_representation("pixel")
+    assert pixel.serving_copy(torch.bfloat16) is pixel  # nothing to cast
