@@ -4,14 +4,18 @@ Eager, about half of a bfloat16 query is not matmul: LayerNorms, adaLN's multipl
 adds and the window layouts, each a pass over 30720 tokens at 120 candidates. Inductor fuses them
 into the kernels around them, and with `freezing` it treats the serving copy's weights as
 constants and prepacks them for oneDNN. Compiling costs seconds per query shape, so it is paid
-once, at start-up (`Predictor.compile_queries`): afterwards a query whose shapes were warmed runs
-the compiled code and any other runs eagerly, and no request ever waits for a compile. Freezing
-copies the weights in, so only a private serving copy, which nothing trains, is compiled.
+once, at start-up (`Predictor.compile_queries`) or on a background thread while requests are served
+(`BackgroundCompile`): a query whose shapes were warmed runs the compiled code and any other runs
+eagerly, and no request ever waits for a compile. Freezing copies the weights in, so only a private
+serving copy, which nothing trains, is compiled.
 """
 
 from __future__ import annotations
 
+import os
+import threading
 import time
+from collections.abc import Callable, Sequence
 
 import torch
 from torch._inductor import config as inductor_config
@@ -36,6 +40,8 @@ class CompiledQueries:
         self.eager = model._forward
         self.compiled = torch.compile(self.eager, dynamic=False)
         self.seconds: dict[tuple, float] = {}  # warmed signature -> its compile seconds
+        # held while compiling: dynamo's stance is process-wide, so a query may set it only while no compile runs
+        self._compiling = threading.Lock()
 
     def warm(self, x_t, t, action, horizon, anchor, states) -> float:
         """Compile for these inputs' signature (once); returns the seconds it took (0 when already warm)."""
@@ -44,10 +50,11 @@ class CompiledQueries:
         return 0.0 if key in self.seconds else self._compile(key, queries, anchor, states)
 
     def _compile(self, key: tuple, queries: list, anchor, states) -> float:
-        started = time.perf_counter()
-        with inductor_config.patch(freezing=True):  # options={"freezing": True} did not freeze (torch 2.13)
-            self.compiled(*queries, anchor, states=states)
-        self.seconds[key] = time.perf_counter() - started
+        with self._compiling:
+            started = time.perf_counter()
+            with inductor_config.patch(freezing=True):  # options={"freezing": True} did not freeze (torch 2.13)
+                self.compiled(*queries, anchor, states=states)
+            self.seconds[key] = time.perf_counter() - started
         return self.seconds[key]
 
     def __call__(self, x_t, t, action, horizon, anchor, states, return_repa=False):
@@ -59,10 +66,94 @@ class CompiledQueries:
             self._compile(key, queries, anchor, states)
         if key not in self.seconds:
             return self.eager(x_t, t, action, horizon, anchor, states=states)
-        with torch.compiler.set_stance("eager_on_recompile"):  # should a guard still fail: eager, no compile
+        if not self._compiling.acquire(blocking=False):  # another shape compiling: its stance must stay its own
             return self.compiled(*queries, anchor, states=states)
+        try:
+            with torch.compiler.set_stance("eager_on_recompile"):  # should a guard still fail: eager, no compile
+                return self.compiled(*queries, anchor, states=states)
+        finally:
+            self._compiling.release()
+
+
+class BackgroundCompile:
+    """Compiles for each candidate count in turn on a thread of its own, while requests are served.
+
+    `warm(count)` compiles one count and returns its seconds (`Predictor.compile_queries`); `on_done(count,
+    state, seconds, error)` hears of each count as it finishes, on the compile thread. The thread runs at
+    the lowest CPU priority (Linux nice 19, inherited by the compiler processes it starts), so a request
+    served eagerly meanwhile keeps the cores; a count whose compile fails is reported and stays eager.
+    """
+
+    def __init__(self, warm: Callable[[int], float], counts: Sequence[int],
+                 on_done: Callable[[int, str, float, str], None] | None = None):
+        self.counts = tuple(dict.fromkeys(counts))  # in order, once each
+        self.states: dict[int, str] = dict.fromkeys(self.counts, "queued")  # queued, compiling, ready, failed, skipped
+        self.seconds: dict[int, float] = {}
+        self.errors: dict[int, str] = {}
+        self._warm, self._on_done, self._cancel = warm, on_done, threading.Event()
+        self._done = {count: threading.Event() for count in self.counts}
+        self._thread = threading.Thread(target=self._run, name="nwm-compile", daemon=True)
+
+    def start(self) -> BackgroundCompile:
+        self._thread.start()
+        return self
+
+    def _run(self) -> None:
+        try:
+            os.setpriority(os.PRIO_PROCESS, threading.get_native_id(), 19)  # this thread only (Linux)
+        except (AttributeError, OSError):  # elsewhere: normal priority
+            pass
+        for count in self.counts:
+            if self._cancel.is_set():
+                self.states[count] = "skipped"
+            else:
+                self.states[count] = "compiling"
+                try:
+                    self.seconds[count] = self._warm(count)
+                    self.states[count] = "ready"
+                except Exception as error:  # inductor raises many kinds; any leaves that count eager
+                    self.errors[count] = f"{type(error).__name__}: {error}"
+                    self.states[count] = "failed"
+            self._done[count].set()
+            if self._on_done is not None:
+                self._on_done(count, self.states[count], self.seconds.get(count, 0.0), self.errors.get(count, ""))
+
+    def wait(self, counts: Sequence[int], timeout_s: float) -> bool:
+        """Block until each of `counts` is done (ready, failed or skipped) or `timeout_s` passed; True if done."""
+        deadline = time.monotonic() + timeout_s
+        return all(self._done[count].wait(max(0.0, deadline - time.monotonic())) for count in counts
+                   if count in self._done)
+
+    def cancel(self) -> None:
+        """Skip the counts not yet started (the running compile finishes: inductor cannot be interrupted)."""
+        self._cancel.set()
+
+    @staticmethod
+    def running() -> bool:
+        """Whether any background compile of this process is still running."""
+        return any(thread.name == "nwm-compile" and thread.is_alive() for thread in threading.enumerate())
+
+    @property
+    def finished(self) -> bool:
+        return all(event.is_set() for event in self._done.values())
+
+    def describe(self) -> str:
+        """E.g. '120 ready (11.2 s), 1 ready (3.9 s), 32 compiling, 8 queued'."""
+        return ", ".join(f"{count} {state}" + (f" ({self.seconds[count]:.1f} s)" if state == "ready" else "")
+                         for count, state in self.states.items())
 
 
 def _contiguous(*queries: torch.Tensor) -> list[torch.Tensor]:
-    """The per-query inputs are small: made contiguous, a query matches however its caller sliced them."""
-    return [q.contiguous() for q in queries]
+    """The per-query inputs are small: laid out afresh, a query matches however its caller sliced them. Strides
+    are compared, not `is_contiguous()`: a (1, 3) slice of a (1, 8, 3) tensor counts as contiguous with strides
+    (24, 1), which the signature, and inductor's guards, tell from (3, 1)."""
+    return [q if q.stride() == _row_major(q.shape) else q.clone(memory_format=torch.contiguous_format)
+            for q in queries]
+
+
+def _row_major(shape: torch.Size) -> tuple[int, ...]:
+    strides, step = [], 1
+    for size in reversed(shape):
+        strides.append(step)
+        step *= size
+    return tuple(reversed(strides))

@@ -1,12 +1,14 @@
 """Compiled serving queries: the same predictions as eager, compiled only for the warmed request shapes."""
 
 import copy
+import threading
 
 import pytest
 import torch
 
 from nwm_core.errors import RequestError
 from nwm_core.serving import Predictor
+from nwm_core.serving.compiled import BackgroundCompile
 
 from tests.serving.conftest import actions, frames
 
@@ -66,3 +68,88 @@ def test_on_demand_compiles_each_new_shape_as_it_comes(trained):  # nwm eval --c
     got = predictor.predict(actions(2), return_frames=False).latents
     assert fallbacks == [] and len(predictor.model.compiled_queries.seconds) == 1
     torch.testing.assert_close(got, reference.predict(actions(2), return_frames=False).latents, rtol=1e-4, atol=1e-4)
+
+
+def answered_within(seconds: float, request):
+    """The request's result, or a failure if it did not come back within `seconds` (it waited on something)."""
+    result, thread = [], threading.Thread(target=lambda: result.append(request()), daemon=True)
+    thread.start()
+    thread.join(seconds)
+    assert result, f"the request was not answered within {seconds} s"
+    return result[0]
+
+
+def test_background_compile_serves_eagerly_meanwhile_and_compiled_once_ready(trained):
+    predictor = Predictor(trained, dtype="bfloat16")
+    predictor.add_frame(frames(1)[0], 0)
+    eager = predictor.predict(actions(5), return_frames=False).latents  # before any compile
+    background = predictor.compile_in_background([5])
+    assert background.wait([5], 300.0) and background.states == {5: "ready"} and predictor.compiled_candidates == [5]
+    assert "5 ready (" in background.describe() and background.finished
+    fallbacks = count_eager_calls(predictor)
+    compiled = predictor.predict(actions(5), return_frames=False).latents
+    assert fallbacks == []
+    assert ((compiled - eager).norm() / eager.norm()).item() < 0.02
+
+    # while another count compiles (the gate holds the compile lock as inductor's compile does), a request of a
+    # ready count runs compiled and one of another count eagerly, and neither waits for the compile
+    gate, compiling = threading.Event(), threading.Event()
+    queries = predictor.model.compiled_queries
+
+    def slow_compile(count: int) -> float:
+        with queries._compiling:
+            compiling.set()
+            gate.wait(60.0)
+        return 1.0
+
+    background = BackgroundCompile(slow_compile, [7]).start()
+    try:
+        assert compiling.wait(10.0) and background.states == {7: "compiling"}
+        answered_within(30.0, lambda: predictor.predict(actions(5), return_frames=False))
+        assert fallbacks == []  # the ready count: compiled, not waiting for the lock
+        answered_within(30.0, lambda: predictor.predict(actions(3), return_frames=False))
+        assert fallbacks == [3] * predictor.euler_steps  # the other count: eager
+        assert background.states == {7: "compiling"}  # both answered during the compile
+    finally:
+        gate.set()
+    assert background.wait([7], 10.0) and background.states == {7: "ready"}
+
+
+def test_a_failed_or_canceled_background_compile_is_reported_and_leaves_eager_serving(trained):
+    heard = []
+
+    def failing(count: int) -> float:
+        raise RuntimeError("no C++ compiler")
+
+    background = BackgroundCompile(failing, [4, 2], on_done=lambda *args: heard.append(args)).start()
+    assert background.wait([4, 2], 10.0)
+    assert background.states == {4: "failed", 2: "failed"} and "no C++ compiler" in background.errors[4]
+    assert heard == [(4, "failed", 0.0, "RuntimeError: no C++ compiler"), (2, "failed", 0.0,
+                                                                        "RuntimeError: no C++ compiler")]
+    started = threading.Event()
+
+    def blocking(count: int) -> float:
+        started.set()
+        release.wait(10.0)
+        return 2.0
+
+    release = threading.Event()
+    background = BackgroundCompile(blocking, [9, 8]).start()
+    assert started.wait(10.0)
+    background.cancel()
+    release.set()
+    assert background.wait([9, 8], 10.0) and background.states == {9: "ready", 8: "skipped"}
+    assert background.describe() == "9 ready (2.0 s), 8 skipped"
+    with pytest.raises(RequestError, match=">= 1"):
+        Predictor(trained, dtype="float32").compile_in_background([0])
+
+
+def test_a_plan_runs_its_candidates_and_its_final_prediction_compiled(trained):
+    predictor = Predictor(trained, dtype="bfloat16")
+    for count in (6, 1):  # CEM's candidates, then the one final prediction (a (1, 3) slice of the steps)
+        predictor.compile_queries(count)
+    for i, frame in enumerate(frames(2)):
+        predictor.add_frame(frame, i * 250_000_000)
+    fallbacks = count_eager_calls(predictor)
+    predictor.plan(frames(1, seed=9)[0], num_candidates=6, num_steps=4)
+    assert fallbacks == []
