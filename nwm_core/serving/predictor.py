@@ -10,8 +10,10 @@ seen, the window is filled by repeating the first frame (as NWM does at episode 
 from __future__ import annotations
 
 import copy
+import hashlib
 import threading
 import time
+from collections import OrderedDict
 from dataclasses import dataclass
 from typing import Callable
 
@@ -23,7 +25,7 @@ from nwm_core.errors import RequestError
 from nwm_core.planning import PRIORS, PlanConfig, compose_steps, goal_distance, plan, predict
 from nwm_core.planning.learned_distance import GoalDistance, load_goal_distance
 from nwm_core.planning.paths import path_step_actions
-from nwm_core.serving.compiled import CompiledQueries
+from nwm_core.serving.compiled import BackgroundCompile, CompiledQueries
 from nwm_core.trained_model import TrainedModel, describe, load_trained_model
 
 
@@ -85,7 +87,8 @@ class Predictor:
         loaded on first use)."""
         self.trained = trained
         self._goal_distance = goal_distance
-        self.model, self.representation = trained.in_dtype(dtype).model, trained.representation
+        self.model = trained.in_dtype(dtype).model
+        self.representation = trained.representation.serving_copy(self.model.dtype)  # decodes in the model's dtype
         self.history_frames = history_frames or trained.serving["history_frames"]
         self.euler_steps = euler_steps or trained.serving["euler_steps"]
         self.set_hide_unseen(hide_unseen)
@@ -93,7 +96,9 @@ class Predictor:
         self.device, self.seed = torch.device(device), seed
         self._lock = threading.Lock()
         self._snapshot: HistorySnapshot | None = None
-        self.compiled_candidates: int | None = None
+        self.compiled_candidates: list[int] = []
+        self.background_compile: BackgroundCompile | None = None
+        self._goals: OrderedDict[tuple, torch.Tensor] = OrderedDict()  # goal image digest -> latent, newest last
         self._stop = threading.Event()
 
     @property
@@ -112,7 +117,8 @@ class Predictor:
         return cls(load_trained_model(checkpoint, device), device=device, **kwargs)
 
     def describe(self) -> str:
-        compiled = f", compiled for {self.compiled_candidates} candidates" if self.compiled_candidates else ""
+        compiled = (f", compiled for {', '.join(map(str, self.compiled_candidates))} candidates"
+                    if self.compiled_candidates else "")
         return (f"{describe(self.trained)}; history {self.history_frames} frames, {self.euler_steps} Euler steps, "
                 f"{str(self.dtype).removeprefix('torch.')}{compiled}"
                 f"{', unseen columns hidden' if self.hide_unseen else ''}")
@@ -122,6 +128,24 @@ class Predictor:
     def encode(self, rgb: np.ndarray) -> torch.Tensor:
         """(C, 16, 16) latent of one uint8 (H, W, 3) frame."""
         return self.representation.encode(rgb[None])[0].to(self.device)
+
+    GOALS_KEPT = 8
+
+    def encode_goal(self, goal_rgb: np.ndarray) -> torch.Tensor:
+        """`encode` for goal images, remembered for the last `GOALS_KEPT` goals: a robot re-planning toward one
+        goal sends the same image every time, and hashing it (~20 us) is cheaper than encoding it."""
+        key = (goal_rgb.shape, hashlib.blake2b(np.ascontiguousarray(goal_rgb).data, digest_size=16).digest())
+        with self._lock:
+            latent = self._goals.get(key)
+            if latent is not None:
+                self._goals.move_to_end(key)
+                return latent
+        latent = self.encode(goal_rgb)
+        with self._lock:
+            self._goals[key] = latent
+            while len(self._goals) > self.GOALS_KEPT:
+                self._goals.popitem(last=False)
+        return latent
 
     @torch.inference_mode()
     def add_frame(self, rgb: np.ndarray, stamp_ns: int, pose: np.ndarray | None = None,
@@ -162,9 +186,7 @@ class Predictor:
         (12-17 s for the embedded default in bfloat16 on a 2-core CPU), so call it before serving."""
         if candidates < 1:
             raise RequestError(f"candidates to compile for must be >= 1, got {candidates}")
-        if self.model is self.trained.model:  # freezing copies the weights in: compile a private copy
-            self.model = copy.deepcopy(self.model)
-        compiled = self.model.compiled_queries = self.model.compiled_queries or CompiledQueries(self.model)
+        compiled = self._compiled_queries()
         cfg = self.model.cfg
         latent = torch.zeros(cfg.latent_channels, cfg.grid, cfg.grid, device=self.device)
         first = self.model.build_cache(latent.expand(self.history_frames, *latent.shape)[None])  # as add_frame
@@ -173,8 +195,41 @@ class Predictor:
                    torch.ones(candidates, device=self.device), torch.zeros(candidates, 3, device=self.device),
                    torch.ones(candidates, device=self.device))
         seconds = sum(compiled.warm(*queries, cache.anchor, cache.states) for cache in (first, later))
-        self.compiled_candidates = candidates
+        if candidates not in self.compiled_candidates:
+            self.compiled_candidates.append(candidates)
         return seconds
+
+    def _compiled_queries(self) -> CompiledQueries:
+        if self.model is self.trained.model:  # freezing copies the weights in: compile a private copy
+            self.model = copy.deepcopy(self.model)
+        self.model.compiled_queries = self.model.compiled_queries or CompiledQueries(self.model)
+        return self.model.compiled_queries
+
+    def compile_in_background(self, counts: list[int], on_done=None) -> BackgroundCompile:
+        """`compile_queries` for each of `counts` in turn on a background thread (`BackgroundCompile`), while
+        requests are served: eagerly until their count is ready, then compiled. A server's start-up path.
+        `on_done(count, state, seconds, error)` is called on the compile thread as each count finishes."""
+        if not counts or min(counts) < 1:
+            raise RequestError(f"candidate counts to compile for must be >= 1, got {list(counts)}")
+        self._compiled_queries()  # the private copy, made here and not under a request
+        self.background_compile = BackgroundCompile(self.compile_queries, counts, on_done).start()
+        return self.background_compile
+
+    @torch.inference_mode()
+    def warm_up(self, counts: list[int], steps: int = 8) -> float:
+        """Run one eager prediction per candidate count, with frames and a goal score, on a history of zeros
+        (not the live one), so that a server's first requests do not pay the one-off costs: oneDNN's kernels
+        for each shape, the decoder's, allocator growth. Returns the seconds it took."""
+        started = time.perf_counter()
+        cfg = self.model.cfg
+        latent = torch.zeros(cfg.latent_channels, cfg.grid, cfg.grid, device=self.device)
+        cache = self.model.build_cache(latent.expand(self.history_frames, *latent.shape)[None])
+        for count in dict.fromkeys(counts):
+            actions = torch.zeros(count, steps, 3, device=self.device)
+            latents = predict(self.model, cache, actions, "direct", self.euler_steps, self._generator(), STEP_SECONDS)
+            goal_distance(latents, latent)
+            self.representation.decode(latents)
+        return time.perf_counter() - started
 
     def snapshot(self) -> HistorySnapshot:
         with self._lock:
@@ -198,8 +253,11 @@ class Predictor:
 
     def stop(self) -> None:
         """End the model calls in flight (predictions and plans) at their next Euler step with `Interrupted`, and
-        refuse new ones: at shutdown, a request of 120 candidates x 50 Euler steps need not be waited out."""
+        refuse new ones: at shutdown, a request of 120 candidates x 50 Euler steps need not be waited out. Compiles
+        not yet started are skipped."""
         self._stop.set()
+        if self.background_compile is not None:
+            self.background_compile.cancel()
 
     # --- requests ------------------------------------------------------------------------------
     def _generator(self) -> torch.Generator:
@@ -220,7 +278,7 @@ class Predictor:
         snapshot = snapshot or self.snapshot()
         if goal_rgb is not None:
             snapshot.check_goal(goal_rgb)
-        goal = None if goal_rgb is None else self.encode(goal_rgb)
+        goal = None if goal_rgb is None else self.encode_goal(goal_rgb)
         steps = euler_steps or self.euler_steps
         actions = torch.from_numpy(actions).to(self.device)
         latents = predict(self.model, snapshot.cache, actions, mode, steps, self._generator(), STEP_SECONDS,
@@ -277,7 +335,7 @@ class Predictor:
                             goal_score=goal_score or defaults.goal_score,
                             clearance_m=defaults.clearance_m if clearance_m is None else clearance_m)
         distance = self.goal_distance if config.goal_score == "learned" else None
-        result = plan(self.model, snapshot.cache, self.encode(goal_rgb), config, self._generator(), on_iteration,
+        result = plan(self.model, snapshot.cache, self.encode_goal(goal_rgb), config, self._generator(), on_iteration,
                       velocity, stop=self._stop, distance=distance, forecast=forecast, obstacles=obstacles)
         # relative (start frame) -> odom frame; without odometry the poses stay in the robot's frame
         origin = snapshot.pose if snapshot.pose_known else np.zeros(3)

@@ -115,3 +115,26 @@ def test_stop_ends_a_plan_at_its_next_euler_step_mid_round(trained, monkeypatch)
         predictor.plan(frames(1)[0], num_candidates=8, top_k=2, iterations=5, euler_steps=2,
                        on_iteration=lambda done, best: updates.append(done))
     assert len(calls) == 3 and updates == [1]
+
+
+def test_a_goal_image_is_encoded_once_while_it_stays_among_the_recent_goals(trained):
+    predictor = filled(trained, "float32")
+    encoded = []
+    encode = predictor.encode
+    predictor.encode = lambda rgb: encoded.append(rgb.sum()) or encode(rgb)
+    goal, other = frames(2, seed=5)
+    first = predictor.predict(actions(3), goal_rgb=goal, return_frames=False).scores
+    again = predictor.predict(actions(3), goal_rgb=goal.copy(), return_frames=False).scores  # equal bytes, new array
+    assert len(encoded) == 1
+    np.testing.assert_array_equal(first, again)
+    changed = goal.copy()
+    changed[0, 0, 0] ^= 1  # one bit off: another goal
+    predictor.predict(actions(3), goal_rgb=changed, return_frames=False)
+    assert len(encoded) == 2
+    for i in range(Predictor.GOALS_KEPT):  # the first goal falls out of the recent ones
+        predictor.encode_goal(frames(1, seed=100 + i)[0])
+    predictor.predict(actions(3), goal_rgb=goal, return_frames=False)
+    assert len(encoded) == 3 + Predictor.GOALS_KEPT
+    predictor.plan(other, num_candidates=4, num_steps=2)
+    predictor.plan(other, num_candidates=4, num_steps=2)
+    assert len(encoded) == 4 + Predictor.GOALS_KEPT  # a re-plan toward the same goal encodes it no more
