@@ -11,6 +11,7 @@ import sys
 
 from nwm_core.cli import COMMANDS as CORE_COMMANDS
 from nwm_core.cli import main as core_main
+from nwm_ros.shutdown import end_process
 
 COMMANDS: dict[str, tuple[str, str]] = {
     **CORE_COMMANDS,
@@ -23,7 +24,7 @@ COMMANDS: dict[str, tuple[str, str]] = {
 
 
 def main(argv: list[str] | None = None) -> int:
-    return core_main(argv, COMMANDS)
+    return end_process(core_main(argv, COMMANDS))  # the demo's and benches' nodes may still be compiling
 
 
 if __name__ == "__main__":

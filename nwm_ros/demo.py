@@ -32,6 +32,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--candidates", type=int, default=120, help="candidate batch size for predict_futures")
     parser.add_argument("--rate", type=float, default=4.0, help="bag playback speed factor")
     parser.add_argument("--out", type=Path, default=Path("out/demo"), help="folder for the pictures")
+    parser.add_argument("--eager", action="store_true",
+                        help="serve eagerly: no compile at start-up (starts sooner, answers slower)")
     parser.add_argument("--domain-id", type=int, default=int(os.environ.get("ROS_DOMAIN_ID", 42)))
 
 
@@ -69,7 +71,7 @@ def run(args: argparse.Namespace) -> int:
     from nwm_ros.conversions import array_to_action_sequence, image_to_rgb, rgb_to_image
     from nwm_ros.executor import ServingExecutor
     from nwm_ros.demo_pictures import save_candidates, save_history, save_plan
-    from nwm_ros.node import NwmNode
+    from nwm_ros.node import PLANNER_COUNTS, NwmNode
     from nwm_ros.replay import BagPlayer
 
     started = time.perf_counter()
@@ -84,7 +86,10 @@ def run(args: argparse.Namespace) -> int:
     retain_freed_memory()  # as nwm_node's own process does (executor.run_node)
     context = Context()
     rclpy.init(context=context, domain_id=args.domain_id)
-    node = NwmNode(context=context, parameter_overrides=[Parameter("checkpoint", value=args.checkpoint)])
+    # the node compiles what the demo asks for: the planner's counts, then its predict_futures batch
+    compiled = [0] if args.eager else list(dict.fromkeys([*PLANNER_COUNTS, args.candidates]))
+    node = NwmNode(context=context, parameter_overrides=[Parameter("checkpoint", value=args.checkpoint),
+                                                         Parameter("compile_candidates", value=compiled)])
     client = rclpy.create_node("nwm_demo_client", context=context)
     executor = ServingExecutor(context=context)
     executor.add_node(node)

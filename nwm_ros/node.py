@@ -16,11 +16,10 @@ from __future__ import annotations
 import sys
 import threading
 import time
-from collections import deque
 from collections.abc import Callable
 
 import numpy as np
-from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
+from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus
 from nav_msgs.msg import Odometry, Path
 from rcl_interfaces.msg import ParameterDescriptor, SetParametersResult
 from rclpy.action import ActionServer, CancelResponse, GoalResponse
@@ -53,13 +52,19 @@ from nwm_ros.conversions import (
     rgb_to_image,
     stamp_to_ns,
 )
+from nwm_ros import diagnostics
+from nwm_ros.diagnostics import ArrivalWindow, LatencyWindow
 from nwm_ros.executor import run_node
 from nwm_ros.lifecycle import guard_transition_ids
 from nwm_ros.parameter_rules import ParameterRules, declare_parameters
 from nwm_ros.parameters import float_range, int_range, read_only
 from nwm_ros.scan_intake import PARAMETERS as SCAN_PARAMETERS
 from nwm_ros.scan_intake import ScanIntake
+from nwm_ros.shutdown import end_process
 
+# the planner's counts first: its candidates, then the single final prediction; then score_paths' batches
+PLANNER_COUNTS = (PlanConfig().candidates, 1)
+COMPILE_DEFAULT = (*PLANNER_COUNTS, 32, 8)
 MODES = {PredictFutures.Request.MODE_DIRECT: "direct", PredictFutures.Request.MODE_ROLLOUT: "rollout"}
 IMAGE_TOPIC_TYPES = ("raw", "compressed", "both")
 ZERO_STAMP_POLICIES = ("reject", "receive_time")
@@ -81,10 +86,14 @@ PARAMETERS = {
                                                       "it natively: AMX / AVX512-BF16 CPUs, bf16 CUDA GPUs; else "
                                                       "float32), float32 or bfloat16; set while unconfigured (read "
                                                       "at configure)")),
-    "compile_candidates": (0, int_range("compile the query path at configure for requests of this many "
-                                        "candidates (120: the planner's); other counts run eagerly; 0 = never. "
-                                        "About 1.2x faster in bfloat16 for 12-17 s at configure; set while "
-                                        "unconfigured (read at configure)", 0, 4096)),
+    "compile_candidates": (list(COMPILE_DEFAULT), ParameterDescriptor(description=(
+        "candidate counts whose query path is compiled (inductor, about 2x faster) on a background thread after "
+        "configure, in this order; other counts, and these until compiled, run eagerly. Default: the planner's "
+        "(120, and 1 for its final prediction), then score_paths' 32 and 8. [0] = never; set while unconfigured "
+        "(read at configure)"))),
+    "compile_wait_s": (60.0, float_range("activation waits up to this long for the planner's compiled counts "
+                                         "(120 and 1, where listed), so the first plan runs as fast as later ones; "
+                                         "0 = activate at once and serve eagerly until compiled", 0.0, 3600.0)),
     "sample_rate_hz": (4.0, float_range("rate at which camera frames enter the history (the model's 4 Hz)",
                                         0.5, 30.0)),
     "unseen_columns": ("serving", ParameterDescriptor(description="predicted frames where a candidate's turn brings "
@@ -135,53 +144,17 @@ CONFIGURE_TIME = {"history_frames", "dtype", "compile_candidates", "scan_topic"}
 RULES = ParameterRules(choices={"image_topic_type": IMAGE_TOPIC_TYPES, "dtype": DTYPE_CHOICES,
                                 "unseen_columns": tuple(UNSEEN_COLUMNS), "goal_score": GOAL_SCORES,
                                 "zero_stamp": ZERO_STAMP_POLICIES},
-                       configure_time=frozenset(CONFIGURE_TIME), ordered=(("stale_warn_s", "stale_error_s"),))
+                       configure_time=frozenset(CONFIGURE_TIME), ordered=(("stale_warn_s", "stale_error_s"),),
+                       checks={"compile_candidates": lambda counts: compile_counts_problem(list(counts))})
 
 
-class LatencyWindow:
-    """The last few hundred latencies, for percentiles in diagnostics."""
-
-    def __init__(self, size: int = 256):
-        self._values: deque[float] = deque(maxlen=size)
-        self._lock = threading.Lock()
-
-    def add(self, value_ms: float) -> None:
-        with self._lock:
-            self._values.append(value_ms)
-
-    def percentiles(self) -> tuple[float, float]:
-        with self._lock:
-            if not self._values:
-                return float("nan"), float("nan")
-            p50, p95 = np.percentile(np.asarray(self._values), [50, 95])
-        return float(p50), float(p95)
-
-
-class ArrivalWindow:
-    """Arrival times of one input, for a windowed rate and the age of the newest arrival."""
-
-    def __init__(self, size: int = 4096):
-        self._times: deque[float] = deque(maxlen=size)
-        self._lock = threading.Lock()
-
-    def add(self, now: float) -> None:
-        with self._lock:
-            self._times.append(now)
-
-    def rate_hz(self, now: float, window_s: float, since: float) -> float:
-        """Arrivals per second over the last `window_s` (or since `since`, if later)."""
-        start = max(now - window_s, since)
-        with self._lock:
-            count = sum(1 for t in self._times if start <= t <= now)
-        return count / max(now - start, 1e-3)
-
-    def age_s(self, now: float) -> float | None:
-        with self._lock:
-            return now - self._times[-1] if self._times else None
-
-    def clear(self) -> None:
-        with self._lock:
-            self._times.clear()
+def compile_counts_problem(counts: list[int]) -> str | None:
+    """Why `compile_candidates` cannot be used: [0] is "never", otherwise each count in 1..4096."""
+    if counts == [0]:
+        return None
+    if not counts or not all(1 <= count <= 4096 for count in counts):
+        return f"{counts} must be [0] (never) or counts in 1..4096"
+    return None
 
 
 class PlanCanceled(Exception):
@@ -202,6 +175,7 @@ class NwmNode(LifecycleNode):
                          "odometry_received": 0, "odometry_rejected": 0, "requests": 0, "requests_failed": 0,
                          "plans_canceled": 0, "plans_rejected_busy": 0, "history_resets": 0}
         self.last_history_reset = ""
+        self.warmup_s = 0.0  # seconds configure spent warming the eager path
         self.monotonic: Callable[[], float] = time.monotonic  # one clock for arrivals and diagnostics (tests move it)
         self.active_since = self.monotonic()
         self.latency = LatencyWindow()
@@ -283,7 +257,7 @@ class NwmNode(LifecycleNode):
                                             history_frames=self.param("history_frames"),
                                             euler_steps=self.param("euler_steps"), dtype=self.param("dtype"),
                                             hide_unseen=UNSEEN_COLUMNS[self.param("unseen_columns")])
-            self._compile_queries()
+            self._start_serving()
         except NwmError as error:
             self.get_logger().error(f"configure failed: {error}")
             self.predictor, self.state_label = None, "unconfigured"
@@ -299,21 +273,42 @@ class NwmNode(LifecycleNode):
         self.state_label = "inactive"
         return TransitionCallbackReturn.SUCCESS
 
-    def _compile_queries(self) -> None:
-        """What `compile_candidates` asks for. A compile that fails (no C++ compiler, an inductor bug) costs the
-        speed-up, not the node: it serves eagerly and says why."""
-        candidates = self.param("compile_candidates")
-        if not candidates:
+    def _start_serving(self) -> None:
+        """Warm the eager path for the counts clients send first (so the first request pays no one-off costs),
+        then compile `compile_candidates` on a background thread. A compile that fails (no C++ compiler, an
+        inductor bug) costs that count its speed-up, not the node: it is served eagerly and the log says why."""
+        counts = [count for count in self.param("compile_candidates") if count]
+        self.warmup_s = self.predictor.warm_up(counts or list(COMPILE_DEFAULT))
+        message = f"warmed up in {self.warmup_s:.1f} s"
+        if counts:
+            self.predictor.compile_in_background(counts, on_done=self._compiled)
+            message += f"; compiling the query path for {', '.join(map(str, counts))} candidates in the background"
+        self.get_logger().info(message)
+
+    def _compiled(self, count: int, state: str, seconds: float, error: str) -> None:
+        if state == "failed":
+            self.get_logger().warning(f"compiling for {count} candidates failed, serving them eagerly: {error}")
+        elif state == "ready":
+            self.get_logger().info(f"compiled the query path for {count} candidates in {seconds:.1f} s")
+
+    def _await_planner_compile(self) -> None:
+        """Activation waits (up to `compile_wait_s`) for the planner's compiled counts, so its first plan and a
+        predict of its size run as fast as later ones; the other counts keep compiling while the node serves."""
+        background, wait_s = self.predictor.background_compile, self.param("compile_wait_s")
+        counts = [count for count in PLANNER_COUNTS if background and count in background.counts]
+        if not counts or not wait_s:
             return
-        self.get_logger().info(f"compiling the query path for {candidates} candidates ...")
-        try:
-            seconds = self.predictor.compile_queries(candidates)
-        except Exception as error:  # inductor raises many kinds; any of them leaves the eager path intact
-            self.get_logger().warning(f"compiling failed, serving eagerly: {type(error).__name__}: {error}")
-            return
-        self.get_logger().info(f"compiled the query path for {candidates} candidates in {seconds:.1f} s")
+        started = time.monotonic()
+        done = background.wait(counts, wait_s)
+        waited = f"{time.monotonic() - started:.1f} s for the planner's compile ({background.describe()})"
+        if done:
+            self.get_logger().info(f"activating after {waited}")
+        else:
+            self.get_logger().warning(f"activating after {waited}: compile_wait_s={wait_s:g} passed; serving eagerly "
+                                      "until it is ready")
 
     def on_activate(self, state: LifecycleState) -> TransitionCallbackReturn:
+        self._await_planner_compile()
         kind = self.param("image_topic_type")
         if kind in ("raw", "both"):
             self._input_subscriptions.append(self.create_subscription(Image, "image", self.on_image,
@@ -340,6 +335,8 @@ class NwmNode(LifecycleNode):
 
     def on_cleanup(self, state: LifecycleState) -> TransitionCallbackReturn:
         self._destroy_runtime_entities()
+        if self.predictor is not None:
+            self.predictor.stop()  # and the compiles not yet started
         self.predictor, self.state_label = None, "unconfigured"
         return TransitionCallbackReturn.SUCCESS
 
@@ -668,57 +665,8 @@ class NwmNode(LifecycleNode):
         return result
 
     # --- diagnostics -------------------------------------------------------------------------
-    def _health(self, now: float) -> tuple[int, str]:
-        """Level and message, in the spirit of diagnostic_updater's frequency and timestamp checks."""
-        if self.state_label != "active":
-            return DiagnosticStatus.OK, f"{self.state_label}: not taking frames"
-        if not (self.predictor and self.predictor.history_length):
-            return DiagnosticStatus.WARN, "waiting for camera frames"
-        kept_age = self.arrivals["kept"].age_s(now)
-        image_age = self.arrivals["image"].age_s(now)
-        if kept_age is None:  # the history outlived a reset of the arrival windows: judge by time since activation
-            kept_age = now - self.active_since
-        for level, limit in ((DiagnosticStatus.ERROR, self.param("stale_error_s")),
-                             (DiagnosticStatus.WARN, self.param("stale_warn_s"))):
-            if kept_age > limit:
-                if image_age is None or image_age > limit:
-                    return level, f"camera silent for {kept_age:.1f} s: the history is stale"
-                return level, f"no frame entered the history for {kept_age:.1f} s: camera frames are rejected"
-        odometry_age = self.arrivals["odometry"].age_s(now)
-        if odometry_age is not None and odometry_age > self.param("stale_warn_s"):
-            return DiagnosticStatus.WARN, f"odometry silent for {odometry_age:.1f} s: new frames get no pose"
-        window = self.param("rate_window_s")
-        kept_rate = self.arrivals["kept"].rate_hz(now, window, self.active_since)
-        if now - self.active_since >= window and kept_rate < 0.5 * self.param("sample_rate_hz"):
-            return DiagnosticStatus.WARN, (f"frames enter the history at {kept_rate:.2f} Hz, "
-                                           f"below sample_rate_hz={self.param('sample_rate_hz')}")
-        return self.scan_intake.health(now) or (DiagnosticStatus.OK, "serving")
-
     def diagnostics(self) -> DiagnosticStatus:
-        now = self.monotonic()
-        window = self.param("rate_window_s")
-        p50, p95 = self.latency.percentiles()
-
-        def age(name: str) -> str:
-            value = self.arrivals[name].age_s(now)
-            return "nan" if value is None else f"{value:.2f}"
-
-        values = {**self.counters,
-                  "image_rate_hz": f"{self.arrivals['image'].rate_hz(now, window, self.active_since):.2f}",
-                  "kept_rate_hz": f"{self.arrivals['kept'].rate_hz(now, window, self.active_since):.2f}",
-                  "odometry_rate_hz": f"{self.arrivals['odometry'].rate_hz(now, window, self.active_since):.2f}",
-                  "rate_window_s": window,
-                  "image_age_s": age("image"), "kept_age_s": age("kept"), "odometry_age_s": age("odometry"),
-                  "history_length": self.predictor.history_length if self.predictor else 0,
-                  "cache_bytes": self.predictor.cache_nbytes() if self.predictor else 0,
-                  "last_history_reset": self.last_history_reset,
-                  "latency_p50_ms": f"{p50:.1f}", "latency_p95_ms": f"{p95:.1f}", "state": self.state_label,
-                  **self.scan_intake.values(now)}
-        level, message = self._health(now)
-        # named as diagnostic_updater names a status with use_fqn: two robots' nodes stay apart
-        return DiagnosticStatus(level=level, name=f"{self.get_fully_qualified_name()}: world model",
-                                hardware_id=self.param("hardware_id"), message=message,
-                                values=[KeyValue(key=k, value=str(v)) for k, v in values.items()])
+        return diagnostics.status(self, self.monotonic())
 
     def publish_diagnostics(self) -> None:
         publisher = self.diagnostics_publisher
@@ -742,7 +690,7 @@ def bring_up(node: NwmNode) -> bool:
 
 def main(args: list[str] | None = None) -> int:
     """Run the node, bring it up (configure and activate unless autostart is false), and spin until Ctrl-C."""
-    return run_node(NwmNode, args, start=bring_up, interrupt=NwmNode.interrupt)
+    return end_process(run_node(NwmNode, args, start=bring_up, interrupt=NwmNode.interrupt))
 
 
 if __name__ == "__main__":

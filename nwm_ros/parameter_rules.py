@@ -10,7 +10,8 @@ fail with those lines and with what `refusal` says about the start-up values.
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from collections.abc import Callable
+from dataclasses import dataclass, field
 
 from rcl_interfaces.msg import ParameterDescriptor
 from rclpy.exceptions import InvalidParameterTypeException, InvalidParameterValueException
@@ -49,11 +50,13 @@ def declare_parameters(node: Node, parameters: dict) -> dict[str, str]:
 
 @dataclass(frozen=True)
 class ParameterRules:
-    """What the descriptors cannot say: string choices, configure-time parameters, and ordered pairs."""
+    """What the descriptors cannot say: string choices, configure-time parameters, ordered pairs, and checks of
+    values no descriptor range covers (an array's elements)."""
 
     choices: dict[str, tuple[str, ...]]  # string parameter -> the values it takes
     configure_time: frozenset[str]  # settable only while unconfigured (read at configure)
     ordered: tuple[tuple[str, str], ...] = ()  # (low, high): low must stay below high
+    checks: dict[str, Callable[[object], str | None]] = field(default_factory=dict)  # name -> why a value fails
 
     def refusal(self, changes: dict, current: dict, state_label: str) -> str | None:
         """Why `changes` (name -> value) cannot apply on top of `current` in `state_label`; None when they can."""
@@ -63,6 +66,9 @@ class ParameterRules:
                         f"node, set {name}, then configure it again")
             if name in self.choices and value not in self.choices[name]:
                 return f"{name} must be one of {self.choices[name]}, got '{value}'"
+            problem = self.checks[name](value) if name in self.checks else None
+            if problem:
+                return f"{name}: {problem}"
         proposed = {**current, **changes}
         for low, high in self.ordered:
             if proposed[low] >= proposed[high]:

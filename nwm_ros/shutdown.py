@@ -11,11 +11,27 @@ ignored while that runs; it is bounded by `executor.SHUTDOWN_WAIT_S`.
 
 from __future__ import annotations
 
+import os
 import signal
+import sys
 from collections.abc import Iterator
 from contextlib import contextmanager
 
 SIGNALS = (signal.SIGINT, signal.SIGTERM)
+
+
+def end_process(code: int) -> int:
+    """`code`, for a process's main to return; while a background compile still runs
+    (`nwm_core.serving.compiled.BackgroundCompile`) the process ends here at once with it instead: inductor
+    cannot be interrupted, and ending the interpreter under it aborts the process ("terminate called without
+    an active exception", exit 134). Call it last, when everything is answered and torn down."""
+    from nwm_core.serving.compiled import BackgroundCompile
+
+    if BackgroundCompile.running():
+        sys.stdout.flush()
+        sys.stderr.flush()
+        os._exit(code)
+    return code
 
 
 def ignore_stop_signals() -> None:

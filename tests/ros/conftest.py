@@ -16,8 +16,18 @@ from rclpy.parameter import Parameter
 
 from ros_graph import next_domain_id
 
+from nwm_ros import node as nwm_node
 from nwm_ros.executor import ServingExecutor
 from nwm_ros.node import NwmNode
+
+
+@pytest.fixture(autouse=True)
+def eager_nodes(request, monkeypatch):
+    """nwm_node compiles its query path by default, 5-20 s per candidate count: the ROS tests' nodes serve
+    eagerly, but for the tests of compiling and of the declared defaults (marked `declared_defaults`)."""
+    if request.node.get_closest_marker("declared_defaults") is None:
+        _, descriptor = nwm_node.PARAMETERS["compile_candidates"]
+        monkeypatch.setitem(nwm_node.PARAMETERS, "compile_candidates", ([0], descriptor))
 
 
 @pytest.fixture

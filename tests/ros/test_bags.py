@@ -135,7 +135,7 @@ def test_the_demo_runs_end_to_end_and_writes_its_pictures(checkpoint, tmp_path):
     import sys
 
     result = subprocess.run([sys.executable, "-m", "nwm_ros.cli", "demo", "--checkpoint", checkpoint,
-                             "--candidates", "6", "--rate", "8", "--out", str(tmp_path),
+                             "--candidates", "6", "--rate", "8", "--out", str(tmp_path), "--eager",
                              "--domain-id", str(next_domain_id())],
                             capture_output=True, text=True, timeout=600)
     assert result.returncode == 0, result.stderr

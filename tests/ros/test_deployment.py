@@ -99,7 +99,8 @@ def test_two_namespaced_nodes_from_the_shipped_file_are_driven_by_id_and_told_ap
                                              "--params-file", str(CONFIG / "nwm_node.yaml")],
                                    parameter_overrides=[Parameter("checkpoint", value=checkpoint),
                                                         Parameter("hardware_id", value=f"{robot}_cpu"),
-                                                        Parameter("diagnostics_period_s", value=0.2)])
+                                                        Parameter("diagnostics_period_s", value=0.2),
+                                                        Parameter("compile_candidates", value=[0])])  # eager: fast
             clients[robot] = Node("manager", namespace=f"/{robot}", context=ros_context)
             executor.add_node(nodes[robot])
             executor.add_node(clients[robot])
@@ -162,6 +163,7 @@ def test_the_diagnostics_status_carries_the_full_node_name_and_the_hardware_id_p
     ("nwm_sim", SimNode, SIM_PARAMETERS, ("cmd_vel_timeout_s", 1.5)),
     ("nwm_follower", FollowerNode, FOLLOWER_PARAMETERS, ("replan_period_s", 2.5)),
 ], ids=["nwm_node", "nwm_sim", "nwm_follower"])
+@pytest.mark.declared_defaults
 def test_a_shipped_parameter_file_applies_in_a_namespace(ros_context, checkpoint, tmp_path, name, make, parameters,
                                                           changed):
     shipped = yaml.safe_load((CONFIG / f"{name}.yaml").read_text())

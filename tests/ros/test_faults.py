@@ -6,6 +6,7 @@ from __future__ import annotations
 import os
 import signal
 import subprocess
+import time
 import sys
 from contextlib import contextmanager
 
@@ -62,10 +63,14 @@ def test_a_compile_that_fails_leaves_the_node_serving_eagerly(graph, monkeypatch
         raise RuntimeError("no C++ compiler")
 
     monkeypatch.setattr(Predictor, "compile_queries", no_compiler)
-    assert node.set_parameters([Parameter("compile_candidates", value=2)])[0].successful
+    assert node.set_parameters([Parameter("compile_candidates", value=[2])])[0].successful
     assert node.trigger_configure() == TransitionCallbackReturn.SUCCESS  # the speed-up is lost, not the node
     node.trigger_activate()
-    assert node.predictor.compiled_candidates is None and node.predictor.model.compiled_queries is None
+    background = node.predictor.background_compile
+    assert background.wait([2], 60.0) and background.states == {2: "failed"}
+    assert node.predictor.compiled_candidates == []
+    values = {kv.key: kv.value for kv in node.diagnostics().values}
+    assert values["compile"] == "2 failed" and "no C++ compiler" in values["compile_errors"]
     stream(executor, node, client_node, 2)
     service = client_node.create_client(PredictFutures, "/nwm_node/predict_futures")
     response = call(executor, service, PredictFutures.Request(candidates=candidates(2)))
@@ -98,7 +103,8 @@ def node_process(module: str, *parameters: str):
 @pytest.mark.parametrize("request_kind", ["predict", "plan"])
 @pytest.mark.parametrize("signal_number", [signal.SIGINT, signal.SIGTERM], ids=["SIGINT", "SIGTERM"])
 def test_a_signal_during_a_request_answers_it_as_failed_and_exits_cleanly(checkpoint, signal_number, request_kind):
-    with node_process("nwm_ros.node", f"checkpoint:={checkpoint}") as (process, client, executor):
+    with node_process("nwm_ros.node", f"checkpoint:={checkpoint}", "compile_candidates:=[0]") as (process, client,
+                                                                                                  executor):
         requests = [0]  # the node's request count, from its diagnostics
         client.create_subscription(DiagnosticArray, "/diagnostics", lambda message: requests.__setitem__(
             0, int({v.key: v.value for v in message.status[0].values}["requests"])), 10)
@@ -136,6 +142,21 @@ def test_a_signal_during_a_request_answers_it_as_failed_and_exits_cleanly(checkp
     else:
         outcome = answer.result()
         assert outcome.status == GoalStatus.STATUS_ABORTED and not outcome.result.success, outcome.result.message
+
+
+def test_a_signal_while_the_node_compiles_in_the_background_exits_cleanly_and_at_once(checkpoint):
+    with node_process("nwm_ros.node", f"checkpoint:={checkpoint}", "compile_candidates:=[120, 7]",
+                      "compile_wait_s:=0.0") as (process, client, executor):
+        compile_state = [""]
+        client.create_subscription(DiagnosticArray, "/diagnostics", lambda message: compile_state.__setitem__(
+            0, {v.key: v.value for v in message.status[0].values}["compile"]), 10)
+        assert spin_until(executor, lambda: "120 compiling" in compile_state[0]), compile_state[0]
+        process.send_signal(signal.SIGINT)
+        signalled = time.monotonic()
+        _, stderr = process.communicate(timeout=120)
+    assert process.returncode == 0, stderr
+    assert time.monotonic() - signalled < 10.0  # a compile is not waited out
+    assert "Traceback" not in stderr and "terminate called" not in stderr, stderr
 
 
 class PlanServer:

@@ -233,16 +233,20 @@ def test_runtime_parameter_sets_take_effect_or_are_refused_with_a_reason(graph):
     assert not unknown.successful and "bfloat16" in unknown.reason
     set_parameters(sample_rate_hz=4.0)  # every frame of `stream` enters the history
     # the precision and the compiled batch round-trip into the served model
-    for round_, (dtype, compiled) in enumerate((("float32", 0), ("bfloat16", 2)), 1):
+    for round_, (dtype, compiled) in enumerate((("float32", [0]), ("bfloat16", [2])), 1):
         (accepted, compile_accepted) = set_parameters(dtype=dtype, compile_candidates=compiled)
         assert accepted.successful and compile_accepted.successful, (accepted.reason, compile_accepted.reason)
         activate(node)
         assert node.predictor.history_frames == 8 and node.predictor.model.dtype == getattr(torch, dtype)
-        assert node.predictor.compiled_candidates == (compiled or None)
+        background = node.predictor.background_compile
+        assert (background is None) == (compiled == [0])
+        if background is not None:
+            assert background.wait(compiled, 120.0) and background.states == {2: "ready"}, background.describe()
+        assert node.predictor.compiled_candidates == [c for c in compiled if c]
         stream(executor, node, client_node, 2, start=10 * round_)  # stamps after the earlier streams'
         response = call(executor, service, PredictFutures.Request(candidates=candidates(2)))
         assert response.success, response.message
-        for name, value in (("dtype", "float32"), ("compile_candidates", 3)):
+        for name, value in (("dtype", "float32"), ("compile_candidates", [3])):
             (refused,) = set_parameters(**{name: value})
             assert not refused.successful and "configure" in refused.reason
         assert node.trigger_deactivate() == TransitionCallbackReturn.SUCCESS

@@ -14,10 +14,12 @@ ROOT = Path(__file__).resolve().parents[2]
 PAGE = ROOT / parameter_docs.PAGE
 
 
+@pytest.mark.declared_defaults
 def test_the_page_is_generated_from_the_declarations():
     assert PAGE.read_text() == parameter_docs.render(), f"run `{parameter_docs.COMMAND}` and commit {PAGE.name}"
 
 
+@pytest.mark.declared_defaults
 def test_check_mode_tells_a_stale_page(tmp_path, capsys):
     stale = tmp_path / "parameters.md"
     stale.write_text(parameter_docs.render().replace("| `max_steps` |", "| `max_stepz` |"))
@@ -38,6 +40,7 @@ def section(text: str, heading: str) -> str:
     (sim.PARAMETERS, "`nwm_sim`", set()),
     (follower.PARAMETERS, "`nwm_follower`", set()),
 ], ids=["nwm_node", "nwm_sim", "nwm_follower"])
+@pytest.mark.declared_defaults
 def test_every_declared_parameter_has_its_row(parameters, heading, configure_time):
     text = section(PAGE.read_text(), heading)
     rows = {m.group(1): [c.strip() for c in m.group(0).split("|")[1:]]
