@@ -294,3 +294,18 @@ def test_yaw_warp_of_a_rendered_view_predicts_the_turned_view():
         def error(k):
             return float((warped - tokens[k].unflatten(0, (G, G))[:, seen]).pow(2).mean())
         assert error(1) < 0.5 * error(2), degrees
+
+
+@pytest.mark.parametrize("tokens", [16, 32, 64])
+def test_small_attention_is_softmax_attention_to_bfloat16_rounding_and_sdpa_takes_it_for_bfloat16_cells(tokens):
+    from nwm_core.ops.attention import SMALL_CELL, sdpa, small_attention
+
+    g = torch.Generator().manual_seed(tokens)
+    q, k, v = (torch.randn(6, 4, tokens, 32, generator=g).bfloat16() for _ in range(3))
+    reference = torch.softmax(q.double() @ k.double().mT / 32**0.5, -1) @ v.double()
+    out = small_attention(q, k, v)
+    assert out.dtype == torch.bfloat16
+    assert ((out.double() - reference).norm() / reference.norm()).item() < 2**-7  # measured 0.36-0.41 %
+    assert tokens <= SMALL_CELL and torch.equal(sdpa(q, k, v), out)
+    full = [t.float() for t in (q, k, v)]  # float32 stays SDPA, bit for bit
+    assert torch.equal(sdpa(*full), torch.nn.functional.scaled_dot_product_attention(*full))
