@@ -23,8 +23,15 @@ COMMANDS: dict[str, tuple[str, str]] = {
 }
 
 
+def run(argv: list[str] | None = None) -> int:
+    """The `nwm` command in this process (tests, scripts): its exit code."""
+    return core_main(argv, COMMANDS)
+
+
 def main(argv: list[str] | None = None) -> int:
-    return end_process(core_main(argv, COMMANDS))  # the demo's and benches' nodes may still be compiling
+    """The `nwm` console script: `run`, then `end_process`, since the demo's or a bench's node may still be
+    compiling. The process may end inside it: call `run` from code that goes on."""
+    return end_process(run(argv))
 
 
 if __name__ == "__main__":

@@ -24,10 +24,12 @@ def end_process(code: int) -> int:
     """`code`, for a process's main to return; while a background compile still runs
     (`nwm_core.serving.compiled.BackgroundCompile`) the process ends here at once with it instead: inductor
     cannot be interrupted, and ending the interpreter under it aborts the process ("terminate called without
-    an active exception", exit 134). Call it last, when everything is answered and torn down."""
+    an active exception", exit 134). Call it last, when everything is answered and torn down, and only from a
+    process's entry point (a console script, `__main__`), never from code that goes on."""
     from nwm_core.serving.compiled import BackgroundCompile
 
     if BackgroundCompile.running():
+        print("nwm: a background compile is still running; the process ends without waiting for it", file=sys.stderr)
         sys.stdout.flush()
         sys.stderr.flush()
         os._exit(code)

@@ -13,7 +13,7 @@ from ros_graph import TIMEOUT_S, Camera30Hz, KeptFrames, call, candidates, next_
 import nwm_ros.bag_cli as bag_cli
 from nwm_core.data.sources import read_trajectory
 from nwm_msgs.srv import PredictFutures
-from nwm_ros.cli import main as nwm
+from nwm_ros.cli import run as nwm
 from nwm_ros.replay import BagPlayer
 
 

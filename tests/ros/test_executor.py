@@ -61,7 +61,7 @@ def test_a_context_shut_down_under_the_spin_loop_ends_the_spin_instead_of_raisin
 def test_the_executor_benchmark_writes_its_figures(tmp_path, capsys):
     import json
 
-    from nwm_ros.cli import main as nwm
+    from nwm_ros.cli import run as nwm
 
     out = tmp_path / "executor.json"
     assert nwm(["bench", "executor", "--rate", "100", "--seconds", "1", "--repeats", "3",

@@ -29,7 +29,7 @@ from nwm_msgs.action import PlanTrajectory
 from nwm_msgs.msg import ActionSequence, PlanarAction
 from nwm_msgs.srv import PredictFutures
 from nwm_core.serving import Predictor
-from nwm_ros.cli import main as nwm
+from nwm_ros.cli import run as nwm
 from nwm_ros.conversions import ns_to_stamp, rgb_to_image
 from nwm_ros.sim import LATCHED
 

@@ -206,7 +206,7 @@ def test_score_paths_waits_for_a_running_plan(served):
 def test_the_latency_benchmark_writes_its_figures(checkpoint, tmp_path, capsys):
     import json
 
-    from nwm_ros.cli import main as nwm
+    from nwm_ros.cli import run as nwm
 
     out = tmp_path / "score_paths.json"
     assert nwm(["bench", "score-paths", "--checkpoint", checkpoint, "--paths", "3", "--repeats", "1",
