@@ -11,6 +11,7 @@ BENCHMARKS: dict[str, tuple[str, str]] = {
     "executor": ("nwm_ros.bench_executor",
         "messages an executor delivers at a fixed rate: stock rclpy vs ServingExecutor"),
     "score-paths": ("nwm_ros.bench_score_paths", "latency of nwm_node's ~/score_paths per candidate path"),
+    "node": ("nwm_ros.bench_node", "round trips a ROS client sees (predict, score_paths, plan), split into parts"),
 }
 
 __all__ = ["BENCHMARKS", "add_arguments", "run"]
