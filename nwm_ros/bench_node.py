@@ -89,24 +89,31 @@ class Parts:
         return wrapper
 
 
-def instrument(parts: Parts, sink: list) -> None:
-    """Wrap nwm_node's functions (the classes, before a node exists) with `parts` timers."""
+@contextmanager
+def instrumented(parts: Parts, sink: list):
+    """nwm_node's functions wrapped with `parts` timers (on the classes, so before a node exists), and put
+    back as they were afterwards."""
     from nwm_core.representation.base import Representation
     from nwm_core.serving import Predictor
     from nwm_ros import node as node_module
 
-    for name in ("candidates_to_array", "path_poses", "resample_path"):
-        if hasattr(node_module, name):
-            setattr(node_module, name, parts.timed("conversion", getattr(node_module, name)))
-    node_module.NwmNode._decode_goal = parts.timed("conversion", node_module.NwmNode._decode_goal)
-    node_module.NwmNode._predicted_frame = parts.timed("message", node_module.NwmNode._predicted_frame)
-    for name in ("predict", "predict_paths", "plan"):
-        setattr(Predictor, name, parts.timed(f"predictor_{name}", getattr(Predictor, name)))
     goal = "encode_goal" if hasattr(Predictor, "encode_goal") else "encode"  # the tree as issue 40 was filed
-    setattr(Predictor, goal, parts.timed("goal_encode", getattr(Predictor, goal)))
-    Representation.decode = parts.timed("decode", Representation.decode)
-    for name in ("on_predict_futures", "on_score_paths", "on_plan"):
-        setattr(node_module.NwmNode, name, parts.handler(getattr(node_module.NwmNode, name), sink))
+    wraps = [*((node_module, name, "conversion") for name in ("candidates_to_array", "path_poses", "resample_path")
+               if hasattr(node_module, name)),
+             (node_module.NwmNode, "_decode_goal", "conversion"), (node_module.NwmNode, "_predicted_frame", "message"),
+             *((Predictor, name, f"predictor_{name}") for name in ("predict", "predict_paths", "plan")),
+             (Predictor, goal, "goal_encode"), (Representation, "decode", "decode")]
+    handlers = [(node_module.NwmNode, name) for name in ("on_predict_futures", "on_score_paths", "on_plan")]
+    originals = [(owner, name, getattr(owner, name)) for owner, name, *_ in (*wraps, *handlers)]
+    try:
+        for owner, name, part in wraps:
+            setattr(owner, name, parts.timed(part, getattr(owner, name)))
+        for owner, name in handlers:
+            setattr(owner, name, parts.handler(getattr(owner, name), sink))
+        yield
+    finally:
+        for owner, name, original in originals:
+            setattr(owner, name, original)
 
 
 def split(round_trip_s: float, served: dict) -> dict:
@@ -288,7 +295,13 @@ def run(args) -> int:
     if args.threads:
         torch.set_num_threads(args.threads)
     sink: list = []
-    instrument(Parts(), sink)
+    with instrumented(Parts(), sink):
+        return measure(args, sink)
+
+
+def measure(args, sink: list) -> int:
+    import torch
+
     rng = np.random.default_rng(0)
     frames = rng.integers(0, 256, (8, 96, 128, 3), dtype=np.uint8)
     goal_rgb = rng.integers(0, 256, (96, 128, 3), dtype=np.uint8)

@@ -215,3 +215,28 @@ def test_the_latency_benchmark_writes_its_figures(checkpoint, tmp_path, capsys):
     assert report["paths"] == 3 and len(report["round_trip_ms"]["3"]) == 1 and report["euler_steps"] == 2
     assert report["median_round_trip_ms"] > 0 and np.isfinite(report["marginal_ms_per_path"])
     assert "3 paths of 8 steps" in capsys.readouterr().out
+
+
+def test_the_round_trip_benchmark_splits_each_request_into_parts_that_add_up(checkpoint, tmp_path):
+    import json
+    import subprocess
+    import sys
+
+    out = tmp_path / "node.json"
+    ended = subprocess.run([sys.executable, "-m", "nwm_ros.cli", "bench", "node", "--checkpoint", checkpoint,
+                            "--counts", "2", "--rounds", "2", "--node-parameters", "compile_candidates:=[0]",
+                            "--domain-id", str(next_domain_id()), "--json", str(out)],
+                           capture_output=True, text=True, timeout=600)
+    assert ended.returncode == 0, ended.stderr
+    report = json.loads(out.read_text())
+    assert report["compile"] == "off" and set(report["first"]) == {"predict 120 + frames", "plan"}
+    assert set(report["steady"]) == {"predict 2 + frames", "predict 2", "predict 120 + frames", "predict 120",
+                                     "score_paths 32", "plan"}
+    for name, parts in report["steady"].items():
+        assert all(parts[part]["median"] >= 0 for part in parts), name
+    first = report["first"]["predict 120 + frames"]
+    assert first["decode"] > 0 and first["model"] > 0 and first["goal_encode"] > 0
+    total = sum(first[part] for part in ("conversion", "goal_encode", "model", "decode", "message", "transport"))
+    assert total <= first["round_trip"] + 1e-6  # the parts are disjoint pieces of the round trip
+    assert report["steady"]["predict 2"]["decode"]["median"] == 0  # no frames asked, none decoded
+    assert "| request | round trip median (p95) ms |" in ended.stdout
