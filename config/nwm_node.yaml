@@ -15,13 +15,13 @@
     # read at configure: may be set only while the node is unconfigured
     history_frames: 0         # 0 = the checkpoint's serving default
     dtype: "auto"             # auto (bfloat16 on AMX / AVX512-BF16 CPUs and bf16 GPUs, else float32), float32, bfloat16
-    compile_candidates: [120, 1, 32, 8]  # counts compiled in the background (the planner's first); [0] = never
+    compile_candidates: [120, 32, 1]  # counts compiled in the background (the planner's first); [0] = never
     scan_topic: ""            # sensor_msgs/LaserScan whose returns plans keep clear of (e.g. scan); empty = off
     # apply at once when set at run time (ros2 param set /nwm_node <name> <value>)
     sample_rate_hz: 4.0       # rate at which camera frames enter the history (the model's 4 Hz)
     unseen_columns: "serving" # new view a turn brings in: predicted, hidden (grey) or serving (the checkpoint's choice)
     euler_steps: 0            # default for requests that give 0; 0 = the checkpoint's serving default
-    compile_wait_s: 60.0      # activation waits this long for the planner's compiled counts; 0 = serve eagerly at once
+    compile_wait_s: 60.0      # activation waits this long for the planner's 120 to compile; 0 = serve eagerly at once
     max_candidates: 256
     max_steps: 16
     max_iterations: 100

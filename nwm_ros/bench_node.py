@@ -3,7 +3,8 @@
 nwm_node (its defaults, the embedded model unless --checkpoint) runs in this process beside a client node
 on one `ServingExecutor`, while a camera thread publishes frames and odometry at 30 Hz throughout. After
 the history fills, the client times the first predict_futures (120 candidates with frames and a goal) and
-the first plan_trajectory after activation, then --rounds rounds of every request kind, alternating so that
+the first plan_trajectory after activation, then, once the node's background compile has finished (the steady
+state), --rounds rounds of every request kind, alternating so that
 machine noise hits them alike: predict_futures with and without frames for each --counts, score_paths of
 32 paths and plan_trajectory, each toward one goal image as a re-planning robot sends it.
 
@@ -93,18 +94,23 @@ class Parts:
 def instrumented(parts: Parts, sink: list):
     """nwm_node's functions wrapped with `parts` timers (on the classes, so before a node exists), and put
     back as they were afterwards."""
+    import importlib
+
     from nwm_core.representation.base import Representation
     from nwm_core.serving import Predictor
     from nwm_ros import node as node_module
 
-    goal = "encode_goal" if hasattr(Predictor, "encode_goal") else "encode"  # the tree as issue 40 was filed
-    wraps = [*((node_module, name, "conversion") for name in ("candidates_to_array", "path_poses", "resample_path")
-               if hasattr(node_module, name)),
+    # the tree as issue 40 was filed had no encode_goal, and converted requests in node.py itself
+    goal = "encode_goal" if hasattr(Predictor, "encode_goal") else "encode"
+    services = importlib.import_module("nwm_ros.services" if hasattr(node_module, "PredictionServices")
+                                       else "nwm_ros.node")
+    wraps = [*((services, name, "conversion") for name in ("candidates_to_array", "path_poses", "resample_path")),
              (node_module.NwmNode, "_decode_goal", "conversion"), (node_module.NwmNode, "_predicted_frame", "message"),
              *((Predictor, name, f"predictor_{name}") for name in ("predict", "predict_paths", "plan")),
              (Predictor, goal, "goal_encode"), (Representation, "decode", "decode")]
     handlers = [(node_module.NwmNode, name) for name in ("on_predict_futures", "on_score_paths", "on_plan")]
-    originals = [(owner, name, getattr(owner, name)) for owner, name, *_ in (*wraps, *handlers)]
+    # what each owner itself held (None: inherited from a mixin), to put back or remove afterwards
+    originals = [(owner, name, vars(owner).get(name)) for owner, name, *_ in (*wraps, *handlers)]
     try:
         for owner, name, part in wraps:
             setattr(owner, name, parts.timed(part, getattr(owner, name)))
@@ -112,8 +118,11 @@ def instrumented(parts: Parts, sink: list):
             setattr(owner, name, parts.handler(getattr(owner, name), sink))
         yield
     finally:
-        for owner, name, original in originals:
-            setattr(owner, name, original)
+        for owner, name, original in reversed(originals):
+            if original is None:
+                delattr(owner, name)
+            else:
+                setattr(owner, name, original)
 
 
 def split(round_trip_s: float, served: dict) -> dict:
@@ -203,7 +212,8 @@ class Session:
         started = time.perf_counter()
         if self.node.trigger_activate() != TransitionCallbackReturn.SUCCESS:
             raise SystemExit("nwm_node did not activate; see its log")
-        self.activate_s = time.perf_counter() - started
+        self.activated_at = time.perf_counter()
+        self.activate_s = self.activated_at - started
 
     def wait_for_history(self, frames: int) -> None:
         deadline = time.monotonic() + TIMEOUT_S
@@ -211,6 +221,15 @@ class Session:
             time.sleep(0.01)
         if self.node.predictor.history_length < frames:
             raise SystemExit(f"only {self.node.predictor.history_length} of {frames} frames entered the history")
+
+    def wait_for_compile(self) -> float | None:
+        """Seconds from activation until the node's background compile finished (None: it compiles nothing)."""
+        background = getattr(self.node.predictor, "background_compile", None)
+        if background is None:
+            return None
+        if not background.wait(background.counts, TIMEOUT_S):
+            raise SystemExit(f"the background compile did not finish in {TIMEOUT_S:.0f} s: {background.describe()}")
+        return time.perf_counter() - self.activated_at
 
     def call(self, request) -> dict:
         """One round trip of `request` (a service request, or a plan goal), split into parts."""
@@ -317,6 +336,7 @@ def measure(args, sink: list) -> int:
             first = {name: session.call(made[name]) for name in (FIRST, "plan")}
             print(f"first after activation: {FIRST} {first[FIRST]['round_trip']:.0f} ms, "
                   f"plan {first['plan']['round_trip']:.0f} ms")
+            report["compiled_after_s"] = session.wait_for_compile()  # steady state: every count compiled
             rounds = defaultdict(list)
             for round_ in range(args.rounds):
                 for name, request in made.items():
@@ -387,7 +407,8 @@ def markdown(report: dict) -> str:
     lines += ["", "first after activation: " + ", ".join(
         f"{name} {report['first'][name]['round_trip']:.0f} ms ({report['first_over_steady'][name]:.2f}x steady)"
         for name in report["first"]) + f"; configure {report['configure_s']:.1f} s, activate "
-        f"{report['activate_s']:.1f} s"]
+        f"{report['activate_s']:.1f} s" + (f", every count compiled {report['compiled_after_s']:.0f} s after "
+                                          "activation" if report.get("compiled_after_s") else "")]
     return "\n".join(lines)
 
 

@@ -71,7 +71,7 @@ def run(args: argparse.Namespace) -> int:
     from nwm_ros.conversions import array_to_action_sequence, image_to_rgb, rgb_to_image
     from nwm_ros.executor import ServingExecutor
     from nwm_ros.demo_pictures import save_candidates, save_history, save_plan
-    from nwm_ros.node import PLANNER_COUNTS, NwmNode
+    from nwm_ros.node import PLANNER_CANDIDATES, NwmNode
     from nwm_ros.replay import BagPlayer
 
     started = time.perf_counter()
@@ -86,8 +86,8 @@ def run(args: argparse.Namespace) -> int:
     retain_freed_memory()  # as nwm_node's own process does (executor.run_node)
     context = Context()
     rclpy.init(context=context, domain_id=args.domain_id)
-    # the node compiles what the demo asks for: the planner's counts, then its predict_futures batch
-    compiled = [0] if args.eager else list(dict.fromkeys([*PLANNER_COUNTS, args.candidates]))
+    # the node compiles what the demo asks for: the planner's candidates, its predict_futures batch, the plan's last 1
+    compiled = [0] if args.eager else list(dict.fromkeys([PLANNER_CANDIDATES, args.candidates, 1]))
     node = NwmNode(context=context, parameter_overrides=[Parameter("checkpoint", value=args.checkpoint),
                                                          Parameter("compile_candidates", value=compiled)])
     client = rclpy.create_node("nwm_demo_client", context=context)

@@ -1,10 +1,13 @@
 """`nwm_node`: a lifecycle node that keeps the history cache current and serves predictions.
 
-It is a thin shell over `nwm_core.serving.Predictor`: this file converts messages, declares
-parameters, and maps errors to replies. Configure loads the checkpoint and creates the
-publishers and the diagnostics timer; activate creates the subscriptions; deactivate destroys
-them; cleanup drops the model. The service and action exist from construction so that a
-request made before activation, or before the first frame, gets a clear "not ready".
+It is a thin shell over `nwm_core.serving.Predictor`, split by concern: this file declares the
+parameters and runs the lifecycle; `frame_intake` takes camera and odometry, `services` answers
+~/predict_futures and ~/score_paths, `plan_action` runs ~/plan_trajectory, `scan_intake` keeps the
+laser returns and `diagnostics` reports. Configure loads the checkpoint, warms the model up and starts
+its background compile, and creates the publishers and the diagnostics timer; activate waits for the
+planner's compile and creates the subscriptions; deactivate destroys them; cleanup drops the model.
+The services and action exist from construction so that a request made before activation, or before
+the first frame, gets a clear "not ready".
 
 Requests compute one at a time (one lock around every model call): a prediction or a path scoring
 that arrives during a plan waits for it, and a second plan goal while one is accepted is rejected. A plan
@@ -18,57 +21,40 @@ import threading
 import time
 from collections.abc import Callable
 
-import numpy as np
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus
 from nav_msgs.msg import Odometry, Path
 from rcl_interfaces.msg import ParameterDescriptor, SetParametersResult
-from rclpy.action import ActionServer, CancelResponse, GoalResponse
 from rclpy.callback_groups import MutuallyExclusiveCallbackGroup
 from rclpy.lifecycle import LifecycleNode, LifecycleState, TransitionCallbackReturn
 from rclpy.parameter import Parameter
 from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy, qos_profile_sensor_data
 from sensor_msgs.msg import CameraInfo, CompressedImage, Image, LaserScan
 
-from nwm_core.data.trajectory import STEP_SECONDS
 from nwm_core.errors import NwmError
 from nwm_core.model.precision import CHOICES as DTYPE_CHOICES
 from nwm_core.planning import PlanConfig
 from nwm_core.planning.cem import GOAL_SCORES
-from nwm_core.planning.paths import resample_path
 from nwm_core.serving import FrameSampler, OdometryBuffer, Predictor, StreamCopies
-from nwm_msgs.action import PlanTrajectory
 from nwm_msgs.srv import PredictFutures, ScorePaths
-from nwm_ros.conversions import (
-    array_to_action_sequence,
-    candidates_to_array,
-    compressed_to_rgb,
-    image_to_rgb,
-    ns_to_stamp,
-    odometry_pose,
-    path_poses,
-    path_stamps_s,
-    poses_to_path,
-    predicted_camera_info,
-    rgb_to_image,
-    stamp_to_ns,
-)
 from nwm_ros import diagnostics
 from nwm_ros.diagnostics import ArrivalWindow, LatencyWindow
 from nwm_ros.executor import run_node
+from nwm_ros.frame_intake import FrameIntake
 from nwm_ros.lifecycle import guard_transition_ids
 from nwm_ros.parameter_rules import ParameterRules, declare_parameters
 from nwm_ros.parameters import float_range, int_range, read_only
+from nwm_ros.plan_action import PlanAction
 from nwm_ros.scan_intake import PARAMETERS as SCAN_PARAMETERS
 from nwm_ros.scan_intake import ScanIntake
+from nwm_ros.services import PredictionServices
 from nwm_ros.shutdown import end_process
 
-# the planner's counts first: its candidates, then the single final prediction; then score_paths' batches
-PLANNER_COUNTS = (PlanConfig().candidates, 1)
-COMPILE_DEFAULT = (*PLANNER_COUNTS, 32, 8)
-MODES = {PredictFutures.Request.MODE_DIRECT: "direct", PredictFutures.Request.MODE_ROLLOUT: "rollout"}
+# by gain: the planner's candidates (the count activation waits for), a score_paths batch, a plan's one final
+# prediction (eager it costs ~10 ms more of a plan's ~1 s: not worth a wait)
+PLANNER_CANDIDATES = PlanConfig().candidates
+COMPILE_DEFAULT = (PLANNER_CANDIDATES, 32, 1)
 IMAGE_TOPIC_TYPES = ("raw", "compressed", "both")
 ZERO_STAMP_POLICIES = ("reject", "receive_time")
-STEP_NS = int(STEP_SECONDS * 1e9)
 # Best effort takes both best-effort and reliable publishers (a reliable subscription refuses the former).
 ODOMETRY_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=50, reliability=ReliabilityPolicy.BEST_EFFORT,
                           durability=DurabilityPolicy.VOLATILE)
@@ -87,12 +73,12 @@ PARAMETERS = {
                                                       "float32), float32 or bfloat16; set while unconfigured (read "
                                                       "at configure)")),
     "compile_candidates": (list(COMPILE_DEFAULT), ParameterDescriptor(description=(
-        "candidate counts whose query path is compiled (inductor, about 2x faster) on a background thread after "
-        "configure, in this order; other counts, and these until compiled, run eagerly. Default: the planner's "
-        "(120, and 1 for its final prediction), then score_paths' 32 and 8. [0] = never; set while unconfigured "
+        "candidate counts whose query path is compiled (inductor, 1.2-1.3x faster in bfloat16) on a background "
+        "thread after configure, in this order; other counts, and these until compiled, run eagerly. Default: "
+        "the planner's 120, a score_paths batch of 32, a plan's final 1. [0] = never; set while unconfigured "
         "(read at configure)"))),
-    "compile_wait_s": (60.0, float_range("activation waits up to this long for the planner's compiled counts "
-                                         "(120 and 1, where listed), so the first plan runs as fast as later ones; "
+    "compile_wait_s": (60.0, float_range("activation waits up to this long for the planner's 120 candidates to be "
+                                         "compiled (where listed), so the first plan runs as fast as later ones; "
                                          "0 = activate at once and serve eagerly until compiled", 0.0, 3600.0)),
     "sample_rate_hz": (4.0, float_range("rate at which camera frames enter the history (the model's 4 Hz)",
                                         0.5, 30.0)),
@@ -157,11 +143,7 @@ def compile_counts_problem(counts: list[int]) -> str | None:
     return None
 
 
-class PlanCanceled(Exception):
-    """Raised between CEM iterations when the plan's goal is being canceled or the node deactivated."""
-
-
-class NwmNode(LifecycleNode):
+class NwmNode(FrameIntake, PredictionServices, PlanAction, LifecycleNode):
     def __init__(self, **kwargs):
         super().__init__("nwm_node", **kwargs)
         guard_transition_ids(self)
@@ -210,16 +192,6 @@ class NwmNode(LifecycleNode):
                             callback_group=self.request_group)
         self.create_service(ScorePaths, "~/score_paths", self.on_score_paths, callback_group=self.request_group)
         self.plan_server = self._plan_server(self.param("plan_action_name"))
-
-    def _plan_server(self, name: str) -> ActionServer:
-        """The action at `name`; a name rcl refuses leaves it at ~/plan_trajectory and fails configure."""
-        try:
-            return ActionServer(self, PlanTrajectory, name, execute_callback=self.on_plan,
-                                goal_callback=self._on_plan_goal, cancel_callback=lambda _: CancelResponse.ACCEPT,
-                                callback_group=self.action_group)
-        except ValueError as error:  # rclpy's "invalid topic name"
-            self.startup_problems["plan_action_name"] = f"plan_action_name: {error}"
-            return self._plan_server("~/plan_trajectory")
 
     def param(self, name: str):
         return self.get_parameter(name).value
@@ -292,14 +264,13 @@ class NwmNode(LifecycleNode):
             self.get_logger().info(f"compiled the query path for {count} candidates in {seconds:.1f} s")
 
     def _await_planner_compile(self) -> None:
-        """Activation waits (up to `compile_wait_s`) for the planner's compiled counts, so its first plan and a
+        """Activation waits (up to `compile_wait_s`) for the planner's candidate count, so its first plan and a
         predict of its size run as fast as later ones; the other counts keep compiling while the node serves."""
         background, wait_s = self.predictor.background_compile, self.param("compile_wait_s")
-        counts = [count for count in PLANNER_COUNTS if background and count in background.counts]
-        if not counts or not wait_s:
+        if background is None or PLANNER_CANDIDATES not in background.counts or not wait_s:
             return
         started = time.monotonic()
-        done = background.wait(counts, wait_s)
+        done = background.wait([PLANNER_CANDIDATES], wait_s)
         waited = f"{time.monotonic() - started:.1f} s for the planner's compile ({background.describe()})"
         if done:
             self.get_logger().info(f"activating after {waited}")
@@ -377,292 +348,6 @@ class NwmNode(LifecycleNode):
             self.destroy_timer(self.diagnostics_timer)
         self.plan_publisher = self.image_publisher = self.image_info_publisher = None
         self.diagnostics_publisher = self.diagnostics_timer = None
-
-    # --- inputs ------------------------------------------------------------------------------
-    def _reset_inputs(self) -> None:
-        self.sampler = FrameSampler(rate_hz=self.param("sample_rate_hz"))
-        self.odometry = OdometryBuffer()
-        self.copies = StreamCopies()
-        for window in self.arrivals.values():
-            window.clear()
-
-    def _input_stamp(self, header, what: str, last_ns: int | None) -> int:
-        """The stamp of an input in ns. Stamp 0 is ROS's "unset": with zero_stamp:=receive_time it becomes the
-        receive time; otherwise it counts as a time only as the first message of a stream (a bag or a sim
-        starting at t = 0) and is rejected after that (a source that never stamps)."""
-        stamp_ns = stamp_to_ns(header.stamp)
-        if stamp_ns == 0:
-            if self.param("zero_stamp") == "receive_time":
-                return self.get_clock().now().nanoseconds
-            if last_ns is not None:
-                raise NwmError(f"{what} has header.stamp 0 (unset) after stamped input; stamp it at the source, "
-                               "or set zero_stamp:=receive_time")
-        return stamp_ns
-
-    def _check_time_jump(self, stamp_ns: int, last_ns: int | None, what: str) -> None:
-        """A stamp far behind the newest one (bag --loop, sim reset) starts a new history instead of freezing it."""
-        threshold_ns = int(self.param("time_jump_threshold_s") * 1e9)
-        if last_ns is None or stamp_ns >= last_ns - threshold_ns:
-            return
-        reason = (f"{what} stamp jumped back {(last_ns - stamp_ns) / 1e9:.3f} s "
-                  f"({last_ns / 1e9:.3f} -> {stamp_ns / 1e9:.3f} s, "
-                  f"time_jump_threshold_s={self.param('time_jump_threshold_s')})")
-        if self.predictor is not None:
-            self.predictor.reset()
-        self._reset_inputs()
-        self.counters["history_resets"] += 1
-        self.last_history_reset = reason
-        self.get_logger().warning(f"history reset: {reason}")
-
-    def on_image(self, message: Image) -> None:
-        self._take_frame(message, "raw", lambda: image_to_rgb(message, self.param("max_image_bytes")))
-
-    def on_compressed_image(self, message: CompressedImage) -> None:
-        self._take_frame(message, "compressed", lambda: compressed_to_rgb(message, self.param("max_image_bytes")))
-
-    def _take_frame(self, message, transport: str, decode) -> None:
-        """Decode, sample to 4 Hz, pair with odometry, and add to the history once; reject bad frames. With both
-        transports, a frame stamped like one just taken from the other is its copy: skipped (`StreamCopies`)."""
-        self.counters["images_received"] += 1
-        self.arrivals["image"].add(self.monotonic())
-        try:  # both camera callbacks and odometry share one exclusive group
-            stamp_ns = self._input_stamp(message.header, "image", self.sampler.last_stamp_ns)
-            self._check_time_jump(stamp_ns, self.sampler.last_stamp_ns, "image")
-            copy = self.copies.is_copy(transport, stamp_ns)
-            kept = not copy and self.sampler.offer(stamp_ns)
-            self.copies.taken(transport, stamp_ns)
-            if not kept:
-                self.counters["images_skipped"] += 1
-                return
-            rgb = decode()
-            pose = self.odometry.pose_at(stamp_ns)
-            self.predictor.add_frame(rgb, stamp_ns, pose, frame_id=message.header.frame_id)
-        except NwmError as error:
-            self.counters["images_rejected"] += 1
-            self.get_logger().warning(f"rejected image: {error}", throttle_duration_sec=1.0)
-            return
-        self.counters["frames_kept"] += 1
-        self.arrivals["kept"].add(self.monotonic())
-
-    def on_odometry(self, message: Odometry) -> None:
-        self.counters["odometry_received"] += 1
-        try:
-            stamp_ns = self._input_stamp(message.header, "odometry", self.odometry.last_stamp_ns)
-            base, child = self.param("base_frame").lstrip("/"), message.child_frame_id.lstrip("/")
-            if base and child and child != base:
-                raise NwmError(f"odometry child_frame_id '{message.child_frame_id}' is not base_frame '{base}' "
-                               "(set base_frame, or publish the odometry of the robot's base)")
-            if base and not child and not self._warned_child_frame:
-                self._warned_child_frame = True
-                self.get_logger().warning(f"odometry has no child_frame_id; taking it as base_frame '{base}'")
-            self._check_time_jump(stamp_ns, self.odometry.last_stamp_ns, "odometry")
-            self.odometry.add(stamp_ns, odometry_pose(message))
-            self.odometry_twist = (message.twist.twist.linear.x, message.twist.twist.angular.z)  # in child_frame_id
-        except NwmError as error:
-            self.counters["odometry_rejected"] += 1
-            self.get_logger().warning(f"rejected odometry: {error}", throttle_duration_sec=1.0)
-            return
-        self.arrivals["odometry"].add(self.monotonic())
-        self.odometry_frame = message.header.frame_id or self.odometry_frame
-
-    # --- requests ----------------------------------------------------------------------------
-    def _ready_predictor(self) -> Predictor:
-        predictor = self.predictor
-        if self.state_label in ("finalized", "shutting down"):
-            raise NwmError(f"not serving: node is {self.state_label} and takes no more requests; start it again")
-        if predictor is None or self.state_label != "active":
-            raise NwmError(f"not ready: node is {self.state_label}; configure and activate it first")
-        if predictor.history_length == 0:
-            raise NwmError("not ready: no camera frame has entered the history yet (topics image or image/compressed)")
-        return predictor
-
-    def _decode_goal(self, image: Image):
-        return None if image.height == 0 else image_to_rgb(image, self.param("max_image_bytes"), "goal image")
-
-    def _euler_steps(self, predictor: Predictor, requested: int) -> int:
-        steps = requested or predictor.euler_steps
-        if not 1 <= steps <= 200:
-            raise NwmError(f"euler_steps {steps} out of range 1..200")
-        return steps
-
-    def _predicted_frame(self, rgb, history_stamp_ns: int, steps: int, camera_frame_id: str) -> Image:
-        """A predicted frame stamped with the time it shows (history stamp + its horizon)."""
-        return rgb_to_image(rgb, ns_to_stamp(history_stamp_ns + steps * STEP_NS),
-                            self.param("predicted_frame_id") or camera_frame_id)
-
-    def on_predict_futures(self, request: PredictFutures.Request, response: PredictFutures.Response):
-        started = time.perf_counter()
-        self.counters["requests"] += 1
-        try:
-            self._ready_predictor()  # answer "not ready" without waiting for a running plan
-            if request.mode not in MODES:
-                raise NwmError(f"mode {request.mode} unknown (MODE_DIRECT=0, MODE_ROLLOUT=1)")
-            actions = candidates_to_array(request.candidates, self.param("max_candidates"), self.param("max_steps"))
-            goal_rgb = self._decode_goal(request.goal)
-            with self._compute:  # waits for a running plan
-                predictor = self._ready_predictor()
-                prediction = predictor.predict(actions, mode=MODES[request.mode],
-                                               euler_steps=self._euler_steps(predictor, request.euler_steps),
-                                               goal_rgb=goal_rgb, return_frames=request.return_frames)
-        except NwmError as error:
-            self.counters["requests_failed"] += 1
-            response.success, response.message = False, str(error)
-            return response
-        response.success = True
-        response.message = f"{len(actions)} candidates, {prediction.euler_steps} Euler steps, {MODES[request.mode]}"
-        frames = prediction.frames if request.return_frames else []
-        response.frames = [self._predicted_frame(frame, prediction.history_stamp_ns, actions.shape[1],
-                                                 prediction.frame_id)
-                           for frame in frames]
-        response.scores = [] if prediction.scores is None else prediction.scores.astype(np.float32).tolist()
-        response.history_length = prediction.history_length
-        response.history_stamp = ns_to_stamp(prediction.history_stamp_ns)
-        response.compute_ms = float(prediction.compute_ms)
-        self.latency.add((time.perf_counter() - started) * 1e3)
-        return response
-
-    def _path_in_odometry_frame(self, index: int, path: Path) -> bool:
-        """True for a path in the odometry frame, False for one in base_frame; without TF nothing else is accepted."""
-        odometry_frame, base = self.odometry_frame.lstrip("/"), self.param("base_frame").lstrip("/")
-        frame = path.header.frame_id.lstrip("/")
-        stray = next((p.header.frame_id for p in path.poses if p.header.frame_id.lstrip("/") not in ("", frame)), None)
-        if stray is not None:
-            raise NwmError(f"path {index} is in frame '{path.header.frame_id}' but one of its poses is in '{stray}'")
-        if not frame or frame not in (odometry_frame, base):
-            raise NwmError(f"path {index} is in frame '{path.header.frame_id}'; accepted are '{odometry_frame}' (the "
-                           f"odometry frame) and '{base}' (base_frame: the robot at the history stamp). The node has "
-                           "no TF: transform the path into one of them first")
-        return frame == odometry_frame
-
-    def on_score_paths(self, request: ScorePaths.Request, response: ScorePaths.Response):
-        """Resample each path to 0.25 s steps (outside the lock: it is cheap) and score all in one direct prediction."""
-        started = time.perf_counter()
-        self.counters["requests"] += 1
-        try:
-            self._ready_predictor()  # answer "not ready" without waiting for a running plan
-            if not request.paths:
-                raise NwmError("no paths: send at least one nav_msgs/Path")
-            if len(request.paths) > self.param("max_candidates"):
-                raise NwmError(f"{len(request.paths)} paths exceeds max_candidates={self.param('max_candidates')}")
-            goal_rgb = self._decode_goal(request.goal)
-            if goal_rgb is None and not request.return_frames:
-                raise NwmError("nothing to return: send a goal image to score the paths against, or set return_frames")
-            in_odometry_frame = [self._path_in_odometry_frame(i, path) for i, path in enumerate(request.paths)]
-            paths = [resample_path(path_poses(path, f"path {i}"), path_stamps_s(path), request.speed,
-                                   self.param("max_steps"), what=f"path {i}") for i, path in enumerate(request.paths)]
-            with self._compute:  # waits for a running plan or prediction
-                predictor = self._ready_predictor()
-                prediction = predictor.predict_paths(paths, in_odometry_frame,
-                                                     self._euler_steps(predictor, request.euler_steps), goal_rgb,
-                                                     request.return_frames)
-        except NwmError as error:
-            self.counters["requests_failed"] += 1
-            response.success, response.message = False, str(error)
-            return response
-        steps = sorted({len(path) for path in paths})
-        counts = f"{steps[0]}" if len(steps) == 1 else f"{steps[0]}..{steps[-1]}"
-        response.success = True
-        response.message = (f"{len(paths)} paths of {counts} steps, predicted at {steps[-1] * STEP_SECONDS:g} s, "
-                            f"{prediction.euler_steps} Euler steps, direct")
-        frames = prediction.frames if request.return_frames else []
-        response.frames = [self._predicted_frame(frame, prediction.history_stamp_ns, steps[-1], prediction.frame_id)
-                           for frame in frames]
-        response.scores = [] if prediction.scores is None else prediction.scores.astype(np.float32).tolist()
-        response.history_stamp = ns_to_stamp(prediction.history_stamp_ns)
-        response.compute_ms = float(prediction.compute_ms)
-        self.latency.add((time.perf_counter() - started) * 1e3)
-        return response
-
-    def _on_plan_goal(self, goal) -> GoalResponse:
-        """One plan at a time: a goal while another is accepted is rejected (the client sees accepted=False)."""
-        with self._plan_slot:
-            if self._plan_busy:
-                self.counters["plans_rejected_busy"] += 1
-                self.get_logger().warning("rejected a plan goal: another plan is running (one at a time)")
-                return GoalResponse.REJECT
-            self._plan_busy = True
-        return GoalResponse.ACCEPT
-
-    def on_plan(self, goal_handle):
-        try:
-            return self._plan(goal_handle)
-        finally:
-            with self._plan_slot:
-                self._plan_busy = False
-
-    def _plan(self, goal_handle):
-        goal = goal_handle.request
-        result = PlanTrajectory.Result()
-        self.counters["requests"] += 1
-        started = time.perf_counter()
-
-        def between_iterations(iteration: int, best: float) -> None:
-            if goal_handle.is_cancel_requested:
-                raise PlanCanceled(f"canceled after {iteration} of {goal.iterations or 1} iterations")
-            if self.state_label != "active":
-                raise NwmError(f"node {self.state_label} during planning; aborted after {iteration} iterations")
-            goal_handle.publish_feedback(PlanTrajectory.Feedback(iteration=iteration, best_score=float(best)))
-
-        try:
-            self._ready_predictor()
-            goal_rgb = self._decode_goal(goal.goal_image)
-            if goal_rgb is None:
-                raise NwmError("goal_image is empty: planning needs a goal frame")
-            if goal.num_candidates > self.param("max_candidates"):
-                raise NwmError(f"num_candidates {goal.num_candidates} "
-                               f"exceeds max_candidates={self.param('max_candidates')}")
-            if goal.num_steps > self.param("max_steps"):
-                raise NwmError(f"num_steps {goal.num_steps} exceeds max_steps={self.param('max_steps')}")
-            if goal.iterations > self.param("max_iterations"):
-                raise NwmError(f"iterations {goal.iterations} exceeds max_iterations={self.param('max_iterations')}")
-            with self._compute:  # waits for a running prediction
-                if goal_handle.is_cancel_requested:
-                    raise PlanCanceled("canceled before planning started")
-                predictor = self._ready_predictor()
-                snapshot = predictor.snapshot()  # the scan's returns are placed in this history's newest frame
-                scan = self.scan_intake.check(snapshot)
-                plan = predictor.plan(goal_rgb, num_candidates=goal.num_candidates or None,
-                                      num_steps=goal.num_steps or None,
-                                      top_k=goal.top_k or None, iterations=goal.iterations or None,
-                                      euler_steps=self._euler_steps(predictor, goal.euler_steps),
-                                      on_iteration=between_iterations, velocity=self.odometry_twist,
-                                      motion_prior_weight=self.param("plan_motion_prior_weight"),
-                                      goal_score=self.param("goal_score"), obstacles=scan.obstacles,
-                                      clearance_m=scan.clearance_m, snapshot=snapshot)
-            if goal_handle.is_cancel_requested:
-                raise PlanCanceled("canceled during the final prediction")
-        except PlanCanceled as canceled:
-            self.counters["plans_canceled"] += 1
-            goal_handle.canceled()
-            result.success, result.message = False, str(canceled)
-            return result
-        except NwmError as error:
-            self.counters["requests_failed"] += 1
-            goal_handle.abort()
-            result.success, result.message = False, str(error)
-            return result
-        stamp = ns_to_stamp(plan.history_stamp_ns)
-        result.success, result.message = True, f"planned {len(plan.actions)} steps in {plan.compute_ms:.0f} ms"
-        result.message += self.scan_intake.report(scan, plan)
-        if plan.in_odometry_frame:
-            frame = self.odometry_frame
-        else:
-            frame = self.param("base_frame") or "base_link"
-            result.message += (f"; no odometry for the newest frame: the path is in '{frame}' "
-                               "(the robot at the history stamp), not the odometry frame")
-        result.path = poses_to_path(plan.poses, stamp, frame)
-        result.actions = array_to_action_sequence(plan.actions)
-        result.score = float(plan.score)
-        result.predicted_goal = self._predicted_frame(plan.predicted_goal, plan.history_stamp_ns, len(plan.actions),
-                                                      plan.frame_id)
-        publishers = (self.plan_publisher, self.image_publisher, self.image_info_publisher)
-        if self.state_label == "active" and None not in publishers:
-            publishers[0].publish(result.path)
-            publishers[1].publish(result.predicted_goal)
-            publishers[2].publish(predicted_camera_info(result.predicted_goal, predictor.fov_degrees))
-        self.latency.add((time.perf_counter() - started) * 1e3)
-        goal_handle.succeed()
-        return result
 
     # --- diagnostics -------------------------------------------------------------------------
     def diagnostics(self) -> DiagnosticStatus:

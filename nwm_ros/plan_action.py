@@ -1,0 +1,124 @@
+"""nwm_node's ~/plan_trajectory action: CEM toward a goal image, one plan at a time, cancelable between iterations.
+
+A mixin of `NwmNode`. A goal while another plan is accepted is rejected; an accepted plan waits for a running
+prediction (`_compute`), checks for cancellation and deactivation after every CEM iteration (feedback: the
+iteration and the best score), keeps clear of the scan's returns where a scan is subscribed, and publishes
+the path and the predicted goal frame on success.
+"""
+
+from __future__ import annotations
+
+import time
+
+from rclpy.action import ActionServer, CancelResponse, GoalResponse
+
+from nwm_core.errors import NwmError
+from nwm_msgs.action import PlanTrajectory
+from nwm_ros.conversions import array_to_action_sequence, ns_to_stamp, poses_to_path, predicted_camera_info
+
+
+class PlanCanceled(Exception):
+    """Raised between CEM iterations when the plan's goal is being canceled or the node deactivated."""
+
+
+class PlanAction:
+    def _plan_server(self, name: str) -> ActionServer:
+        """The action at `name`; a name rcl refuses leaves it at ~/plan_trajectory and fails configure."""
+        try:
+            return ActionServer(self, PlanTrajectory, name, execute_callback=self.on_plan,
+                                goal_callback=self._on_plan_goal, cancel_callback=lambda _: CancelResponse.ACCEPT,
+                                callback_group=self.action_group)
+        except ValueError as error:  # rclpy's "invalid topic name"
+            self.startup_problems["plan_action_name"] = f"plan_action_name: {error}"
+            return self._plan_server("~/plan_trajectory")
+
+    def _on_plan_goal(self, goal) -> GoalResponse:
+        """One plan at a time: a goal while another is accepted is rejected (the client sees accepted=False)."""
+        with self._plan_slot:
+            if self._plan_busy:
+                self.counters["plans_rejected_busy"] += 1
+                self.get_logger().warning("rejected a plan goal: another plan is running (one at a time)")
+                return GoalResponse.REJECT
+            self._plan_busy = True
+        return GoalResponse.ACCEPT
+
+    def on_plan(self, goal_handle):
+        try:
+            return self._plan(goal_handle)
+        finally:
+            with self._plan_slot:
+                self._plan_busy = False
+
+    def _plan(self, goal_handle):
+        goal = goal_handle.request
+        result = PlanTrajectory.Result()
+        self.counters["requests"] += 1
+        started = time.perf_counter()
+
+        def between_iterations(iteration: int, best: float) -> None:
+            if goal_handle.is_cancel_requested:
+                raise PlanCanceled(f"canceled after {iteration} of {goal.iterations or 1} iterations")
+            if self.state_label != "active":
+                raise NwmError(f"node {self.state_label} during planning; aborted after {iteration} iterations")
+            goal_handle.publish_feedback(PlanTrajectory.Feedback(iteration=iteration, best_score=float(best)))
+
+        try:
+            self._ready_predictor()
+            goal_rgb = self._decode_goal(goal.goal_image)
+            if goal_rgb is None:
+                raise NwmError("goal_image is empty: planning needs a goal frame")
+            if goal.num_candidates > self.param("max_candidates"):
+                raise NwmError(f"num_candidates {goal.num_candidates} "
+                               f"exceeds max_candidates={self.param('max_candidates')}")
+            if goal.num_steps > self.param("max_steps"):
+                raise NwmError(f"num_steps {goal.num_steps} exceeds max_steps={self.param('max_steps')}")
+            if goal.iterations > self.param("max_iterations"):
+                raise NwmError(f"iterations {goal.iterations} exceeds max_iterations={self.param('max_iterations')}")
+            with self._compute:  # waits for a running prediction
+                if goal_handle.is_cancel_requested:
+                    raise PlanCanceled("canceled before planning started")
+                predictor = self._ready_predictor()
+                snapshot = predictor.snapshot()  # the scan's returns are placed in this history's newest frame
+                scan = self.scan_intake.check(snapshot)
+                plan = predictor.plan(goal_rgb, num_candidates=goal.num_candidates or None,
+                                      num_steps=goal.num_steps or None,
+                                      top_k=goal.top_k or None, iterations=goal.iterations or None,
+                                      euler_steps=self._euler_steps(predictor, goal.euler_steps),
+                                      on_iteration=between_iterations, velocity=self.odometry_twist,
+                                      motion_prior_weight=self.param("plan_motion_prior_weight"),
+                                      goal_score=self.param("goal_score"), obstacles=scan.obstacles,
+                                      clearance_m=scan.clearance_m, snapshot=snapshot)
+            if goal_handle.is_cancel_requested:
+                raise PlanCanceled("canceled during the final prediction")
+        except PlanCanceled as canceled:
+            self.counters["plans_canceled"] += 1
+            goal_handle.canceled()
+            result.success, result.message = False, str(canceled)
+            return result
+        except NwmError as error:
+            self.counters["requests_failed"] += 1
+            goal_handle.abort()
+            result.success, result.message = False, str(error)
+            return result
+        stamp = ns_to_stamp(plan.history_stamp_ns)
+        result.success, result.message = True, f"planned {len(plan.actions)} steps in {plan.compute_ms:.0f} ms"
+        result.message += self.scan_intake.report(scan, plan)
+        if plan.in_odometry_frame:
+            frame = self.odometry_frame
+        else:
+            frame = self.param("base_frame") or "base_link"
+            result.message += (f"; no odometry for the newest frame: the path is in '{frame}' "
+                               "(the robot at the history stamp), not the odometry frame")
+        result.path = poses_to_path(plan.poses, stamp, frame)
+        result.actions = array_to_action_sequence(plan.actions)
+        result.score = float(plan.score)
+        result.predicted_goal = self._predicted_frame(plan.predicted_goal, plan.history_stamp_ns, len(plan.actions),
+                                                      plan.frame_id)
+        publishers = (self.plan_publisher, self.image_publisher, self.image_info_publisher)
+        if self.state_label == "active" and None not in publishers:
+            publishers[0].publish(result.path)
+            publishers[1].publish(result.predicted_goal)
+            publishers[2].publish(predicted_camera_info(result.predicted_goal, predictor.fov_degrees))
+        self.latency.add((time.perf_counter() - started) * 1e3)
+        goal_handle.succeed()
+        return result
