@@ -15,7 +15,7 @@
     # read at configure: may be set only while the node is unconfigured
     history_frames: 0         # 0 = the checkpoint's serving default
     dtype: "auto"             # auto (bfloat16 on AMX / AVX512-BF16 CPUs and bf16 GPUs, else float32), float32, bfloat16
-    compile_candidates: [120, 32, 1]  # counts compiled in the background (the planner's first); [0] = never
+    compile_candidates: [120]  # counts compiled in the background (the planner's first); [0] = never
     scan_topic: ""            # sensor_msgs/LaserScan whose returns plans keep clear of (e.g. scan); empty = off
     # apply at once when set at run time (ros2 param set /nwm_node <name> <value>)
     sample_rate_hz: 4.0       # rate at which camera frames enter the history (the model's 4 Hz)

@@ -86,8 +86,8 @@ def run(args: argparse.Namespace) -> int:
     retain_freed_memory()  # as nwm_node's own process does (executor.run_node)
     context = Context()
     rclpy.init(context=context, domain_id=args.domain_id)
-    # the node compiles what the demo asks for: the planner's candidates, its predict_futures batch, the plan's last 1
-    compiled = [0] if args.eager else list(dict.fromkeys([PLANNER_CANDIDATES, args.candidates, 1]))
+    # the node compiles what the demo asks for: the planner's candidates and its predict_futures batch
+    compiled = [0] if args.eager else list(dict.fromkeys([PLANNER_CANDIDATES, args.candidates]))
     node = NwmNode(context=context, parameter_overrides=[Parameter("checkpoint", value=args.checkpoint),
                                                          Parameter("compile_candidates", value=compiled)])
     client = rclpy.create_node("nwm_demo_client", context=context)
@@ -100,6 +100,9 @@ def run(args: argparse.Namespace) -> int:
         if node.trigger_configure() != TransitionCallbackReturn.SUCCESS:
             raise NwmError("nwm_node failed to configure; see the error above")
         node.trigger_activate()
+        background = node.predictor.background_compile
+        if background is not None and not background.wait(background.counts, 300.0):  # time steady serving
+            print(f"nwm demo: still compiling after 300 s ({background.describe()}); timing eager requests")
         print(f"nwm demo: node up with {node.predictor.describe()}")
 
         player = BagPlayer(client, args.bag, args.rate, {BAG_IMAGE_TOPIC: "/image/compressed"})

@@ -49,10 +49,12 @@ from nwm_ros.scan_intake import ScanIntake
 from nwm_ros.services import PredictionServices
 from nwm_ros.shutdown import end_process
 
-# by gain: the planner's candidates (the count activation waits for), a score_paths batch, a plan's one final
-# prediction (eager it costs ~10 ms more of a plan's ~1 s: not worth a wait)
+# The planner's candidates (and the demo's batch) alone by default: compiled, they are 1.2-1.3x faster, while a
+# score_paths batch of 32 gains about 1.1x and a plan's final 1-candidate prediction ~10 ms. A compile running
+# beside requests also holds the GIL for seconds at times (requests then stall), so none runs after activation
+# unless asked for.
 PLANNER_CANDIDATES = PlanConfig().candidates
-COMPILE_DEFAULT = (PLANNER_CANDIDATES, 32, 1)
+COMPILE_DEFAULT = (PLANNER_CANDIDATES,)
 IMAGE_TOPIC_TYPES = ("raw", "compressed", "both")
 ZERO_STAMP_POLICIES = ("reject", "receive_time")
 # Best effort takes both best-effort and reliable publishers (a reliable subscription refuses the former).
@@ -75,8 +77,9 @@ PARAMETERS = {
     "compile_candidates": (list(COMPILE_DEFAULT), ParameterDescriptor(description=(
         "candidate counts whose query path is compiled (inductor, 1.2-1.3x faster in bfloat16) on a background "
         "thread after configure, in this order; other counts, and these until compiled, run eagerly. Default: "
-        "the planner's 120, a score_paths batch of 32, a plan's final 1. [0] = never; set while unconfigured "
-        "(read at configure)"))),
+        "the planner's 120 (activation waits for it). A compile still running while requests are served can "
+        "stall them for seconds at times (it holds the GIL). [0] = never; set while unconfigured (read at "
+        "configure)"))),
     "compile_wait_s": (60.0, float_range("activation waits up to this long for the planner's 120 candidates to be "
                                          "compiled (where listed), so the first plan runs as fast as later ones; "
                                          "0 = activate at once and serve eagerly until compiled", 0.0, 3600.0)),
