@@ -12,9 +12,13 @@ or re-scan the stored products), so it costs at most one rebuild and equals one.
 `fork(n)` makes a batch-n cache whose tensors are stride-0 views of a batch-1 cache: no
 copy until a candidate appends its own frame, after which that layer's window is
 materialised per candidate.
+The cache also carries the history's camera: `fov_degrees`, (B,) degrees or None for the model's
+configured one, which every warp of a query reads (`WorldModel.query_anchor`, `origin`, `hide_unseen`).
 """
 
 from __future__ import annotations
+
+import copy
 
 import torch
 
@@ -51,18 +55,43 @@ def _expand(t: torch.Tensor, n: int) -> torch.Tensor:
     return t.expand(n, *t.shape[1:])
 
 
+def check_fov(fov_degrees, batch: int) -> torch.Tensor | None:
+    """`fov_degrees` as a float32 (batch,) or (1,) tensor of degrees in (0, 180), or None; a RequestError otherwise.
+
+    A field of view that is NaN, out of range or of another batch would warp every query wrongly without a sound.
+    """
+    if fov_degrees is None:
+        return None
+    fov = torch.as_tensor(fov_degrees, dtype=torch.float32)
+    if fov.ndim != 1 or fov.shape[0] not in (1, batch):
+        raise RequestError(f"fov_degrees must have shape ({batch},) or (1,), got {tuple(fov.shape)}")
+    if not (torch.isfinite(fov) & (fov > 0) & (fov < 180)).all():
+        raise RequestError(f"fov_degrees must be finite degrees in (0, 180), got {fov.tolist()}")
+    return fov
+
+
 class HistoryCache:
-    def __init__(self, model, last: torch.Tensor, anchor: torch.Tensor, products: list, states: list | None = None):
+    def __init__(self, model, last: torch.Tensor, anchor: torch.Tensor, products: list, states: list | None = None,
+                 fov_degrees: torch.Tensor | None = None):
         self.model = model
+        self.fov_degrees = check_fov(fov_degrees, anchor.shape[0])  # (B,) or (1,) degrees; None: the model's
         self.last = last  # (B, C, G, G): the last frame's latent, which `model.origin` turns per action
         self.anchor = anchor  # (B, P, D): embedding of the last frame, added to every target token
         self.products = products  # per block: [per mixer: dict of per-frame tensors, or None]
         self.states = states if states is not None else _map_mixers(model, products, lambda m, p: m.state(p))
 
     @classmethod
-    def build(cls, model, history: torch.Tensor) -> HistoryCache:
+    def build(cls, model, history: torch.Tensor, fov_degrees: torch.Tensor | None = None) -> HistoryCache:
         last = history[:, -1].clone()  # its own storage: the cache must not pin the whole window
-        return cls(model, last, model.anchor_tokens(last), _products(model, history))
+        fov = None if fov_degrees is None else torch.as_tensor(fov_degrees).to(last.device)
+        return cls(model, last, model.anchor_tokens(last), _products(model, history), fov_degrees=fov)
+
+    def with_fov(self, fov_degrees: torch.Tensor | None) -> HistoryCache:
+        """A shallow copy whose queries warp by another camera's field of view (B,) or (1,); None: the model's."""
+        other = copy.copy(self)
+        fov = None if fov_degrees is None else torch.as_tensor(fov_degrees).to(self.last.device)
+        other.fov_degrees = check_fov(fov, self.batch)
+        return other
 
     @property
     def batch(self) -> int:
@@ -105,7 +134,7 @@ class HistoryCache:
             return _map(lambda t: _expand(t, n), tree)
 
         return HistoryCache(self.model, _expand(self.last, n), _expand(self.anchor, n), expand(self.products),
-                            expand(self.states))
+                            expand(self.states), self.fov_degrees)
 
     def nbytes(self) -> int:
         """Bytes that queries read: the last latent, the anchor and every layer's state.

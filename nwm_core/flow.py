@@ -5,7 +5,8 @@
 Sampling integrates from t = 1 (noise) to t = 0 (data): z <- z - dt v(z, t). z0 is the target
 latent less `model.origin` (0, or the last latent turned by the action), which the sampler adds
 back to what it integrated. The history
-cache is an argument: nothing history-related is built inside the loop. A rollout chains
+cache is an argument: nothing history-related is built inside the loop, and it carries the history's
+camera (`HistoryCache.fov_degrees`), which every warp of the sample reads. A rollout chains
 samples of one step each, feeding every predicted latent back into the cache.
 `hide_unseen` (a serving choice, `trained_model.SERVING_DEFAULTS`) sets the columns the
 action's turn brings into view to the latents' mean (`WorldModel.hide_unseen`).
@@ -36,6 +37,7 @@ def flow_matching_loss(
     unseen_weight: float = 1.0,
     balance_turns: bool = False,
     t1_share: float = 0.0,
+    fov_degrees: torch.Tensor | None = None,
 ) -> torch.Tensor:
     """Mean velocity error on z0 (B, C, G, G) given history (B, H, C, G, G), action (B, 3), horizon (B,).
 
@@ -48,29 +50,31 @@ def flow_matching_loss(
     seen columns count as much as a straight sample's whole view.
     `t1_share` of the samples (each drawn with that chance) are taken at t = 1, pure noise: the only time a
     one-step Euler sampler ever asks about, where the velocity error is the error of the served latent itself.
+    `fov_degrees` (B,): each sample's camera after the representation's crop (None: the model's configured one).
     """
-    z0 = z0 - model.origin(history[:, -1], action)
+    z0 = z0 - model.origin(history[:, -1], action, fov_degrees)
     noise = torch.randn(z0.shape, generator=generator, device=z0.device, dtype=z0.dtype)
     t = torch.rand(z0.shape[0], generator=generator, device=z0.device, dtype=z0.dtype)
     if t1_share > 0:  # drawn only then, so a run without it keeps its noise stream
         at_noise = torch.rand(z0.shape[0], generator=generator, device=z0.device) < t1_share
         t = torch.where(at_noise, torch.ones_like(t), t)
     z_t = (1 - t[:, None, None, None]) * z0 + t[:, None, None, None] * noise
-    cache = model.build_cache(history)
+    cache = model.build_cache(history, fov_degrees)
     if repa_target is None:
         v = model.velocity(z_t, t, action, horizon, cache)
-        return _velocity_error(model, v, noise - z0, action, unseen_weight, balance_turns)
+        return _velocity_error(model, v, noise - z0, action, unseen_weight, balance_turns, cache.fov_degrees)
     v, projection = model.velocity(z_t, t, action, horizon, cache, return_repa=True)
     alignment = 1 - F.cosine_similarity(projection, repa_target, dim=1).mean()
-    return _velocity_error(model, v, noise - z0, action, unseen_weight, balance_turns) + repa_weight * alignment
+    return (_velocity_error(model, v, noise - z0, action, unseen_weight, balance_turns, cache.fov_degrees)
+            + repa_weight * alignment)
 
 
 def _velocity_error(model, v: torch.Tensor, target: torch.Tensor, action: torch.Tensor, unseen_weight: float,
-                    balance_turns: bool):
+                    balance_turns: bool, fov_degrees: torch.Tensor | None = None):
     """Mean squared error over (B, C, G, G); a column weighs 1 where seen before the turn, `unseen_weight` where new."""
     if unseen_weight == 1.0:
         return F.mse_loss(v, target)
-    seen = seen_fraction(action[:, 2], model.cfg.grid, model.cfg.fov_degrees).to(v.dtype)  # (B, G)
+    seen = seen_fraction(action[:, 2], model.cfg.grid, model.camera_fov(fov_degrees)).to(v.dtype)  # (B, G)
     weight = (seen + unseen_weight * (1 - seen))[:, None, None, :]  # (B, 1, 1, G)
     error = (v - target).square() * weight
     if balance_turns:  # each sample's weighted mean, then the batch's
@@ -107,8 +111,8 @@ def sample(
             raise Interrupted(f"stopped after {i} of {steps} Euler steps: shutting down")
         t = torch.full((n,), 1.0 - i * dt, device=action.device)
         x = x - dt * model.velocity(x, t, action, horizon, cache)
-    x = x + model.origin(cache.last, action)
-    return model.hide_unseen(x, action[:, 2]) if hide_unseen else x
+    x = x + model.origin(cache.last, action, cache.fov_degrees)
+    return model.hide_unseen(x, action[:, 2], cache.fov_degrees) if hide_unseen else x
 
 
 @torch.no_grad()
@@ -136,4 +140,4 @@ def rollout(
         latent = sample(model, rows, step_actions[:, k], horizon, euler_steps, generator, shared_noise, stop=stop)
         if k + 1 < steps:  # the last prediction is the endpoint; nothing reads past it
             rows.append(latent)
-    return model.hide_unseen(latent, step_actions[..., 2].sum(1)) if hide_unseen else latent
+    return model.hide_unseen(latent, step_actions[..., 2].sum(1), rows.fov_degrees) if hide_unseen else latent

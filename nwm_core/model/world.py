@@ -20,6 +20,11 @@ warped by the whole action (`ops.warp.pose_warp_matrix`) and enters through its 
 each token sees where its content would come from if it were that far away, and the network picks
 per token. The projections start at zero: a model grown from one without them starts as it was.
 
+The camera's horizontal field of view places every warp and unseen column: `ModelConfig.fov_degrees` unless
+the cache was built with a (B,) field of view per history (`build_cache(history, fov_degrees)`), each
+history's own camera after the representation's centre crop; a model trained on one camera then warps
+another camera's frames by that camera's columns.
+
 The context stream sees no action, horizon or flow time, so everything computed from the
 history is reused by all candidates, Euler steps and horizons. It never mixes frames
 either: each frame's per-layer products depend on that frame alone, so sliding the window
@@ -33,7 +38,7 @@ from __future__ import annotations
 import torch
 from torch import nn
 
-from nwm_core.cache import HistoryCache
+from nwm_core.cache import HistoryCache, check_fov
 from nwm_core.errors import RequestError
 from nwm_core.model.blocks import AdaBlock, ContextBlock, DDTHead, target_block
 from nwm_core.model.config import ModelConfig
@@ -117,31 +122,37 @@ class WorldModel(nn.Module):
         """The last frame's embedding (B, P, D), as the cache keeps it: no action yet."""
         return self.anchor(self.as_tokens(last))
 
-    def query_anchor(self, anchor: torch.Tensor, action: torch.Tensor) -> torch.Tensor:
-        """The anchor each of the N candidates reads: (B, P, D) -> (B or N, P, D)."""
+    def camera_fov(self, fov_degrees: torch.Tensor | None) -> float | torch.Tensor:
+        """The field of view the warps use: the (B,) one given, else the configured camera's."""
+        return self.cfg.fov_degrees if fov_degrees is None else fov_degrees
+
+    def query_anchor(self, anchor: torch.Tensor, action: torch.Tensor,
+                     fov_degrees: torch.Tensor | None = None) -> torch.Tensor:
+        """The anchor each of the N candidates reads: (B, P, D) -> (B or N, P, D); fov (B,) or None."""
         if self.unseen is None:
             return anchor
-        grid = self.cfg.grid
-        matrix = yaw_warp_matrix(action[:, 2], grid, self.cfg.fov_degrees)  # (N, G, G)
+        grid, fov = self.cfg.grid, self.camera_fov(fov_degrees)
+        matrix = yaw_warp_matrix(action[:, 2], grid, fov)  # (N, G, G)
         seen = matrix.sum(-1)[:, None, :].expand(-1, grid, -1).flatten(1)  # (N, P): 1 where the old view reaches
         turned = yaw_warp(anchor, matrix, grid) + (1 - seen)[..., None].to(anchor.dtype) * self.unseen
         for range_m, project in zip(self.cfg.anchor_ranges, self.range_anchors):
-            moved = pose_warp_matrix(action, grid, self.cfg.fov_degrees, range_m)  # (N, G, G)
+            moved = pose_warp_matrix(action, grid, fov, range_m)  # (N, G, G)
             turned = turned + project(yaw_warp(anchor, moved, grid))
         return turned
 
-    def origin(self, last: torch.Tensor, action: torch.Tensor) -> torch.Tensor:
-        """What the flow's samples are offsets from, for last latents (B, C, G, G) and N actions.
+    def origin(self, last: torch.Tensor, action: torch.Tensor, fov_degrees: torch.Tensor | None = None) -> torch.Tensor:
+        """What the flow's samples are offsets from, for last latents (B, C, G, G) and N actions (fov (B,) or None).
 
         0 for `prediction="latent"`; the last latent turned by each action's dtheta, (N, C, G, G),
         for "warp_residual". `flow` subtracts it from training targets and adds it to samples.
         """
         if self.cfg.prediction == "latent":
             return torch.zeros((), dtype=last.dtype, device=last.device)
-        matrix = yaw_warp_matrix(action[:, 2], self.cfg.grid, self.cfg.fov_degrees)
+        matrix = yaw_warp_matrix(action[:, 2], self.cfg.grid, self.camera_fov(fov_degrees))
         return yaw_warp_latent(last, matrix)
 
-    def hide_unseen(self, latent: torch.Tensor, dtheta: torch.Tensor) -> torch.Tensor:
+    def hide_unseen(self, latent: torch.Tensor, dtheta: torch.Tensor,
+                    fov_degrees: torch.Tensor | None = None) -> torch.Tensor:
         """Predicted latents (N, C, G, G) with the columns a turn by dtheta (N,) brings into view set to 0, the
         latents' mean (boundary columns scaled by how much of them was seen).
 
@@ -149,14 +160,17 @@ class WorldModel(nn.Module):
         like the familiar view: next to the mirrored turn's truth, whose new columns are familiar content, it
         reads as the wrong turn (docs/results/ablations/ceiling.md). The mean is equally far from every truth.
         """
-        seen = seen_fraction(dtheta, self.cfg.grid, self.cfg.fov_degrees)  # (N, G)
+        seen = seen_fraction(dtheta, self.cfg.grid, self.camera_fov(fov_degrees))  # (N, G)
         return latent * seen[:, None, None, :].to(latent.dtype)
 
-    def build_cache(self, history: torch.Tensor) -> HistoryCache:
-        """Everything the target stream needs from `history` (B, H, C, G, G). Takes no a, tau or t."""
+    def build_cache(self, history: torch.Tensor, fov_degrees: torch.Tensor | None = None) -> HistoryCache:
+        """Everything the target stream needs from `history` (B, H, C, G, G). Takes no a, tau or t.
+
+        `fov_degrees` (B,) or (1,): the horizontal field of view each history's frames see across (None: the
+        configured camera's); it travels with the cache, as the history's camera does."""
         self.check_latents(history, 5, "history")
         self.cache_builds += 1
-        return HistoryCache.build(self, history)
+        return HistoryCache.build(self, history, fov_degrees)
 
     # -- queries ---------------------------------------------------------------------------
 
@@ -164,21 +178,25 @@ class WorldModel(nn.Module):
         """v(x_t | history, a, tau, t) for N queries; a cache of batch 1 broadcasts over N."""
         self._check_query(x_t, t, action, horizon, cache.batch)
         forward = self.compiled_queries or self._forward
-        return forward(x_t, t, action, horizon, cache.anchor, states=cache.states, return_repa=return_repa)
+        return forward(x_t, t, action, horizon, cache.anchor, states=cache.states, return_repa=return_repa,
+                       fov_degrees=cache.fov_degrees)
 
-    def velocity_uncached(self, x_t, t, action, horizon, history, return_repa: bool = False):
+    def velocity_uncached(self, x_t, t, action, horizon, history, return_repa: bool = False,
+                          fov_degrees: torch.Tensor | None = None):
         """The same function with the history recomputed inside every layer (the cache's reference)."""
         self.check_latents(history, 5, "history")
         self._check_query(x_t, t, action, horizon, history.shape[0])
         anchor = self.anchor_tokens(history[:, -1])
-        return self._forward(x_t, t, action, horizon, anchor, ctx=self.context(history), return_repa=return_repa)
+        fov_degrees = check_fov(fov_degrees, history.shape[0])
+        return self._forward(x_t, t, action, horizon, anchor, ctx=self.context(history), return_repa=return_repa,
+                             fov_degrees=fov_degrees)
 
-    def _forward(self, x_t, t, action, horizon, anchor, ctx=None, states=None, return_repa=False):
+    def _forward(self, x_t, t, action, horizon, anchor, ctx=None, states=None, return_repa=False, fov_degrees=None):
         if return_repa and self.repa is None:
             raise ValueError("return_repa needs a model built with ModelConfig.repa_dim > 0")
         x_tokens = self.as_tokens(x_t)
         c = self.cond(action, horizon, t)
-        x = self.embed(x_tokens) + self.pos + self.query_anchor(anchor, action)
+        x = self.embed(x_tokens) + self.pos + self.query_anchor(anchor, action, fov_degrees)
         repa = None
         for i, block in enumerate(self.blocks):
             x = block(x, c[:, None], ctx=ctx, states=None if states is None else states[i])

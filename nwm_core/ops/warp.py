@@ -9,6 +9,10 @@ the camera) read nothing. As a matrix A (N, G, G): new[c'] = sum_c A[c', c] old[
 row's sum is how much of that column was seen before (1 inside, 0 where the view is new).
 `pose_warp_matrix` adds the move (dx, dy) for points at one assumed range; the model's anchor is the
 turn alone (the move's effect, measured: docs/results/ablations/pose_warp.md).
+
+The field of view is the camera's own: a float serves every row (a model's configured camera), a
+tensor (N,) or (1,) gives each row its own (each history came from its own camera). The float
+path is the one every checkpoint was trained and measured with, kept exactly as it was.
 """
 
 from __future__ import annotations
@@ -18,14 +22,20 @@ import math
 import torch
 
 
-def _bearings(grid: int, fov_degrees: float) -> tuple[float, torch.Tensor, torch.Tensor]:
-    """(focal, column centres (G,), the bearing each column looks along (G,)) of a G-column pinhole view."""
-    focal = (grid / 2) / math.tan(math.radians(fov_degrees) / 2)
+def _bearings(grid: int, fov_degrees: float | torch.Tensor) -> tuple[float | torch.Tensor, torch.Tensor, torch.Tensor]:
+    """(focal, column centres (G,), the bearing each column looks along (1, G)) of a G-column pinhole view;
+    with per-row fields of view (N,), focal is (N, 1) and the bearings (N, G)."""
     centres = torch.arange(grid, dtype=torch.float32) + 0.5
-    return focal, centres, torch.atan((grid / 2 - centres) / focal)
+    if isinstance(fov_degrees, torch.Tensor):
+        fov = fov_degrees.float().reshape(-1, 1)  # (N, 1)
+        focal = (grid / 2) / torch.tan(torch.deg2rad(fov) / 2)
+        return focal, centres.to(fov.device), torch.atan((grid / 2 - centres.to(fov.device)) / focal)
+    focal = (grid / 2) / math.tan(math.radians(fov_degrees) / 2)
+    return focal, centres, torch.atan((grid / 2 - centres) / focal)[None, :]
 
 
-def _resample(source: torch.Tensor, in_front: torch.Tensor, focal: float, centres: torch.Tensor) -> torch.Tensor:
+def _resample(source: torch.Tensor, in_front: torch.Tensor, focal: float | torch.Tensor,
+              centres: torch.Tensor) -> torch.Tensor:
     """Old bearings (N, G') read by the new columns -> (N, G', G) hat-interpolation weights over old columns."""
     grid = len(centres)
     x = grid / 2 - focal * torch.tan(source.clamp(-1.5, 1.5))  # (N, G') old column position
@@ -33,14 +43,15 @@ def _resample(source: torch.Tensor, in_front: torch.Tensor, focal: float, centre
     return weights * in_front[..., None]
 
 
-def yaw_warp_matrix(dtheta: torch.Tensor, grid: int, fov_degrees: float) -> torch.Tensor:
+def yaw_warp_matrix(dtheta: torch.Tensor, grid: int, fov_degrees: float | torch.Tensor) -> torch.Tensor:
     """(N,) turns in radians -> (N, G, G) column-resampling matrices (rows: new columns)."""
     focal, centres, bearing = _bearings(grid, fov_degrees)
-    source = bearing.to(dtheta.device)[None, :] + dtheta.float()[:, None]  # (N, G): old bearing of each new column
+    source = bearing.to(dtheta.device) + dtheta.float()[:, None]  # (N, G): old bearing of each new column
     return _resample(source, source.abs() < math.pi / 2, focal, centres)
 
 
-def pose_warp_matrix(actions: torch.Tensor, grid: int, fov_degrees: float, range_m: float) -> torch.Tensor:
+def pose_warp_matrix(actions: torch.Tensor, grid: int, fov_degrees: float | torch.Tensor,
+                     range_m: float) -> torch.Tensor:
     """(N, 3) actions (dx, dy, dtheta) -> (N, G, G): the yaw warp with the move, every point `range_m` away.
 
     New column c' sees the point `range_m` along its ray from the new pose; it reads the old column at
@@ -50,18 +61,18 @@ def pose_warp_matrix(actions: torch.Tensor, grid: int, fov_degrees: float, range
     """
     focal, centres, bearing = _bearings(grid, fov_degrees)
     dx, dy, dtheta = actions.float().unbind(-1)  # (N,) each
-    ray = bearing.to(actions.device)[None, :] + dtheta[:, None]  # (N, G): new column's direction, old frame
+    ray = bearing.to(actions.device) + dtheta[:, None]  # (N, G): new column's direction, old frame
     px, py = dx[:, None] + range_m * torch.cos(ray), dy[:, None] + range_m * torch.sin(ray)  # the point seen
     return _resample(torch.atan2(py, px), px > 0, focal, centres)
 
 
-def seen_fraction(dtheta: torch.Tensor, grid: int, fov_degrees: float) -> torch.Tensor:
+def seen_fraction(dtheta: torch.Tensor, grid: int, fov_degrees: float | torch.Tensor) -> torch.Tensor:
     """(N,) turns -> (N, G) in [0, 1]: how much of each column of the turned view the old view showed
     (the warp matrix's row sums)."""
     return yaw_warp_matrix(dtheta, grid, fov_degrees).sum(-1)
 
 
-def seen_columns(dtheta: torch.Tensor, grid: int, fov_degrees: float) -> torch.Tensor:
+def seen_columns(dtheta: torch.Tensor, grid: int, fov_degrees: float | torch.Tensor) -> torch.Tensor:
     """(N,) turns -> (N, G) bool: the columns of each turned view that the old view showed (more than half of)."""
     return seen_fraction(dtheta, grid, fov_degrees) > 0.5
 

@@ -37,30 +37,34 @@ class CompiledQueries:
         self.compiled = torch.compile(self.eager, dynamic=False)
         self.seconds: dict[tuple, float] = {}  # warmed signature -> its compile seconds
 
-    def warm(self, x_t, t, action, horizon, anchor, states) -> float:
-        """Compile for these inputs' signature (once); returns the seconds it took (0 when already warm)."""
-        queries = _contiguous(x_t, t, action, horizon)
-        key = signature(*queries, anchor, states)
-        return 0.0 if key in self.seconds else self._compile(key, queries, anchor, states)
+    def warm(self, x_t, t, action, horizon, anchor, states, fov_degrees=None) -> float:
+        """Compile for these inputs' signature (once); returns the seconds it took (0 when already warm).
 
-    def _compile(self, key: tuple, queries: list, anchor, states) -> float:
+        A camera's field of view (`fov_degrees`, None or a (B,) tensor) is part of the signature: a stream with
+        a camera of its own is warmed with it."""
+        queries = _contiguous(x_t, t, action, horizon)
+        key = signature(*queries, anchor, states, fov_degrees)
+        return 0.0 if key in self.seconds else self._compile(key, queries, anchor, states, fov_degrees)
+
+    def _compile(self, key: tuple, queries: list, anchor, states, fov_degrees) -> float:
         started = time.perf_counter()
         with inductor_config.patch(freezing=True):  # options={"freezing": True} did not freeze (torch 2.13)
-            self.compiled(*queries, anchor, states=states)
+            self.compiled(*queries, anchor, states=states, fov_degrees=fov_degrees)
         self.seconds[key] = time.perf_counter() - started
         return self.seconds[key]
 
-    def __call__(self, x_t, t, action, horizon, anchor, states, return_repa=False):
+    def __call__(self, x_t, t, action, horizon, anchor, states, return_repa=False, fov_degrees=None):
         if return_repa:  # training's path: never compiled
-            return self.eager(x_t, t, action, horizon, anchor, states=states, return_repa=True)
+            return self.eager(x_t, t, action, horizon, anchor, states=states, return_repa=True,
+                              fov_degrees=fov_degrees)
         queries = _contiguous(x_t, t, action, horizon)
-        key = signature(*queries, anchor, states)
+        key = signature(*queries, anchor, states, fov_degrees)
         if key not in self.seconds and self.on_demand:
-            self._compile(key, queries, anchor, states)
+            self._compile(key, queries, anchor, states, fov_degrees)
         if key not in self.seconds:
-            return self.eager(x_t, t, action, horizon, anchor, states=states)
+            return self.eager(x_t, t, action, horizon, anchor, states=states, fov_degrees=fov_degrees)
         with torch.compiler.set_stance("eager_on_recompile"):  # should a guard still fail: eager, no compile
-            return self.compiled(*queries, anchor, states=states)
+            return self.compiled(*queries, anchor, states=states, fov_degrees=fov_degrees)
 
 
 def _contiguous(*queries: torch.Tensor) -> list[torch.Tensor]:

@@ -52,7 +52,8 @@ def test_history_action_horizon_and_time_each_matter(model):
 
 
 def test_build_cache_takes_only_history():
-    assert list(inspect.signature(WorldModel.build_cache).parameters) == ["self", "history"]
+    """The history and the camera that took it; never an action, a horizon or a flow time."""
+    assert list(inspect.signature(WorldModel.build_cache).parameters) == ["self", "history", "fov_degrees"]
 
 
 @torch.no_grad()
