@@ -6,11 +6,17 @@ sidecar, sha256-verified); the sidecar's config is
 
     {"kind": "nwm-world-model", "model": ModelConfig.to_dict(), "representation": "ae",
      "serving": {"history_frames": 8, "euler_steps": 8, "action_prior": "go_stanford", "hide_unseen": false},
-     "training": {...recipe, data, wall time...}}
+     "training": {...recipe, data, wall time...},
+     "cameras": {"synthetic": [73.7398], "go2": [101.5], ...}}
+
+`cameras` records, per training dataset, the fields of view across the latents its samples were warped by
+(the camera model, `HistoryCache.fov_degrees`); checkpoints from before it have none, and were trained with
+`ModelConfig.fov_degrees` for every dataset.
 """
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass, field, replace
 from pathlib import Path
 
@@ -37,9 +43,11 @@ class TrainedModel:
     serving: dict = field(default_factory=lambda: dict(SERVING_DEFAULTS))
     training: dict = field(default_factory=dict)
     source: str = ""
+    cameras: dict[str, list[float]] = field(default_factory=dict)  # dataset -> fields of view trained on (degrees)
 
     def __post_init__(self) -> None:
         self.serving = {**SERVING_DEFAULTS, **self.serving}  # a setting the checkpoint predates keeps its default
+        self.cameras = check_cameras(self.cameras)
 
     def in_dtype(self, dtype: str) -> TrainedModel:
         """This model for inference in 'float32', 'bfloat16' or 'auto' (`model.precision.resolve_dtype`);
@@ -49,8 +57,22 @@ class TrainedModel:
 
     def save(self, path: str | Path) -> Path:
         config = {"kind": KIND, "model": self.model.cfg.to_dict(), "representation": self.representation_name,
-                  "serving": self.serving, "training": self.training}
+                  "serving": self.serving, "training": self.training, "cameras": self.cameras}
         return save_checkpoint(path, self.model, config)
+
+
+def check_cameras(cameras: object) -> dict[str, list[float]]:
+    """`cameras` as {dataset: [degrees, ...]}, each in (0, 180); a CheckpointError names what is wrong."""
+    if not isinstance(cameras, dict):
+        raise CheckpointError(f"cameras must map datasets to fields of view, got {type(cameras).__name__}")
+    checked = {}
+    for name, values in cameras.items():
+        if not isinstance(values, list) or not values or not all(
+                isinstance(v, (int, float)) and not isinstance(v, bool) and math.isfinite(v) and 0 < v < 180
+                for v in values):
+            raise CheckpointError(f"cameras[{name!r}] = {values!r}: need a list of degrees in (0, 180)")
+        checked[str(name)] = [float(v) for v in values]
+    return checked
 
 
 def _resolve_representation(name: str, checkpoint: Path) -> str:
@@ -75,11 +97,15 @@ def load_trained_model(path: str | Path | None = None, device: str = "cpu") -> T
     if representation.channels != cfg.latent_channels:
         raise CheckpointError(f"{path}: representation {config['representation']!r} has {representation.channels} "
                               f"channels, the model expects {cfg.latent_channels}")
+    try:
+        cameras = check_cameras(config.get("cameras", {}))
+    except CheckpointError as error:
+        raise CheckpointError(f"{path}: {error}") from None
     model = WorldModel(cfg)
     load_into(model, path)
     model.to(device).eval().requires_grad_(False)
     return TrainedModel(model, representation, config["representation"], config.get("serving", {}),
-                        config.get("training", {}), str(path))
+                        config.get("training", {}), str(path), cameras)
 
 
 def describe(trained: TrainedModel) -> str:

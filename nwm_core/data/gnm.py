@@ -121,10 +121,12 @@ def resample_steps(count: int, rate_hz: float) -> tuple[np.ndarray, np.ndarray]:
     return ticks_ns / 1e9, index
 
 
-def read_gnm_trajectory(folder: Path, frames: bool = True, rate_hz: float = GNM_RATE_HZ) -> Trajectory:
+def read_gnm_trajectory(folder: Path, frames: bool = True, rate_hz: float = GNM_RATE_HZ,
+                        fov_degrees: float | None = None) -> Trajectory:
     """One GNM trajectory folder recorded at `rate_hz`, at 4 Hz; only the kept frames are decoded.
 
-    `frames=False` reads poses only (e.g. `scand_odom`).
+    `frames=False` reads poses only (e.g. `scand_odom`). `fov_degrees`: the dataset's camera, its horizontal field
+    of view across the frames' width (the folders do not store it; `data.splits` keeps the known ones).
     """
     folder = Path(folder)
     poses = read_gnm_poses(folder / POSES_FILE)
@@ -143,10 +145,11 @@ def read_gnm_trajectory(folder: Path, frames: bool = True, rate_hz: float = GNM_
         if len(shapes) > 1:
             raise DataError(f"{folder}: frames have differing sizes {sorted(shapes)}")
         images = np.stack(decoded) if decoded else None
-    return Trajectory(str(folder), poses[keep], timestamps, images)
+    return Trajectory(str(folder), poses[keep], timestamps, images, fov_degrees)
 
 
-def read_gnm_dataset(root: Path, frames: bool = True, rate_hz: float = GNM_RATE_HZ) -> list[Trajectory]:
+def read_gnm_dataset(root: Path, frames: bool = True, rate_hz: float = GNM_RATE_HZ,
+                     fov_degrees: float | None = None) -> list[Trajectory]:
     """Every trajectory folder (one holding `traj_data.pkl`) directly under `root`, sorted by name, at 4 Hz."""
     root = Path(root)
     if not root.is_dir():
@@ -154,7 +157,7 @@ def read_gnm_dataset(root: Path, frames: bool = True, rate_hz: float = GNM_RATE_
     folders = sorted(p.parent for p in root.glob(f"*/{POSES_FILE}"))
     if not folders:
         raise DataError(f"{root}: no '<trajectory>/{POSES_FILE}' found")
-    return [read_gnm_trajectory(folder, frames, rate_hz) for folder in folders]
+    return [read_gnm_trajectory(folder, frames, rate_hz, fov_degrees) for folder in folders]
 
 
 def write_gnm_trajectory(trajectory: Trajectory, folder: Path) -> Path:

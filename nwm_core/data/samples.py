@@ -7,13 +7,14 @@ latents, so training never runs the encoder per sample. A sample is a pure funct
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from typing import Sequence
 
 import numpy as np
 import torch
 from torch.utils.data import Dataset
 
+from nwm_core.data.camera import square_crop_fov
 from nwm_core.data.synth.counterfactual import CounterfactualRun, horizon_weights
 from nwm_core.data.trajectory import MIRROR, Trajectory, keep_long_enough, relative_pose
 from nwm_core.errors import DataError
@@ -47,11 +48,13 @@ class SampleSpec:
 
 @dataclass(frozen=True)
 class EncodedTrajectory:
-    """A trajectory's latents (T, C, 16, 16) with its poses (T, 3)."""
+    """A trajectory's latents (T, C, 16, 16) with its poses (T, 3), and the field of view across what the latents
+    see (the camera's after the representation's centre crop; None: unknown, the model's configured one)."""
 
     source: str
     latents: torch.Tensor
     poses: np.ndarray
+    fov_degrees: float | None = None
 
     def __len__(self) -> int:
         return len(self.poses)
@@ -66,8 +69,17 @@ def encode_trajectory(trajectory: Trajectory, representation: Representation,
     """Encode every frame once, in batches, keeping the poses alongside."""
     if trajectory.frames is None:
         raise DataError(f"{trajectory.source}: has no frames to encode")
+    fov = None
+    if trajectory.fov_degrees is not None:
+        height, width = trajectory.frames.shape[1:3]
+        fov = square_crop_fov(trajectory.fov_degrees, width, height)
     return EncodedTrajectory(trajectory.source, _encode_frames(trajectory.frames, representation, batch_size),
-                             trajectory.poses)
+                             trajectory.poses, fov)
+
+
+def with_default_fov(trajectory: EncodedTrajectory, fov_degrees: float) -> EncodedTrajectory:
+    """The trajectory with `fov_degrees` where its camera is unknown: the field of view a model warps it by."""
+    return trajectory if trajectory.fov_degrees is not None else replace(trajectory, fov_degrees=fov_degrees)
 
 
 def mirror_trajectory(trajectory: Trajectory) -> Trajectory:
@@ -77,7 +89,8 @@ def mirror_trajectory(trajectory: Trajectory) -> Trajectory:
     sample drawn from it is the exact mirror image of one drawn from the original.
     """
     frames = None if trajectory.frames is None else trajectory.frames[:, :, ::-1].copy()
-    return Trajectory(trajectory.source + "~mirror", trajectory.poses * MIRROR, trajectory.timestamps, frames)
+    return Trajectory(trajectory.source + "~mirror", trajectory.poses * MIRROR, trajectory.timestamps, frames,
+                      trajectory.fov_degrees)
 
 
 @dataclass(frozen=True)
@@ -102,10 +115,11 @@ def encode_counterfactual(run: CounterfactualRun, representation: Representation
 
 
 class CounterfactualSamples(Dataset):
-    """One item per counterfactual target, in `TrajectorySamples`' item layout with K = 1."""
+    """One item per counterfactual target, in `TrajectorySamples`' item layout with K = 1; `fov_degrees` is the
+    field of view across the rendered latents (the renderer's camera after the centre crop)."""
 
-    def __init__(self, runs: Sequence[EncodedCounterfactual], history: int):
-        self.runs, self.history = list(runs), history
+    def __init__(self, runs: Sequence[EncodedCounterfactual], history: int, fov_degrees: float | None = None):
+        self.runs, self.history, self.fov_degrees = list(runs), history, fov_degrees
         self.index = [(k, j) for k, run in enumerate(self.runs) for j in range(len(run.anchors))
                       if run.anchors[j] >= history - 1]
 
@@ -115,26 +129,38 @@ class CounterfactualSamples(Dataset):
     def __getitem__(self, item: int) -> dict[str, torch.Tensor]:
         k, j = self.index[item]
         run, now = self.runs[k], int(self.runs[k].anchors[j])
-        return {
+        item = {
             "history": run.latents[now - self.history + 1 : now + 1],
             "targets": run.targets[j : j + 1],
             "actions": torch.from_numpy(run.actions[j : j + 1].astype(np.float32)),
             "horizons": torch.from_numpy(run.horizons[j : j + 1].astype(np.int64)),
         }
+        return item if self.fov_degrees is None else item | {"fov_degrees": torch.tensor(float(self.fov_degrees))}
 
 
 class TrajectorySamples(Dataset):
     """Samples of one dataset: every step with a full history and room for the largest horizon.
 
     Item: `history` (H, C, 16, 16), `targets` (K, C, 16, 16), `actions` (K, 3) float32 —
-    each target's pose in the frame of the last history pose — and `horizons` (K,) int64
-    steps, K distinct horizons drawn from 1..max_horizon and sorted.
+    each target's pose in the frame of the last history pose — `horizons` (K,) int64
+    steps, K distinct horizons drawn from 1..max_horizon and sorted, and, given `default_fov_degrees`,
+    `fov_degrees` () float32: the field of view across the latents, the trajectory's own camera's where it is
+    known, else the default (the model's configured camera). Without a default, items carry a field of view when
+    every trajectory has one and none when none has (a known camera is never dropped silently).
     """
 
-    def __init__(self, trajectories: Sequence[EncodedTrajectory], spec: SampleSpec = SampleSpec(), seed: int = 0):
+    def __init__(self, trajectories: Sequence[EncodedTrajectory], spec: SampleSpec = SampleSpec(), seed: int = 0,
+                 default_fov_degrees: float | None = None):
         self.trajectories = keep_long_enough(trajectories, spec.min_steps,
                                              f"history {spec.history} + horizon {spec.max_horizon}")
         self.spec, self.seed = spec, seed
+        unknown = [t.name for t in self.trajectories if t.fov_degrees is None]
+        if default_fov_degrees is not None:
+            self.trajectories = [with_default_fov(t, default_fov_degrees) for t in self.trajectories]
+        elif unknown and len(unknown) < len(self.trajectories):
+            raise DataError(f"{', '.join(unknown)}: no camera field of view beside trajectories with one; pass "
+                            "default_fov_degrees (the model's configured camera)")
+        self.carries_fov = default_fov_degrees is not None or not unknown
         self.index = [
             (k, t)
             for k, trajectory in enumerate(self.trajectories)
@@ -151,13 +177,16 @@ class TrajectorySamples(Dataset):
         horizons = np.sort(rng.choice(np.arange(1, spec.max_horizon + 1), spec.targets, replace=False,
                                       p=spec.horizon_weights))
         future = now + horizons
-        return {
+        item = {
             "history": trajectory.latents[now - spec.history + 1 : now + 1],
             "targets": trajectory.latents[future],
             "actions": torch.from_numpy(
                 relative_pose(trajectory.poses[now], trajectory.poses[future]).astype(np.float32)),
             "horizons": torch.from_numpy(horizons.astype(np.int64)),
         }
+        if self.carries_fov:
+            item["fov_degrees"] = torch.tensor(trajectory.fov_degrees, dtype=torch.float32)
+        return item
 
 
 class InterleavedSamples(Dataset):

@@ -1,10 +1,10 @@
 """Recordings and datasets, whatever their format: the one place that tells GNM, RECON and bags apart.
 
 `source_format` / `read_trajectory` read one recording (CLI tools, bag conversion); a `DataSource`
-names one dataset for training and evaluation as a `KIND[?][@HZ]:WHERE[:SELECT]` spec:
+names one dataset for training and evaluation as a `KIND[?][@HZ][,fov=DEG]:WHERE[:SELECT]` spec:
 
     synth:COUNT[@FIRST_SEED[@STEPS]]   trajectories rendered on the fly by the project's renderer
-    gnm[@HZ]:FOLDER[:traj,traj]        GNM/NWM folders (also `nwm data synth --format gnm` output)
+    gnm[@HZ][,fov=DEG]:FOLDER[:traj,traj]  GNM/NWM folders (also `nwm data synth --format gnm` output)
     recon:FILE_OR_FOLDER               RECON HDF5 file(s)
     bag:BAG_OR_FOLDER                  rosbag2 / ROS 1 bag(s)
 
@@ -13,7 +13,10 @@ skipped with a message instead of failing, so a recipe that names the workspace'
 still runs on a plain clone. GNM folders have no timestamps, so `@HZ` gives the rate they were
 recorded at (default 4; `gnm?@10:../shared/data/go2` for the ~10 Hz Go2) and they are resampled
 to 4 Hz; recon files are 4 Hz, bags carry timestamps and synth renders at 4 Hz, so only gnm takes
-a rate. Each source is one dataset for per-dataset weighting and metrics.
+a rate. `,fov=DEG` gives a GNM dataset's camera, its horizontal field of view across the frames' width
+(the folders do not store it; `data.splits` keeps the known ones, `nwm data camera-fov` measures them);
+synthetic trajectories carry their renderer's own. Each source is one dataset for per-dataset weighting and
+metrics.
 """
 
 from __future__ import annotations
@@ -22,6 +25,7 @@ import sys
 from dataclasses import dataclass
 from pathlib import Path
 
+from nwm_core.data.camera import check_fov_degrees
 from nwm_core.data.gnm import GNM_RATE_HZ, POSES_FILE, check_rate_hz, rate_suffix, read_gnm_dataset, read_gnm_trajectory
 from nwm_core.data.recon import read_recon_trajectory
 from nwm_core.data.rosbag import read_bag_trajectory
@@ -68,10 +72,21 @@ class DataSource:
     select: tuple[str, ...] = ()
     optional: bool = False
     rate_hz: float = GNM_RATE_HZ  # the frame rate the source was recorded at (gnm only)
+    fov_degrees: float | None = None  # the camera's horizontal field of view across the frames (gnm only)
 
     @classmethod
     def parse(cls, spec: str) -> DataSource:
         head, _, rest = spec.partition(":")
+        head, *options = head.split(",")
+        fov = None
+        for option in options:
+            key, _, value = option.partition("=")
+            if key != "fov" or not value:
+                raise DataError(f"data source {spec!r}: unknown option {option!r}; the one option is fov=DEGREES")
+            try:
+                fov = check_fov_degrees(value, "fov")
+            except DataError as error:
+                raise DataError(f"data source {spec!r}: {error}") from None
         head, has_rate, rate = head.partition("@")
         optional = head.endswith("?")
         kind = head.removesuffix("?")
@@ -80,12 +95,14 @@ class DataSource:
                             f"with KIND in {', '.join(KINDS)}")
         if has_rate and kind != "gnm":
             raise DataError(f"data source {spec!r}: only gnm takes a frame rate (@HZ); {kind} is read at its own rate")
+        if fov is not None and kind != "gnm":
+            raise DataError(f"data source {spec!r}: only gnm takes a camera (fov=); {kind} knows its own or has none")
         try:
             rate_hz = check_rate_hz(rate) if has_rate else GNM_RATE_HZ
         except DataError as error:
             raise DataError(f"data source {spec!r}: {error}") from None
         where, _, select = rest.partition(":")
-        return cls(kind, where, tuple(s for s in select.split(",") if s), optional, rate_hz)
+        return cls(kind, where, tuple(s for s in select.split(",") if s), optional, rate_hz, fov)
 
     @property
     def name(self) -> str:
@@ -93,7 +110,8 @@ class DataSource:
 
     def spec(self) -> str:
         select = ":" + ",".join(self.select) if self.select else ""
-        return f"{self.kind}{'?' if self.optional else ''}{rate_suffix(self.rate_hz)}:{self.where}{select}"
+        camera = "" if self.fov_degrees is None else f",fov={self.fov_degrees!r}"
+        return f"{self.kind}{'?' if self.optional else ''}{rate_suffix(self.rate_hz)}{camera}:{self.where}{select}"
 
     def trajectories(self) -> list[Trajectory]:
         if self.kind == "synth":
@@ -102,11 +120,12 @@ class DataSource:
         if not path.exists():
             raise DataError(f"data source {self.spec()}: {path} not found")
         if self.kind == "gnm":
+            camera = dict(rate_hz=self.rate_hz, fov_degrees=self.fov_degrees)
             if self.select:
-                return [read_gnm_trajectory(path / name, rate_hz=self.rate_hz) for name in self.select]
+                return [read_gnm_trajectory(path / name, **camera) for name in self.select]
             if (path / POSES_FILE).is_file():
-                return [read_gnm_trajectory(path, rate_hz=self.rate_hz)]
-            return read_gnm_dataset(path, rate_hz=self.rate_hz)
+                return [read_gnm_trajectory(path, **camera)]
+            return read_gnm_dataset(path, **camera)
         if self.kind == "recon":
             files = sorted(path.glob("*.h5")) + sorted(path.glob("*.hdf5")) if path.is_dir() else [path]
             return [read_recon_trajectory(file) for file in files]

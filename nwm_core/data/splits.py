@@ -19,6 +19,17 @@ GO_STANFORD = SHARED_DATA / "go_stanford"
 GO2 = SHARED_DATA / "go2"
 GO2_RATE_HZ = 10.0  # no timestamps: the recorder slept 0.1 s per frame
 
+# Cameras: the horizontal field of view across each dataset's full frame width, in degrees. Neither dataset states
+# it, so both are measured from their own turns (`data.camera.estimate_fov`, docs/cameras.md), by
+#     nwm data camera-fov ../shared/data/go_stanford  -> 123.9 across 160 px; its central 120-px square 109.2
+#                                                        (pair quartiles 88.5-121.6, median's 95% interval 106.0-114.2)
+#     nwm data camera-fov ../shared/data/go2          -> 101.5 across 96 px, its own square
+#                                                        (pair quartiles 72.3-115.3, median's 95% interval 99.4-106.3)
+# go_stanford's is a fisheye: the pinhole equivalent that its turns move columns by near the centre.
+GO_STANFORD_FOV_DEGREES = 123.9
+GO2_FOV_DEGREES = 101.5
+CAMERA_FOV_DEGREES = {"go_stanford": GO_STANFORD_FOV_DEGREES, "go2": GO2_FOV_DEGREES}
+
 GO_STANFORD_TRAIN = ("no1vc_10_1", "no1vc_7_0")
 GO_STANFORD_HELD_OUT = ("no1vc_9_1", "no1vc_10_0")
 # One early, one middle and one late run of the session, all turning (yaw ranges 1.6-2.4 rad).
@@ -54,10 +65,22 @@ def synth_source(count: int, first_seed: int, steps: int) -> str:
     return f"synth:{count}@{first_seed}@{steps}"
 
 
-def gnm_source(folder: Path, names: Sequence[str] = (), rate_hz: float = GNM_RATE_HZ, optional: bool = True) -> str:
-    """Spec of a GNM dataset folder (all trajectories, or `names`) recorded at `rate_hz`."""
+def gnm_source(folder: Path, names: Sequence[str] = (), rate_hz: float = GNM_RATE_HZ, optional: bool = True,
+               fov_degrees: float | None = None) -> str:
+    """Spec of a GNM dataset folder (all trajectories, or `names`) recorded at `rate_hz`, by a camera of
+    `fov_degrees` across its frames (None: unstated, warped by the model's configured camera)."""
     select = ":" + ",".join(names) if names else ""
-    return f"gnm{'?' if optional else ''}{rate_suffix(rate_hz)}:{folder}{select}"
+    camera = "" if fov_degrees is None else f",fov={fov_degrees!r}"
+    return f"gnm{'?' if optional else ''}{rate_suffix(rate_hz)}{camera}:{folder}{select}"
+
+
+def real_sources(cameras: bool = True) -> dict[str, str]:
+    """{dataset: spec} of every real trajectory with frames (go_stanford and Go2), with their cameras: the
+    episode-disjoint folds of `nwm real-eval` split these."""
+    def fov(name):
+        return CAMERA_FOV_DEGREES[name] if cameras else None
+    return {"go_stanford": gnm_source(GO_STANFORD, fov_degrees=fov("go_stanford")),
+            "go2": gnm_source(GO2, rate_hz=GO2_RATE_HZ, fov_degrees=fov("go2"))}
 
 
 def train_sources() -> tuple[str, ...]:

@@ -23,13 +23,16 @@ class Trajectory:
     """Poses (T, 3), timestamps (T,) and optional uint8 frames (T, H, W, 3) of one robot run.
 
     `source` names the file or folder it came from, so every later error can point at it.
-    Construction validates the data, naming the first bad step.
+    `fov_degrees`: the camera's horizontal field of view across the frames' full width, when known
+    (None: unknown, and a model warps by its configured camera). Construction validates the data,
+    naming the first bad step.
     """
 
     source: str
     poses: np.ndarray
     timestamps: np.ndarray
     frames: np.ndarray | None = None
+    fov_degrees: float | None = None
 
     def __post_init__(self) -> None:
         poses = np.asarray(self.poses, dtype=np.float64)
@@ -54,6 +57,11 @@ class Trajectory:
                 raise DataError(f"{self.source}: frames must be uint8 (T, H, W, 3), got {frames.dtype} {frames.shape}")
             if len(frames) != len(poses):
                 raise DataError(f"{self.source}: {len(frames)} frames for {len(poses)} poses")
+        if self.fov_degrees is not None:
+            fov = float(self.fov_degrees)
+            if not np.isfinite(fov) or not 0 < fov < 180:
+                raise DataError(f"{self.source}: field of view {self.fov_degrees!r} must be finite degrees in (0, 180)")
+            object.__setattr__(self, "fov_degrees", fov)
         object.__setattr__(self, "poses", poses)
         object.__setattr__(self, "timestamps", stamps)
 

@@ -1,12 +1,15 @@
-"""`nwm data ...`: dataset tools. `nwm data synth` writes synthetic trajectories in any supported format."""
+"""`nwm data ...`: dataset tools. `nwm data synth` writes synthetic trajectories in any supported format;
+`nwm data camera-fov FOLDER` measures a GNM dataset's camera from its turns (`data.camera.estimate_fov`)."""
 
 from __future__ import annotations
 
 import argparse
+import math
 from pathlib import Path
 
 from tqdm import tqdm
 
+from nwm_core.data.camera import estimate_fov
 from nwm_core.data.gnm import read_gnm_dataset, write_gnm_trajectory
 from nwm_core.data.recon import write_recon_trajectory
 from nwm_core.data.rosbag import write_bag_trajectory
@@ -39,6 +42,12 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         "default: a goal-seeking controller",
     )
     synth.set_defaults(_data_run=run_synth)
+    fov = sub.add_parser("camera-fov", help="estimate a GNM dataset's horizontal field of view from its turns")
+    fov.add_argument("folder", type=Path, help="a GNM dataset folder (trajectory folders with traj_data.pkl)")
+    fov.add_argument("--min-turn", type=float, default=3.0, help="degrees: the smallest turn between frames used")
+    fov.add_argument("--max-slide", type=float, default=0.1,
+                     help="metres of sideways motion per radian of turn above which a pair is not a pure rotation")
+    fov.set_defaults(_data_run=run_camera_fov)
 
 
 def run(args: argparse.Namespace) -> int:
@@ -50,6 +59,18 @@ def _odometry_paths(folder: Path, steps: int) -> list[Trajectory]:
     if not usable:
         raise DataError(f"{folder}: no odometry trajectory has {steps} steps; lower --steps")
     return usable
+
+
+def run_camera_fov(args: argparse.Namespace) -> int:
+    """Every frame at its own rate (no resampling: consecutive frames differ least), the estimate and its spread."""
+    e = estimate_fov(read_gnm_dataset(args.folder), math.radians(args.min_turn), max_slide=args.max_slide)
+    print(f"{args.folder}: {e.pairs} near-pure rotations in {e.episodes} trajectories, {e.width}x{e.height} frames\n"
+          f"  focal {e.focal_px:.1f} px (quartiles {e.focal_quartiles[0]:.1f}-{e.focal_quartiles[1]:.1f})\n"
+          f"  horizontal field of view {e.fov_degrees:.1f} deg across the frame width\n"
+          f"  across the central {min(e.width, e.height)}-px square (what a latent sees): "
+          f"{e.square_fov_degrees:.1f} deg, quartiles {e.square_fov_quartiles[0]:.1f}-{e.square_fov_quartiles[1]:.1f}, "
+          f"95% episode bootstrap of the median {e.square_fov_interval[0]:.1f}-{e.square_fov_interval[1]:.1f}")
+    return 0
 
 
 def run_synth(args: argparse.Namespace) -> int:

@@ -26,6 +26,7 @@ from nwm_core.checkpoint import checkpoint_paths
 from nwm_core.data.samples import (CounterfactualSamples, InterleavedSamples, SampleSpec, TrajectorySamples,
                                    encode_counterfactual, encode_trajectory, mirror_trajectory)
 from nwm_core.data.synth.counterfactual import ActionPrior, counterfactual_run
+from nwm_core.data.synth.render import Camera
 from nwm_core.data.trajectory import STEP_SECONDS
 from nwm_core.errors import NwmError
 from nwm_core.flow import flow_matching_loss
@@ -110,7 +111,7 @@ class FlowLoss(nn.Module):
         return flow_matching_loss(self.model, z0, batch["history"], batch["actions"][:, 0], horizon, generator,
                                   repa_target=target, repa_weight=self.repa_weight,
                                   unseen_weight=self.unseen_weight, balance_turns=self.balance_turns,
-                                  t1_share=self.t1_share)
+                                  t1_share=self.t1_share, fov_degrees=batch.get("fov_degrees"))
 
 
 def batch_at(samples, step: int, cfg: TrainConfig, world: World) -> dict[str, torch.Tensor]:
@@ -125,9 +126,14 @@ def noise_generator(cfg: TrainConfig, step: int, world: World) -> torch.Generato
     return torch.Generator(world.device).manual_seed(cfg.seed * 1_000_003 + step * 1_009 + world.rank)
 
 
-def build_datasets(cfg: TrainConfig, representation) -> tuple[InterleavedSamples, dict]:
+def build_datasets(cfg: TrainConfig, representation,
+                   default_fov_degrees: float = ModelConfig.fov_degrees) -> tuple[InterleavedSamples, dict]:
     """One dataset per data source, plus the counterfactual worlds; each weighs the same in a batch, but the
-    counterfactual worlds weigh `counterfactual_weight` datasets."""
+    counterfactual worlds weigh `counterfactual_weight` datasets.
+
+    Every sample carries its camera's field of view across the latents: its dataset's where the source states
+    one (synthetic: the renderer's), `default_fov_degrees` (the model's configured camera) where it does not.
+    The summary records each dataset's, so the checkpoint says which cameras it was trained on."""
     if cfg.counterfactual_weight < 1 or not cfg.counterfactual_max_yaw_rate > 0:
         raise NwmError(f"counterfactual weight must be >= 1 and max yaw rate > 0, got {cfg.counterfactual_weight} "
                        f"and {cfg.counterfactual_max_yaw_rate}")
@@ -138,11 +144,13 @@ def build_datasets(cfg: TrainConfig, representation) -> tuple[InterleavedSamples
     per_dataset, summary = {}, {}
     for name, trajectories in loaded.items():
         trajectories = trajectories + ([mirror_trajectory(t) for t in trajectories] if cfg.mirror else [])
-        samples = TrajectorySamples([encode_trajectory(t, representation) for t in trajectories], spec, seed=cfg.seed)
+        samples = TrajectorySamples([encode_trajectory(t, representation) for t in trajectories], spec, seed=cfg.seed,
+                                    default_fov_degrees=default_fov_degrees)
         per_dataset[name] = samples
         summary[name] = {"trajectories": ([t.name for t in samples.trajectories] if name != "synthetic"
                                           else len(samples.trajectories)),
-                         "samples": len(samples), "frames": sum(len(t) for t in samples.trajectories)}
+                         "samples": len(samples), "frames": sum(len(t) for t in samples.trajectories),
+                         "fov_degrees": sorted({round(t.fov_degrees, 4) for t in samples.trajectories})}
     if cfg.counterfactual_worlds:
         runs = []
         seeds = range(cfg.counterfactual_first_seed, cfg.counterfactual_first_seed + cfg.counterfactual_worlds)
@@ -151,12 +159,13 @@ def build_datasets(cfg: TrainConfig, representation) -> tuple[InterleavedSamples
             run = counterfactual_run(seed, cfg.counterfactual_steps, cfg.counterfactual_per_anchor, cfg.history - 1,
                                      spec.horizon_weights, prior)
             runs += [encode_counterfactual(r, representation) for r in ([run, run.mirrored()] if cfg.mirror else [run])]
-        per_dataset["counterfactual"] = CounterfactualSamples(runs, cfg.history)
+        per_dataset["counterfactual"] = CounterfactualSamples(runs, cfg.history, Camera().square_fov_degrees)
         summary["counterfactual"] = {"worlds": cfg.counterfactual_worlds, "runs": len(runs),
                                      "samples": len(per_dataset["counterfactual"]),
                                      "seeds": [seeds.start, seeds.stop - 1], "weight": cfg.counterfactual_weight,
                                      "max_yaw_rate": cfg.counterfactual_max_yaw_rate,
-                                     "sharp": cfg.counterfactual_sharp}
+                                     "sharp": cfg.counterfactual_sharp,
+                                     "fov_degrees": [round(Camera().square_fov_degrees, 4)]}
     slots = [d for name, d in per_dataset.items()
              for _ in range(cfg.counterfactual_weight if name == "counterfactual" else 1)]
     return InterleavedSamples(slots, seed=cfg.seed), summary
@@ -183,9 +192,9 @@ def _train(cfg: TrainConfig, world: World, started: float) -> TrainedModel | Non
         raise NwmError("--balance-turns balances the unseen columns' weight across samples: it needs --unseen-weight "
                        "below 1 (with every column at weight 1 it would change nothing)")
     representation = load_representation(cfg.representation)
-    samples, data_summary = build_datasets(cfg, representation)
     model_cfg = ModelConfig.preset(cfg.preset, mixer=cfg.mixer, latent_channels=representation.channels,
                                    repa_dim=representation.channels if cfg.repa else 0, **cfg.overrides)
+    samples, data_summary = build_datasets(cfg, representation, model_cfg.fov_degrees)
     model = WorldModel(model_cfg).to(world.device)
     started_from = initialise_from(cfg.init, model, cfg.representation) if cfg.init else None
     optimiser = torch.optim.AdamW(model.parameters(), lr=cfg.lr, betas=(0.9, 0.999), weight_decay=cfg.weight_decay)
@@ -323,6 +332,8 @@ def _save(cfg, model, ema, optimiser, representation, data_summary, progress, lo
         "bfloat16_autocast": bf16,  # what ran: `arguments.bf16` asks, the hardware decides (`bfloat16_autocast`)
         **({"init": started_from} if started_from else {}),
     }
-    trained = TrainedModel(averaged, representation, cfg.representation, dict(SERVING_DEFAULTS), training)
+    cameras = {name: d["fov_degrees"] for name, d in data_summary.items()}  # what each dataset was warped by
+    trained = TrainedModel(averaged, representation, cfg.representation, dict(SERVING_DEFAULTS), training,
+                           cameras=cameras)
     trained.save(cfg.out)
     return trained
