@@ -1,8 +1,9 @@
 """`nwm bag convert | replay | predict`: recordings in and out of ROS.
 
 - convert: a RECON HDF5 file, GNM folder or ROS 1 / rosbag2 bag -> rosbag2 (mcap) in the
-  topic layout the node subscribes to. It writes into a hidden `.<out>.partial` folder and renames on success,
-  so an interrupted or failed conversion never leaves output that looks complete.
+  topic layout the node subscribes to, the camera's CameraInfo included (`camera_info` beside the image topic)
+  when the source has one or `--fov-degrees` gives it. It writes into a hidden `.<out>.partial` folder and
+  renames on success, so an interrupted or failed conversion never leaves output that looks complete.
 - replay: publish a bag with its original timing (`--rate`, `--remap FROM:=TO`).
 - predict: run the world model over a bag offline, no ROS graph: at each step, predict the
   frame `--horizon` steps ahead from the true action, and report it against copy-last-frame.
@@ -13,11 +14,13 @@ from __future__ import annotations
 import argparse
 import shutil
 import sys
+from dataclasses import replace
 from pathlib import Path
 
 import numpy as np
 from tqdm import tqdm
 
+from nwm_core.data.camera import camera_info_topic_of, check_fov_degrees
 from nwm_core.data.rosbag import write_bag_trajectory
 from nwm_core.data.sources import read_trajectory
 from nwm_core.data.trajectory import STEP_SECONDS, relative_pose
@@ -34,6 +37,12 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     convert.add_argument("--image-topic", help="source image topic (bags; default: SCAND/RECON names)")
     convert.add_argument("--odom-topic",
                          help="source odometry topic (bags; default: /odom, /jackal_velocity_controller/odom)")
+    convert.add_argument("--camera-info-topic",
+                         help="source sensor_msgs/CameraInfo topic (bags; default: camera_info beside the image topic, "
+                              "kept when present)")
+    convert.add_argument("--fov-degrees", type=float,
+                         help="the source camera's horizontal field of view across its frames, for sources without a "
+                              "CameraInfo (GNM folders, RECON files); written as a CameraInfo")
     convert.add_argument("--out-image-topic", default=IMAGE_TOPIC, help=f"image topic written (default {IMAGE_TOPIC})")
     convert.add_argument("--out-odom-topic", default=ODOMETRY_TOPIC,
                          help=f"odometry topic written (default {ODOMETRY_TOPIC})")
@@ -68,9 +77,14 @@ def run_convert(args: argparse.Namespace) -> int:
     out: Path = args.out
     if out.exists() and not args.force:
         raise DataError(f"{out} exists; pass --force to replace it")
-    trajectory = read_trajectory(args.source, args.image_topic, args.odom_topic)
+    trajectory = read_trajectory(args.source, args.image_topic, args.odom_topic, args.camera_info_topic)
     if trajectory.frames is None:
         raise DataError(f"{args.source}: has no camera frames to convert")
+    if args.fov_degrees is not None:
+        if trajectory.fov_degrees is not None:
+            raise DataError(f"{args.source}: has a CameraInfo ({trajectory.fov_degrees:.2f} deg across its width); "
+                            "--fov-degrees is for sources without one")
+        trajectory = replace(trajectory, fov_degrees=check_fov_degrees(args.fov_degrees, "--fov-degrees"))
     staging = out.parent / f".{out.name}.partial"  # the bag keeps its final name inside; only a rename publishes it
     shutil.rmtree(staging, ignore_errors=True)
     try:
@@ -81,8 +95,10 @@ def run_convert(args: argparse.Namespace) -> int:
         (staging / out.name).rename(out)
     finally:
         shutil.rmtree(staging, ignore_errors=True)
+    camera = ("" if trajectory.fov_degrees is None else
+              f" + {camera_info_topic_of(args.out_image_topic)} (CameraInfo, {trajectory.fov_degrees:.2f} deg)")
     print(f"wrote {out}: {len(trajectory)} steps at 4 Hz, {args.out_image_topic} (CompressedImage jpeg) + "
-          f"{args.out_odom_topic} (Odometry)")
+          f"{args.out_odom_topic} (Odometry){camera}")
     return 0
 
 

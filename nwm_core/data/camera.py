@@ -48,6 +48,20 @@ def focal_from_fov(fov_degrees: float, width: int) -> float:
     return (width / 2) / math.tan(math.radians(check_fov_degrees(fov_degrees)) / 2)
 
 
+TRANSPORTS = ("compressed", "compressedDepth", "theora", "zstd")  # image_transport's suffixes of a base topic
+
+
+def camera_info_topic_of(image_topic: str) -> str:
+    """The CameraInfo topic image_transport pairs with `image_topic`: `camera_info` beside its base topic
+    (`/front/image_raw` and `/front/image_raw/compressed` -> `/front/camera_info`; `image` -> `camera_info`)."""
+    base = image_topic.rstrip("/")
+    head, slash, last = base.rpartition("/")
+    if slash and last in TRANSPORTS:
+        base = head
+    namespace, slash, _ = base.rpartition("/")
+    return f"{namespace}{slash}camera_info"
+
+
 def square_crop_fov(fov_degrees: float, width: int, height: int) -> float:
     """Field of view across the central square (side min(width, height)) of a frame that sees `fov_degrees` across
     its width: what a representation's latent sees (a 128 x 96 frame at 90 degrees: 73.74)."""

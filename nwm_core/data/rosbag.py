@@ -3,6 +3,8 @@
 Reading takes the first present topic of each default list (SCAND and RECON-style names) or
 the topics the caller names, and resamples to 4 Hz by "latest image and latest odometry
 every 0.25 s". Message time is the header stamp, or the recording time when a stamp is zero.
+A `sensor_msgs/CameraInfo` beside the image topic (image_transport's `camera_info`, or the topic named) gives
+the trajectory its camera's field of view; writing a trajectory that has one writes a CameraInfo per frame.
 """
 
 from __future__ import annotations
@@ -17,6 +19,7 @@ from rosbags.rosbag1 import Writer as Ros1Writer
 from rosbags.rosbag2 import StoragePlugin, Writer as Ros2Writer
 from rosbags.typesys import Stores, get_typestore
 
+from nwm_core.data.camera import camera_info_topic_of, focal_from_fov, fov_from_focal
 from nwm_core.data.image_codecs import decode_jpeg, encode_jpeg, raw_image_to_rgb
 from nwm_core.data.trajectory import Trajectory, latest_at_ticks, wrap_angle
 from nwm_core.errors import DataError
@@ -27,6 +30,7 @@ IMAGE_TOPICS = ("/image_raw/compressed", "/camera/rgb/image_raw/compressed", "/i
 ODOMETRY_TOPICS = ("/odom", "/jackal_velocity_controller/odom")
 COMPRESSED_IMAGE, RAW_IMAGE, ODOMETRY = ("sensor_msgs/msg/CompressedImage", "sensor_msgs/msg/Image",
                                          "nav_msgs/msg/Odometry")
+CAMERA_INFO = "sensor_msgs/msg/CameraInfo"
 STORAGES = ("mcap", "sqlite3", "ros1")
 
 @contextmanager
@@ -75,8 +79,28 @@ def _increasing(stamps: list[int], topic: str, path: Path) -> np.ndarray:
     return stamps
 
 
-def read_bag_trajectory(path: Path, image_topic: str | None = None, odometry_topic: str | None = None) -> Trajectory:
-    """A rosbag2 directory or ROS 1 `.bag` file as a 4 Hz trajectory."""
+def _camera_fov(infos: list, topic: str, path: Path) -> float | None:
+    """The field of view across the width of the camera the CameraInfo messages describe (the same in all)."""
+    if not infos:
+        return None
+    described = set()
+    for index, info in enumerate(infos):
+        k = np.asarray(info.k if hasattr(info, "k") else info.K, dtype=np.float64)  # ROS 2 / ROS 1 names
+        if k.shape != (9,) or not np.isfinite(k).all() or not k[0] > 0 or not info.width > 0:
+            raise DataError(f"{path}: {topic} message {index}: K must be 9 finite numbers with a positive focal "
+                            f"and the width positive, got K={k.tolist()}, width {info.width}")
+        described.add((int(info.width), int(info.height), round(float(k[0]), 6)))
+    if len(described) > 1:
+        raise DataError(f"{path}: {topic} describes {len(described)} different cameras "
+                        f"(width, height, fx): {sorted(described)}")
+    width, height, focal = described.pop()
+    return width, height, fov_from_focal(focal, width)
+
+
+def read_bag_trajectory(path: Path, image_topic: str | None = None, odometry_topic: str | None = None,
+                        camera_info_topic: str | None = None) -> Trajectory:
+    """A rosbag2 directory or ROS 1 `.bag` file as a 4 Hz trajectory; its camera's field of view from the
+    `camera_info` beside the image topic (or `camera_info_topic`) when the bag has one."""
     path = Path(path)
     if not path.exists():
         raise DataError(f"{path}: bag not found")
@@ -84,15 +108,22 @@ def read_bag_trajectory(path: Path, image_topic: str | None = None, odometry_top
         topics = {c.topic: c for c in reader.connections}
         image_name = _pick_topic(topics, image_topic, IMAGE_TOPICS, "image", path)
         odometry_name = _pick_topic(topics, odometry_topic, ODOMETRY_TOPICS, "odometry", path)
-        for topic, expected in ((image_name, (COMPRESSED_IMAGE, RAW_IMAGE)), (odometry_name, (ODOMETRY,))):
+        info_name = camera_info_topic or camera_info_topic_of(image_name)
+        if camera_info_topic and info_name not in topics:
+            raise DataError(f"{path}: no camera info topic {info_name}; the bag has {', '.join(sorted(topics))}")
+        checks = [(image_name, (COMPRESSED_IMAGE, RAW_IMAGE)), (odometry_name, (ODOMETRY,))]
+        checks += [(info_name, (CAMERA_INFO,))] if info_name in topics else []
+        for topic, expected in checks:
             if topics[topic].msgtype not in expected:
                 raise DataError(f"{path}: topic {topic} has type {topics[topic].msgtype}, "
                                 f"expected {' or '.join(expected)}")
-        connections = [c for c in reader.connections if c.topic in (image_name, odometry_name)]
-        images, image_stamps, poses, odometry_stamps = [], [], [], []
+        connections = [c for c in reader.connections if c.topic in (image_name, odometry_name, info_name)]
+        images, image_stamps, poses, odometry_stamps, infos = [], [], [], [], []
         for connection, recorded_ns, raw in reader.messages(connections=connections):
             message = reader.deserialize(raw, connection.msgtype)
-            if connection.topic == image_name:
+            if connection.topic == info_name:
+                infos.append(message)
+            elif connection.topic == image_name:
                 images.append((connection.msgtype, message))
                 image_stamps.append(_stamp_ns(message, recorded_ns))
             else:
@@ -111,7 +142,29 @@ def read_bag_trajectory(path: Path, image_topic: str | None = None, odometry_top
         where = f"{path}:{image_name} (message {index}, step {step})"
         frames.append(decode_jpeg(message.data, where) if msgtype == COMPRESSED_IMAGE
                       else raw_image_to_rgb(message, where))
-    return Trajectory(str(path), np.asarray(poses)[odometry_index], ticks / 1e9, np.stack(frames))
+    frames = np.stack(frames)
+    camera = _camera_fov(infos, info_name, path)
+    fov = None
+    if camera is not None:
+        width, height, fov = camera
+        if (height, width) != frames.shape[1:3]:
+            raise DataError(f"{path}: {info_name} describes {width}x{height} images, {image_name} has "
+                            f"{frames.shape[2]}x{frames.shape[1]}: K belongs to another image")
+    return Trajectory(str(path), np.asarray(poses)[odometry_index], ticks / 1e9, frames, fov)
+
+
+def camera_info_message(typestore, width: int, height: int, fov_degrees: float, stamp_ns: int, frame_id: str):
+    """A sensor_msgs/CameraInfo of a pinhole `fov_degrees` across `width`: square pixels, centred, no distortion."""
+    m = typestore.types
+    focal = focal_from_fov(fov_degrees, width)
+    k = np.array([focal, 0, width / 2, 0, focal, height / 2, 0, 0, 1], dtype=np.float64)
+    p = np.array([focal, 0, width / 2, 0, 0, focal, height / 2, 0, 0, 0, 1, 0], dtype=np.float64)
+    ros1 = "seq" in m["std_msgs/msg/Header"].__dataclass_fields__
+    names = ("D", "K", "R", "P") if ros1 else ("d", "k", "r", "p")
+    fields = dict(zip(names, (np.zeros(5), k, np.eye(3).ravel(), p)))
+    roi = m["sensor_msgs/msg/RegionOfInterest"](x_offset=0, y_offset=0, height=0, width=0, do_rectify=False)
+    return m[CAMERA_INFO](header=stamped_header(typestore, stamp_ns, frame_id), height=height, width=width,
+                          distortion_model="plumb_bob", **fields, binning_x=0, binning_y=0, roi=roi)
 
 
 def stamped_header(typestore, stamp_ns: int, frame_id: str):
@@ -148,7 +201,8 @@ def write_bag_trajectory(
     odometry_topic: str = ODOMETRY_TOPICS[0],
     odometry_per_step: int = 5,
 ) -> Path:
-    """Write a trajectory as a bag: JPEG CompressedImage per step, Odometry `odometry_per_step` times per step.
+    """Write a trajectory as a bag: JPEG CompressedImage per step, Odometry `odometry_per_step` times per step, and,
+    when the trajectory knows its camera, a CameraInfo per step on the `camera_info` beside the image topic.
 
     Odometry runs faster than the camera, as on real robots, with the intermediate poses
     interpolated, so the reader's resampling is exercised. `storage` is mcap or sqlite3
@@ -174,6 +228,9 @@ def write_bag_trajectory(
     with writer:
         image_connection = writer.add_connection(image_topic, COMPRESSED_IMAGE, typestore=typestore)
         odometry_connection = writer.add_connection(odometry_topic, ODOMETRY, typestore=typestore)
+        info_connection = (None if trajectory.fov_degrees is None else
+                           writer.add_connection(camera_info_topic_of(image_topic), CAMERA_INFO, typestore=typestore))
+        height, width = trajectory.frames.shape[1:3]
         for step, stamp_ns in enumerate(stamps_ns):
             current, last = trajectory.poses[step], step + 1 == len(trajectory)
             following = current if last else trajectory.poses[step + 1]
@@ -187,4 +244,7 @@ def write_bag_trajectory(
             image = typestore.types[COMPRESSED_IMAGE](header=stamped_header(typestore, int(stamp_ns), "camera"),
                                                       format="jpeg", data=jpeg)
             writer.write(image_connection, int(stamp_ns), serialize(image, COMPRESSED_IMAGE))
+            if info_connection is not None:
+                info = camera_info_message(typestore, width, height, trajectory.fov_degrees, int(stamp_ns), "camera")
+                writer.write(info_connection, int(stamp_ns), serialize(info, CAMERA_INFO))
     return path

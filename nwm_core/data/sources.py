@@ -55,14 +55,16 @@ def source_format(path: Path) -> str:
                     "ROS 1 .bag or rosbag2 folder (metadata.yaml)")
 
 
-def read_trajectory(path: Path, image_topic: str | None = None, odometry_topic: str | None = None) -> Trajectory:
-    """A 4 Hz trajectory with frames from a GNM folder, a RECON HDF5 file or a ROS 1 / rosbag2 bag."""
+def read_trajectory(path: Path, image_topic: str | None = None, odometry_topic: str | None = None,
+                    camera_info_topic: str | None = None) -> Trajectory:
+    """A 4 Hz trajectory with frames from a GNM folder, a RECON HDF5 file or a ROS 1 / rosbag2 bag (with its
+    camera's field of view when the bag has a CameraInfo)."""
     kind = source_format(Path(path))
     if kind == "gnm":
         return read_gnm_trajectory(Path(path))
     if kind == "recon":
         return read_recon_trajectory(Path(path))
-    return read_bag_trajectory(Path(path), image_topic, odometry_topic)
+    return read_bag_trajectory(Path(path), image_topic, odometry_topic, camera_info_topic)
 
 
 @dataclass(frozen=True)

@@ -10,9 +10,10 @@ seen, the window is filled by repeating the first frame (as NWM does at episode 
 from __future__ import annotations
 
 import copy
+import math
 import threading
 import time
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from typing import Callable
 
 import numpy as np
@@ -93,6 +94,7 @@ class Predictor:
         self.device, self.seed = torch.device(device), seed
         self._lock = threading.Lock()
         self._snapshot: HistorySnapshot | None = None
+        self._camera_fov: torch.Tensor | None = None  # (1,) degrees across the latents; None: the model's camera
         self.compiled_candidates: int | None = None
         self._stop = threading.Event()
 
@@ -132,7 +134,7 @@ class Predictor:
             previous = self._snapshot
             if previous is None:
                 window = latent.expand(self.history_frames, *latent.shape)[None]  # (1, H, C, 16, 16)
-                cache = self.model.build_cache(window)
+                cache = self.model.build_cache(window, self._camera_fov)
             else:
                 cache = copy.copy(previous.cache).append(latent[None])
             pose_known = pose is not None
@@ -141,6 +143,30 @@ class Predictor:
             length = min(self.history_frames, (previous.length if previous else 0) + 1)
             self._snapshot = HistorySnapshot(cache, length, stamp_ns, np.asarray(pose, dtype=np.float64), frame_id,
                                              rgb.shape, pose_known)
+
+    def set_camera_fov(self, fov_degrees: float | None) -> None:
+        """The stream's camera: the horizontal field of view (degrees) across the central square the representation
+        encodes (`nwm_core.data.camera.square_crop_fov`), which every prediction and plan warps by from now on,
+        the history already held included; None = the model's configured camera (`ModelConfig.fov_degrees`).
+        Setting the value it already has changes nothing, so a caller may set it on every frame.
+
+        A compiled query path (`compile_queries`) is warmed for the camera state it was compiled under (a field of
+        view or none); a stream that gains or loses one afterwards runs eagerly until compiled again."""
+        if fov_degrees is not None:
+            fov = float(fov_degrees)
+            if not math.isfinite(fov) or not 0 < fov < 180:
+                raise RequestError(f"camera field of view {fov_degrees!r} must be finite degrees in (0, 180)")
+            camera = torch.tensor([fov], device=self.device)
+        else:
+            camera = None
+        with self._lock:
+            current = self._camera_fov
+            if (camera is None and current is None) or (camera is not None and current is not None
+                                                        and torch.equal(camera, current)):
+                return
+            self._camera_fov = camera
+            if self._snapshot is not None:
+                self._snapshot = replace(self._snapshot, cache=self._snapshot.cache.with_fov(camera))
 
     def reset(self) -> None:
         """Forget the history (e.g. after time jumped back); the next frame starts a new window."""
@@ -167,12 +193,14 @@ class Predictor:
         compiled = self.model.compiled_queries = self.model.compiled_queries or CompiledQueries(self.model)
         cfg = self.model.cfg
         latent = torch.zeros(cfg.latent_channels, cfg.grid, cfg.grid, device=self.device)
-        first = self.model.build_cache(latent.expand(self.history_frames, *latent.shape)[None])  # as add_frame
+        first = self.model.build_cache(latent.expand(self.history_frames, *latent.shape)[None],  # as add_frame
+                                       self._camera_fov)
         later = copy.copy(first).append(latent[None])  # the window once it slides: its tensors are laid out anew
         queries = (torch.zeros(candidates, *latent.shape, device=self.device),
                    torch.ones(candidates, device=self.device), torch.zeros(candidates, 3, device=self.device),
                    torch.ones(candidates, device=self.device))
-        seconds = sum(compiled.warm(*queries, cache.anchor, cache.states) for cache in (first, later))
+        seconds = sum(compiled.warm(*queries, cache.anchor, cache.states, cache.fov_degrees)
+                      for cache in (first, later))
         self.compiled_candidates = candidates
         return seconds
 
@@ -189,8 +217,10 @@ class Predictor:
 
     @property
     def fov_degrees(self) -> float:
-        """Horizontal field of view of a predicted frame (the model's latent view)."""
-        return self.model.cfg.fov_degrees
+        """Horizontal field of view of a predicted frame: the stream's camera's across the latents
+        (`set_camera_fov`), else the model's configured one."""
+        camera = self._camera_fov
+        return self.model.cfg.fov_degrees if camera is None else float(camera[0])
 
     def cache_nbytes(self) -> int:
         snapshot = self._snapshot
@@ -227,7 +257,7 @@ class Predictor:
                           shared_noise, stop=self._stop)
         scores = None if goal is None else goal_distance(latents, goal).cpu().numpy()  # the whole guess ranks
         if self.hide_unseen:
-            latents = self.model.hide_unseen(latents, actions[..., 2].sum(1))
+            latents = self.model.hide_unseen(latents, actions[..., 2].sum(1), snapshot.cache.fov_degrees)
         frames = self.representation.decode(latents) if return_frames else None
         return Prediction(latents, frames, scores, steps, snapshot.length, snapshot.stamp_ns, snapshot.frame_id,
                           (time.perf_counter() - started) * 1e3)

@@ -152,3 +152,37 @@ def test_existing_bag_is_not_overwritten_and_garbage_is_not_a_bag(tmp_path, run)
     garbage.write_bytes(b"#ROSBAG V2.0\n" + bytes(range(256)) * 4)
     with pytest.raises(DataError, match=r"garbage.bag: not a readable bag"):
         read_bag_trajectory(garbage)
+
+
+def test_a_camera_info_beside_the_image_gives_the_camera_and_is_written_back(tmp_path, run):
+    from dataclasses import replace
+
+    from nwm_core.data.rosbag import camera_info_message
+
+    seen = replace(run, fov_degrees=75.0)
+    path = write_bag_trajectory(seen, tmp_path / "seen", image_topic="/front/image_raw/compressed")
+    assert read_bag_trajectory(path, image_topic="/front/image_raw/compressed").fov_degrees == pytest.approx(75.0)
+    assert read_bag_trajectory(write_bag_trajectory(run, tmp_path / "blind")).fov_degrees is None  # none written
+    with pytest.raises(DataError, match="no camera info topic /elsewhere"):
+        read_bag_trajectory(path, image_topic="/front/image_raw/compressed", camera_info_topic="/elsewhere")
+
+    def jpeg(frame):
+        from nwm_core.data.image_codecs import encode_jpeg
+        return JAZZY.types["sensor_msgs/msg/CompressedImage"](header=stamped_header(JAZZY, 0, "camera"), format="jpeg",
+                                                               data=np.frombuffer(encode_jpeg(frame), np.uint8))
+
+    def with_info(name, width, height, edit=None):
+        info = camera_info_message(JAZZY, width, height, 80.0, int(run.timestamps[0] * 1e9), "camera")
+        if edit:
+            edit(info)
+        messages = _image_and_odometry(run, run.timestamps * 1e9, jpeg)
+        messages = [(("/image_raw/compressed", "sensor_msgs/msg/CompressedImage", *rest) if topic == "/image_raw"
+                     else (topic, kind, *rest)) for topic, kind, *rest in messages]
+        return _write_mcap(tmp_path / name, messages + [("/camera_info", "sensor_msgs/msg/CameraInfo",
+                                                         int(run.timestamps[0] * 1e9), info)])
+
+    assert read_bag_trajectory(with_info("ok", 64, 48)).fov_degrees == pytest.approx(80.0)
+    with pytest.raises(DataError, match="describes 640x480 images.*K belongs to another image"):
+        read_bag_trajectory(with_info("other_size", 640, 480))
+    with pytest.raises(DataError, match="K must be 9 finite numbers"):
+        read_bag_trajectory(with_info("nan", 64, 48, lambda info: info.k.__setitem__(0, np.nan)))

@@ -9,6 +9,7 @@ from safetensors.torch import load_file
 
 from nwm_core.errors import RequestError
 from nwm_core.flow import flow_matching_loss, sample
+from nwm_core.model import ModelConfig, WorldModel
 from nwm_core.ops.warp import pose_warp_matrix, seen_fraction, yaw_warp_matrix
 
 from .camera_golden import outputs, seeded_model
@@ -91,3 +92,27 @@ def test_a_bad_field_of_view_is_refused_by_name(fov, reason):
     history = torch.zeros(2, 3, 4, 16, 16)
     with pytest.raises(RequestError, match=reason):
         model.build_cache(history, fov)
+
+
+def test_a_checkpoint_records_the_cameras_it_was_trained_on_and_loading_checks_them(tmp_path):
+    import json
+
+    from nwm_core.errors import CheckpointError
+    from nwm_core.representation import load_representation
+    from nwm_core.trained_model import TrainedModel, load_trained_model
+
+    representation = load_representation("pixel")
+    model = WorldModel(ModelConfig.preset("tiny", latent_channels=representation.channels))
+    cameras = {"synthetic": [73.7398], "go2": [101.5]}
+    path = TrainedModel(model, representation, "pixel", cameras=cameras).save(tmp_path / "m")
+    assert load_trained_model(path).cameras == cameras
+    sidecar = tmp_path / "m.json"
+    for bad in ({"go2": [190.0]}, {"go2": []}, {"go2": ["wide"]}, ["go2"], {"go2": [float("nan")]}):
+        record = json.loads(sidecar.read_text())
+        record["config"]["cameras"] = bad
+        sidecar.write_text(json.dumps(record))
+        with pytest.raises(CheckpointError, match="cameras"):
+            load_trained_model(path)
+    record["config"].pop("cameras")  # a checkpoint from before the camera model: trained on the configured one
+    sidecar.write_text(json.dumps(record))
+    assert load_trained_model(path).cameras == {}

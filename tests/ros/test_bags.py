@@ -142,3 +142,25 @@ def test_the_demo_runs_end_to_end_and_writes_its_pictures(checkpoint, tmp_path):
     assert "predict_futures, 6 candidates -> 6 frames" in result.stdout
     assert "plan_trajectory -> 8 poses" in result.stdout
     assert sorted(p.name for p in tmp_path.iterdir()) == ["candidates.png", "history.png", "plan.png"]
+
+
+def test_convert_keeps_the_camera_info_or_writes_the_one_given(tmp_path):
+    from dataclasses import replace
+
+    from nwm_core.data.gnm import write_gnm_trajectory
+    from nwm_core.data.rosbag import write_bag_trajectory
+    from nwm_core.data.synth.generate import synthetic_trajectory
+
+    trajectory = synthetic_trajectory(seed=4, steps=6)  # the renderer's camera: 90 degrees across 128 px
+    source = write_bag_trajectory(trajectory, tmp_path / "with_info", image_topic="/front/image_raw/compressed")
+    assert nwm(["bag", "convert", str(source), str(tmp_path / "out"), "--image-topic",
+                "/front/image_raw/compressed"]) == 0
+    assert read_trajectory(tmp_path / "out").fov_degrees == pytest.approx(90.0)  # /camera_info beside /image
+    folder = write_gnm_trajectory(replace(trajectory, fov_degrees=None), tmp_path / "gnm")
+    assert nwm(["bag", "convert", str(folder), str(tmp_path / "plain")]) == 0
+    assert read_trajectory(tmp_path / "plain").fov_degrees is None
+    assert nwm(["bag", "convert", str(folder), str(tmp_path / "given"), "--fov-degrees", "101.5"]) == 0
+    assert read_trajectory(tmp_path / "given").fov_degrees == pytest.approx(101.5)
+    assert nwm(["bag", "convert", str(source), str(tmp_path / "twice"), "--image-topic",
+                "/front/image_raw/compressed", "--fov-degrees", "60"]) == 2  # the source has its own
+    assert nwm(["bag", "convert", str(folder), str(tmp_path / "bad"), "--fov-degrees", "nan"]) == 2
