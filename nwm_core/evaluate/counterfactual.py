@@ -56,8 +56,9 @@ HORIZONS = (1.0, 2.0)
 TEST_WORLDS, TEST_START_HISTORY = 96, 8  # `nwm eval`'s fan: at 24 worlds the +-64 deg interval was 0.10 wide
 MIN_TURN_DEGREES = {1.0: 8.0, 2.0: 15.0}  # real mirror test: |dtheta| of the true endpoint at each horizon
 
-# (history (1, H, C, G, G), actions (K, 3), horizon seconds) -> predicted latents (K, C, G, G)
-Predictor = Callable[[torch.Tensor, torch.Tensor, float], torch.Tensor]
+# (history (1, H, C, G, G), actions (K, 3), horizon seconds) -> predicted latents (K, C, G, G); a history that
+# states its camera adds fov_degrees=(1,) tensor (`mirror_gains`), so predictors of real data take that keyword
+Predictor = Callable[..., torch.Tensor]
 
 
 @dataclass(frozen=True)
@@ -149,15 +150,16 @@ def model_predictor(model, euler_steps: int, seed: int = 0, hide_unseen: bool = 
     """The world model: one history cache per call, and the same seeded noise for every action."""
 
     @torch.inference_mode()
-    def predict(history: torch.Tensor, actions: torch.Tensor, seconds: float) -> torch.Tensor:
+    def predict(history: torch.Tensor, actions: torch.Tensor, seconds: float,
+                fov_degrees: torch.Tensor | None = None) -> torch.Tensor:
         horizon = torch.full((len(actions),), float(seconds))
-        return sample(model, model.build_cache(history), actions, horizon, euler_steps,
+        return sample(model, model.build_cache(history, fov_degrees), actions, horizon, euler_steps,
                       torch.Generator().manual_seed(seed), shared_noise=True, hide_unseen=hide_unseen)
 
     return predict
 
 
-def copy_last(history: torch.Tensor, actions: torch.Tensor, seconds: float) -> torch.Tensor:
+def copy_last(history: torch.Tensor, actions: torch.Tensor, seconds: float, **camera) -> torch.Tensor:
     """The baseline that ignores the action: the last history latent for every action."""
     return history[:, -1].expand(len(actions), -1, -1, -1)
 
@@ -294,9 +296,12 @@ def save_fan_picture(starts: list[FanStart], predicted: np.ndarray, seconds: flo
     return path
 
 
-def mirror_test(eval_set: EvalSet, predict: Predictor, representation, history: int, seconds: float,
-                limit: int = 64, seed: int = 0) -> dict:
-    """True endpoint action vs its mirror at up to `limit` seeded starts that turn; gains > 0 favour the truth."""
+def mirror_gains(eval_set: EvalSet, predict: Predictor, representation, history: int, seconds: float,
+                 limit: int = 64, seed: int = 0) -> dict:
+    """Per start, true endpoint action vs its mirror at up to `limit` seeded starts that turn (in time order):
+    {"psnr_gain", "latent_gain", "true_wins"} lists, "episodes" (name per start) and "turning_starts".
+
+    A trajectory that states its camera is predicted through it (`predict(..., fov_degrees=...)`)."""
     steps, min_turn = int(round(seconds / STEP_SECONDS)), MIN_TURN_DEGREES[seconds]
     turning = [(k, now) for k, t in enumerate(eval_set.trajectories) for now in range(history - 1, len(t) - steps)
                if abs(np.degrees(relative_pose(t.poses[now], t.poses[now + steps])[2])) >= min_turn]
@@ -306,17 +311,31 @@ def mirror_test(eval_set: EvalSet, predict: Predictor, representation, history: 
         t = eval_set.trajectories[k]
         true = relative_pose(t.poses[now], t.poses[now + steps])
         actions = torch.as_tensor(np.stack([true, mirror_action(true)]), dtype=torch.float32)
-        predicted = predict(t.latents[now - history + 1 : now + 1][None], actions, seconds)
+        camera = {} if t.fov_degrees is None else {"fov_degrees": torch.tensor([t.fov_degrees])}
+        predicted = predict(t.latents[now - history + 1 : now + 1][None], actions, seconds, **camera)
         m = all_metrics(predicted, t.latents[now + steps].expand_as(predicted), representation.decode(predicted),
                         np.repeat(eval_set.images[k][now + steps][None], 2, axis=0))
         for key, value in zip(gains, (m["psnr"][0] - m["psnr"][1], m["latent_cos"][1] - m["latent_cos"][0],
                                       float(m["latent_cos"][0] < m["latent_cos"][1]))):
             gains[key].append(value)
-    episodes = np.array([eval_set.trajectories[k].name for k, _ in chosen])
+    return {**gains, "episodes": [eval_set.trajectories[k].name for k, _ in chosen], "turning_starts": len(turning),
+            "min_turn_degrees": min_turn, "steps": steps}
+
+
+def summarise_mirror(gains: dict) -> dict:
+    """`mirror_gains` (or several pooled) as the reports store it: n, episodes and an interval per gain."""
+    episodes = np.array(gains["episodes"])
     # one episode: blocks of `steps` starts, the ones whose futures overlap (chosen is in time order)
-    intervals = {k: interval(np.array(v), episodes, block=steps) for k, v in gains.items()} if chosen else {}
-    return {"n": len(chosen), "episodes": len(set(episodes)), "turning_starts": len(turning),
-            "min_turn_degrees": min_turn, **intervals}
+    intervals = ({k: interval(np.array(gains[k]), episodes, block=gains["steps"])
+                  for k in ("psnr_gain", "latent_gain", "true_wins")} if len(episodes) else {})
+    return {"n": len(episodes), "episodes": len(set(episodes)), "turning_starts": gains["turning_starts"],
+            "min_turn_degrees": gains["min_turn_degrees"], **intervals}
+
+
+def mirror_test(eval_set: EvalSet, predict: Predictor, representation, history: int, seconds: float,
+                limit: int = 64, seed: int = 0) -> dict:
+    """True endpoint action vs its mirror at up to `limit` seeded starts that turn; gains > 0 favour the truth."""
+    return summarise_mirror(mirror_gains(eval_set, predict, representation, history, seconds, limit, seed))
 
 
 def counterfactual(trained, real_sets: list[EvalSet], worlds: int, euler_steps: int, history: int, seed: int = 0,

@@ -117,7 +117,8 @@ def evaluate_set(trained, eval_set: EvalSet, config: PlanConfig, history: int, s
                 renderers[k] = Renderer(world_of_trajectory(trajectory.name))
             forecast = TrueForecast(renderers[k], trained.representation.encode, trajectory.poses[s])
         result = plan_from_history(trained.model, trajectory.latents[s - history + 1 : s + 1], goal, config, generator,
-                                   velocity=(float(twist[0]), float(twist[1])), distance=distance, forecast=forecast)
+                                   velocity=(float(twist[0]), float(twist[1])), fov_degrees=trajectory.fov_degrees,
+                                   distance=distance, forecast=forecast)
         best = int(result.scores[0].argmin())
         truth = truth_path(trajectory.poses, s)
         paths = {"cem": result.poses, "random": compose_steps(result.candidates[0][best]),

@@ -19,6 +19,7 @@ from nwm_core.data.trajectory import STEP_SECONDS, relative_pose
 from nwm_core.flow import rollout as flow_rollout, sample
 from nwm_core.representation.base import centre_square
 from nwm_core.data.sources import DataSource, load_trajectories
+from nwm_core.errors import DataError
 
 
 @dataclass
@@ -67,6 +68,19 @@ class Batch:
     truth: torch.Tensor  # (N, C, G, G)
     truth_images: np.ndarray  # (N, S, S, 3)
     last: torch.Tensor  # (N, C, G, G): the last history latent (copy-last-frame)
+    fov_degrees: torch.Tensor | None = None  # (N,) each history's camera across the latents; None: the model's
+
+
+def trajectory_fovs(trajectories) -> torch.Tensor | None:
+    """(N,) the cameras of `trajectories` (EncodedTrajectory), or None when none states one; a mix is refused,
+    since the unknown ones' camera is not the known ones'."""
+    fovs = [t.fov_degrees for t in trajectories]
+    if all(f is None for f in fovs):
+        return None
+    if any(f is None for f in fovs):
+        missing = sorted({t.name for t in trajectories if t.fov_degrees is None})
+        raise DataError(f"{', '.join(missing)}: no camera field of view beside trajectories with one")
+    return torch.tensor(fovs, dtype=torch.float32)
 
 
 def make_batch(eval_set: EvalSet, anchors: list[tuple[int, int]], history: int, steps: int) -> Batch:
@@ -82,23 +96,26 @@ def make_batch(eval_set: EvalSet, anchors: list[tuple[int, int]], history: int, 
         return torch.as_tensor(np.stack(a), dtype=torch.float32)
 
     history_t = torch.stack(hist)
+    fovs = trajectory_fovs([eval_set.trajectories[k] for k, _ in anchors])
     return Batch(np.array(names), history_t, as_f32(step_actions), as_f32(endpoint), torch.stack(truth),
-                 np.stack(images), history_t[:, -1])
+                 np.stack(images), history_t[:, -1], fovs)
 
 
 @torch.inference_mode()
 def direct(model, history, endpoint, horizon_seconds, euler_steps: int, seed: int,
-           hide_unseen: bool = False) -> torch.Tensor:
-    """One flow sample per row; the same seed gives the same noise, so conditions compare paired."""
-    cache = model.build_cache(history)
+           hide_unseen: bool = False, fov_degrees: torch.Tensor | None = None) -> torch.Tensor:
+    """One flow sample per row; the same seed gives the same noise, so conditions compare paired. `fov_degrees`
+    (N,): each row's camera (`Batch.fov_degrees`); None: the model's configured one."""
+    cache = model.build_cache(history, fov_degrees)
     horizon = torch.as_tensor(horizon_seconds, dtype=torch.float32).expand(len(endpoint)).contiguous()
     return sample(model, cache, endpoint, horizon, euler_steps, torch.Generator().manual_seed(seed),
                   hide_unseen=hide_unseen)
 
 
 @torch.inference_mode()
-def rollout(model, history, step_actions, euler_steps: int, seed: int, hide_unseen: bool = False) -> torch.Tensor:
+def rollout(model, history, step_actions, euler_steps: int, seed: int, hide_unseen: bool = False,
+            fov_degrees: torch.Tensor | None = None) -> torch.Tensor:
     """Latents after all steps of `step_actions` (N, S, 3), each row rolling its own history forward."""
     generator = torch.Generator().manual_seed(seed)
-    return flow_rollout(model, model.build_cache(history), step_actions, STEP_SECONDS, euler_steps, generator,
-                        hide_unseen=hide_unseen)
+    return flow_rollout(model, model.build_cache(history, fov_degrees), step_actions, STEP_SECONDS, euler_steps,
+                        generator, hide_unseen=hide_unseen)

@@ -73,9 +73,10 @@ def evaluate_model(trained, eval_sets: list[EvalSet], horizons: list[float], sam
                                                  batch.truth_images[i])
                                                 for i, (k_, now) in enumerate(anchors.chosen[k][:grid_rows])]
             if "rollout" in modes:
-                predicted = rollout(model, batch.history, batch.step_actions, euler_steps, cell_seed, hide_unseen)
+                predicted = rollout(model, batch.history, batch.step_actions, euler_steps, cell_seed, hide_unseen,
+                                    batch.fov_degrees)
                 zeroed = rollout(model, batch.history, torch.zeros_like(batch.step_actions), euler_steps, cell_seed,
-                                 hide_unseen)
+                                 hide_unseen, batch.fov_degrees)
                 run.cells[(eval_set.name, "rollout", h)] = Cell(batch.episodes, {
                     "model": _score(trained, predicted, batch), "copy_last": last,
                     "zero_action": _score(trained, zeroed, batch)})
@@ -87,8 +88,9 @@ def _direct_cell(trained, batch: Batch, h: float, euler: int, seed: int, last: d
     """The Direct cell and the model's decoded predictions (for the grid)."""
     model, n = trained.model, len(batch.endpoint)
     def go(endpoint, seconds=h):
-        return _score(trained, direct(model, batch.history, endpoint, seconds, euler, seed, hide_unseen), batch)
-    predicted = direct(model, batch.history, batch.endpoint, h, euler, seed, hide_unseen)
+        return _score(trained, direct(model, batch.history, endpoint, seconds, euler, seed, hide_unseen,
+                                      batch.fov_degrees), batch)
+    predicted = direct(model, batch.history, batch.endpoint, h, euler, seed, hide_unseen, batch.fov_degrees)
     images = trained.representation.decode(predicted)
     metrics = {"model": all_metrics(predicted, batch.truth, images, batch.truth_images), "copy_last": last,
                "zero_action": go(torch.zeros_like(batch.endpoint))}

@@ -261,8 +261,10 @@ def plan(model, cache, goal_latent: torch.Tensor, config: PlanConfig = PlanConfi
 def plan_from_history(model, history: torch.Tensor, goal_latent: torch.Tensor, config: PlanConfig = PlanConfig(),
                       generator: torch.Generator | None = None,
                       on_iteration: Callable[[int, float], None] | None = None,
-                      velocity: tuple[float, float] | None = None, **plan_inputs) -> PlanResult:
-    """`plan` for callers that hold frames, not a cache (evaluation, benchmarks): history (H, C, 16, 16).
+                      velocity: tuple[float, float] | None = None, fov_degrees: float | None = None,
+                      **plan_inputs) -> PlanResult:
+    """`plan` for callers that hold frames, not a cache (evaluation, benchmarks): history (H, C, 16, 16) from a
+    camera of `fov_degrees` across the latents (None: the model's configured one).
     `plan_inputs`: `plan`'s distance, forecast and obstacles.
 
     Builds the cache exactly once and reports its cost as timings["cache_build_s"].
@@ -271,7 +273,8 @@ def plan_from_history(model, history: torch.Tensor, goal_latent: torch.Tensor, c
         raise RequestError(f"history must be (H, C, 16, 16), got {tuple(history.shape)}")
     start = time.perf_counter()
     with torch.inference_mode():
-        cache = model.build_cache(history.unsqueeze(0))
+        camera = None if fov_degrees is None else torch.tensor([float(fov_degrees)], device=history.device)
+        cache = model.build_cache(history.unsqueeze(0), camera)
     build_s = time.perf_counter() - start
     result = plan(model, cache, goal_latent, config, generator, on_iteration, velocity, **plan_inputs)
     return replace(result, timings={"cache_build_s": build_s, **result.timings})

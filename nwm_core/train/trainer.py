@@ -26,7 +26,6 @@ from nwm_core.checkpoint import checkpoint_paths
 from nwm_core.data.samples import (CounterfactualSamples, InterleavedSamples, SampleSpec, TrajectorySamples,
                                    encode_counterfactual, encode_trajectory, mirror_trajectory)
 from nwm_core.data.synth.counterfactual import ActionPrior, counterfactual_run
-from nwm_core.data.synth.render import Camera
 from nwm_core.data.trajectory import STEP_SECONDS
 from nwm_core.errors import NwmError
 from nwm_core.flow import flow_matching_loss
@@ -132,7 +131,7 @@ def build_datasets(cfg: TrainConfig, representation,
     counterfactual worlds weigh `counterfactual_weight` datasets.
 
     Every sample carries its camera's field of view across the latents: its dataset's where the source states
-    one (synthetic: the renderer's), `default_fov_degrees` (the model's configured camera) where it does not.
+    one, `default_fov_degrees` (the model's configured camera, the synthetic renderer's crop) where it does not.
     The summary records each dataset's, so the checkpoint says which cameras it was trained on."""
     if cfg.counterfactual_weight < 1 or not cfg.counterfactual_max_yaw_rate > 0:
         raise NwmError(f"counterfactual weight must be >= 1 and max yaw rate > 0, got {cfg.counterfactual_weight} "
@@ -159,13 +158,13 @@ def build_datasets(cfg: TrainConfig, representation,
             run = counterfactual_run(seed, cfg.counterfactual_steps, cfg.counterfactual_per_anchor, cfg.history - 1,
                                      spec.horizon_weights, prior)
             runs += [encode_counterfactual(r, representation) for r in ([run, run.mirrored()] if cfg.mirror else [run])]
-        per_dataset["counterfactual"] = CounterfactualSamples(runs, cfg.history, Camera().square_fov_degrees)
+        per_dataset["counterfactual"] = CounterfactualSamples(runs, cfg.history, default_fov_degrees)
         summary["counterfactual"] = {"worlds": cfg.counterfactual_worlds, "runs": len(runs),
                                      "samples": len(per_dataset["counterfactual"]),
                                      "seeds": [seeds.start, seeds.stop - 1], "weight": cfg.counterfactual_weight,
                                      "max_yaw_rate": cfg.counterfactual_max_yaw_rate,
                                      "sharp": cfg.counterfactual_sharp,
-                                     "fov_degrees": [round(Camera().square_fov_degrees, 4)]}
+                                     "fov_degrees": [round(default_fov_degrees, 4)]}
     slots = [d for name, d in per_dataset.items()
              for _ in range(cfg.counterfactual_weight if name == "counterfactual" else 1)]
     return InterleavedSamples(slots, seed=cfg.seed), summary

@@ -151,7 +151,7 @@ def test_convert_keeps_the_camera_info_or_writes_the_one_given(tmp_path):
     from nwm_core.data.rosbag import write_bag_trajectory
     from nwm_core.data.synth.generate import synthetic_trajectory
 
-    trajectory = synthetic_trajectory(seed=4, steps=6)  # the renderer's camera: 90 degrees across 128 px
+    trajectory = replace(synthetic_trajectory(seed=4, steps=6), fov_degrees=90.0)  # the renderer's camera
     source = write_bag_trajectory(trajectory, tmp_path / "with_info", image_topic="/front/image_raw/compressed")
     assert nwm(["bag", "convert", str(source), str(tmp_path / "out"), "--image-topic",
                 "/front/image_raw/compressed"]) == 0

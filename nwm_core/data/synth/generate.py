@@ -50,4 +50,4 @@ def synthetic_trajectory(seed: int, steps: int, camera: Camera = Camera(),
         poses = relative_pose(odometry[0], odometry[:steps])
         world = random_world(seed, keep_clear=poses[:, :2])
     frames = render_along(Renderer(world, camera), poses)
-    return Trajectory(f"synth_{seed:05d}", poses, steady_timestamps(len(poses)), frames, camera.fov_degrees)
+    return Trajectory(f"synth_{seed:05d}", poses, steady_timestamps(len(poses)), frames)
