@@ -25,6 +25,8 @@ COMMANDS: dict[str, tuple[str, str]] = {
     "eval": ("nwm_core.evaluate.cli", "evaluate a world model: Direct/Rollout@h, baselines, diagnostics"),
     "action-eval": ("nwm_core.evaluate.action_eval",
         "counterfactual action accuracy of checkpoints side by side (ablations)"),
+    "real-eval": ("nwm_core.evaluate.real_eval",
+        "every real episode in episode-disjoint folds: mirror test, Direct vs copy-last, CEM vs constant velocity"),
     "plan-eval": ("nwm_core.evaluate.plan",
         "CEM toward real goal frames 2 s ahead: ATE/RPE vs random and constant-velocity baselines"),
     "nav-eval": ("nwm_core.evaluate.navigation",

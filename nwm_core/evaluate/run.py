@@ -52,7 +52,9 @@ def _shuffled(n: int, seed: int) -> torch.Tensor:
 
 def evaluate_model(trained, eval_sets: list[EvalSet], horizons: list[float], samples: int, euler_steps: int,
                    history: int, modes=("direct", "rollout"), seed: int = 0, grid_rows: int = 4,
-                   hide_unseen: bool = False) -> ModelRun:
+                   hide_unseen: bool = False, diagnostics: bool = True) -> ModelRun:
+    """`diagnostics=False` predicts only the model's Direct cell beside copy-last (no zero action or corruptions):
+    what a caller that reads nothing else (`real_eval`) pays for."""
     model, run = trained.model, ModelRun()
     steps_of = {h: int(round(h / STEP_SECONDS)) for h in horizons}
     for eval_set in eval_sets:
@@ -66,7 +68,7 @@ def evaluate_model(trained, eval_sets: list[EvalSet], horizons: list[float], sam
             cell_seed = seed * 7919 + k
             last = _score(trained, batch.last, batch)
             if "direct" in modes:
-                cell, images = _direct_cell(trained, batch, h, euler_steps, cell_seed, last, hide_unseen)
+                cell, images = _direct_cell(trained, batch, h, euler_steps, cell_seed, last, hide_unseen, diagnostics)
                 run.cells[(eval_set.name, "direct", h)] = cell
                 if eval_set.name not in run.grids:  # the first (shortest) horizon a dataset has
                     run.grids[eval_set.name] = [(eval_set.images[k_][now - history + 1 : now + 1], images[i],
@@ -84,7 +86,7 @@ def evaluate_model(trained, eval_sets: list[EvalSet], horizons: list[float], sam
 
 
 def _direct_cell(trained, batch: Batch, h: float, euler: int, seed: int, last: dict,
-                 hide_unseen: bool = False) -> tuple[Cell, np.ndarray]:
+                 hide_unseen: bool = False, diagnostics: bool = True) -> tuple[Cell, np.ndarray]:
     """The Direct cell and the model's decoded predictions (for the grid)."""
     model, n = trained.model, len(batch.endpoint)
     def go(endpoint, seconds=h):
@@ -92,8 +94,10 @@ def _direct_cell(trained, batch: Batch, h: float, euler: int, seed: int, last: d
                                       batch.fov_degrees), batch)
     predicted = direct(model, batch.history, batch.endpoint, h, euler, seed, hide_unseen, batch.fov_degrees)
     images = trained.representation.decode(predicted)
-    metrics = {"model": all_metrics(predicted, batch.truth, images, batch.truth_images), "copy_last": last,
-               "zero_action": go(torch.zeros_like(batch.endpoint))}
+    metrics = {"model": all_metrics(predicted, batch.truth, images, batch.truth_images), "copy_last": last}
+    if not diagnostics:
+        return Cell(batch.episodes, metrics), images
+    metrics["zero_action"] = go(torch.zeros_like(batch.endpoint))
     metrics |= {"zero": metrics["zero_action"], "shuffle": go(batch.endpoint[_shuffled(n, seed)]),
                 "sign_flip": go(-batch.endpoint), "wrong_horizon": go(batch.endpoint, 2 * h)}
     return Cell(batch.episodes, metrics), images
