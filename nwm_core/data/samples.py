@@ -150,7 +150,10 @@ class TrajectorySamples(Dataset):
     """
 
     def __init__(self, trajectories: Sequence[EncodedTrajectory], spec: SampleSpec = SampleSpec(), seed: int = 0,
-                 default_fov_degrees: float | None = None):
+                 default_fov_degrees: float | None = None, turn_weight: int = 1, turn_degrees: float = 15.0):
+        """`turn_weight` > 1 lists every step whose next 2 s turn by at least `turn_degrees` that many times: on
+        real runs, where most steps go straight, the turns are the few samples that teach which way content
+        moves."""
         self.trajectories = keep_long_enough(trajectories, spec.min_steps,
                                              f"history {spec.history} + horizon {spec.max_horizon}")
         self.spec, self.seed = spec, seed
@@ -161,10 +164,13 @@ class TrajectorySamples(Dataset):
             raise DataError(f"{', '.join(unknown)}: no camera field of view beside trajectories with one; pass "
                             "default_fov_degrees (the model's configured camera)")
         self.carries_fov = default_fov_degrees is not None or not unknown
+        if turn_weight < 1:
+            raise DataError(f"turn weight must be at least 1, got {turn_weight}")
         self.index = [
             (k, t)
             for k, trajectory in enumerate(self.trajectories)
             for t in range(spec.history - 1, len(trajectory) - spec.max_horizon)
+            for _ in range(turn_weight if _turns(trajectory.poses, t, turn_degrees) else 1)
         ]
 
     def __len__(self) -> int:
@@ -187,6 +193,15 @@ class TrajectorySamples(Dataset):
         if self.carries_fov:
             item["fov_degrees"] = torch.tensor(trajectory.fov_degrees, dtype=torch.float32)
         return item
+
+
+TURN_STEPS = 8  # 2 s: the horizon the mirror test and the planner read
+
+
+def _turns(poses: np.ndarray, now: int, degrees: float) -> bool:
+    """Whether the robot turns by at least `degrees` over the 2 s after step `now` (less at a trajectory's end)."""
+    later = min(now + TURN_STEPS, len(poses) - 1)
+    return abs(np.degrees(relative_pose(poses[now], poses[later])[2])) >= degrees
 
 
 class InterleavedSamples(Dataset):

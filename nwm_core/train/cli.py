@@ -59,7 +59,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                        ("batch-size", int), ("steps", int), ("stop-at", int),
                        ("minutes", float), ("lr", float), ("final-lr", float), ("weight-decay", float),
                        ("ema-decay", float), ("seed", int), ("repa-weight", float), ("unseen-weight", float),
-                       ("checkpoint-every", int), ("log-every", int), ("threads", int)):
+                       ("checkpoint-every", int), ("log-every", int), ("threads", int), ("real-turn-weight", int)):
         parser.add_argument(f"--{name}", type=kind)
     parser.add_argument("--set", action="append", dest="overrides", metavar="FIELD=VALUE",
                         help="ModelConfig field over the preset, repeatable (e.g. --set width=64)")

@@ -74,6 +74,7 @@ class TrainConfig:
     unseen_weight: float = 1.0  # loss weight of the columns an action's turn brings into view (`flow_matching_loss`)
     balance_turns: bool = False  # normalise that weight per sample, so a large turn's seen columns count fully
     t1_share: float = 0.0  # chance a sample is taken at t = 1, where one Euler step queries the model
+    real_turn_weight: int = 1  # real datasets' steps that turn >= 15 deg in the next 2 s are drawn this many times
     checkpoint_every: int = 100
     log_every: int = 10
     threads: int = 2
@@ -144,7 +145,8 @@ def build_datasets(cfg: TrainConfig, representation,
     for name, trajectories in loaded.items():
         trajectories = trajectories + ([mirror_trajectory(t) for t in trajectories] if cfg.mirror else [])
         samples = TrajectorySamples([encode_trajectory(t, representation) for t in trajectories], spec, seed=cfg.seed,
-                                    default_fov_degrees=default_fov_degrees)
+                                    default_fov_degrees=default_fov_degrees,
+                                    turn_weight=1 if name == "synthetic" else cfg.real_turn_weight)
         per_dataset[name] = samples
         summary[name] = {"trajectories": ([t.name for t in samples.trajectories] if name != "synthetic"
                                           else len(samples.trajectories)),

@@ -115,3 +115,20 @@ def test_focus_horizon_draws_near_horizons_four_times_as_often():
     assert 0.7 < np.mean(drawn <= 8) < 0.9  # expected 0.8
     with pytest.raises(Exception, match="focus_horizon"):
         SampleSpec(max_horizon=4, targets=1, focus_horizon=5)
+
+
+def test_turn_weight_lists_the_steps_that_turn_that_many_times():
+    from nwm_core.data.samples import SampleSpec
+    from nwm_core.errors import DataError
+
+    poses = np.zeros((30, 3))
+    poses[:, 0] = np.arange(30) * 0.1
+    poses[20:, 2] = 0.5  # one 29-degree turn between steps 19 and 20
+    trajectory = EncodedTrajectory("t", torch.zeros(30, 1, 16, 16), poses)
+    spec = SampleSpec(history=2, targets=1, max_horizon=4)
+    plain, weighted = TrajectorySamples([trajectory], spec), TrajectorySamples([trajectory], spec, turn_weight=3)
+    turning = [t for t in range(1, 26) if 12 <= t <= 19]  # the steps whose next 2 s hold the turn
+    assert len(weighted) == len(plain) + 2 * len(turning)
+    assert [t for _, t in weighted.index].count(15) == 3 and [t for _, t in weighted.index].count(5) == 1
+    with pytest.raises(DataError, match="turn weight"):
+        TrajectorySamples([trajectory], spec, turn_weight=0)
