@@ -33,6 +33,7 @@ import numpy as np
 import torch
 
 from nwm_core.data.splits import real_sources
+from nwm_core.data.trajectory import STEP_SECONDS
 from nwm_core.errors import DataError
 from nwm_core.evaluate.bootstrap import interval
 from nwm_core.evaluate.counterfactual import mirror_gains, model_predictor, summarise_mirror
@@ -133,19 +134,25 @@ def summarise_pool(pool: Pool) -> dict:
     for h, gains in pool.mirror.items():
         row["mirror"][f"{h:g}s"] = summarise_mirror(gains)
     for h, cell in pool.direct.items():
-        episodes = np.array(cell["episodes"])
+        episodes, steps = np.array(cell["episodes"]), round(h / STEP_SECONDS)
         values = {k: np.array(v) for k, v in cell.items() if k != "episodes"}
+
+        def spread(v):  # one episode: blocks of the anchors whose futures overlap (anchors are in time order)
+            return interval(v, episodes, block=steps)
+
         row["direct"][f"{h:g}s"] = {
-            "n": len(episodes), "episodes": len(set(episodes)),
-            **{k: interval(v, episodes) for k, v in values.items()},
-            "psnr_gain": interval(values["model_psnr"] - values["copy_last_psnr"], episodes),
-            "latent_cos_gain": interval(values["copy_last_latent_cos"] - values["model_latent_cos"], episodes)}
+            "n": len(episodes), "episodes": len(set(episodes)), **{k: spread(v) for k, v in values.items()},
+            "psnr_gain": spread(values["model_psnr"] - values["copy_last_psnr"]),
+            "latent_cos_gain": spread(values["copy_last_latent_cos"] - values["model_latent_cos"])}
     if pool.plan["episodes"]:
         episodes = np.array(pool.plan["episodes"])
         cem, cv = np.array(pool.plan["cem"]), np.array(pool.plan["constant_velocity"])
-        row["plan"] = {"starts": len(episodes), "episodes": len(set(episodes)), "cem_ate": interval(cem, episodes),
-                       "constant_velocity_ate": interval(cv, episodes),
-                       "constant_velocity_minus_cem_ate": interval(cv - cem, episodes)}
+
+        def starts(v):  # one episode: its starts (spread evenly over it) resampled one by one
+            return interval(v, episodes, block=1)
+
+        row["plan"] = {"starts": len(episodes), "episodes": len(set(episodes)), "cem_ate": starts(cem),
+                       "constant_velocity_ate": starts(cv), "constant_velocity_minus_cem_ate": starts(cv - cem)}
     return row
 
 
@@ -166,8 +173,9 @@ def markdown(report: dict) -> str:
              "against copy-last, PSNR dB (gain: model - copy-last). CEM: the node's planner defaults "
              f"({s['candidates']} candidates, top-{s['top_k']}, 1 update) toward the real frame 2 s ahead, "
              f"{s['starts_per_trajectory']} starts per trajectory; ATE m against constant velocity "
-             "(const vel - CEM: positive, CEM better). Mean [95% bootstrap over episodes; with one episode, blocks "
-             "of consecutive starts].", "",
+             "(const vel - CEM: positive, CEM better). Mean [95% bootstrap over episodes; with one episode, over "
+             "blocks of consecutive starts as long as the horizon (CEM: single starts), which says how stable that "
+             "episode's mean is, not how another episode would come out].", "",
              f"Episodes the model trained on (its training record), left out of every row: "
              f"{', '.join(report['trained_on']) or 'none named'}.", "",
              "| row | episodes | mirror@1s true wins (n) | PSNR gain 1s | mirror@2s true wins (n) | PSNR gain 2s | "

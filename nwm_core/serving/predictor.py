@@ -148,10 +148,8 @@ class Predictor:
         """The stream's camera: the horizontal field of view (degrees) across the central square the representation
         encodes (`nwm_core.data.camera.square_crop_fov`), which every prediction and plan warps by from now on,
         the history already held included; None = the model's configured camera (`ModelConfig.fov_degrees`).
-        Setting the value it already has changes nothing, so a caller may set it on every frame.
-
-        A compiled query path (`compile_queries`) is warmed for the camera state it was compiled under (a field of
-        view or none); a stream that gains or loses one afterwards runs eagerly until compiled again."""
+        Setting the value it already has changes nothing, so a caller may set it on every frame; the compiled query
+        path (`compile_queries`) serves every camera."""
         if fov_degrees is not None:
             fov = float(fov_degrees)
             if not math.isfinite(fov) or not 0 < fov < 180:
@@ -185,7 +183,8 @@ class Predictor:
     def compile_queries(self, candidates: int) -> float:
         """Compile the query path (`serving.compiled`) for requests of `candidates` candidates, such as the
         planner's; other counts keep running eagerly. Returns the compile seconds, paid here and not by a request
-        (12-17 s for the embedded default in bfloat16 on a 2-core CPU), so call it before serving."""
+        (12-17 s for the embedded default in bfloat16 on a 2-core CPU when only the model's own camera was warmed;
+        a stream's own camera, `set_camera_fov`, is warmed too now), so call it before serving."""
         if candidates < 1:
             raise RequestError(f"candidates to compile for must be >= 1, got {candidates}")
         if self.model is self.trained.model:  # freezing copies the weights in: compile a private copy
@@ -193,14 +192,17 @@ class Predictor:
         compiled = self.model.compiled_queries = self.model.compiled_queries or CompiledQueries(self.model)
         cfg = self.model.cfg
         latent = torch.zeros(cfg.latent_channels, cfg.grid, cfg.grid, device=self.device)
-        first = self.model.build_cache(latent.expand(self.history_frames, *latent.shape)[None],  # as add_frame
-                                       self._camera_fov)
-        later = copy.copy(first).append(latent[None])  # the window once it slides: its tensors are laid out anew
         queries = (torch.zeros(candidates, *latent.shape, device=self.device),
                    torch.ones(candidates, device=self.device), torch.zeros(candidates, 3, device=self.device),
                    torch.ones(candidates, device=self.device))
-        seconds = sum(compiled.warm(*queries, cache.anchor, cache.states, cache.fov_degrees)
-                      for cache in (first, later))
+        seconds = 0.0
+        # with no camera and with one: a compiled graph reads the field of view as an input, so one (1,) tensor
+        # warms every camera a stream may get later (`set_camera_fov`)
+        for camera in (None, torch.tensor([cfg.fov_degrees], device=self.device)):
+            first = self.model.build_cache(latent.expand(self.history_frames, *latent.shape)[None], camera)
+            later = copy.copy(first).append(latent[None])  # the window once it slides: its tensors are laid out anew
+            seconds += sum(compiled.warm(*queries, cache.anchor, cache.states, cache.fov_degrees)
+                           for cache in (first, later))
         self.compiled_candidates = candidates
         return seconds
 

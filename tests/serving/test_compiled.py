@@ -66,3 +66,33 @@ def test_on_demand_compiles_each_new_shape_as_it_comes(trained):  # nwm eval --c
     got = predictor.predict(actions(2), return_frames=False).latents
     assert fallbacks == [] and len(predictor.model.compiled_queries.seconds) == 1
     torch.testing.assert_close(got, reference.predict(actions(2), return_frames=False).latents, rtol=1e-4, atol=1e-4)
+
+
+def test_a_camera_set_after_compiling_runs_compiled_and_warps_as_eager_does():
+    from nwm_core.model import ModelConfig, WorldModel
+    from nwm_core.representation import load_representation
+    from nwm_core.trained_model import TrainedModel
+
+    torch.manual_seed(1)
+    representation = load_representation("pixel")
+    model = WorldModel(ModelConfig.preset("tiny", latent_channels=representation.channels, anchor="yaw_warp",
+                                          prediction="warp_residual", anchor_ranges=(2.0,))).eval()
+    with torch.no_grad():
+        for p in model.parameters():
+            p.add_(torch.randn_like(p) * 0.05)
+    trained = TrainedModel(model, representation, "pixel", {"history_frames": 2, "euler_steps": 1,
+                                                             "action_prior": "go_stanford"})
+    eager, compiled = Predictor(trained, dtype="float32"), Predictor(trained, dtype="float32")
+    compiled.compile_queries(4)
+    fallbacks = count_eager_calls(compiled)
+    for predictor in (eager, compiled):
+        predictor.add_frame(frames(1)[0], 0)
+    results = []
+    for fov in (None, 60.0, 110.0):
+        for predictor in (eager, compiled):
+            predictor.set_camera_fov(fov)
+        got = compiled.predict(actions(4), return_frames=False).latents
+        torch.testing.assert_close(got, eager.predict(actions(4), return_frames=False).latents, rtol=1e-4, atol=1e-4)
+        results.append(got)
+    assert fallbacks == [], "a camera set after compiling ran eagerly"
+    assert (results[1] - results[2]).abs().max() > 1e-2  # the cameras warp differently
