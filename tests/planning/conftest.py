@@ -26,6 +26,7 @@ class FakeCache:
     def __init__(self, world: "FakeWorld", pose: torch.Tensor):
         self.world, self.pose = world, pose  # (B, 3) float64
         self.last = None  # what `FakeWorld.origin` would turn: nothing, it predicts latents outright
+        self.fov_degrees = None  # a history with no camera of its own: the model's (the fake warps nothing)
 
     @property
     def batch(self) -> int:
@@ -59,11 +60,11 @@ class FakeWorld:
     def decode(self, latent: torch.Tensor) -> torch.Tensor:
         return latent[:, :3].double().mean(dim=(2, 3)) / POSE_SCALE
 
-    def build_cache(self, history: torch.Tensor) -> FakeCache:
+    def build_cache(self, history: torch.Tensor, fov_degrees=None) -> FakeCache:
         self.cache_builds += 1
         return FakeCache(self, self.decode(history[:, -1]))
 
-    def origin(self, last, action) -> torch.Tensor:
+    def origin(self, last, action, fov_degrees=None) -> torch.Tensor:
         """0: the velocity below leads to the latent itself (`WorldModel.origin` with prediction="latent")."""
         return torch.zeros(())
 
