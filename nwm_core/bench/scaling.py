@@ -118,8 +118,8 @@ class _Recompute:
     def __init__(self, model):
         self.model, self.cfg = model, model.cfg
 
-    def origin(self, last, action):
-        return self.model.origin(last, action)
+    def origin(self, last, action, fov_degrees=None):
+        return self.model.origin(last, action, fov_degrees)
 
     def velocity(self, x_t, t, action, horizon, frames: "_Frames"):
         import torch
@@ -132,10 +132,11 @@ class _Recompute:
 
 
 class _Frames:
-    """The 'cache' `_Recompute` reads: the raw history (1, H, C, G, G), and its last frame for `origin`."""
+    """The 'cache' `_Recompute` reads: the raw history (1, H, C, G, G), and its last frame for `origin`; the
+    benchmark's histories have no camera of their own (`HistoryCache.fov_degrees`)."""
 
     def __init__(self, history):
-        self.history, self.last = history, history[:, -1]
+        self.history, self.last, self.fov_degrees = history, history[:, -1], None
 
 
 def _rss_peak_reset() -> bool:
