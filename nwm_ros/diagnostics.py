@@ -84,7 +84,7 @@ def health(node, now: float) -> tuple[int, str]:
     if now - node.active_since >= window and kept_rate < 0.5 * node.param("sample_rate_hz"):
         return DiagnosticStatus.WARN, (f"frames enter the history at {kept_rate:.2f} Hz, "
                                        f"below sample_rate_hz={node.param('sample_rate_hz')}")
-    return node.scan_intake.health(now) or (DiagnosticStatus.OK, "serving")
+    return node.scan_intake.health(now) or node.camera_intake.health() or (DiagnosticStatus.OK, "serving")
 
 def status(node, now: float) -> DiagnosticStatus:
     """The node's one DiagnosticStatus: its health, counters, input rates and ages, latency and start-up state."""
@@ -105,7 +105,9 @@ def status(node, now: float) -> DiagnosticStatus:
               "cache_bytes": node.predictor.cache_nbytes() if node.predictor else 0,
               "last_history_reset": node.last_history_reset,
               "latency_p50_ms": f"{p50:.1f}", "latency_p95_ms": f"{p95:.1f}", "state": node.state_label,
-              **node.scan_intake.values(now), **serving_values(node.predictor, node.warmup_s)}
+              **node.scan_intake.values(now),
+              **node.camera_intake.values(now, node.predictor.fov_degrees if node.predictor else float("nan")),
+              **serving_values(node.predictor, node.warmup_s)}
     level, message = health(node, now)
     # named as diagnostic_updater names a status with use_fqn: two robots' nodes stay apart
     return DiagnosticStatus(level=level, name=f"{node.get_fully_qualified_name()}: world model",

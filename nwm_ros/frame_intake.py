@@ -72,6 +72,7 @@ class FrameIntake:
                 self.counters["images_skipped"] += 1
                 return
             rgb = decode()
+            self.predictor.set_camera_fov(self.camera_intake.fov_for(rgb.shape))  # this stream's own camera
             pose = self.odometry.pose_at(stamp_ns)
             self.predictor.add_frame(rgb, stamp_ns, pose, frame_id=message.header.frame_id)
         except NwmError as error:

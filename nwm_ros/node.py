@@ -37,6 +37,8 @@ from nwm_core.planning.cem import GOAL_SCORES
 from nwm_core.serving import FrameSampler, OdometryBuffer, Predictor, StreamCopies
 from nwm_msgs.srv import PredictFutures, ScorePaths
 from nwm_ros import diagnostics
+from nwm_ros.camera_intake import PARAMETERS as CAMERA_PARAMETERS
+from nwm_ros.camera_intake import CameraIntake, camera_info_topic
 from nwm_ros.diagnostics import ArrivalWindow, LatencyWindow
 from nwm_ros.executor import run_node
 from nwm_ros.frame_intake import FrameIntake
@@ -102,6 +104,7 @@ PARAMETERS = {
         "what CEM ranks candidates by: cosine (1 - the pooled cosine to the goal latent) or learned (the learned "
         "goal distance, metres to go)"))),
     **SCAN_PARAMETERS,
+    **CAMERA_PARAMETERS,
     "max_image_bytes": (8 * 1024 * 1024, int_range("largest image (raw or compressed, bytes) accepted on any input",
                                                    1024, 256 * 1024 * 1024)),
     "base_frame": ("base_link", ParameterDescriptor(description="robot frame: odometry child_frame_id must match it "
@@ -172,6 +175,7 @@ class NwmNode(FrameIntake, PredictionServices, PlanAction, LifecycleNode):
         self.scan_intake = ScanIntake(self.param, lambda stamp_ns: self.odometry.pose_at(stamp_ns),
                                       lambda header, last_ns: self._input_stamp(header, "scan", last_ns),
                                       lambda: self.monotonic(), self.get_logger())
+        self.camera_intake = CameraIntake(self.param, lambda: self.monotonic(), self.get_logger())
         self._input_subscriptions: list = []
         self.copies = StreamCopies()
         self.plan_publisher = self.image_publisher = self.image_info_publisher = None
@@ -294,6 +298,9 @@ class NwmNode(FrameIntake, PredictionServices, PlanAction, LifecycleNode):
                                                                       callback_group=self.input_group))
         self._input_subscriptions.append(self.create_subscription(Odometry, "odom", self.on_odometry, ODOMETRY_QOS,
                                                             callback_group=self.input_group))
+        self._input_subscriptions.append(self.create_subscription(
+            CameraInfo, camera_info_topic(self.param("camera_info_topic"), self.resolve_topic_name("image")),
+            self.camera_intake.on_camera_info, qos_profile_sensor_data, callback_group=self.input_group))
         if self.param("scan_topic"):
             self._input_subscriptions.append(self.create_subscription(LaserScan, self.param("scan_topic"),
                                                                       self.scan_intake.on_scan, qos_profile_sensor_data,

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import itertools
+import math
 import os
 import threading
 import time
@@ -15,7 +16,7 @@ from rclpy.lifecycle import TransitionCallbackReturn
 from rclpy.node import Node
 from rclpy.parameter import Parameter
 from rclpy.qos import qos_profile_sensor_data
-from sensor_msgs.msg import CompressedImage, Image
+from sensor_msgs.msg import CameraInfo, CompressedImage, Image
 
 from nwm_core.data.image_codecs import encode_jpeg
 from nwm_msgs.action import PlanTrajectory
@@ -45,6 +46,14 @@ def spin_until(executor, predicate, timeout_s: float = TIMEOUT_S) -> bool:
     while not predicate() and time.monotonic() < deadline:
         executor.spin_once(timeout_sec=0.05)
     return predicate()
+
+
+def camera_info(width: int, height: int, fov_degrees: float) -> CameraInfo:
+    """A pinhole of `fov_degrees` across `width`, square pixels, principal point at the centre."""
+    focal = (width / 2) / math.tan(math.radians(fov_degrees) / 2)
+    message = CameraInfo(width=width, height=height, distortion_model="plumb_bob")
+    message.k = [focal, 0.0, width / 2, 0.0, focal, height / 2, 0.0, 0.0, 1.0]
+    return message
 
 
 def camera_frame(index: int) -> np.ndarray:

@@ -29,6 +29,7 @@ from ros_graph import (
     STEP_NS,
     TIMEOUT_S,
     ComputeProbe,
+    camera_info,
     activate,
     call,
     camera_frame,
@@ -313,6 +314,9 @@ def test_diagnostics_use_windowed_rates_and_go_warn_then_error_when_the_camera_f
     activate(node)
     assert node.diagnostics().level == DiagnosticStatus.WARN  # no frame yet
     stream(executor, node, client_node, 3)
+    status = node.diagnostics()
+    assert status.level == DiagnosticStatus.WARN and "no valid camera info" in status.message  # none published
+    node.camera_intake.on_camera_info(camera_info(64, 48, 90.0))  # the stream's frames are 64 x 48
     status = node.diagnostics()
     values = {v.key: v.value for v in status.values}
     assert status.level == DiagnosticStatus.OK, status.message
