@@ -30,6 +30,8 @@
     robot_radius: 0.3         # footprint radius swept along each candidate, checked against the scan (m)
     safety_margin: 0.1        # extra distance kept from every scan return (m)
     scan_timeout_s: 0.5       # a scan further than this from the newest frame is not used (the plan says so)
+    camera_info_topic: ""     # sensor_msgs/CameraInfo whose K sets the field of view; empty = camera_info beside image
+    camera_fov_degrees: 0.0   # field of view across the image width until a CameraInfo arrives; 0 = the model's camera
     max_image_bytes: 8388608
     base_frame: "base_link"   # odometry child_frame_id must match; frame of plans made without odometry
     predicted_frame_id: ""    # frame id of predicted images and their CameraInfo; empty = the camera's frame id
