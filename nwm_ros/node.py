@@ -257,7 +257,9 @@ class NwmNode(FrameIntake, PredictionServices, PlanAction, LifecycleNode):
         then compile `compile_candidates` on a background thread. A compile that fails (no C++ compiler, an
         inductor bug) costs that count its speed-up, not the node: it is served eagerly and the log says why."""
         counts = [count for count in self.param("compile_candidates") if count]
-        self.warmup_s = self.predictor.warm_up(counts or list(COMPILE_DEFAULT))
+        # the compiled counts, and what a plan and a path scoring ask beside them: a plan's final single
+        # prediction, a score_paths batch of 32 (a first call of an unwarmed shape paid ~0.4 s more)
+        self.warmup_s = self.predictor.warm_up(list(dict.fromkeys([*counts, *COMPILE_DEFAULT, 32, 1])))
         message = f"warmed up in {self.warmup_s:.1f} s"
         if counts:
             self.predictor.compile_in_background(counts, on_done=self._compiled)
