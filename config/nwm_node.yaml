@@ -21,7 +21,7 @@
     sample_rate_hz: 4.0       # rate at which camera frames enter the history (the model's 4 Hz)
     unseen_columns: "serving" # new view a turn brings in: predicted, hidden (grey) or serving (the checkpoint's choice)
     euler_steps: 0            # default for requests that give 0; 0 = the checkpoint's serving default
-    compile_wait_s: 60.0      # activation waits this long for the planner's 120 to compile; 0 = serve eagerly at once
+    compile_wait_s: 180.0     # activation waits this long for the planner's 120 to compile; 0 = serve eagerly at once
     max_candidates: 256
     max_steps: 16
     max_iterations: 100

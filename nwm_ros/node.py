@@ -82,7 +82,7 @@ PARAMETERS = {
         "the planner's 120 (activation waits for it). A compile still running while requests are served can "
         "stall them for seconds at times (it holds the GIL). [0] = never; set while unconfigured (read at "
         "configure)"))),
-    "compile_wait_s": (60.0, float_range("activation waits up to this long for the planner's 120 candidates to be "
+    "compile_wait_s": (180.0, float_range("activation waits up to this long for the planner's 120 candidates to be "
                                          "compiled (where listed), so the first plan runs as fast as later ones; "
                                          "0 = activate at once and serve eagerly until compiled", 0.0, 3600.0)),
     "sample_rate_hz": (4.0, float_range("rate at which camera frames enter the history (the model's 4 Hz)",
