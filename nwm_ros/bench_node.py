@@ -127,9 +127,9 @@ def instrumented(parts: Parts, sink: list):
 
 def split(round_trip_s: float, served: dict) -> dict:
     """A round trip's parts in ms: the model is the predictor's time less its goal encoding and decoding."""
-    predictor = sum(v for k, v in served.items() if k.startswith("predictor_"))
     # a predict_paths call runs predict inside it: count the outer call once
-    predictor = served.get("predictor_predict_paths", predictor) if "predictor_predict_paths" in served else predictor
+    predictor = served["predictor_predict_paths"] if "predictor_predict_paths" in served else \
+        sum(v for k, v in served.items() if k.startswith("predictor_"))
     model = predictor - served.get("goal_encode", 0.0) - served.get("decode", 0.0)
     parts = {"conversion": served.get("conversion", 0.0), "goal_encode": served.get("goal_encode", 0.0),
              "model": model, "decode": served.get("decode", 0.0), "message": served.get("message", 0.0),

@@ -259,7 +259,7 @@ class NwmNode(FrameIntake, PredictionServices, PlanAction, LifecycleNode):
         counts = [count for count in self.param("compile_candidates") if count]
         # the compiled counts, and what a plan and a path scoring ask beside them: a plan's final single
         # prediction, a score_paths batch of 32 (a first call of an unwarmed shape paid ~0.4 s more)
-        self.warmup_s = self.predictor.warm_up(list(dict.fromkeys([*counts, *COMPILE_DEFAULT, 32, 1])))
+        self.warmup_s = self.predictor.warm_up([*counts, *COMPILE_DEFAULT, 32, 1])  # warm_up takes each once
         message = f"warmed up in {self.warmup_s:.1f} s"
         if counts:
             self.predictor.compile_in_background(counts, on_done=self._compiled)

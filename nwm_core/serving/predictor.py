@@ -213,7 +213,7 @@ class Predictor:
             raise RequestError(f"candidates to compile for must be >= 1, got {candidates}")
         compiled = self._compiled_queries()
         cfg = self.model.cfg
-        latent = torch.zeros(cfg.latent_channels, cfg.grid, cfg.grid, device=self.device)
+        latent, _ = self._blank_history()
         queries = (torch.zeros(candidates, *latent.shape, device=self.device),
                    torch.ones(candidates, device=self.device), torch.zeros(candidates, 3, device=self.device),
                    torch.ones(candidates, device=self.device))
@@ -221,13 +221,20 @@ class Predictor:
         # with no camera and with one: a compiled graph reads the field of view as an input, so one (1,) tensor
         # warms every camera a stream may get later (`set_camera_fov`)
         for camera in (None, torch.tensor([cfg.fov_degrees], device=self.device)):
-            first = self.model.build_cache(latent.expand(self.history_frames, *latent.shape)[None], camera)
+            _, first = self._blank_history(camera)
             later = copy.copy(first).append(latent[None])  # the window once it slides: its tensors are laid out anew
             seconds += sum(compiled.warm(*queries, cache.anchor, cache.states, cache.fov_degrees)
                            for cache in (first, later))
         if candidates not in self.compiled_candidates:
             self.compiled_candidates.append(candidates)
         return seconds
+
+    def _blank_history(self, camera: torch.Tensor | None = None) -> tuple[torch.Tensor, object]:
+        """A zero latent (C, 16, 16) and a cache of a window of it, built as `add_frame` builds the first window:
+        what compiling and warming up run on, never the live history."""
+        cfg = self.model.cfg
+        latent = torch.zeros(cfg.latent_channels, cfg.grid, cfg.grid, device=self.device)
+        return latent, self.model.build_cache(latent.expand(self.history_frames, *latent.shape)[None], camera)
 
     def _compiled_queries(self) -> CompiledQueries:
         if self.model is self.trained.model:  # freezing copies the weights in: compile a private copy
@@ -251,9 +258,7 @@ class Predictor:
         (not the live one), so that a server's first requests do not pay the one-off costs: oneDNN's kernels
         for each shape, the decoder's, allocator growth. Returns the seconds it took."""
         started = time.perf_counter()
-        cfg = self.model.cfg
-        latent = torch.zeros(cfg.latent_channels, cfg.grid, cfg.grid, device=self.device)
-        cache = self.model.build_cache(latent.expand(self.history_frames, *latent.shape)[None])
+        latent, cache = self._blank_history()
         for count in dict.fromkeys(counts):
             actions = torch.zeros(count, steps, 3, device=self.device)
             latents = predict(self.model, cache, actions, "direct", self.euler_steps, self._generator(), STEP_SECONDS)
