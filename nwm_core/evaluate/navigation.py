@@ -22,7 +22,9 @@ on the tuning split (`--split tuning`, 20 episodes per setting).
 
 Methods, all through the same loop: cem; cem_truth (the same CEM, scoring and stop rule with the model's
 predictions replaced by the renderer's true view at each candidate's endpoint, `planning.true_forecast`:
-the planner's own ceiling; `--predictions` picks which of the two CEM rows run); random (CEM's own
+the planner's own ceiling; `--predictions` picks which of the two CEM rows run); cem_true_distance (CEM's own
+samples ranked by the true metres to go from each endpoint and arriving inside the success region: the ceiling of
+the search itself, with a perfect model and a perfect goal distance); random (CEM's own
 samples with random scores, and a stop candidate among them: what the model's scores add); constant_velocity (keeps the
 current twist: the robot starts at 0.5 m/s along its heading where that is free); oracle
 (steers along the shortest path to the known goal pose: an upper bound).
@@ -47,26 +49,28 @@ from nwm_core.data.splits import NAV_SEED, NAV_TUNING_SEED
 from nwm_core.data.synth.paths import arc_is_free
 from nwm_core.data.synth.render import Camera
 from nwm_core.data.synth.world import World
-from nwm_core.data.trajectory import STEP_SECONDS
+from nwm_core.data.trajectory import STEP_SECONDS, compose_pose
 from nwm_core.errors import DataError
 from nwm_core.evaluate.bootstrap import interval
 from nwm_core.planning import PRIORS, PlanConfig
 from nwm_core.planning.cem import CLEARANCE_M, GOAL_SCORES, goal_scorer
 from nwm_core.planning.learned_distance import DEFAULT_GOAL_DISTANCE, load_goal_distance
-from nwm_core.planning.safety import scan_points
+from nwm_core.planning.poses import compose_steps
+from nwm_core.planning.safety import safe_candidates, scan_points
 from nwm_core.planning.samplers import (
     first_round_knots, fixed_knots, initial_knots, knots_to_steps, sample_knots, velocity_step,
 )
 from nwm_core.serving import Predictor
 from nwm_core.planning.arrival import ViewArrival, default_threshold
 from nwm_core.sim.follower import OracleSteering, PlanFollower
+from nwm_core.sim.goal_field import GoalField
 from nwm_core.sim.robot import Limits, SimRobot
 from nwm_core.sim.scan import ScanConfig, simulated_scan
 from nwm_core.sim.tasks import NavigationTask, navigation_task, pose_error
 from nwm_core.planning.true_forecast import TrueForecast
 from nwm_core.trained_model import describe, load_trained_model
 
-METHODS = ("cem", "cem_truth", "random", "constant_velocity", "oracle")
+METHODS = ("cem", "cem_truth", "cem_true_distance", "random", "constant_velocity", "oracle")
 PREDICTIONS = {"model": ("cem",), "truth": ("cem_truth",), "both": ("cem", "cem_truth")}  # --predictions
 SPLITS = {"test": NAV_SEED, "tuning": NAV_TUNING_SEED}  # first seed of each split's episodes
 START_SPEED = 0.5  # m/s along the start heading: what constant velocity keeps
@@ -142,6 +146,13 @@ def view_arrival(encode, goal_rgb: np.ndarray, settings: NavSettings, distance=N
     return ViewArrival(encode, goal_rgb, threshold, goal_scorer(PlanConfig(goal_score=settings.goal_score), distance))
 
 
+def robot_scan(robot: SimRobot) -> np.ndarray:
+    """(P, 2) the simulated scan's returns in the robot's frame, as nwm_node reads `scan`."""
+    scan = ScanConfig()
+    return scan_points(simulated_scan(robot.world, robot.pose, scan), scan.angle_min, scan.angle_increment,
+                       scan.range_min, scan.range_max)
+
+
 class CemPolicy(Replanning):
     """CEM toward the goal image through the Predictor, exactly as nwm_node's plan_trajectory runs it; arrives by
     `ViewArrival` (nwm_follower's rule) or when CEM's stop candidate beats its plan by `stop_margin`.
@@ -167,11 +178,7 @@ class CemPolicy(Replanning):
             return None
         forecast = TrueForecast(robot.renderer, self.predictor.representation.encode, robot.pose) if self.truth \
             else None
-        obstacles = None
-        if s.scan:
-            scan = ScanConfig()
-            obstacles = scan_points(simulated_scan(robot.world, robot.pose, scan), scan.angle_min,
-                                    scan.angle_increment, scan.range_min, scan.range_max)
+        obstacles = robot_scan(robot) if s.scan else None
         plan = self.predictor.plan(self.goal_rgb, num_candidates=s.candidates, top_k=s.top_k, iterations=s.iterations,
                                    euler_steps=s.euler_steps or None, velocity=tuple(robot.twist),
                                    motion_prior_weight=s.motion_prior_weight, goal_score=s.goal_score,
@@ -184,25 +191,24 @@ class CemPolicy(Replanning):
         return plan.actions
 
 
-class RandomPolicy(Replanning):
+class RankedSamples(Replanning):
     """CEM's candidates (the Predictor's generator seed, so the very same samples, and the same keep and stop
-    candidates) ranked by random scores; it arrives when the stop candidate is ranked first, or by CEM's view
-    threshold when given the encoder and goal (so CEM and this baseline differ only in the model's scores)."""
+    candidates), ranked by a score other than the model's (`rank`); the elites refit the Gaussian as in `plan`."""
 
-    def __init__(self, config: PlanConfig, seed: int, settings: NavSettings, generator_seed: int = 0,  # Predictor's
-                 encode=None, goal_rgb: np.ndarray | None = None, distance=None):
+    def __init__(self, config: PlanConfig, settings: NavSettings, generator_seed: int = 0):  # Predictor's seed
         super().__init__(settings)
         self.config, self.generator_seed = config, generator_seed
-        self.rng = np.random.default_rng((seed, 1))
-        self.uses_camera = encode is not None
-        self.view = view_arrival(encode, goal_rgb, settings, distance) if self.uses_camera else None
 
-    def observe(self, now: float, robot: SimRobot, frame: np.ndarray) -> None:
-        self.view.observe(frame)
+    def rank(self, robot: SimRobot, actions: torch.Tensor) -> np.ndarray:
+        """(N,) scores of the candidates (N, steps, 3), lower is better."""
+        raise NotImplementedError
+
+    def has_arrived(self, robot: SimRobot) -> bool:
+        return False
 
     def replan(self, robot: SimRobot) -> np.ndarray | None:
         c, velocity = self.config, tuple(robot.twist)
-        if self.view is not None and self.view.arrived:
+        if self.has_arrived(robot):
             self.stop_reason = "view"
             return None
         generator = torch.Generator().manual_seed(self.generator_seed)
@@ -214,13 +220,59 @@ class RandomPolicy(Replanning):
             samples = (first_round_knots(c.prior, c.sampler, n, generator, velocity, c.step_seconds) if iteration == 0
                        else sample_knots(mean, std, n, generator))
             knots = torch.cat([samples, fixed])
-            order = torch.from_numpy(self.rng.permutation(c.candidates))
+            order = torch.from_numpy(np.argsort(self.rank(robot, knots_to_steps(knots, c.steps)), kind="stable"))
             if len(fixed) and order[0] == c.candidates - 1:  # the stop candidate ranked first
                 self.stop_reason = "stop_candidate"
                 return None
             elite = order[: c.top_k]
             mean, std = knots[elite].mean(0), knots[elite].std(0, correction=0)
         return knots_to_steps(mean[None], c.steps)[0].double().numpy()
+
+
+class RandomPolicy(RankedSamples):
+    """CEM's candidates ranked by random scores; it arrives when the stop candidate is ranked first, or by CEM's view
+    threshold when given the encoder and goal (so CEM and this baseline differ only in the model's scores)."""
+
+    def __init__(self, config: PlanConfig, seed: int, settings: NavSettings, generator_seed: int = 0,
+                 encode=None, goal_rgb: np.ndarray | None = None, distance=None):
+        super().__init__(config, settings, generator_seed)
+        self.rng = np.random.default_rng((seed, 1))
+        self.uses_camera = encode is not None
+        self.view = view_arrival(encode, goal_rgb, settings, distance) if self.uses_camera else None
+
+    def observe(self, now: float, robot: SimRobot, frame: np.ndarray) -> None:
+        self.view.observe(frame)
+
+    def has_arrived(self, robot: SimRobot) -> bool:
+        return self.view is not None and self.view.arrived
+
+    def rank(self, robot: SimRobot, actions: torch.Tensor) -> np.ndarray:
+        return np.argsort(self.rng.permutation(len(actions)))  # ranks: candidate order[0] of the permutation first
+
+
+class TrueDistancePolicy(RankedSamples):
+    """CEM's candidates ranked by the true metres still to go from each one's endpoint (`GoalField.metres_to_go`,
+    the learned distance's own target), arriving inside the success region: a perfect world model *and* a perfect
+    goal distance, so what fails here is the search itself (samples, horizon, re-planning, the scan filter)."""
+
+    def __init__(self, config: PlanConfig, world: World, task: NavigationTask, settings: NavSettings):
+        super().__init__(config, settings)
+        self.world, self.task = world, task
+        self.field = GoalField(world, task.goal)
+        self.unsafe = 0
+
+    def has_arrived(self, robot: SimRobot) -> bool:
+        metres, degrees = pose_error(robot.pose, self.task.goal)
+        return metres <= self.settings.success_m and degrees <= self.settings.success_deg
+
+    def rank(self, robot: SimRobot, actions: torch.Tensor) -> np.ndarray:
+        endpoints = compose_pose(robot.pose, compose_steps(actions.double().numpy())[:, -1])
+        scores = np.array([self.field.metres_to_go(p) for p in endpoints])
+        if self.settings.scan:
+            safe = safe_candidates(actions, robot_scan(robot), self.settings.clearance_m).numpy()
+            self.unsafe += int((~safe).sum())
+            scores = np.where(safe, scores, np.inf)
+        return scores
 
 
 class ConstantVelocity:
@@ -294,10 +346,12 @@ def make_policy(method: str, world: World, task: NavigationTask, settings: NavSe
     goal_rgb = start_robot(world, task, settings).renderer.render(task.goal)[0]  # what the methods with a camera seek
     if method in ("cem", "cem_truth"):
         return CemPolicy(Predictor(trained, goal_distance=distance), goal_rgb, settings, truth=method == "cem_truth")
+    config = PlanConfig(candidates=settings.candidates, top_k=settings.top_k, iterations=settings.iterations,
+                        prior=PRIORS[trained.serving["action_prior"]],  # the prior the Predictor samples from
+                        goal_score=settings.goal_score)
+    if method == "cem_true_distance":
+        return TrueDistancePolicy(config, world, task, settings)
     if method == "random":
-        config = PlanConfig(candidates=settings.candidates, top_k=settings.top_k, iterations=settings.iterations,
-                            prior=PRIORS[trained.serving["action_prior"]],  # the prior the Predictor samples from
-                            goal_score=settings.goal_score)
         return RandomPolicy(config, task.seed, settings, encode=trained.representation.encode, goal_rgb=goal_rgb,
                             distance=distance)
     raise DataError(f"unknown method {method!r}; choose from {', '.join(METHODS)}")
@@ -305,7 +359,8 @@ def make_policy(method: str, world: World, task: NavigationTask, settings: NavSe
 
 # --- report --------------------------------------------------------------------------------------
 METRICS = ("success", "reached", "spl", "time_to_goal_s", "collisions", "final_m")
-LABELS = {"cem": "CEM", "cem_truth": "CEM, true predictions", "random": "random-best CEM",
+LABELS = {"cem": "CEM", "cem_truth": "CEM, true predictions",
+          "cem_true_distance": "CEM's samples, true distance", "random": "random-best CEM",
           "constant_velocity": "constant velocity", "oracle": "oracle"}
 
 
@@ -448,7 +503,8 @@ def run(args: argparse.Namespace) -> int:
 
     torch.set_num_threads(args.threads)
     settings, methods = _settings_and_methods(args)
-    trained = load_trained_model(args.checkpoint) if {"cem", "cem_truth", "random"} & set(methods) else None
+    samples = {"cem", "cem_truth", "cem_true_distance", "random"}  # the methods that sample the checkpoint's prior
+    trained = load_trained_model(args.checkpoint) if samples & set(methods) else None
     distance = (load_goal_distance(args.goal_distance, trained.representation_name)
                 if trained and settings.goal_score == "learned" else None)
     model = describe(trained) if trained else "no model (baselines only)"

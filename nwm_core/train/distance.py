@@ -19,6 +19,8 @@ from __future__ import annotations
 import argparse
 import json
 import time
+from concurrent.futures import ProcessPoolExecutor
+from contextlib import nullcontext
 from dataclasses import replace
 from pathlib import Path
 
@@ -96,26 +98,36 @@ def world_pairs(seed: int, goals: int, views: int, camera: Camera = Camera()) ->
             np.array(owners), np.array(targets, dtype=np.float32))
 
 
+def _world_pairs(job: tuple[int, int, int]) -> tuple[np.ndarray, ...]:
+    return world_pairs(*job)
+
+
 def encode_pairs(representation, first_seed: int, worlds: int, goals: int, views: int,
-                 desc: str) -> dict[str, torch.Tensor]:
+                 desc: str, workers: int = 1) -> dict[str, torch.Tensor]:
     """Latents of every pair of `worlds` worlds from `first_seed`: views (M, C, 16, 16) half precision,
-    goals (W * G, C, 16, 16), goal_index (M,), metres (M,), world (M,)."""
+    goals (W * G, C, 16, 16), goal_index (M,), metres (M,), world (M,).
+
+    `workers` > 1 renders the worlds in that many processes (the paths and ray casting are numpy, one core
+    each); encoding stays here, in world order, so the pairs do not depend on `workers`."""
     parts = {"views": [], "goals": [], "goal_index": [], "metres": [], "world": []}
     offset = 0
-    for w in tqdm(range(worlds), desc=desc, unit="world"):
-        goal_frames, view_frames, owners, metres = world_pairs(first_seed + w, goals, views)
-        parts["goals"].append(representation.encode(goal_frames).half())
-        parts["views"].append(torch.cat([representation.encode(view_frames[i:i + 64]).half()
-                                         for i in range(0, len(view_frames), 64)]))
-        parts["goal_index"].append(torch.from_numpy(owners + offset))
-        parts["metres"].append(torch.from_numpy(metres))
-        parts["world"].append(torch.full((len(metres),), w))
-        offset += len(goal_frames)
+    jobs = [(first_seed + w, goals, views) for w in range(worlds)]
+    with ProcessPoolExecutor(workers) if workers > 1 else nullcontext() as pool:
+        rendered = pool.map(_world_pairs, jobs) if pool else map(_world_pairs, jobs)
+        for w, (goal_frames, view_frames, owners, metres) in enumerate(tqdm(rendered, total=worlds, desc=desc,
+                                                                            unit="world")):
+            parts["goals"].append(representation.encode(goal_frames).half())
+            parts["views"].append(torch.cat([representation.encode(view_frames[i:i + 64]).half()
+                                             for i in range(0, len(view_frames), 64)]))
+            parts["goal_index"].append(torch.from_numpy(owners + offset))
+            parts["metres"].append(torch.from_numpy(metres))
+            parts["world"].append(torch.full((len(metres),), w))
+            offset += len(goal_frames)
     return {k: torch.cat(v) for k, v in parts.items()}
 
 
 def cached_pairs(path: Path, representation, first_seed: int, worlds: int, goals: int, views: int,
-                 desc: str) -> dict[str, torch.Tensor]:
+                 desc: str, workers: int = 1) -> dict[str, torch.Tensor]:
     """`encode_pairs`, read from `path` when it was made with the same arguments (safetensors, no pickle)."""
     from safetensors.torch import load_file, save_file
 
@@ -124,7 +136,7 @@ def cached_pairs(path: Path, representation, first_seed: int, worlds: int, goals
     meta = path.with_suffix(".json")
     if path.is_file() and meta.is_file() and meta.read_text() == key:
         return load_file(str(path))
-    pairs = encode_pairs(representation, first_seed, worlds, goals, views, desc)
+    pairs = encode_pairs(representation, first_seed, worlds, goals, views, desc, workers)
     path.parent.mkdir(parents=True, exist_ok=True)
     save_file({k: v.contiguous() for k, v in pairs.items()}, str(path))
     meta.write_text(key)
@@ -192,6 +204,10 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--lr", type=float, default=2e-3)
     parser.add_argument("--seed", type=int, default=0)
     parser.add_argument("--threads", type=int, default=2, help="torch CPU threads")
+    parser.add_argument("--workers", type=int, default=1, help="processes rendering the pairs' worlds")
+    parser.add_argument("--precision", choices=("bf16", "fp32"), default="bf16",
+                        help="the optimisation's matmuls and convolutions: bfloat16 autocast (AMX/AVX512-BF16 CPUs "
+                             "run it 1.6x faster) or float32; the weights stay float32 either way")
     parser.add_argument("--state-dir", type=Path, default=Path("out/distance"), help="cached pair latents")
     parser.add_argument("--calibration-tasks", type=int, default=40,
                         help=f"navigation tuning tasks (seeds {NAV_TUNING_SEED} on) the arrival threshold is set on")
@@ -205,20 +221,21 @@ def run(args: argparse.Namespace) -> int:
         model = load_goal_distance(args.calibrate_only)
         training = read_checkpoint(args.calibrate_only)[1].get("training", {})
         return _calibrate_and_save(model, load_representation(model.cfg.representation), training, args)
-    if min(args.worlds, args.val_worlds, args.goals, args.views, args.steps, args.batch_size) < 1:
-        raise DataError("--worlds, --val-worlds, --goals, --views, --steps and --batch-size must be at least 1")
+    if min(args.worlds, args.val_worlds, args.goals, args.views, args.steps, args.batch_size, args.workers) < 1:
+        raise DataError("--worlds, --val-worlds, --goals, --views, --steps, --batch-size and --workers must be at "
+                        "least 1")
     started = time.perf_counter()
     torch.manual_seed(args.seed)
     torch.set_num_threads(args.threads)
     representation = load_representation(args.representation)
     data = (args.goals, args.views)
     train = cached_pairs(args.state_dir / f"train_{args.worlds}.safetensors", representation, TRAIN_SEED,
-                         args.worlds, *data, "pairs (train)")
+                         args.worlds, *data, "pairs (train)", args.workers)
     val = cached_pairs(args.state_dir / f"val_{args.val_worlds}.safetensors", representation, DISTANCE_VAL_SEED,
-                       args.val_worlds, *data, "pairs (val)")
+                       args.val_worlds, *data, "pairs (val)", args.workers)
     data_s = time.perf_counter() - started
     cfg = DistanceConfig(channels=representation.channels, width=args.width, representation=args.representation)
-    model = GoalDistance(cfg)
+    model = GoalDistance(cfg).to(memory_format=torch.channels_last)  # oneDNN's layout; saved contiguous
     optimiser = torch.optim.AdamW(model.parameters(), lr=args.lr, weight_decay=1e-4)
     generator = torch.Generator().manual_seed(args.seed)
     log_path = args.out.with_name(args.out.name + ".train.jsonl")
@@ -237,8 +254,10 @@ def run(args: argparse.Namespace) -> int:
             same = torch.rand(len(index), generator=generator) < IDENTITY_SHARE
             views[same], metres[same] = goals[same], 0.0
             weight = 1 + NEAR_WEIGHT * torch.exp(-metres / NEAR_M_SCALE)
-            error = F.smooth_l1_loss(F.softplus(model.log_metres(views, goals)), torch.log1p(metres), beta=0.1,
-                                     reduction="none")
+            with torch.autocast("cpu", torch.bfloat16, enabled=args.precision == "bf16"):
+                log_metres = model.log_metres(views.contiguous(memory_format=torch.channels_last),
+                                              goals.contiguous(memory_format=torch.channels_last))
+            error = F.smooth_l1_loss(F.softplus(log_metres), torch.log1p(metres), beta=0.1, reduction="none")
             loss = (weight * error).sum() / weight.sum()
             optimiser.zero_grad(set_to_none=True)
             loss.backward()

@@ -113,3 +113,19 @@ def test_cem_with_the_scan_filter_and_the_learned_distance_runs_and_counts_what_
     assert set(report["summary"]["methods"]) == {"cem_truth"}
     assert report["settings"]["scan"] and report["settings"]["goal_score"] == "learned"
     assert "goal_distance_sha256" in json.loads((out / "settings.json").read_text())
+
+
+def test_the_search_with_the_true_distance_arrives_and_random_ranks_keep_their_samples(checkpoint):
+    """The search's own ceiling: CEM's samples ranked by the true metres to go drive an in-view episode home, and a
+    corner episode without a collision with the scan filter; the same samples ranked at random do not arrive."""
+    trained = load_trained_model(checkpoint)
+    settings = NavSettings(time_limit_s=20.0, scan=True)
+    for seed in (950_000, 950_002):  # the goal in view; around a corner
+        world, task = navigation_task(seed)
+        record = run_episode(world, task, make_policy("cem_true_distance", world, task, settings, trained),
+                             settings, "cem_true_distance")
+        assert record["success"] and record["stop_reason"] == "view" and record["collisions"] == 0, seed
+    world, task = navigation_task(950_000)
+    blind = replace(settings, scan=False)
+    record = run_episode(world, task, make_policy("random", world, task, blind, trained), blind, "random")
+    assert not record["success"]
