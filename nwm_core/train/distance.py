@@ -9,9 +9,11 @@ yaw near the goal's) and anywhere within 8 m of path (any yaw). A pair's target 
 `GoalField.metres_to_go`, the free-space path plus the turns still to make; a tenth of each batch pairs a
 goal with itself (0 m), and pairs near their goal weigh more, since arrival is decided there. Views and goals are
 rendered by the synthetic camera and encoded by the representation once; the pairs are cached as
-latents in `--state-dir`, so a second run with the same data arguments trains at once. Validation
-worlds (`splits.DISTANCE_VAL_SEED` on) are never trained on; their Spearman correlation and mean
-error are logged and stored in the checkpoint's config.
+latents in `--state-dir`, so a second run with the same data arguments trains at once (and one with more
+worlds renders only the new ones). Validation worlds (`splits.DISTANCE_VAL_SEED` on) are never trained on;
+their Spearman correlation and mean error are logged every 250 steps, the weights of the best one are kept
+(the pairs of a few hundred worlds are memorised within a few thousand steps), and its figures are stored in
+the checkpoint's config.
 """
 
 from __future__ import annotations
@@ -128,18 +130,38 @@ def encode_pairs(representation, first_seed: int, worlds: int, goals: int, views
 
 def cached_pairs(path: Path, representation, first_seed: int, worlds: int, goals: int, views: int,
                  desc: str, workers: int = 1) -> dict[str, torch.Tensor]:
-    """`encode_pairs`, read from `path` when it was made with the same arguments (safetensors, no pickle)."""
+    """`encode_pairs`, read from `path` when it was made with the same arguments (safetensors, no pickle).
+
+    A cache of fewer worlds beside it, made with the same other arguments, is its prefix: only the worlds after
+    it are rendered (`world_pairs` is a pure function of the seed), so growing `--worlds` costs the new ones."""
     from safetensors.torch import load_file, save_file
 
-    key = json.dumps({"seed": first_seed, "worlds": worlds, "goals": goals, "views": views,
-                      "representation": representation.name})
+    def key(count: int) -> str:
+        return json.dumps({"seed": first_seed, "worlds": count, "goals": goals, "views": views,
+                           "representation": representation.name})
+
     meta = path.with_suffix(".json")
-    if path.is_file() and meta.is_file() and meta.read_text() == key:
+    if path.is_file() and meta.is_file() and meta.read_text() == key(worlds):
         return load_file(str(path))
-    pairs = encode_pairs(representation, first_seed, worlds, goals, views, desc, workers)
+    prefixes = []
+    for other in path.parent.glob("*.json"):
+        try:
+            count = json.loads(other.read_text())["worlds"]
+        except (ValueError, KeyError, TypeError):
+            continue  # not a pair cache (the checkpoint's own sidecar may live here too)
+        if isinstance(count, int) and count < worlds and other.read_text() == key(count) \
+                and other.with_suffix(".safetensors").is_file():
+            prefixes.append((count, other))
+    done, prefix = max(prefixes, default=(0, None))
+    pairs = encode_pairs(representation, first_seed + done, worlds - done, goals, views, desc, workers)
+    if prefix is not None:
+        old = load_file(str(prefix.with_suffix(".safetensors")))
+        pairs["goal_index"] += len(old["goals"])
+        pairs["world"] += done
+        pairs = {k: torch.cat([old[k], pairs[k]]) for k in pairs}
     path.parent.mkdir(parents=True, exist_ok=True)
     save_file({k: v.contiguous() for k, v in pairs.items()}, str(path))
-    meta.write_text(key)
+    meta.write_text(key(worlds))
     return pairs
 
 
@@ -241,6 +263,7 @@ def run(args: argparse.Namespace) -> int:
     log_path = args.out.with_name(args.out.name + ".train.jsonl")
     log_path.parent.mkdir(parents=True, exist_ok=True)
     optimising_since, budget, step, progress = time.perf_counter(), args.minutes * 60, 0, 0.0
+    best = {"spearman": -np.inf, "step": 0, "state": {k: v.clone() for k, v in model.state_dict().items()}}
     with open(log_path, "w") as log, tqdm(total=args.steps, desc="train-distance", unit="step") as bar:
         while progress < 1.0:
             lr = warmup_cosine_lr(progress, args.lr)
@@ -269,14 +292,19 @@ def run(args: argparse.Namespace) -> int:
                 record = {"step": step, "loss": loss.item(), "lr": lr,
                           "seconds": round(time.perf_counter() - started, 1), **validate(model.eval(), val)}
                 model.train()
+                if record["spearman"] > best["spearman"]:  # early stopping on the validation worlds
+                    best = {"spearman": record["spearman"], "step": step,
+                            "state": {k: v.detach().clone() for k, v in model.state_dict().items()}}
                 bar.set_postfix(loss=f"{record['loss']:.4f}", val_spearman=f"{record['spearman']:.3f}")
                 log.write(json.dumps(record) + "\n")
                 log.flush()
+    model.load_state_dict(best["state"])
     metrics = validate(model.eval(), val)
     training = {"args": {k: str(v) if isinstance(v, Path) else v for k, v in vars(args).items() if k != "_run"},
                 "steps": step, "data_s": round(data_s, 1), "wall_s": round(time.perf_counter() - started, 1),
-                "train_pairs": len(train["metres"]), "validation": metrics}
-    print(f"train-distance: {step} steps, validation Spearman {metrics['spearman']:.3f}, "
+                "train_pairs": len(train["metres"]), "best_step": best["step"], "validation": metrics}
+    print(f"train-distance: {step} steps, kept step {best['step']}'s weights: validation Spearman "
+          f"{metrics['spearman']:.3f}, "
           f"mean error {metrics['mae_m']:.2f} m on {metrics['pairs']} pairs")
     return _calibrate_and_save(model, representation, training, args)
 

@@ -59,3 +59,28 @@ def test_train_distance_writes_a_checkpoint_that_ranks_held_out_pairs(tmp_path):
     assert arrival["first_seed"] == NAV_TUNING_SEED and model.cfg.arrival_m == pytest.approx(arrival["arrival_m"])
     assert main(argv) == 0  # the second run reads the cached pairs (same data arguments)
     assert load_goal_distance(out).cfg.width == model.cfg.width == 16
+
+
+def test_pair_caches_grow_by_the_new_worlds_only_and_training_keeps_its_best_validation(tmp_path):
+    from nwm_core.representation import load_representation
+    from nwm_core.train.distance import cached_pairs, encode_pairs
+
+    representation = load_representation("ae")
+    cached_pairs(tmp_path / "train_1.safetensors", representation, 0, 1, 1, 8, "one")
+    grown = cached_pairs(tmp_path / "train_2.safetensors", representation, 0, 2, 1, 8, "two", workers=2)
+    direct = encode_pairs(representation, 0, 2, 1, 8, "direct")
+    assert grown.keys() == direct.keys()
+    for key in direct:  # the prefix and the new world, offsets and all, as if rendered in one go
+        assert torch.equal(grown[key], direct[key]), key
+    assert grown["goal_index"].tolist() == [0] * 8 + [1] * 8 and grown["world"].tolist() == [0] * 8 + [1] * 8
+
+    out = tmp_path / "gd"
+    argv = ["train-distance", "--worlds", "2", "--val-worlds", "1", "--goals", "1", "--views", "8", "--steps", "500",
+            "--minutes", "1", "--threads", "1", "--width", "8", "--calibration-tasks", "1", "--out", str(out),
+            "--state-dir", str(tmp_path), "--lr", "0.05"]
+    assert main(argv) == 0
+    training = json.loads((tmp_path / "gd.json").read_text())["config"]["training"]
+    log = [json.loads(line) for line in (tmp_path / "gd.train.jsonl").read_text().splitlines()]
+    best = max(log, key=lambda r: r["spearman"])
+    assert training["best_step"] == best["step"] and training["validation"]["spearman"] == pytest.approx(
+        best["spearman"])
