@@ -35,6 +35,7 @@ from nwm_core.data.splits import DISTANCE_VAL_SEED, NAV_TUNING_SEED, TRAIN_SEED
 from nwm_core.data.synth.paths import free_points, is_free, random_free_point
 from nwm_core.data.synth.render import Camera, Renderer
 from nwm_core.data.synth.world import random_world
+from nwm_core.data.trajectory import arc_action, compose_pose
 from nwm_core.errors import DataError
 from nwm_core.planning.metrics import rank_correlation
 from nwm_core.checkpoint import read_checkpoint
@@ -51,6 +52,9 @@ SHARES = {"toward": 0.45, "near": 0.25, "anywhere": 0.30}  # of each goal's view
 IDENTITY_SHARE = 0.1  # of each batch: the goal view itself, 0 m to go (a draw never lands exactly on the goal)
 NEAR_WEIGHT, NEAR_M_SCALE = 2.0, 0.5  # loss weight 1 + NEAR_WEIGHT * exp(-metres / NEAR_M_SCALE): arrival is near
 ARRIVAL_PRECISION = 0.9  # of the views the calibrated threshold calls arrived, at least this share are
+GROUP_SIZE, GROUP_SECONDS = 16, 2.0  # a candidate group: endpoints of 2 s arcs from one pose, as CEM scores them
+GROUP_NEAR_SHARE = 0.3  # of the groups: starting near the goal (the last metre), the rest on the way to it
+RANK_TEMPERATURE, RANK_MARGIN_M = 0.05, 0.05  # the ranking loss: log-metre logits, pairs at least this far apart
 
 
 def _view(world, field: GoalField, kind: str, rng: np.random.Generator) -> np.ndarray | None:
@@ -72,12 +76,30 @@ def _view(world, field: GoalField, kind: str, rng: np.random.Generator) -> np.nd
     return np.array([*position, yaw])
 
 
-def world_pairs(seed: int, goals: int, views: int, camera: Camera = Camera()) -> tuple[np.ndarray, ...]:
-    """(goal frames (G, H, W, 3), view frames (G * V, H, W, 3), goal index (G * V,), metres to go (G * V,))."""
+def _candidate_group(world, field: GoalField, rng: np.random.Generator) -> np.ndarray | None:
+    """(GROUP_SIZE, 3) endpoints of 2 s arcs from one view pose (on the way, or near the goal), or None."""
+    for _ in range(20):
+        start = _view(world, field, "near" if rng.uniform() < GROUP_NEAR_SHARE else "toward", rng)
+        if start is None:
+            continue
+        arcs = arc_action(rng.uniform(0.0, 0.6, 3 * GROUP_SIZE), rng.normal(0.0, 0.5, 3 * GROUP_SIZE), GROUP_SECONDS)
+        ends = [e for e in compose_pose(start, arcs)
+                if is_free(world, e[:2], ROBOT_RADIUS) and field.path_m(e[:2]) <= MAX_PATH_M]
+        if len(ends) >= GROUP_SIZE:
+            return np.array(ends[:GROUP_SIZE])
+    return None
+
+
+def world_pairs(seed: int, goals: int, views: int, groups: int = 0,
+                camera: Camera = Camera()) -> tuple[np.ndarray, ...]:
+    """(goal frames (G, H, W, 3), view frames (M, H, W, 3), goal index (M,), metres to go (M,), group (M,)).
+
+    Each goal has `views` single views, then `groups` candidate groups of GROUP_SIZE (`group` numbers them
+    within the world; -1 for single views)."""
     world = random_world(seed)
     rng = np.random.default_rng((seed, 21))
     renderer = Renderer(world, camera)
-    goal_poses, view_poses, owners, targets = [], [], [], []
+    goal_poses, view_poses, owners, targets, group_of = [], [], [], [], []
     kinds = list(SHARES)
     for g in range(goals):
         position = random_free_point(world, rng)
@@ -95,41 +117,54 @@ def world_pairs(seed: int, goals: int, views: int, camera: Camera = Camera()) ->
             view_poses.append(pose)
             owners.append(g)
             targets.append(field.metres_to_go(pose))
+            group_of.append(-1)
             drawn += 1
+        for _ in range(groups):
+            ends = _candidate_group(world, field, rng)
+            if ends is None:
+                continue
+            group = max(group_of, default=-1) + 1
+            view_poses += list(ends)
+            owners += [g] * len(ends)
+            targets += [field.metres_to_go(e) for e in ends]
+            group_of += [group] * len(ends)
     return (renderer.render(np.array(goal_poses)), renderer.render(np.array(view_poses)),
-            np.array(owners), np.array(targets, dtype=np.float32))
+            np.array(owners), np.array(targets, dtype=np.float32), np.array(group_of))
 
 
-def _world_pairs(job: tuple[int, int, int]) -> tuple[np.ndarray, ...]:
+def _world_pairs(job: tuple[int, int, int, int]) -> tuple[np.ndarray, ...]:
     return world_pairs(*job)
 
 
 def encode_pairs(representation, first_seed: int, worlds: int, goals: int, views: int,
-                 desc: str, workers: int = 1) -> dict[str, torch.Tensor]:
+                 desc: str, workers: int = 1, groups: int = 0) -> dict[str, torch.Tensor]:
     """Latents of every pair of `worlds` worlds from `first_seed`: views (M, C, 16, 16) half precision,
-    goals (W * G, C, 16, 16), goal_index (M,), metres (M,), world (M,).
+    goals (W * G, C, 16, 16), goal_index (M,), metres (M,), world (M,), group (M,): candidate groups numbered
+    across the worlds, -1 for single views.
 
     `workers` > 1 renders the worlds in that many processes (the paths and ray casting are numpy, one core
     each); encoding stays here, in world order, so the pairs do not depend on `workers`."""
-    parts = {"views": [], "goals": [], "goal_index": [], "metres": [], "world": []}
-    offset = 0
-    jobs = [(first_seed + w, goals, views) for w in range(worlds)]
+    parts = {"views": [], "goals": [], "goal_index": [], "metres": [], "world": [], "group": []}
+    offset = group_offset = 0
+    jobs = [(first_seed + w, goals, views, groups) for w in range(worlds)]
     with ProcessPoolExecutor(workers) if workers > 1 else nullcontext() as pool:
         rendered = pool.map(_world_pairs, jobs) if pool else map(_world_pairs, jobs)
-        for w, (goal_frames, view_frames, owners, metres) in enumerate(tqdm(rendered, total=worlds, desc=desc,
-                                                                            unit="world")):
+        for w, (goal_frames, view_frames, owners, metres, group) in enumerate(tqdm(rendered, total=worlds, desc=desc,
+                                                                                   unit="world")):
             parts["goals"].append(representation.encode(goal_frames).half())
             parts["views"].append(torch.cat([representation.encode(view_frames[i:i + 64]).half()
                                              for i in range(0, len(view_frames), 64)]))
             parts["goal_index"].append(torch.from_numpy(owners + offset))
             parts["metres"].append(torch.from_numpy(metres))
             parts["world"].append(torch.full((len(metres),), w))
+            parts["group"].append(torch.from_numpy(np.where(group >= 0, group + group_offset, -1)))
             offset += len(goal_frames)
+            group_offset += int(group.max(initial=-1)) + 1
     return {k: torch.cat(v) for k, v in parts.items()}
 
 
 def cached_pairs(path: Path, representation, first_seed: int, worlds: int, goals: int, views: int,
-                 desc: str, workers: int = 1) -> dict[str, torch.Tensor]:
+                 desc: str, workers: int = 1, groups: int = 0) -> dict[str, torch.Tensor]:
     """`encode_pairs`, read from `path` when it was made with the same arguments (safetensors, no pickle).
 
     A cache of fewer worlds beside it, made with the same other arguments, is its prefix: only the worlds after
@@ -137,7 +172,7 @@ def cached_pairs(path: Path, representation, first_seed: int, worlds: int, goals
     from safetensors.torch import load_file, save_file
 
     def key(count: int) -> str:
-        return json.dumps({"seed": first_seed, "worlds": count, "goals": goals, "views": views,
+        return json.dumps({"seed": first_seed, "worlds": count, "goals": goals, "views": views, "groups": groups,
                            "representation": representation.name})
 
     meta = path.with_suffix(".json")
@@ -153,11 +188,12 @@ def cached_pairs(path: Path, representation, first_seed: int, worlds: int, goals
                 and other.with_suffix(".safetensors").is_file():
             prefixes.append((count, other))
     done, prefix = max(prefixes, default=(0, None))
-    pairs = encode_pairs(representation, first_seed + done, worlds - done, goals, views, desc, workers)
+    pairs = encode_pairs(representation, first_seed + done, worlds - done, goals, views, desc, workers, groups)
     if prefix is not None:
         old = load_file(str(prefix.with_suffix(".safetensors")))
         pairs["goal_index"] += len(old["goals"])
         pairs["world"] += done
+        pairs["group"] = torch.where(pairs["group"] >= 0, pairs["group"] + int(old["group"].max()) + 1, -1)
         pairs = {k: torch.cat([old[k], pairs[k]]) for k in pairs}
     path.parent.mkdir(parents=True, exist_ok=True)
     save_file({k: v.contiguous() for k, v in pairs.items()}, str(path))
@@ -207,8 +243,30 @@ def validate(model: GoalDistance, pairs: dict[str, torch.Tensor]) -> dict[str, f
     truth = pairs["metres"]
     per_goal = [rank_correlation(predicted[pairs["goal_index"] == g].numpy(), truth[pairs["goal_index"] == g].numpy())
                 for g in pairs["goal_index"].unique()]
-    return {"mae_m": float((predicted - truth).abs().mean()), "spearman": float(np.nanmean(per_goal)),
-            "pairs": len(truth)}
+    metrics = {"mae_m": float((predicted - truth).abs().mean()), "spearman": float(np.nanmean(per_goal)),
+               "pairs": len(truth)}
+    members = group_members(pairs["group"])
+    if len(members):  # how CEM would rank each group's candidates: Spearman, and the metres lost by the pick
+        scores, targets = predicted[members].numpy(), truth[members].numpy()
+        metrics["group_spearman"] = float(np.nanmean([rank_correlation(a, b) for a, b in zip(scores, targets)]))
+        metrics["group_regret_m"] = float(np.mean(targets[np.arange(len(targets)), scores.argmin(1)]
+                                                  - targets.min(1)))
+    return metrics
+
+
+def group_members(group: torch.Tensor) -> torch.Tensor:
+    """(groups, GROUP_SIZE) the view indices of each candidate group (`group` (M,), -1 for single views)."""
+    index = torch.nonzero(group >= 0).squeeze(1)
+    return index[torch.argsort(group[index], stable=True)].view(-1, GROUP_SIZE)
+
+
+def ranking_loss(log_metres: torch.Tensor, metres: torch.Tensor) -> torch.Tensor:
+    """Pairwise logistic loss within candidate groups (G, S): of two candidates at least RANK_MARGIN_M apart in
+    true metres, the nearer should be predicted nearer; predicted log(1 + metres) differences over
+    RANK_TEMPERATURE are the logits."""
+    nearer = metres[:, :, None] + RANK_MARGIN_M < metres[:, None, :]  # (G, S, S): i nearer than j
+    logits = (log_metres[:, None, :] - log_metres[:, :, None]) / RANK_TEMPERATURE  # [g, i, j]: p_j - p_i
+    return F.softplus(-logits)[nearer].mean() if nearer.any() else log_metres.sum() * 0
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
@@ -219,6 +277,10 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--val-worlds", type=int, default=24, help=f"validation worlds, seeds {DISTANCE_VAL_SEED} on")
     parser.add_argument("--goals", type=int, default=3, help="goal poses per world")
     parser.add_argument("--views", type=int, default=32, help="views per goal")
+    parser.add_argument("--groups", type=int, default=0,
+                        help=f"candidate groups per goal: {GROUP_SIZE} endpoints of {GROUP_SECONDS:g} s arcs from one "
+                             "pose, trained to rank as CEM ranks them (0: none)")
+    parser.add_argument("--rank-weight", type=float, default=1.0, help="weight of the ranking loss within groups")
     parser.add_argument("--width", type=int, default=DistanceConfig().width)
     parser.add_argument("--steps", type=int, default=6000, help="optimiser steps")
     parser.add_argument("--minutes", type=float, default=15.0, help="wall-clock budget for the optimisation")
@@ -251,10 +313,14 @@ def run(args: argparse.Namespace) -> int:
     torch.set_num_threads(args.threads)
     representation = load_representation(args.representation)
     data = (args.goals, args.views)
-    train = cached_pairs(args.state_dir / f"train_{args.worlds}.safetensors", representation, TRAIN_SEED,
-                         args.worlds, *data, "pairs (train)", args.workers)
-    val = cached_pairs(args.state_dir / f"val_{args.val_worlds}.safetensors", representation, DISTANCE_VAL_SEED,
-                       args.val_worlds, *data, "pairs (val)", args.workers)
+    name = f"{args.worlds}" + (f"_groups{args.groups}" if args.groups else "")
+    train = cached_pairs(args.state_dir / f"train_{name}.safetensors", representation, TRAIN_SEED,
+                         args.worlds, *data, "pairs (train)", args.workers, args.groups)
+    val_name = f"{args.val_worlds}" + (f"_groups{args.groups}" if args.groups else "")
+    val = cached_pairs(args.state_dir / f"val_{val_name}.safetensors", representation, DISTANCE_VAL_SEED,
+                       args.val_worlds, *data, "pairs (val)", args.workers, args.groups)
+    members = group_members(train["group"])  # (groups, GROUP_SIZE) view indices
+    criterion = "group_spearman" if args.groups else "spearman"  # what early stopping keeps the best of
     data_s = time.perf_counter() - started
     cfg = DistanceConfig(channels=representation.channels, width=args.width, representation=args.representation)
     model = GoalDistance(cfg).to(memory_format=torch.channels_last)  # oneDNN's layout; saved contiguous
@@ -263,18 +329,23 @@ def run(args: argparse.Namespace) -> int:
     log_path = args.out.with_name(args.out.name + ".train.jsonl")
     log_path.parent.mkdir(parents=True, exist_ok=True)
     optimising_since, budget, step, progress = time.perf_counter(), args.minutes * 60, 0, 0.0
-    best = {"spearman": -np.inf, "step": 0, "state": {k: v.clone() for k, v in model.state_dict().items()}}
+    best = {criterion: -np.inf, "step": 0, "state": {k: v.clone() for k, v in model.state_dict().items()}}
     with open(log_path, "w") as log, tqdm(total=args.steps, desc="train-distance", unit="step") as bar:
         while progress < 1.0:
             lr = warmup_cosine_lr(progress, args.lr)
             for group in optimiser.param_groups:
                 group["lr"] = lr
-            index = torch.randint(len(train["metres"]), (args.batch_size,), generator=generator)
+            singles = args.batch_size - (args.batch_size // 2 // GROUP_SIZE) * GROUP_SIZE if len(members) else \
+                args.batch_size
+            chosen = members[torch.randint(len(members), ((args.batch_size - singles) // GROUP_SIZE,),
+                                           generator=generator)] if len(members) else members
+            index = torch.cat([torch.randint(len(train["metres"]), (singles,), generator=generator),
+                               chosen.reshape(-1)])  # singles first, then whole candidate groups
             views, goals = train["views"][index].float(), train["goals"][train["goal_index"][index]].float()
             flip = torch.rand(len(index), generator=generator) < 0.5  # a mirrored pair is as far apart
             views[flip], goals[flip] = views[flip].flip(-1), goals[flip].flip(-1)
             metres = train["metres"][index].clone()
-            same = torch.rand(len(index), generator=generator) < IDENTITY_SHARE
+            same = (torch.rand(len(index), generator=generator) < IDENTITY_SHARE) & (torch.arange(len(index)) < singles)
             views[same], metres[same] = goals[same], 0.0
             weight = 1 + NEAR_WEIGHT * torch.exp(-metres / NEAR_M_SCALE)
             with torch.autocast("cpu", torch.bfloat16, enabled=args.precision == "bf16"):
@@ -282,6 +353,9 @@ def run(args: argparse.Namespace) -> int:
                                               goals.contiguous(memory_format=torch.channels_last))
             error = F.smooth_l1_loss(F.softplus(log_metres), torch.log1p(metres), beta=0.1, reduction="none")
             loss = (weight * error).sum() / weight.sum()
+            if len(chosen):
+                loss = loss + args.rank_weight * ranking_loss(F.softplus(log_metres[singles:]).view(len(chosen), -1),
+                                                              metres[singles:].view(len(chosen), -1))
             optimiser.zero_grad(set_to_none=True)
             loss.backward()
             optimiser.step()
@@ -292,8 +366,8 @@ def run(args: argparse.Namespace) -> int:
                 record = {"step": step, "loss": loss.item(), "lr": lr,
                           "seconds": round(time.perf_counter() - started, 1), **validate(model.eval(), val)}
                 model.train()
-                if record["spearman"] > best["spearman"]:  # early stopping on the validation worlds
-                    best = {"spearman": record["spearman"], "step": step,
+                if record[criterion] > best[criterion]:  # early stopping on the validation worlds
+                    best = {criterion: record[criterion], "step": step,
                             "state": {k: v.detach().clone() for k, v in model.state_dict().items()}}
                 bar.set_postfix(loss=f"{record['loss']:.4f}", val_spearman=f"{record['spearman']:.3f}")
                 log.write(json.dumps(record) + "\n")
@@ -303,9 +377,10 @@ def run(args: argparse.Namespace) -> int:
     training = {"args": {k: str(v) if isinstance(v, Path) else v for k, v in vars(args).items() if k != "_run"},
                 "steps": step, "data_s": round(data_s, 1), "wall_s": round(time.perf_counter() - started, 1),
                 "train_pairs": len(train["metres"]), "best_step": best["step"], "validation": metrics}
+    groups = (f", within candidate groups {metrics['group_spearman']:.3f} (regret {metrics['group_regret_m']:.2f} m)"
+              if args.groups else "")
     print(f"train-distance: {step} steps, kept step {best['step']}'s weights: validation Spearman "
-          f"{metrics['spearman']:.3f}, "
-          f"mean error {metrics['mae_m']:.2f} m on {metrics['pairs']} pairs")
+          f"{metrics['spearman']:.3f}{groups}, mean error {metrics['mae_m']:.2f} m on {metrics['pairs']} pairs")
     return _calibrate_and_save(model, representation, training, args)
 
 

@@ -84,3 +84,27 @@ def test_pair_caches_grow_by_the_new_worlds_only_and_training_keeps_its_best_val
     best = max(log, key=lambda r: r["spearman"])
     assert training["best_step"] == best["step"] and training["validation"]["spearman"] == pytest.approx(
         best["spearman"])
+
+
+def test_candidate_groups_rank_as_cem_ranks_and_their_loss_prefers_the_true_order(tmp_path):
+    from nwm_core.train.distance import GROUP_SIZE, group_members, ranking_loss, world_pairs
+
+    goal_frames, view_frames, owners, metres, group = world_pairs(3, 2, 4, groups=2)
+    assert len(goal_frames) == 2 and len(view_frames) == len(metres) == len(group) == 2 * (4 + 2 * GROUP_SIZE)
+    assert (group == -1).sum() == 8 and sorted(set(group) - {-1}) == [0, 1, 2, 3]
+    members = group_members(torch.from_numpy(group))
+    assert members.shape == (4, GROUP_SIZE) and all(len(set(owners[m.numpy()])) == 1 for m in members)
+    assert np.ptp(metres[members[0].numpy()]) > 0.1  # a group's candidates are not all equally far
+
+    truth = torch.tensor([[0.5, 1.0, 2.0, 4.0]])
+    right, reversed_ = torch.log1p(truth), torch.log1p(truth).flip(-1)
+    assert ranking_loss(right, truth) < 0.05 < 5.0 < ranking_loss(reversed_, truth)
+    assert ranking_loss(torch.zeros(1, 4), torch.ones(1, 4)) == 0  # no pair far enough apart: nothing to rank
+
+    out = tmp_path / "gd"
+    argv = ["train-distance", "--worlds", "2", "--val-worlds", "1", "--goals", "1", "--views", "4", "--groups", "2",
+            "--batch-size", "48", "--steps", "20", "--minutes", "1", "--threads", "1", "--width", "8",
+            "--calibration-tasks", "1", "--out", str(out), "--state-dir", str(tmp_path)]
+    assert main(argv) == 0
+    validation = json.loads((tmp_path / "gd.json").read_text())["config"]["training"]["validation"]
+    assert -1 <= validation["group_spearman"] <= 1 and validation["group_regret_m"] >= 0
