@@ -97,7 +97,9 @@ class Predictor:
         self.device, self.seed = torch.device(device), seed
         self._lock = threading.Lock()
         self._snapshot: HistorySnapshot | None = None
-        self._camera_fov: torch.Tensor | None = None  # (1,) degrees across the latents; None: the model's camera
+        # (1,) degrees across the latents, the model's configured camera until a stream says otherwise: always a
+        # tensor, so the compiled query path has one graph per shape for every camera
+        self._camera_fov = self._camera_tensor(None)
         self.compiled_candidates: list[int] = []
         self.background_compile: BackgroundCompile | None = None
         self._goals: OrderedDict[tuple, torch.Tensor] = OrderedDict()  # goal image digest -> latent, newest last
@@ -174,21 +176,19 @@ class Predictor:
         the history already held included; None = the model's configured camera (`ModelConfig.fov_degrees`).
         Setting the value it already has changes nothing, so a caller may set it on every frame; the compiled query
         path (`compile_queries`) serves every camera."""
-        if fov_degrees is not None:
-            fov = float(fov_degrees)
-            if not math.isfinite(fov) or not 0 < fov < 180:
-                raise RequestError(f"camera field of view {fov_degrees!r} must be finite degrees in (0, 180)")
-            camera = torch.tensor([fov], device=self.device)
-        else:
-            camera = None
+        camera = self._camera_tensor(fov_degrees)
         with self._lock:
-            current = self._camera_fov
-            if (camera is None and current is None) or (camera is not None and current is not None
-                                                        and torch.equal(camera, current)):
+            if torch.equal(camera, self._camera_fov):
                 return
             self._camera_fov = camera
             if self._snapshot is not None:
                 self._snapshot = replace(self._snapshot, cache=self._snapshot.cache.with_fov(camera))
+
+    def _camera_tensor(self, fov_degrees: float | None) -> torch.Tensor:
+        fov = self.model.cfg.fov_degrees if fov_degrees is None else float(fov_degrees)
+        if not math.isfinite(fov) or not 0 < fov < 180:
+            raise RequestError(f"camera field of view {fov_degrees!r} must be finite degrees in (0, 180)")
+        return torch.tensor([fov], device=self.device)
 
     def reset(self) -> None:
         """Forget the history (e.g. after time jumped back); the next frame starts a new window."""
@@ -207,34 +207,32 @@ class Predictor:
     def compile_queries(self, candidates: int) -> float:
         """Compile the query path (`serving.compiled`) for requests of `candidates` candidates, such as the
         planner's; other counts keep running eagerly. Returns the compile seconds, paid here and not by a request
-        (12-17 s for the embedded default in bfloat16 on a 2-core CPU when only the model's own camera was warmed;
-        a stream's own camera, `set_camera_fov`, is warmed too now), so call it before serving."""
+        (12-17 s for the embedded default in bfloat16 on a 2-core CPU; one graph serves every camera), so call it
+        before serving."""
         if candidates < 1:
             raise RequestError(f"candidates to compile for must be >= 1, got {candidates}")
         compiled = self._compiled_queries()
-        cfg = self.model.cfg
         latent, _ = self._blank_history()
         queries = (torch.zeros(candidates, *latent.shape, device=self.device),
                    torch.ones(candidates, device=self.device), torch.zeros(candidates, 3, device=self.device),
                    torch.ones(candidates, device=self.device))
-        seconds = 0.0
-        # with no camera and with one: a compiled graph reads the field of view as an input, so one (1,) tensor
-        # warms every camera a stream may get later (`set_camera_fov`)
-        for camera in (None, torch.tensor([cfg.fov_degrees], device=self.device)):
-            _, first = self._blank_history(camera)
-            later = copy.copy(first).append(latent[None])  # the window once it slides: its tensors are laid out anew
-            seconds += sum(compiled.warm(*queries, cache.anchor, cache.states, cache.fov_degrees)
-                           for cache in (first, later))
+        # a compiled graph reads the field of view as an input: the (1,) camera tensor every history holds warms
+        # every camera a stream may get later (`set_camera_fov`)
+        _, first = self._blank_history()
+        later = copy.copy(first).append(latent[None])  # the window once it slides: its tensors are laid out anew
+        seconds = sum(compiled.warm(*queries, cache.anchor, cache.states, cache.fov_degrees)
+                      for cache in (first, later))
         if candidates not in self.compiled_candidates:
             self.compiled_candidates.append(candidates)
         return seconds
 
-    def _blank_history(self, camera: torch.Tensor | None = None) -> tuple[torch.Tensor, object]:
+    def _blank_history(self) -> tuple[torch.Tensor, object]:
         """A zero latent (C, 16, 16) and a cache of a window of it, built as `add_frame` builds the first window:
         what compiling and warming up run on, never the live history."""
         cfg = self.model.cfg
         latent = torch.zeros(cfg.latent_channels, cfg.grid, cfg.grid, device=self.device)
-        return latent, self.model.build_cache(latent.expand(self.history_frames, *latent.shape)[None], camera)
+        return latent, self.model.build_cache(latent.expand(self.history_frames, *latent.shape)[None],
+                                              self._camera_fov)
 
     def _compiled_queries(self) -> CompiledQueries:
         if self.model is self.trained.model:  # freezing copies the weights in: compile a private copy
@@ -281,8 +279,7 @@ class Predictor:
     def fov_degrees(self) -> float:
         """Horizontal field of view of a predicted frame: the stream's camera's across the latents
         (`set_camera_fov`), else the model's configured one."""
-        camera = self._camera_fov
-        return self.model.cfg.fov_degrees if camera is None else float(camera[0])
+        return float(self._camera_fov[0])
 
     def cache_nbytes(self) -> int:
         snapshot = self._snapshot
