@@ -12,16 +12,25 @@ from nwm_core.flow import flow_matching_loss, sample
 from nwm_core.model import ModelConfig, WorldModel
 from nwm_core.ops.warp import pose_warp_matrix, seen_fraction, yaw_warp_matrix
 
-from .camera_golden import outputs, seeded_model
+from .camera_golden import CONFIG, outputs, seeded_model
 
 GOLDEN = Path(__file__).parent / "data" / "camera_default.safetensors"
 
 
-def test_without_a_field_of_view_every_output_is_bit_identical_to_before_the_camera_model():
+def test_without_a_field_of_view_every_output_is_as_before_the_camera_model():
+    """The golden outputs are bit-identical on the CPU that recorded them; another CPU's float32 kernels sum in
+    another order (an AMD EPYC without AVX-512 reads 2e-6 off), so the comparison is float32 rounding
+    (`assert_close`'s float32 defaults), while any change of behaviour moves them by orders of magnitude more:
+    the same model with the warp's field of view at 100 degrees is checked to miss them."""
     golden, now = load_file(str(GOLDEN)), outputs()
     assert set(golden) == set(now)
     for name, value in now.items():
-        assert torch.equal(value, golden[name]), (name, (value - golden[name]).abs().max().item())
+        torch.testing.assert_close(value, golden[name], msg=lambda m, name=name: f"{name}: {m}")
+    with pytest.MonkeyPatch.context() as patch:  # another camera: the same comparison must fail
+        patch.setitem(CONFIG, "fov_degrees", 100.0)
+        wider = outputs()
+    with pytest.raises(AssertionError):
+        torch.testing.assert_close(wider["velocity"], golden["velocity"])
 
 
 def test_per_row_fields_of_view_equal_the_one_camera_warps_row_by_row():
