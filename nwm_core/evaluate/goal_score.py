@@ -10,7 +10,14 @@ is a goal and the 24 frames before it (6 s) are the views; the truth is the driv
 the view to the goal. Per goal: Spearman's rho of the score with the truth, monotonicity (the share of
 consecutive views, 0.5 m or two frames apart, whose score falls as the goal nears), and for synthetic
 goals the farthest distance at which the score already meets its arrival threshold ("arrives early").
-Means [95 % bootstrap over goals; real: over episodes].
+
+What CEM asks of a score is narrower: the order of one pose's candidates, about a metre apart. So at poses
+every 0.75 m along each synthetic path (facing along it), 48 candidates are drawn as CEM's first round draws
+them (`samplers.first_round_knots`, the robot driving at 0.3 m/s) and their true endpoint views are scored;
+per pose, Spearman's rho of the score with the true metres still to go from each endpoint
+(`GoalField.metres_to_go`, the learned distance's target) and the regret: the metres the score's pick is
+farther than the best candidate (a random pick's regret beside it). Means [95 % bootstrap over goals; real:
+over episodes].
 """
 
 from __future__ import annotations
@@ -25,18 +32,25 @@ from tqdm import tqdm
 
 from nwm_core.data.splits import (GO2, GO2_HELD_OUT, GO2_RATE_HZ, GO_STANFORD, GO_STANFORD_HELD_OUT, NAV_SEED,
                                   NAV_TUNING_SEED, gnm_source)
+from nwm_core.data.synth.paths import is_free
 from nwm_core.data.synth.render import Camera, Renderer
+from nwm_core.data.trajectory import compose_pose
 from nwm_core.evaluate.bootstrap import interval
 from nwm_core.planning.metrics import rank_correlation
 from nwm_core.evaluate.protocol import load_eval_sets
 from nwm_core.planning.arrival import default_threshold
 from nwm_core.planning.cem import GOAL_SCORES, PlanConfig, goal_scorer
 from nwm_core.planning.learned_distance import load_goal_distance
+from nwm_core.planning.poses import compose_steps
+from nwm_core.planning.samplers import first_round_knots, knots_to_steps
 from nwm_core.representation import load_representation
+from nwm_core.sim.goal_field import GoalField
+from nwm_core.sim.robot import ROBOT_RADIUS
 from nwm_core.sim.tasks import navigation_task
 
 SPACING_M = 0.25
 REAL_GOAL_EVERY, REAL_VIEWS = 8, 24
+CANDIDATE_SPACING_M, CANDIDATES, CANDIDATE_TWIST = 0.75, 48, (0.3, 0.0)  # the candidate-ranking poses and draws
 
 
 def path_views(waypoints: np.ndarray, spacing: float = SPACING_M) -> tuple[np.ndarray, np.ndarray]:
@@ -60,8 +74,28 @@ def goal_stats(scores: np.ndarray, remaining: np.ndarray, stride: int) -> dict:
     return {"spearman": rank_correlation(scores, remaining), "monotonic": float(np.mean(np.diff(s) < 0))}
 
 
-def synthetic_rows(scorers: dict, representation, tasks: int, first_seed: int = NAV_SEED) -> dict[str, list[dict]]:
-    rows = {name: [] for name in scorers}
+def candidate_endpoints(world, pose: np.ndarray, generator: torch.Generator) -> np.ndarray:
+    """(N, 3) world endpoints of CEM's first-round candidates from `pose`, those on free ground (N <= CANDIDATES)."""
+    config = PlanConfig()
+    knots = first_round_knots(config.prior, config.sampler, CANDIDATES, generator, CANDIDATE_TWIST,
+                              config.step_seconds)
+    ends = compose_pose(pose, compose_steps(knots_to_steps(knots, config.steps).double().numpy())[:, -1])
+    return ends[[is_free(world, e[:2], ROBOT_RADIUS) for e in ends]]
+
+
+def candidate_stats(scores: np.ndarray, metres: np.ndarray, random_pick: int) -> dict:
+    """How one pose's candidates rank: Spearman with the true metres to go, and the regret (m) of the score's
+    pick and of the candidate `random_pick` (one random draw per pose, the same for every score) against the
+    nearest candidate."""
+    return {"spearman": rank_correlation(scores, metres), "regret_m": float(metres[scores.argmin()] - metres.min()),
+            "random_regret_m": float(metres[random_pick] - metres.min())}
+
+
+def synthetic_rows(scorers: dict, representation, tasks: int, first_seed: int = NAV_SEED
+                   ) -> tuple[dict[str, list[dict]], dict[str, list[dict]]]:
+    """(per goal: path statistics, per goal: the mean candidate statistics of its path's poses), by score."""
+    rows, candidate_rows = {name: [] for name in scorers}, {name: [] for name in scorers}
+    generator, rng = torch.Generator().manual_seed(0), np.random.default_rng(0)
     for seed in tqdm(range(first_seed, first_seed + tasks), desc="score-eval synthetic", unit="goal"):
         world, task = navigation_task(seed)
         renderer = Renderer(world, Camera())
@@ -74,7 +108,20 @@ def synthetic_rows(scorers: dict, representation, tasks: int, first_seed: int = 
             early = remaining[s <= threshold]
             rows[name].append({"seed": seed, **goal_stats(s, remaining, 2),
                                "arrives_early_m": float(early.max()) if len(early) else 0.0})
-    return rows
+        field, per_pose = GoalField(world, task.goal), {name: [] for name in scorers}
+        for pose in path_views(task.waypoints, CANDIDATE_SPACING_M)[0][:-1]:  # the last one stands at the goal
+            ends = candidate_endpoints(world, pose, generator)
+            if len(ends) < 8:  # boxed in: too few to rank
+                continue
+            metres = np.array([field.metres_to_go(e) for e in ends])
+            latents, random_pick = representation.encode(renderer.render(ends)), int(rng.integers(len(ends)))
+            for name, (score, _) in scorers.items():
+                per_pose[name].append(candidate_stats(score(latents, goal).numpy(), metres, random_pick))
+        for name, stats in per_pose.items():
+            if stats:
+                candidate_rows[name].append({"seed": seed, "poses": len(stats),
+                                             **{k: float(np.mean([p[k] for p in stats])) for k in stats[0]}})
+    return rows, candidate_rows
 
 
 def real_rows(scorers: dict, representation, specs: dict[str, str]) -> dict[str, dict[str, list[dict]]]:
@@ -115,6 +162,16 @@ def markdown(report: dict) -> str:
         for name, d in by_score.items():
             lines.append(f"| {data} | {name} | {d['goals']} | {f(d['spearman'])} | {f(d['monotonic'])} | "
                          f"{f(d.get('arrives_early_m'))} |")
+    if report.get("candidates"):
+        lines += ["", f"One pose's CEM candidates ({CANDIDATES} first-round draws every {CANDIDATE_SPACING_M} m along "
+                  "each synthetic path, true endpoint views): Spearman's rho with the true metres to go from each "
+                  "endpoint, and the metres the score's pick is farther than the best candidate (regret; a random "
+                  "pick's beside it). Per goal, the mean over its poses.\n",
+                  "| score | goals | poses | Spearman | regret (m) | random pick's regret (m) |",
+                  "|---|---:|---:|---:|---:|---:|"]
+        for name, d in report["candidates"].items():
+            lines.append(f"| {name} | {d['goals']} | {d['poses']} | {f(d['spearman'])} | {f(d['regret_m'])} | "
+                         f"{f(d['random_regret_m'])} |")
     return "\n".join(lines) + "\n"
 
 
@@ -143,9 +200,12 @@ def run(args: argparse.Namespace) -> int:
     if args.split == "tuning":  # the real episodes here are held out for reporting
         datasets = [d for d in datasets if d == "synthetic"]
     first_seed = NAV_SEED if args.split == "test" else NAV_TUNING_SEED
-    summary, raw = {}, {}
+    summary, raw, candidates, candidate_raw = {}, {}, {}, {}
     if "synthetic" in datasets:
-        raw["synthetic"] = synthetic_rows(scorers, representation, args.tasks, first_seed)
+        raw["synthetic"], candidate_raw = synthetic_rows(scorers, representation, args.tasks, first_seed)
+        candidates = {name: {"goals": len(rows), "poses": sum(r["poses"] for r in rows),
+                             **summarise([{k: v for k, v in r.items() if k != "poses"} for r in rows], "seed")}
+                      for name, rows in candidate_raw.items() if rows}
     real = {name: spec for name, spec in (("go_stanford", gnm_source(GO_STANFORD, GO_STANFORD_HELD_OUT)),
                                           ("go2", gnm_source(GO2, GO2_HELD_OUT, GO2_RATE_HZ)))
             if name in datasets}
@@ -159,7 +219,8 @@ def run(args: argparse.Namespace) -> int:
         by = "seed" if data == "synthetic" else "episode"
         summary[data] = {name: {"goals": len(rows), **summarise(rows, by)} for name, rows in by_score.items() if rows}
     report = {"tasks": args.tasks, "split": args.split, "first_seed": first_seed,
-              "thresholds": {k: v[1] for k, v in scorers.items()}, "summary": summary, "rows": raw}
+              "thresholds": {k: v[1] for k, v in scorers.items()}, "summary": summary, "candidates": candidates,
+              "rows": raw, "candidate_rows": candidate_raw}
     args.out.mkdir(parents=True, exist_ok=True)
     (args.out / "score_eval.json").write_text(json.dumps(report, indent=1) + "\n")
     (args.out / "score_eval.md").write_text(markdown(report))
