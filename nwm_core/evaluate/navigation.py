@@ -5,7 +5,7 @@
 
 Each episode is one world from `splits.NAV_SEED` on (`--split test`, held out: never tune on
 it) or from `splits.NAV_TUNING_SEED` on (`--split tuning`, for choosing settings), a start and a goal pose 2-6 m away
-(in view or around a corner, `nwm_core.sim.tasks`); the goal image is the rendered view at
+(`--goal-range`; in view or around a corner, `nwm_core.sim.tasks`); the goal image is the rendered view at
 the goal pose. The robot (`SimRobot`) runs at 20 Hz of simulated time, the camera enters the
 model's history at 4 Hz, and the planner re-plans every `--replan-period` s while the
 `PlanFollower` executes the first `--execute-steps` steps of the latest plan: the same
@@ -73,6 +73,7 @@ from nwm_core.trained_model import describe, load_trained_model
 METHODS = ("cem", "cem_truth", "cem_true_distance", "random", "constant_velocity", "oracle")
 PREDICTIONS = {"model": ("cem",), "truth": ("cem_truth",), "both": ("cem", "cem_truth")}  # --predictions
 SPLITS = {"test": NAV_SEED, "tuning": NAV_TUNING_SEED}  # first seed of each split's episodes
+GOAL_RANGE_M = (2.0, 6.0)  # straight-line start-to-goal distance of the tasks (`--goal-range`)
 START_SPEED = 0.5  # m/s along the start heading: what constant velocity keeps
 
 
@@ -397,8 +398,9 @@ def markdown(report: dict) -> str:
     def f(d, p=2):
         return "–" if d is None else f"{d['mean']:.{p}f} [{d['low']:.{p}f}, {d['high']:.{p}f}]"
     s = report["settings"]
+    near, far = report.get("goal_range_m", GOAL_RANGE_M)
     lines = [f"# nwm nav-eval\n\n{report['model']}; {report['episodes']} {report['split']} episodes "
-             f"(seeds {report['first_seed']}+), "
+             f"(seeds {report['first_seed']}+), goals {near:g}-{far:g} m from the start, "
              f"{s['time_limit_s']:.0f} s limit, re-plan every {s['replan_period_s']} s executing {s['execute_steps']} "
              f"steps, {s['candidates']} candidates, top-{s['top_k']}, {s['iterations']} CEM update(s), "
              f"motion prior weight {s.get('motion_prior_weight', 0.0):g}, stop margin {s['stop_margin']}, "
@@ -456,6 +458,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--stop-threshold", type=float, default=defaults.stop_threshold,
                         help="arrive when the current view's goal score is at most this (default: the goal "
                              "score's calibrated threshold, 0.04 for cosine, the goal distance's arrival_m)")
+    parser.add_argument("--goal-range", type=float, nargs=2, metavar=("MIN_M", "MAX_M"), default=GOAL_RANGE_M,
+                        help="straight-line distance of each task's goal from its start (default: 2 6; 1 2 asks "
+                             "what a subgoal of a recorded route asks)")
     parser.add_argument("--gif-episodes", type=int, default=1, help="animated GIFs of the first N episodes' CEM run")
     parser.add_argument("--threads", type=int, default=1, help="torch CPU threads")
     parser.add_argument("--out", type=Path, default=Path("docs/results/nav_eval"), help="output folder")
@@ -514,6 +519,11 @@ def run(args: argparse.Namespace) -> int:
     if distance is not None:
         identity["goal_distance_sha256"] = json.loads(
             checkpoint_paths(args.goal_distance or DEFAULT_GOAL_DISTANCE)[1].read_text())["sha256"]
+    goal_range = tuple(args.goal_range)
+    if not 0 < goal_range[0] < goal_range[1]:
+        raise DataError(f"--goal-range needs 0 < MIN_M < MAX_M, got {goal_range[0]:g} {goal_range[1]:g}")
+    if goal_range != GOAL_RANGE_M:  # another task set: its own folder (the default's folders predate the option)
+        identity["goal_range_m"] = list(goal_range)
     records = load_records(args.out, identity)
     done = {(r["method"], r["seed"]) for r in records}
     first_seed = SPLITS[args.split]
@@ -525,7 +535,7 @@ def run(args: argparse.Namespace) -> int:
 
     def task_of(seed: int) -> tuple[World, NavigationTask]:
         if seed not in tasks:
-            tasks[seed] = navigation_task(seed)
+            tasks[seed] = navigation_task(seed, *goal_range)
         return tasks[seed]
 
     with (args.out / "episodes.jsonl").open("a") as log:
@@ -549,7 +559,7 @@ def run(args: argparse.Namespace) -> int:
             shown = next((m for m in ("cem", "cem_truth") if m in episode), methods[0])
             episode_gif(args.out / f"episode_{seed}_{shown}.gif", world, task, episode[shown], settings.camera)
     report = {"model": model, "checkpoint": identity["checkpoint"], "episodes": args.episodes, "methods": methods,
-              "settings": asdict(settings), "split": args.split, "first_seed": first_seed,
+              "settings": asdict(settings), "split": args.split, "first_seed": first_seed, "goal_range_m": goal_range,
               "tasks": [task_of(s)[1].to_dict() for s in seeds],
               "summary": summarise(records, methods)}
     (args.out / "nav_eval.json").write_text(json.dumps(report, indent=1) + "\n")

@@ -85,7 +85,17 @@ def test_planners_arrive_when_the_view_is_the_goal_and_tuning_has_its_own_seeds(
     assert main(["nav-eval", "--split", "tuning", "--episodes", "1", "--methods", "oracle", "--out", str(out)]) == 0
     report = json.loads((out / "nav_eval.json").read_text())
     assert report["split"] == "tuning" and report["tasks"][0]["seed"] == NAV_TUNING_SEED
-    assert f"1 tuning episodes (seeds {NAV_TUNING_SEED}+)" in (out / "nav_eval.md").read_text()
+    assert f"1 tuning episodes (seeds {NAV_TUNING_SEED}+), goals 2-6 m" in (out / "nav_eval.md").read_text()
+
+    near = tmp_path / "near"  # subgoal-sized tasks: their own folder, each goal 1-2 m from its start
+    assert main(["nav-eval", "--split", "tuning", "--episodes", "3", "--methods", "oracle", "--goal-range", "1", "2",
+                 "--out", str(near)]) == 0
+    report = json.loads((near / "nav_eval.json").read_text())
+    offsets = [np.linalg.norm(np.subtract(t["goal"][:2], t["start"][:2])) for t in report["tasks"]]
+    assert report["goal_range_m"] == [1.0, 2.0] and all(1.0 <= m <= 2.0 for m in offsets), offsets
+    assert "goals 1-2 m from the start" in (near / "nav_eval.md").read_text()
+    assert main(["nav-eval", "--split", "tuning", "--episodes", "1", "--methods", "oracle", "--out", str(near)]) == 2
+    assert main(["nav-eval", "--methods", "oracle", "--goal-range", "2", "1", "--out", str(tmp_path / "x")]) == 2
 
 
 def test_cem_with_the_scan_filter_and_the_learned_distance_runs_and_counts_what_it_dropped(tmp_path, checkpoint):
