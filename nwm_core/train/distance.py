@@ -37,6 +37,7 @@ from nwm_core.data.synth.render import Camera, Renderer
 from nwm_core.data.synth.world import random_world
 from nwm_core.data.trajectory import arc_action, compose_pose
 from nwm_core.errors import DataError
+from nwm_core.model.precision import native_bfloat16
 from nwm_core.planning.metrics import rank_correlation
 from nwm_core.checkpoint import read_checkpoint
 from nwm_core.planning.learned_distance import DEFAULT_GOAL_DISTANCE, DistanceConfig, GoalDistance, load_goal_distance
@@ -289,9 +290,10 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--seed", type=int, default=0)
     parser.add_argument("--threads", type=int, default=2, help="torch CPU threads")
     parser.add_argument("--workers", type=int, default=1, help="processes rendering the pairs' worlds")
-    parser.add_argument("--precision", choices=("bf16", "fp32"), default="bf16",
+    parser.add_argument("--precision", choices=("auto", "bf16", "fp32"), default="auto",
                         help="the optimisation's matmuls and convolutions: bfloat16 autocast (AMX/AVX512-BF16 CPUs "
-                             "run it 1.6x faster) or float32; the weights stay float32 either way")
+                             "run it 1.6x faster; a CPU without them about 7x slower) or float32; auto: bfloat16 "
+                             "where it is native; the weights stay float32 either way")
     parser.add_argument("--state-dir", type=Path, default=Path("out/distance"), help="cached pair latents")
     parser.add_argument("--calibration-tasks", type=int, default=40,
                         help=f"navigation tuning tasks (seeds {NAV_TUNING_SEED} on) the arrival threshold is set on")
@@ -320,6 +322,7 @@ def run(args: argparse.Namespace) -> int:
     val = cached_pairs(args.state_dir / f"val_{val_name}.safetensors", representation, DISTANCE_VAL_SEED,
                        args.val_worlds, *data, "pairs (val)", args.workers, args.groups)
     members = group_members(train["group"])  # (groups, GROUP_SIZE) view indices
+    bf16 = args.precision == "bf16" or (args.precision == "auto" and native_bfloat16())
     criterion = "group_spearman" if args.groups else "spearman"  # what early stopping keeps the best of
     data_s = time.perf_counter() - started
     cfg = DistanceConfig(channels=representation.channels, width=args.width, representation=args.representation)
@@ -348,7 +351,7 @@ def run(args: argparse.Namespace) -> int:
             same = (torch.rand(len(index), generator=generator) < IDENTITY_SHARE) & (torch.arange(len(index)) < singles)
             views[same], metres[same] = goals[same], 0.0
             weight = 1 + NEAR_WEIGHT * torch.exp(-metres / NEAR_M_SCALE)
-            with torch.autocast("cpu", torch.bfloat16, enabled=args.precision == "bf16"):
+            with torch.autocast("cpu", torch.bfloat16, enabled=bf16):
                 log_metres = model.log_metres(views.contiguous(memory_format=torch.channels_last),
                                               goals.contiguous(memory_format=torch.channels_last))
             error = F.smooth_l1_loss(F.softplus(log_metres), torch.log1p(metres), beta=0.1, reduction="none")
@@ -376,7 +379,8 @@ def run(args: argparse.Namespace) -> int:
     metrics = validate(model.eval(), val)
     training = {"args": {k: str(v) if isinstance(v, Path) else v for k, v in vars(args).items() if k != "_run"},
                 "steps": step, "data_s": round(data_s, 1), "wall_s": round(time.perf_counter() - started, 1),
-                "train_pairs": len(train["metres"]), "best_step": best["step"], "validation": metrics}
+                "train_pairs": len(train["metres"]), "best_step": best["step"], "bfloat16_autocast": bf16,
+                "validation": metrics}
     groups = (f", within candidate groups {metrics['group_spearman']:.3f} (regret {metrics['group_regret_m']:.2f} m)"
               if args.groups else "")
     print(f"train-distance: {step} steps, kept step {best['step']}'s weights: validation Spearman "

@@ -55,6 +55,9 @@ def test_train_distance_writes_a_checkpoint_that_ranks_held_out_pairs(tmp_path):
     training = json.loads((tmp_path / "gd.json").read_text())["config"]["training"]
     assert training["train_pairs"] == 3 * 2 * 16 and training["validation"]["pairs"] == 2 * 16
     assert np.isfinite(training["validation"]["mae_m"])
+    from nwm_core.model.precision import native_bfloat16
+
+    assert training["bfloat16_autocast"] == native_bfloat16()  # --precision auto: bfloat16 only where it is native
     arrival = training["arrival"]  # calibrated on the navigation tuning split, stored as the config's threshold
     assert arrival["first_seed"] == NAV_TUNING_SEED and model.cfg.arrival_m == pytest.approx(arrival["arrival_m"])
     assert main(argv) == 0  # the second run reads the cached pairs (same data arguments)
