@@ -36,7 +36,7 @@ from nwm_core.data.synth.paths import is_free
 from nwm_core.data.synth.render import Camera, Renderer
 from nwm_core.data.trajectory import compose_pose
 from nwm_core.evaluate.bootstrap import interval
-from nwm_core.planning.metrics import rank_correlation
+from nwm_core.planning.metrics import candidate_ranking, rank_correlation
 from nwm_core.evaluate.protocol import load_eval_sets
 from nwm_core.planning.arrival import default_threshold
 from nwm_core.planning.cem import GOAL_SCORES, PlanConfig, goal_scorer
@@ -87,8 +87,7 @@ def candidate_stats(scores: np.ndarray, metres: np.ndarray, random_pick: int) ->
     """How one pose's candidates rank: Spearman with the true metres to go, and the regret (m) of the score's
     pick and of the candidate `random_pick` (one random draw per pose, the same for every score) against the
     nearest candidate."""
-    return {"spearman": rank_correlation(scores, metres), "regret_m": float(metres[scores.argmin()] - metres.min()),
-            "random_regret_m": float(metres[random_pick] - metres.min())}
+    return {**candidate_ranking(scores, metres), "random_regret_m": float(metres[random_pick] - metres.min())}
 
 
 def synthetic_rows(scorers: dict, representation, tasks: int, first_seed: int = NAV_SEED

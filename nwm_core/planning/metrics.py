@@ -34,3 +34,9 @@ def rpe(predicted: np.ndarray, truth: np.ndarray) -> np.ndarray:
 def rank_correlation(a: np.ndarray, b: np.ndarray) -> float:
     """Spearman's rho of two (N,) samples without ties (continuous scores and errors)."""
     return float(np.corrcoef(np.argsort(np.argsort(a)), np.argsort(np.argsort(b)))[0, 1])
+
+
+def candidate_ranking(scores: np.ndarray, metres: np.ndarray) -> dict[str, float]:
+    """How a score (N,), lower better, ranks one pose's candidates against their true metres to go (N,): Spearman's
+    rho, and the regret, how many metres farther the score's pick is than the nearest candidate."""
+    return {"spearman": rank_correlation(scores, metres), "regret_m": float(metres[np.argmin(scores)] - metres.min())}

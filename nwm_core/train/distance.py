@@ -38,7 +38,7 @@ from nwm_core.data.synth.world import random_world
 from nwm_core.data.trajectory import arc_action, compose_pose
 from nwm_core.errors import DataError
 from nwm_core.model.precision import native_bfloat16
-from nwm_core.planning.metrics import rank_correlation
+from nwm_core.planning.metrics import candidate_ranking, rank_correlation
 from nwm_core.checkpoint import read_checkpoint
 from nwm_core.planning.learned_distance import DEFAULT_GOAL_DISTANCE, DistanceConfig, GoalDistance, load_goal_distance
 from nwm_core.representation import load_representation
@@ -248,10 +248,9 @@ def validate(model: GoalDistance, pairs: dict[str, torch.Tensor]) -> dict[str, f
                "pairs": len(truth)}
     members = group_members(pairs["group"])
     if len(members):  # how CEM would rank each group's candidates: Spearman, and the metres lost by the pick
-        scores, targets = predicted[members].numpy(), truth[members].numpy()
-        metrics["group_spearman"] = float(np.nanmean([rank_correlation(a, b) for a, b in zip(scores, targets)]))
-        metrics["group_regret_m"] = float(np.mean(targets[np.arange(len(targets)), scores.argmin(1)]
-                                                  - targets.min(1)))
+        ranked = [candidate_ranking(a, b) for a, b in zip(predicted[members].numpy(), truth[members].numpy())]
+        metrics["group_spearman"] = float(np.nanmean([r["spearman"] for r in ranked]))
+        metrics["group_regret_m"] = float(np.mean([r["regret_m"] for r in ranked]))
     return metrics
 
 
@@ -315,11 +314,10 @@ def run(args: argparse.Namespace) -> int:
     torch.set_num_threads(args.threads)
     representation = load_representation(args.representation)
     data = (args.goals, args.views)
-    name = f"{args.worlds}" + (f"_groups{args.groups}" if args.groups else "")
-    train = cached_pairs(args.state_dir / f"train_{name}.safetensors", representation, TRAIN_SEED,
+    layout = f"_groups{args.groups}" if args.groups else ""  # in the cache names: a cache per data layout
+    train = cached_pairs(args.state_dir / f"train_{args.worlds}{layout}.safetensors", representation, TRAIN_SEED,
                          args.worlds, *data, "pairs (train)", args.workers, args.groups)
-    val_name = f"{args.val_worlds}" + (f"_groups{args.groups}" if args.groups else "")
-    val = cached_pairs(args.state_dir / f"val_{val_name}.safetensors", representation, DISTANCE_VAL_SEED,
+    val = cached_pairs(args.state_dir / f"val_{args.val_worlds}{layout}.safetensors", representation, DISTANCE_VAL_SEED,
                        args.val_worlds, *data, "pairs (val)", args.workers, args.groups)
     members = group_members(train["group"])  # (groups, GROUP_SIZE) view indices
     bf16 = args.precision == "bf16" or (args.precision == "auto" and native_bfloat16())
