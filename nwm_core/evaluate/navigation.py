@@ -330,7 +330,7 @@ def run_episode(world: World, task: NavigationTask, policy, settings: NavSetting
     final_m, final_deg = pose_error(robot.pose, task.goal)
     success = within(robot.pose)
     shortest = task.shortest_m
-    return {"method": method, "seed": task.seed, "in_view": task.in_view, "success": bool(success),
+    return {"method": method, "seed": task.seed, "in_view": getattr(task, "in_view", None), "success": bool(success),
             "reached": reached_s is not None, "time_to_goal_s": reached_s, "arrived": bool(arrived),
             "duration_s": robot.time_s, "path_m": robot.distance_m, "shortest_m": shortest,
             "spl": float(success) * shortest / max(robot.distance_m, shortest), "collisions": robot.collisions,

@@ -153,3 +153,55 @@ def navigation_task(seed: int, min_m: float = 2.0, max_m: float = 6.0,
 def pose_error(pose: np.ndarray, goal: np.ndarray) -> tuple[float, float]:
     """(metres, degrees) between a pose and the goal pose."""
     return float(np.linalg.norm(pose[:2] - goal[:2])), float(np.degrees(abs(wrap_angle(pose[2] - goal[2]))))
+
+
+@dataclass(frozen=True)
+class RouteTask:
+    """A route to teach and repeat in the world of `seed`: the oracle drives `waypoints` from `teach_start` to
+    `goal` while the route is recorded; the repeat starts from `start`, the teach start perturbed."""
+
+    seed: int
+    teach_start: np.ndarray
+    start: np.ndarray
+    goal: np.ndarray
+    teach_waypoints: np.ndarray  # (K, 2) the taught shortest path, at least one corner
+    waypoints: np.ndarray  # (K, 2) the shortest path from the repeat's start: what SPL divides by
+
+    @property
+    def shortest_m(self) -> float:
+        return float(np.linalg.norm(np.diff(self.waypoints, axis=0), axis=1).sum())
+
+    def to_dict(self) -> dict:
+        return {"seed": self.seed, "teach_start": self.teach_start.tolist(), "start": self.start.tolist(),
+                "goal": self.goal.tolist(), "shortest_m": self.shortest_m, "corners": len(self.waypoints) - 2}
+
+
+def route_task(seed: int, min_m: float = 6.0, max_m: float = 20.0, perturb_m: float = 0.5, perturb_deg: float = 20.0,
+               attempts: int = 400) -> tuple[World, RouteTask]:
+    """The world of `seed` and a route in it whose shortest path is `min_m`-`max_m` long with a corner or more; the
+    repeat's start is the teach start moved by up to `perturb_m` and turned by up to `perturb_deg`."""
+    world = random_world(seed)
+    rng = np.random.default_rng((seed, 38))
+    for _ in range(attempts):
+        start, goal = random_free_point(world, rng), random_free_point(world, rng)
+        if not free_points(world, np.stack([start, goal]), PATH_CLEARANCE + 0.2).all():
+            continue
+        waypoints = shortest_path(world, start, goal)
+        if waypoints is None or len(waypoints) < 3:
+            continue
+        length = float(np.linalg.norm(np.diff(waypoints, axis=0), axis=1).sum())
+        if not min_m <= length <= max_m:
+            continue
+        first, last = waypoints[1] - waypoints[0], waypoints[-1] - waypoints[-2]
+        teach_start = np.append(start, np.arctan2(first[1], first[0]))
+        goal_pose = np.append(goal, np.arctan2(last[1], last[0]))
+        for _ in range(50):
+            radius, bearing = perturb_m * np.sqrt(rng.uniform()), rng.uniform(-np.pi, np.pi)
+            moved = start + radius * np.array([np.cos(bearing), np.sin(bearing)])
+            if free_points(world, moved, PATH_CLEARANCE)[0]:
+                repeat = np.append(moved, wrap_angle(teach_start[2] + np.radians(rng.uniform(-perturb_deg,
+                                                                                               perturb_deg))))
+                repeat_path = shortest_path(world, moved, goal)
+                if repeat_path is not None:
+                    return world, RouteTask(seed, teach_start, repeat, goal_pose, waypoints, repeat_path)
+    raise RuntimeError(f"world {seed}: no route of {min_m}-{max_m} m with a corner in {attempts} draws")
