@@ -37,7 +37,7 @@ from __future__ import annotations
 
 import argparse
 import json
-from dataclasses import asdict, dataclass
+from dataclasses import asdict, dataclass, replace
 from pathlib import Path
 
 import numpy as np
@@ -66,7 +66,10 @@ from nwm_core.sim.follower import OracleSteering, PlanFollower
 from nwm_core.sim.goal_field import GoalField
 from nwm_core.sim.robot import Limits, SimRobot
 from nwm_core.sim.scan import ScanConfig, simulated_scan
-from nwm_core.sim.tasks import NavigationTask, navigation_task, pose_error
+from nwm_core.route.folder import Route
+from nwm_core.route.tracker import TrackerConfig
+from nwm_core.sim.tasks import NavigationTask, RouteTask, navigation_task, pose_error, route_task
+from nwm_core.sim.teach import teach_route
 from nwm_core.planning.true_forecast import TrueForecast
 from nwm_core.trained_model import describe, load_trained_model
 
@@ -74,6 +77,9 @@ METHODS = ("cem", "cem_truth", "cem_true_distance", "random", "constant_velocity
 PREDICTIONS = {"model": ("cem",), "truth": ("cem_truth",), "both": ("cem", "cem_truth")}  # --predictions
 SPLITS = {"test": NAV_SEED, "tuning": NAV_TUNING_SEED}  # first seed of each split's episodes
 GOAL_RANGE_M = (2.0, 6.0)  # straight-line start-to-goal distance of the tasks (`--goal-range`)
+ROUTE_RANGE_M = (6.0, 20.0)  # --task route: the shortest-path length of the taught routes
+TASKS = ("goal", "route")
+DEFAULT_METHODS = {"goal": "cem,random,constant_velocity,oracle", "route": "cem,oracle"}  # --methods by --task
 START_SPEED = 0.5  # m/s along the start heading: what constant velocity keeps
 
 
@@ -379,8 +385,9 @@ def summarise(records: list[dict], methods: list[str]) -> dict:
     by = {m: sorted((r for r in records if r["method"] == m), key=lambda r: r["seed"]) for m in methods}
     def value(r, k):  # (time to goal: reached only)
         return np.nan if r[k] is None else float(r[k])
+    metrics = METRICS + (("nodes_missed",) if records and all("nodes_missed" in r for r in records) else ())
     summary = {m: {"episodes": len(rs),
-                   **{k: _interval([value(r, k) for r in rs], [r["seed"] for r in rs]) for k in METRICS},
+                   **{k: _interval([value(r, k) for r in rs], [r["seed"] for r in rs]) for k in metrics},
                    "plan_s_per_call": sum(r["plan_s"] for r in rs) / max(1, sum(r["plan_calls"] for r in rs))}
                for m, rs in by.items()}
     paired = {}
@@ -399,21 +406,29 @@ def markdown(report: dict) -> str:
         return "–" if d is None else f"{d['mean']:.{p}f} [{d['low']:.{p}f}, {d['high']:.{p}f}]"
     s = report["settings"]
     near, far = report.get("goal_range_m", GOAL_RANGE_M)
+    routes = report.get("task") == "route"
+    task = (f"taught routes with corners {near:g}-{far:g} m long (shortest path), repeated from up to 0.5 m and 20° "
+            "off the taught start, 10 s + 3 s/m limit" if routes else
+            f"goals {near:g}-{far:g} m from the start, {s['time_limit_s']:.0f} s limit")
     lines = [f"# nwm nav-eval\n\n{report['model']}; {report['episodes']} {report['split']} episodes "
-             f"(seeds {report['first_seed']}+), goals {near:g}-{far:g} m from the start, "
-             f"{s['time_limit_s']:.0f} s limit, re-plan every {s['replan_period_s']} s executing {s['execute_steps']} "
+             f"(seeds {report['first_seed']}+), {task}, "
+             f"re-plan every {s['replan_period_s']} s executing {s['execute_steps']} "
              f"steps, {s['candidates']} candidates, top-{s['top_k']}, {s['iterations']} CEM update(s), "
              f"motion prior weight {s.get('motion_prior_weight', 0.0):g}, stop margin {s['stop_margin']}, "
              f"stop threshold {s['stop_threshold']}, goal score {s.get('goal_score', 'cosine')}, "
              f"scan filter {'on' if s.get('scan') else 'off'}.\n",
-             f"Success = ending within {s['success_m']} m and {s['success_deg']:.0f}° of the goal pose; reached = "
-             "within them at any time; time to goal over reached episodes; collisions per episode. "
+             f"Success = ending within {s['success_m']} m and {s['success_deg']:.0f}° of the goal pose"
+             f"{' (the final node)' if routes else ''}; reached = within them at any time; time to goal over reached "
+             "episodes; collisions per episode"
+             f"{'; nodes missed = taught nodes never passed within ' + str(s['success_m']) + ' m' if routes else ''}. "
              "Mean [95% bootstrap over episodes].\n",
-             "| method | episodes | success | reached | SPL | time to goal (s) | collisions | final distance (m) |",
-             "|---|---:|---:|---:|---:|---:|---:|---:|"]
+             "| method | episodes | success | reached | SPL | time to goal (s) | collisions | final distance (m) |"
+             + (" nodes missed |" if routes else ""),
+             "|---|---:|---:|---:|---:|---:|---:|---:|" + ("---:|" if routes else "")]
     for m, d in report["summary"]["methods"].items():
         lines.append(f"| {LABELS[m]} | {d['episodes']} | {f(d['success'])} | {f(d['reached'])} | {f(d['spl'])} | "
-                     f"{f(d['time_to_goal_s'], 1)} | {f(d['collisions'])} | {f(d['final_m'])} |")
+                     f"{f(d['time_to_goal_s'], 1)} | {f(d['collisions'])} | {f(d['final_m'])} |"
+                     + (f" {f(d.get('nodes_missed'), 1)} |" if routes else ""))
     if report["summary"]["paired"]:
         lines += ["", "Paired differences, CEM - method (positive: CEM better):", "",
                   "| method | success | SPL |", "|---|---:|---:|"]
@@ -430,8 +445,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--split", choices=tuple(SPLITS), default="test",
                         help=f"test: the held-out episodes, seeds {NAV_SEED} on (report these, never tune on them); "
                              f"tuning: seeds {NAV_TUNING_SEED} on, for choosing settings")
-    parser.add_argument("--methods", default="cem,random,constant_velocity,oracle",
-                        help=f"comma-separated subset of {','.join(METHODS)}")
+    parser.add_argument("--methods", help=f"comma-separated subset of {','.join(METHODS)} (default: "
+                                          f"{DEFAULT_METHODS['goal']}; --task route: {DEFAULT_METHODS['route']})")
     parser.add_argument("--predictions", choices=tuple(PREDICTIONS), default="both",
                         help="what the cem method scores: the world model's predictions, the renderer's true views "
                              "(the planner's ceiling, row 'CEM, true predictions'), or both rows")
@@ -458,16 +473,21 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--stop-threshold", type=float, default=defaults.stop_threshold,
                         help="arrive when the current view's goal score is at most this (default: the goal "
                              "score's calibrated threshold, 0.04 for cosine, the goal distance's arrival_m)")
-    parser.add_argument("--goal-range", type=float, nargs=2, metavar=("MIN_M", "MAX_M"), default=GOAL_RANGE_M,
-                        help="straight-line distance of each task's goal from its start (default: 2 6; 1 2 asks "
-                             "what a subgoal of a recorded route asks)")
+    parser.add_argument("--task", choices=TASKS, default="goal",
+                        help="goal: drive to a goal image; route: teach a route with corners (the oracle drives it "
+                             "while it is recorded), then repeat it from a perturbed start (methods cem, cem_truth, "
+                             "oracle; see nwm_core.evaluate.route_navigation)")
+    parser.add_argument("--goal-range", type=float, nargs=2, metavar=("MIN_M", "MAX_M"), default=None,
+                        help="goal task: straight-line distance of each goal from its start (default: 2 6; 1 2 asks "
+                             "what a subgoal of a recorded route asks); route task: the route's shortest-path length "
+                             "(default: 6 20)")
     parser.add_argument("--gif-episodes", type=int, default=1, help="animated GIFs of the first N episodes' CEM run")
     parser.add_argument("--threads", type=int, default=1, help="torch CPU threads")
     parser.add_argument("--out", type=Path, default=Path("docs/results/nav_eval"), help="output folder")
 
 
 def _settings_and_methods(args) -> tuple[NavSettings, list[str]]:
-    methods = [m.strip() for m in args.methods.split(",") if m.strip()]
+    methods = [m.strip() for m in (args.methods or DEFAULT_METHODS[args.task]).split(",") if m.strip()]
     if "cem" in methods:  # --predictions decides which CEM rows run
         at = methods.index("cem")
         methods[at:at + 1] = [m for m in PREDICTIONS[args.predictions] if m == "cem" or m not in methods]
@@ -519,11 +539,18 @@ def run(args: argparse.Namespace) -> int:
     if distance is not None:
         identity["goal_distance_sha256"] = json.loads(
             checkpoint_paths(args.goal_distance or DEFAULT_GOAL_DISTANCE)[1].read_text())["sha256"]
-    goal_range = tuple(args.goal_range)
+    routes = args.task == "route"
+    from nwm_core.evaluate.route_navigation import ROUTE_METHODS, make_route_policy, run_route_episode  # imports this
+    goal_range = tuple(args.goal_range or (ROUTE_RANGE_M if routes else GOAL_RANGE_M))
     if not 0 < goal_range[0] < goal_range[1]:
         raise DataError(f"--goal-range needs 0 < MIN_M < MAX_M, got {goal_range[0]:g} {goal_range[1]:g}")
     if goal_range != GOAL_RANGE_M:  # another task set: its own folder (the default's folders predate the option)
         identity["goal_range_m"] = list(goal_range)
+    if routes:
+        identity["task"], identity["tracker"] = "route", asdict(TrackerConfig())
+        if set(methods) - set(ROUTE_METHODS):
+            raise DataError(f"--task route runs {', '.join(ROUTE_METHODS)}; drop "
+                            f"{', '.join(sorted(set(methods) - set(ROUTE_METHODS)))}")
     records = load_records(args.out, identity)
     done = {(r["method"], r["seed"]) for r in records}
     first_seed = SPLITS[args.split]
@@ -531,18 +558,28 @@ def run(args: argparse.Namespace) -> int:
     todo = [(seed, m) for seed in seeds for m in methods if (m, seed) not in done]
     print(f"nav-eval {model}: {args.episodes} episodes x {len(methods)} methods, {len(todo)} to run "
           f"({len(done)} already in {args.out / 'episodes.jsonl'})", flush=True)
-    tasks: dict[int, tuple[World, NavigationTask]] = {}
+    tasks: dict[int, tuple] = {}
 
-    def task_of(seed: int) -> tuple[World, NavigationTask]:
+    def task_of(seed: int) -> tuple[World, NavigationTask | RouteTask, Route | None]:
+        """The world, the task and (route task) the route the oracle taught; the route's final node is the goal."""
         if seed not in tasks:
-            tasks[seed] = navigation_task(seed, *goal_range)
+            if routes:
+                world, task = route_task(seed, *goal_range)
+                route = teach_route(world, task, settings.camera, trained.representation_name if trained else "none")
+                tasks[seed] = world, replace(task, goal=route.poses[-1]), route
+            else:
+                tasks[seed] = (*navigation_task(seed, *goal_range), None)
         return tasks[seed]
 
     with (args.out / "episodes.jsonl").open("a") as log:
         for seed, method in tqdm(todo, desc="nav-eval", unit="episode"):
-            world, task = task_of(seed)
-            record = run_episode(world, task, make_policy(method, world, task, settings, trained, distance), settings,
-                                 method)
+            world, task, route = task_of(seed)
+            if routes:
+                policy = make_route_policy(method, task, route, settings, trained, distance)
+                record = run_route_episode(world, task, route, policy, settings, method)
+            else:
+                record = run_episode(world, task, make_policy(method, world, task, settings, trained, distance),
+                                     settings, method)
             records.append(record)
             log.write(json.dumps(record) + "\n")
             log.flush()
@@ -552,14 +589,17 @@ def run(args: argparse.Namespace) -> int:
         picture = args.out / f"episode_{seed}.png"
         if seed not in fresh and picture.is_file():
             continue
-        world, task = task_of(seed)
+        world, task, route = task_of(seed)
+        nodes = None if route is None else route.poses
         episode = {r["method"]: r for r in records if r["seed"] == seed}
-        plot_episode(picture, world, task, episode, settings.camera)
+        plot_episode(picture, world, task, episode, settings.camera, nodes)
         if index < args.gif_episodes:
             shown = next((m for m in ("cem", "cem_truth") if m in episode), methods[0])
-            episode_gif(args.out / f"episode_{seed}_{shown}.gif", world, task, episode[shown], settings.camera)
+            episode_gif(args.out / f"episode_{seed}_{shown}.gif", world, task, episode[shown], settings.camera,
+                        nodes=nodes)
     report = {"model": model, "checkpoint": identity["checkpoint"], "episodes": args.episodes, "methods": methods,
               "settings": asdict(settings), "split": args.split, "first_seed": first_seed, "goal_range_m": goal_range,
+              "task": args.task,
               "tasks": [task_of(s)[1].to_dict() for s in seeds],
               "summary": summarise(records, methods)}
     (args.out / "nav_eval.json").write_text(json.dumps(report, indent=1) + "\n")

@@ -23,8 +23,10 @@ COLOURS = {"cem": "tab:blue", "cem_truth": "tab:cyan", "random": "tab:orange", "
 STRIP_FRAMES = 6
 
 
-def _draw_map(ax, world: World, task: NavigationTask, paths: list[np.ndarray] = ()) -> None:
-    """Walls (landmarks in their colour), the shortest path, start and goal arrows, zoomed on the task and paths."""
+def _draw_map(ax, world: World, task: NavigationTask, paths: list[np.ndarray] = (), nodes: np.ndarray | None = None
+              ) -> None:
+    """Walls (landmarks in their colour), the shortest path, start and goal arrows, a taught route's `nodes` (N, 3),
+    zoomed on the task and paths."""
     for a, b, texture in zip(world.starts, world.ends, world.texture_ids):
         colour = world.textures[texture].reshape(-1, 3).mean(0) / 255
         ax.plot([a[0], b[0]], [a[1], b[1]], color=colour, lw=2.5, solid_capstyle="butt")
@@ -34,6 +36,8 @@ def _draw_map(ax, world: World, task: NavigationTask, paths: list[np.ndarray] = 
                     arrowprops={"arrowstyle": "-|>", "color": colour, "lw": 2})
         ax.plot(*pose[:2], "o", color=colour, ms=5, label=name)
     ax.add_patch(_circle(task.goal[:2], 0.5))
+    if nodes is not None:
+        ax.plot(*np.asarray(nodes)[:, :2].T, "s", color="dimgrey", ms=4, mfc="none", label=f"{len(nodes)} route nodes")
     points = np.concatenate([task.waypoints, *(np.asarray(p)[:, :2] for p in paths)])
     low, high = points.min(axis=0) - 1.5, points.max(axis=0) + 1.5
     ax.set(xlim=(low[0], high[0]), ylim=(low[1], high[1]), aspect="equal", xlabel="x (m)", ylabel="y (m)")
@@ -45,18 +49,21 @@ def _circle(centre, radius):
     return Circle(centre, radius, fill=False, ls=":", color="red", lw=1)
 
 
-def plot_episode(path: Path, world: World, task: NavigationTask, records: dict[str, dict], camera: Camera) -> Path:
-    """PNG: the map with each method's path, then the first method's camera strip and the goal view."""
+def plot_episode(path: Path, world: World, task: NavigationTask, records: dict[str, dict], camera: Camera,
+                 nodes: np.ndarray | None = None) -> Path:
+    """PNG: the map with each method's path, then the first method's camera strip and the goal view (a route's
+    final node)."""
     fig = Figure(figsize=(11, 7), layout="constrained")
     top, bottom = fig.subfigures(2, 1, height_ratios=[3, 1])
     ax = top.subplots()
-    _draw_map(ax, world, task, [r["poses"] for r in records.values()])
+    _draw_map(ax, world, task, [r["poses"] for r in records.values()], nodes)
     for method, record in records.items():
         poses = np.asarray(record["poses"])
         verdict = "success" if record["success"] else f"{record['final_m']:.1f} m off"
         ax.plot(*poses[:, :2].T, color=COLOURS.get(method), lw=1.8, label=f"{method}: {verdict}")
     ax.legend(loc="best", fontsize="small")
-    ax.set_title(f"world {task.seed}: goal {'in view' if task.in_view else 'around a corner'}")
+    where = {True: "in view", False: "around a corner", None: "at the end of a taught route"}
+    ax.set_title(f"world {task.seed}: goal {where[getattr(task, 'in_view', None)]}")
     renderer = Renderer(world, camera)
     shown = "cem" if "cem" in records else next(iter(records), None)
     axes = bottom.subplots(1, STRIP_FRAMES + 1)
@@ -75,14 +82,15 @@ def plot_episode(path: Path, world: World, task: NavigationTask, records: dict[s
     return path
 
 
-def episode_gif(path: Path, world: World, task: NavigationTask, record: dict, camera: Camera, fps: int = 8) -> Path:
+def episode_gif(path: Path, world: World, task: NavigationTask, record: dict, camera: Camera, fps: int = 8,
+                nodes: np.ndarray | None = None) -> Path:
     """GIF at 2x real time (4 Hz poses shown at 8 fps): the robot on the map beside its camera and the goal view."""
     poses = np.asarray(record["poses"])
     renderer = Renderer(world, camera)
     fig = Figure(figsize=(9, 3.2), dpi=64, layout="constrained")
     canvas = FigureCanvasAgg(fig)
     ax_map, ax_camera, ax_goal = fig.subplots(1, 3, width_ratios=[1.2, 1, 1])
-    _draw_map(ax_map, world, task, [poses])
+    _draw_map(ax_map, world, task, [poses], nodes)
     trail, = ax_map.plot([], [], color=COLOURS.get(record["method"], "tab:blue"), lw=1.8)
     robot, = ax_map.plot([], [], "o", color=COLOURS.get(record["method"], "tab:blue"), ms=6)
     view = ax_camera.imshow(renderer.render(poses[0])[0])
