@@ -35,6 +35,8 @@ COMMANDS: dict[str, tuple[str, str]] = {
         "does a goal score fall with the distance to go? cosine vs learned, held-out worlds and real episodes"),
     "tune-serving": ("nwm_core.evaluate.serving",
         "choose a checkpoint's serving settings (Euler steps, history, unseen columns) on tuning worlds"),
+    "route-eval": ("nwm_core.evaluate.route_localisation",
+        "teach each real trajectory as a route, localise its frames between nodes: learned / cosine, global / tracker"),
     "probe": ("nwm_core.evaluate.probe", "frozen linear SE(2) motion probe: R² of (dx, dy, dtheta) from latent pairs"),
     "bench": ("nwm_core.bench.cli", "cost benchmarks: `nwm bench plan` times a CEM planning call per mode"),
 }

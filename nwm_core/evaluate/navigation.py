@@ -67,9 +67,9 @@ from nwm_core.sim.goal_field import GoalField
 from nwm_core.sim.robot import Limits, SimRobot
 from nwm_core.sim.scan import ScanConfig, simulated_scan
 from nwm_core.route.folder import Route
-from nwm_core.route.tracker import TrackerConfig
+from nwm_core.route.tracker import default_tracker
 from nwm_core.sim.tasks import NavigationTask, RouteTask, navigation_task, pose_error, route_task
-from nwm_core.sim.teach import teach_route
+from nwm_core.route.teach import teach_route
 from nwm_core.planning.true_forecast import TrueForecast
 from nwm_core.trained_model import describe, load_trained_model
 
@@ -547,7 +547,7 @@ def run(args: argparse.Namespace) -> int:
     if goal_range != GOAL_RANGE_M:  # another task set: its own folder (the default's folders predate the option)
         identity["goal_range_m"] = list(goal_range)
     if routes:
-        identity["task"], identity["tracker"] = "route", asdict(TrackerConfig())
+        identity["task"], identity["tracker"] = "route", asdict(default_tracker(settings.goal_score, distance))
         if set(methods) - set(ROUTE_METHODS):
             raise DataError(f"--task route runs {', '.join(ROUTE_METHODS)}; drop "
                             f"{', '.join(sorted(set(methods) - set(ROUTE_METHODS)))}")

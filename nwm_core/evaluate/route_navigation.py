@@ -1,7 +1,7 @@
 """`nwm nav-eval --task route`: teach a route in each held-out world, then repeat it from a perturbed start.
 
 In each world (`sim.tasks.route_task`: a 6-20 m shortest path with a corner or more) the oracle drives the
-route once while it is recorded (`sim.teach.teach_route`, a node every metre or 30 degrees); the repeat
+route once while it is recorded (`route.teach.teach_route`, a node every metre or 30 degrees); the repeat
 starts up to 0.5 m and 20 degrees off the taught start and follows the route through `RoutePolicy`: every
 camera frame is localised among the route's nodes (`route.tracker.RouteTracker`) and every re-plan is CEM
 toward the subgoal node's frame, through the same Predictor, follower and scan filter as goal navigation.
@@ -21,7 +21,7 @@ from nwm_core.planning import PlanConfig
 from nwm_core.planning.cem import goal_scorer
 from nwm_core.planning.true_forecast import TrueForecast
 from nwm_core.route.folder import Route
-from nwm_core.route.tracker import RouteTracker, TrackerConfig
+from nwm_core.route.tracker import RouteTracker, TrackerConfig, default_tracker
 from nwm_core.serving import Predictor
 from nwm_core.sim.robot import Limits, SimRobot
 from nwm_core.sim.tasks import RouteTask
@@ -36,13 +36,14 @@ class RoutePolicy(Replanning):
     uses_camera = True
 
     def __init__(self, predictor: Predictor, route: Route, settings: NavSettings, truth: bool = False,
-                 tracker: TrackerConfig = TrackerConfig(), distance=None, start_node: int | None = 0):
+                 tracker: TrackerConfig | None = None, distance=None, start_node: int | None = 0):
         super().__init__(settings)
         self.predictor, self.route, self.truth = predictor, route, truth
         encode = predictor.representation.encode
         with torch.inference_mode():
             nodes = torch.cat([encode(route.frames[i:i + 32]) for i in range(0, len(route), 32)])
-        self.tracker = RouteTracker(nodes, goal_scorer(PlanConfig(goal_score=settings.goal_score), distance), tracker,
+        self.tracker = RouteTracker(nodes, goal_scorer(PlanConfig(goal_score=settings.goal_score), distance),
+                                    tracker or default_tracker(settings.goal_score, distance, route.spacing_m),
                                     start=start_node, along_m=route.along_m, spacing_m=route.spacing_m)
         self.last_pose: np.ndarray | None = None
         self.unsafe = 0

@@ -2,7 +2,8 @@
 among its nodes and planning toward the node ahead (`tracker`)."""
 
 from nwm_core.route.folder import Route, RouteCamera, RouteError, load_route, select_nodes
-from nwm_core.route.tracker import Localisation, RouteTracker, TrackerConfig
+from nwm_core.route.tracker import Localisation, RouteTracker, TrackerConfig, default_tracker
 
-__all__ = ["Localisation", "Route", "RouteCamera", "RouteError", "RouteTracker", "TrackerConfig", "load_route",
+__all__ = ["Localisation", "Route", "RouteCamera", "RouteError", "RouteTracker", "TrackerConfig", "default_tracker",
+           "load_route",
            "select_nodes"]

@@ -20,13 +20,13 @@ node it is standing on and a 1 m spacing keeps every subgoal within the world mo
 from __future__ import annotations
 
 from collections.abc import Callable
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 
 import numpy as np
 import torch
 
 from nwm_core.errors import RequestError
-from nwm_core.planning.arrival import STOP_THRESHOLD
+from nwm_core.planning.arrival import STOP_THRESHOLD, default_threshold
 from nwm_core.route.folder import SPACING_M
 
 
@@ -35,13 +35,23 @@ class TrackerConfig:
     window_back: int = 0
     window_ahead: int = 3
     lookahead: int = 2  # the subgoal: nodes past the nearest one
-    lost_score: float = 0.5  # the pooled cosine (1 - cos): a view whose every window node scores worse is off the route
+    lost_score: float = 0.5  # pooled 1 - cos (`default_tracker`: per score): every window node worse: off the route
     lost_views: int = 8  # consecutive such views (2 s at the camera's 4 Hz) and the robot is lost
     arrival_score: float = STOP_THRESHOLD
 
     def __post_init__(self):
         if min(self.window_back, self.window_ahead) < 0 or self.lookahead < 1 or self.lost_views < 1:
             raise RequestError(f"route tracking needs windows >= 0 and a lookahead >= 1, got {self}")
+
+
+def default_tracker(goal_score: str, distance=None, spacing_m: float = SPACING_M) -> TrackerConfig:
+    """The tracker of a goal score: the cosine's thresholds, or for the learned distance (metres) arrival at its
+    calibrated `arrival_m` and lost when even the nearest window node is estimated farther than the window spans
+    (`window_ahead + 1` spacings: 4 m; on real frames its best node is a median 1.6 m away, `nwm route-eval`)."""
+    config = TrackerConfig(arrival_score=default_threshold(goal_score, distance))
+    if goal_score == "learned":
+        config = replace(config, lost_score=(config.window_ahead + 1) * spacing_m)
+    return config
 
 
 @dataclass(frozen=True)

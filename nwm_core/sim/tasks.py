@@ -165,7 +165,7 @@ class RouteTask:
     start: np.ndarray
     goal: np.ndarray
     teach_waypoints: np.ndarray  # (K, 2) the taught shortest path, at least one corner
-    waypoints: np.ndarray  # (K, 2) the shortest path from the repeat's start: what SPL divides by
+    waypoints: np.ndarray  # (K, 2) from the repeat's start onto the taught path and along it: SPL's and the oracle's
 
     @property
     def shortest_m(self) -> float:
@@ -198,10 +198,9 @@ def route_task(seed: int, min_m: float = 6.0, max_m: float = 20.0, perturb_m: fl
         for _ in range(50):
             radius, bearing = perturb_m * np.sqrt(rng.uniform()), rng.uniform(-np.pi, np.pi)
             moved = start + radius * np.array([np.cos(bearing), np.sin(bearing)])
-            if free_points(world, moved, PATH_CLEARANCE)[0]:
-                repeat = np.append(moved, wrap_angle(teach_start[2] + np.radians(rng.uniform(-perturb_deg,
-                                                                                               perturb_deg))))
-                repeat_path = shortest_path(world, moved, goal)
-                if repeat_path is not None:
-                    return world, RouteTask(seed, teach_start, repeat, goal_pose, waypoints, repeat_path)
+            if segment_is_free(world, moved, waypoints[1]):  # straight onto the taught path's first corner
+                turn = np.radians(rng.uniform(-perturb_deg, perturb_deg))
+                repeat = np.append(moved, wrap_angle(teach_start[2] + turn))
+                repeat_path = np.concatenate([moved[None], waypoints[1:]])
+                return world, RouteTask(seed, teach_start, repeat, goal_pose, waypoints, repeat_path)
     raise RuntimeError(f"world {seed}: no route of {min_m}-{max_m} m with a corner in {attempts} draws")

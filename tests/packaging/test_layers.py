@@ -27,6 +27,7 @@ LIBRARY: tuple[tuple[str, tuple[str, ...]], ...] = (
     ("sim", ("nwm_core.sim",)),
     ("planning", ("nwm_core.planning",)),
     ("serving", ("nwm_core.serving",)),
+    ("route", ("nwm_core.route",)),
 )
 APPLICATIONS = ("nwm_core.train", "nwm_core.evaluate", "nwm_core.bench", "nwm_ros")
 # The commands: `nwm`'s dispatchers and each application's own `cli` (`nwm train` ends with evaluate's
