@@ -26,6 +26,7 @@ setup(
             "nwm_node = nwm_ros.node:main",
             "nwm_sim = nwm_ros.sim:main",
             "nwm_follower = nwm_ros.follower:main",
+            "nwm_route_recorder = nwm_ros.route_recorder:main",
         ],
     },
 )

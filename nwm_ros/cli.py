@@ -19,6 +19,7 @@ COMMANDS: dict[str, tuple[str, str]] = {
     "bag": ("nwm_ros.bag_cli", "convert, replay, or run the model over recordings"),
     "demo": ("nwm_ros.demo", "replay the sample bag into nwm_node, predict candidates, plan; write pictures"),
     "sim": ("nwm_ros.sim", "nwm_sim: a robot in a synthetic world (camera, odom, cmd_vel, ~/path, goal image)"),
+    "route": ("nwm_ros.route_cli", "teach a route: record one live (nwm_route_recorder) or from a bag"),
     "navigate": ("nwm_ros.navigate", "nwm_node + nwm_sim + nwm_follower in one process: drive to a goal image"),
 }
 

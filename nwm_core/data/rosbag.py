@@ -50,17 +50,17 @@ def open_bag(path: Path):
         raise DataError(f"{path}: damaged bag: a record claims more bytes than fit in memory") from None
 
 
-def _yaw_from_quaternion(q) -> float:
+def yaw_from_quaternion(q) -> float:
     return float(np.arctan2(2.0 * (q.w * q.z + q.x * q.y), 1.0 - 2.0 * (q.y * q.y + q.z * q.z)))
 
 
-def _stamp_ns(message, recorded_ns: int) -> int:
+def header_stamp_ns(message, recorded_ns: int) -> int:
     stamp = message.header.stamp
     stamp_ns = int(stamp.sec) * 1_000_000_000 + int(stamp.nanosec)
     return stamp_ns or recorded_ns
 
 
-def _pick_topic(available: dict, requested: str | None, defaults: Sequence[str], kind: str, path: Path) -> str:
+def pick_topic(available: dict, requested: str | None, defaults: Sequence[str], kind: str, path: Path) -> str:
     candidates = (requested,) if requested else defaults
     for topic in candidates:
         if topic in available:
@@ -79,7 +79,7 @@ def _increasing(stamps: list[int], topic: str, path: Path) -> np.ndarray:
     return stamps
 
 
-def _camera_fov(infos: list, topic: str, path: Path) -> float | None:
+def camera_fov(infos: list, topic: str, path: Path) -> float | None:
     """The field of view across the width of the camera the CameraInfo messages describe (the same in all)."""
     if not infos:
         return None
@@ -106,8 +106,8 @@ def read_bag_trajectory(path: Path, image_topic: str | None = None, odometry_top
         raise DataError(f"{path}: bag not found")
     with open_bag(path) as (reader, _):
         topics = {c.topic: c for c in reader.connections}
-        image_name = _pick_topic(topics, image_topic, IMAGE_TOPICS, "image", path)
-        odometry_name = _pick_topic(topics, odometry_topic, ODOMETRY_TOPICS, "odometry", path)
+        image_name = pick_topic(topics, image_topic, IMAGE_TOPICS, "image", path)
+        odometry_name = pick_topic(topics, odometry_topic, ODOMETRY_TOPICS, "odometry", path)
         info_name = camera_info_topic or camera_info_topic_of(image_name)
         if camera_info_topic and info_name not in topics:
             raise DataError(f"{path}: no camera info topic {info_name}; the bag has {', '.join(sorted(topics))}")
@@ -125,11 +125,11 @@ def read_bag_trajectory(path: Path, image_topic: str | None = None, odometry_top
                 infos.append(message)
             elif connection.topic == image_name:
                 images.append((connection.msgtype, message))
-                image_stamps.append(_stamp_ns(message, recorded_ns))
+                image_stamps.append(header_stamp_ns(message, recorded_ns))
             else:
                 pose = message.pose.pose
-                poses.append((pose.position.x, pose.position.y, _yaw_from_quaternion(pose.orientation)))
-                odometry_stamps.append(_stamp_ns(message, recorded_ns))
+                poses.append((pose.position.x, pose.position.y, yaw_from_quaternion(pose.orientation)))
+                odometry_stamps.append(header_stamp_ns(message, recorded_ns))
     for topic, stamps in ((image_name, image_stamps), (odometry_name, odometry_stamps)):
         if not stamps:
             raise DataError(f"{path}: topic {topic} has no messages")
@@ -143,7 +143,7 @@ def read_bag_trajectory(path: Path, image_topic: str | None = None, odometry_top
         frames.append(decode_jpeg(message.data, where) if msgtype == COMPRESSED_IMAGE
                       else raw_image_to_rgb(message, where))
     frames = np.stack(frames)
-    camera = _camera_fov(infos, info_name, path)
+    camera = camera_fov(infos, info_name, path)
     fov = None
     if camera is not None:
         width, height, fov = camera

@@ -115,21 +115,40 @@ def check_nodes(frames: np.ndarray, poses: np.ndarray, stamps_ns: np.ndarray, ca
         raise RouteError(f"{where}: {len(stamps_ns)} stamps for {len(frames)} nodes")
 
 
+class NodeSpacing:
+    """Which frames of a drive become nodes, one frame at a time: the first, then each one `spacing_m` driven or
+    `spacing_deg` turned (summed frame to frame) after the previous node. A recorder also keeps the last frame
+    (the route's goal), which only the end of the drive can tell."""
+
+    def __init__(self, spacing_m: float = SPACING_M, spacing_deg: float = SPACING_DEG):
+        if not (spacing_m > 0 and spacing_deg > 0):
+            raise RouteError(f"spacing must be positive, got {spacing_m} m and {spacing_deg} degrees")
+        self.spacing_m, self.spacing_deg = float(spacing_m), float(spacing_deg)
+        self._previous: np.ndarray | None = None
+        self._driven = self._turned = 0.0  # metres and radians since the previous node
+
+    def offer(self, pose: np.ndarray) -> bool:
+        """Whether the frame at `pose` (x, y, yaw) is a node."""
+        pose = np.asarray(pose, dtype=np.float64)
+        previous, self._previous = self._previous, pose
+        if previous is None:
+            return True
+        self._driven += float(np.linalg.norm(pose[:2] - previous[:2]))
+        self._turned += abs(float(wrap_angle(pose[2] - previous[2])))
+        if self._driven >= self.spacing_m or math.degrees(self._turned) >= self.spacing_deg:
+            self._driven = self._turned = 0.0
+            return True
+        return False
+
+
 def select_nodes(poses: np.ndarray, spacing_m: float = SPACING_M, spacing_deg: float = SPACING_DEG) -> np.ndarray:
     """Indices of the recorded frames kept as nodes: the first, each one `spacing_m` driven or `spacing_deg`
     turned after the previous node, and the last (the route's goal)."""
-    if spacing_m <= 0 or spacing_deg <= 0:
-        raise RouteError(f"spacing must be positive, got {spacing_m} m and {spacing_deg} degrees")
+    spacing = NodeSpacing(spacing_m, spacing_deg)
     poses = np.asarray(poses, dtype=np.float64)
     if len(poses) == 0:
         raise RouteError("no frames were recorded: a route needs at least one")
-    keep, driven, turned = [0], 0.0, 0.0
-    for i in range(1, len(poses)):
-        driven += float(np.linalg.norm(poses[i, :2] - poses[i - 1, :2]))
-        turned += abs(float(wrap_angle(poses[i, 2] - poses[i - 1, 2])))
-        if driven >= spacing_m or math.degrees(turned) >= spacing_deg:
-            keep.append(i)
-            driven = turned = 0.0
+    keep = [i for i, pose in enumerate(poses) if spacing.offer(pose)]
     if keep[-1] != len(poses) - 1:
         keep.append(len(poses) - 1)
     return np.array(keep)
@@ -154,7 +173,7 @@ def load_route(folder: Path | str, representation: str | None = None,
         camera = RouteCamera(int(manifest["camera"]["width"]), int(manifest["camera"]["height"]),
                              float(manifest["camera"]["fov_degrees"]))
         nodes = manifest["nodes"]
-        poses = np.array([node["pose"] for node in nodes], dtype=np.float64).reshape(len(nodes), -1)
+        poses = np.array([node["pose"] for node in nodes], dtype=np.float64).reshape(len(nodes), -1 if nodes else 3)
         stamps = np.array([int(node["stamp_ns"]) for node in nodes], dtype=np.int64)
         names = [str(node["image"]) for node in nodes]
         route_representation = str(manifest["representation"])
