@@ -74,14 +74,15 @@ def score_matrix(views: torch.Tensor, nodes: torch.Tensor, score) -> np.ndarray:
     return np.stack([score(views, node).float().numpy() for node in nodes], axis=1)
 
 
-def track(views: torch.Tensor, nodes: torch.Tensor, score, along_m: np.ndarray, driven_m: np.ndarray,
-          spacing_m: float = SPACING_M, config: TrackerConfig = TrackerConfig()
+def track(views: torch.Tensor, nodes: torch.Tensor, score, node_poses: np.ndarray, view_poses: np.ndarray,
+          spacing_m: float = SPACING_M, config: TrackerConfig = TrackerConfig(), spacing_deg: float = SPACING_DEG
           ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """((M,) node, (M,) its score, (M,) lost) the tracker's answer for each view fed in order, `driven_m` (M,) the
-    odometry's path length since the previous view (the first: since node 0, where the tracker starts)."""
-    tracker = RouteTracker(nodes, score, config, start=0, along_m=along_m, spacing_m=spacing_m)
+    """((M,) node, (M,) its score, (M,) lost) the tracker's answer for each view fed in order with its odometry
+    pose `view_poses` (M, 3), started at node 0 (placed there at the first view's odometry)."""
+    tracker = RouteTracker(nodes, score, config, start=0, node_poses=node_poses, spacing_m=spacing_m,
+                           spacing_deg=spacing_deg)
     with torch.inference_mode():
-        answers = [tracker.update(view, float(d)) for view, d in zip(views, driven_m)]
+        answers = [tracker.update(view, pose) for view, pose in zip(views, view_poses)]
     return (np.array([a.node for a in answers], dtype=np.int64), np.array([a.score for a in answers]),
             np.array([a.lost for a in answers]))
 
@@ -100,19 +101,16 @@ def localise_trajectory(latents: torch.Tensor, poses: np.ndarray, scorers: dict,
     node_poses = poses[nodes]
     truth = nearest_node(poses[views], node_poses, spacing_m, spacing_deg)
     truth_position = nearest_node(poses[views], node_poses, spacing_m, None)
-    along_nodes = np.concatenate([[0.0], np.cumsum(np.linalg.norm(np.diff(node_poses[:, :2], axis=0), axis=1))])
-    driven = np.concatenate([[0.0], np.cumsum(np.linalg.norm(np.diff(poses[:, :2], axis=0), axis=1))])
-    driven_between = np.diff(driven[np.concatenate([[0], views])])  # odometry since the previous view fed
     node_latents, view_latents = latents[nodes], latents[views]
     out = {"nodes": nodes.tolist(), "views": views.tolist(), "truth": truth.tolist(),
            "truth_position": truth_position.tolist(), "localised": {}}
     for name, score in scorers.items():
         scores = score_matrix(view_latents, node_latents, score)
         found = {"global": scores.argmin(axis=1)}
-        found["tracker"], best, lost = track(view_latents, node_latents, score, along_nodes, driven_between,
-                                             spacing_m, (trackers or {}).get(name, TrackerConfig()))
-        found["tracker_no_lost"] = track(view_latents, node_latents, score, along_nodes, driven_between, spacing_m,
-                                         NO_LOST)[0]
+        found["tracker"], best, lost = track(view_latents, node_latents, score, node_poses, poses[views],
+                                             spacing_m, (trackers or {}).get(name, TrackerConfig()), spacing_deg)
+        found["tracker_no_lost"] = track(view_latents, node_latents, score, node_poses, poses[views], spacing_m,
+                                         NO_LOST, spacing_deg)[0]
         out["localised"][name] = {method: {"node": node.tolist(), "error": (node - truth).tolist()}
                                   for method, node in found.items()}
         out["localised"][name]["tracker"].update(score=best.tolist(), lost=lost.tolist())
@@ -149,9 +147,11 @@ def markdown(report: dict) -> str:
              f"{report['model']}. Each trajectory is taught at phase 0 (`select_nodes`: a node every "
              f"{s['spacing_m']:g} m or {s['spacing_deg']:g} deg, first and last frames always); every frame between "
              "nodes is a view of the second pass. Truth: the odometry's nearest node by pose distance in spacing "
-             "units (ties to the node ahead). Global: the node of least goal score among all; tracker: "
-             "`RouteTracker`'s windowed, odometry-gated answer (default settings, started at node 0, views in "
-             f"driving order). Mean [95% bootstrap over trajectories]; target: within one node in >= {TARGET:.2f} "
+             "units (ties to the node ahead). Global: the node of least goal score among all, the view alone; "
+             "tracker: `RouteTracker`'s answer, the view choosing among the node dead reckoning puts the robot at "
+             "and its two neighbours (default settings, started at node 0, views in driving order): within one "
+             "node is then mostly the odometry's doing, and its exact share is what the view adds. "
+             "Mean [95% bootstrap over trajectories]; target: within one node in >= {TARGET:.2f} "
              "of the views, per dataset.", "",
              "| dataset | score | method | trajectories | views | within one node | exact | mean abs node error | "
              "target |", "|---|---|---|---:|---:|---:|---:|---:|---|"]

@@ -44,17 +44,15 @@ class RoutePolicy(Replanning):
             nodes = torch.cat([encode(route.frames[i:i + 32]) for i in range(0, len(route), 32)])
         self.tracker = RouteTracker(nodes, goal_scorer(PlanConfig(goal_score=settings.goal_score), distance),
                                     tracker or default_tracker(settings.goal_score, distance, route.spacing_m),
-                                    start=start_node, along_m=route.along_m, spacing_m=route.spacing_m)
-        self.last_pose: np.ndarray | None = None
+                                    start=start_node, node_poses=route.poses, spacing_m=route.spacing_m,
+                                    spacing_deg=route.spacing_deg)
         self.unsafe = 0
         self.localised: list[int] = []  # the nearest node of every frame
 
     def observe(self, now: float, robot: SimRobot, frame: np.ndarray) -> None:
         self.predictor.add_frame(frame, int(round(now * 1e9)), robot.pose)
         with torch.inference_mode():
-            driven = 0.0 if self.last_pose is None else float(np.linalg.norm(robot.pose[:2] - self.last_pose[:2]))
-            where = self.tracker.update(self.predictor.encode(frame), driven)
-        self.last_pose = robot.pose.copy()
+            where = self.tracker.update(self.predictor.encode(frame), robot.pose)
         self.localised.append(where.node)
 
     def replan(self, robot: SimRobot) -> np.ndarray | None:

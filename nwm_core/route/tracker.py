@@ -6,10 +6,11 @@ score (`planning.cem.goal_scorer`: the pooled cosine, or the learned goal distan
 where the robot is, and the subgoal it plans toward is `lookahead` nodes past it, so the plan never aims at a
 node it is standing on and a 1 m spacing keeps every subgoal within the world model's 2 s horizon.
 
-- Odometry gates progress: a node ahead is a candidate only once the robot has driven to within half a spacing of
-  it along the route since it was last placed (`along_m`, the nodes' cumulative distances). The pooled score
-  prefers the node ahead of a view (it sees the same things, larger), and without the gate one view 3 m short of
-  the goal localised at the goal and the robot aimed 7 m away.
+- Odometry carries progress: dead reckoning from the start node says which node the robot is nearest
+  (`odometry_node`, never going back), and the view chooses among it and its two neighbours. The pooled score prefers
+  the node ahead of a view (it sees the same things, larger): without odometry one view 3 m short of the goal
+  localised at the goal and the robot aimed 7 m away; re-anchoring dead reckoning at each view's node compounded
+  that lean node by node. Routes without node poses count the distance driven instead.
 - Start: a given node, or "localise" (`start=None`): the first view is compared with every node.
 - Lost: every node of the window scores worse than `lost_score` for `lost_views` views in a row; the follower
   stops with that reason rather than wander (one bad view, a person walking past, is not lost).
@@ -25,16 +26,18 @@ from dataclasses import dataclass, replace
 import numpy as np
 import torch
 
+from nwm_core.data.trajectory import compose_pose, relative_pose, wrap_angle
 from nwm_core.errors import RequestError
 from nwm_core.planning.arrival import STOP_THRESHOLD, default_threshold
-from nwm_core.route.folder import SPACING_M
+from nwm_core.route.folder import SPACING_DEG, SPACING_M
 
 
 @dataclass(frozen=True)
 class TrackerConfig:
     window_back: int = 0
     window_ahead: int = 3
-    lookahead: int = 2  # the subgoal: nodes past the nearest one
+    lookahead: int = 1  # the subgoal: nodes past the nearest one (1 reached the goal region in 6 of 10 tuning routes
+    # with true views, 2 in 4 of 10: the score leans to the node ahead, so the nearest is already a little ahead)
     lost_score: float = 0.5  # pooled 1 - cos (`default_tracker`: per score): every window node worse: off the route
     lost_views: int = 8  # consecutive such views (2 s at the camera's 4 Hz) and the robot is lost
     arrival_score: float = STOP_THRESHOLD
@@ -65,15 +68,17 @@ class Localisation:
 
 class RouteTracker:
     """Localises views among `nodes` (N, C, 16, 16) route latents; `score(latents (M, C, 16, 16), goal (C, 16, 16))
-    -> (M,)`, lower is nearer. `goal`: the last node to follow to (default: the route's last)."""
+    -> (M,)`, lower is nearer. `goal`: the last node to follow to (default: the route's last). `node_poses` (N, 3):
+    the taught odometry of the nodes (a route folder has them; an inline list of frames does not)."""
 
     def __init__(self, nodes: torch.Tensor, score: Callable[[torch.Tensor, torch.Tensor], torch.Tensor],
                  config: TrackerConfig = TrackerConfig(), start: int | None = None, goal: int | None = None,
-                 along_m: np.ndarray | None = None, spacing_m: float = SPACING_M):
+                 node_poses: np.ndarray | None = None, spacing_m: float = SPACING_M, spacing_deg: float = SPACING_DEG):
         self.nodes, self.score, self.config = nodes, score, config
-        self.along_m = np.arange(len(nodes)) * spacing_m if along_m is None else np.asarray(along_m, np.float64)
-        self.spacing_m = spacing_m
-        self.driven_m = 0.0  # odometry since the robot was last placed at `node`
+        self.node_poses = None if node_poses is None else np.asarray(node_poses, dtype=np.float64)
+        if self.node_poses is not None and self.node_poses.shape != (len(nodes), 3):
+            raise RequestError(f"node poses must be ({len(nodes)}, 3), got {self.node_poses.shape}")
+        self.spacing_m, self.spacing_deg = spacing_m, spacing_deg
         self.goal = len(nodes) - 1 if goal is None else goal
         if not 0 <= self.goal < len(nodes):
             raise RequestError(f"goal node {self.goal} is not on a route of {len(nodes)} nodes")
@@ -82,27 +87,57 @@ class RouteTracker:
         self.node = start  # None: not localised yet
         self.latest: Localisation | None = None
         self.off_route = 0  # consecutive views off the route
+        self._on: int | None = None  # the node odometry puts the robot at (`odometry_node`), once it has a start
+        self._here: np.ndarray | None = None  # dead reckoning in the route's frame (node poses), from the start node
+        self._odometry: np.ndarray | None = None  # the newest odometry pose
+        self._driven_m = 0.0  # odometry path length since the start node (routes without node poses)
+
+    def odometry_node(self) -> int | None:
+        """The node odometry alone puts the robot at, searched from the previous one to `window_ahead` after it: the
+        nearest to the dead-reckoned pose in spacings of position and heading (with node poses; ties ahead), or the
+        one the distance driven has reached (without). Dead reckoning runs from the start node on and is never
+        snapped to a view's node: the score's lean to the node ahead would compound at every node."""
+        if self._on is None or self._odometry is None:
+            return self._on
+        ahead = np.arange(self._on, min(self.goal, self._on + self.config.window_ahead) + 1)
+        if self.node_poses is None:
+            distance = np.abs(ahead * self.spacing_m - self._driven_m) / self.spacing_m
+        else:
+            metres = np.linalg.norm(self.node_poses[ahead, :2] - self._here[:2], axis=1) / self.spacing_m
+            turns = np.abs(wrap_angle(self.node_poses[ahead, 2] - self._here[2])) / np.radians(self.spacing_deg)
+            distance = np.hypot(metres, turns)  # in spacings: a node is a metre driven or 30 degrees turned on
+        return int(ahead[len(ahead) - 1 - np.argmin(distance[::-1])])
 
     def window(self) -> np.ndarray:
-        """The node indices the next view is compared with: all up to the goal before the first localisation."""
+        """The node indices the next view is compared with: all up to the goal before the first localisation; with
+        odometry `odometry_node` and one node either side; without, the current node, `window_back` behind and
+        `window_ahead` ahead."""
         if self.node is None:
             return np.arange(self.goal + 1)
         c = self.config
-        ahead = min(self.goal, self.node + c.window_ahead)
-        reach = self.along_m[self.node] + self.driven_m + self.spacing_m / 2
-        while ahead > self.node and self.along_m[ahead] > reach:
-            ahead -= 1
-        return np.arange(max(0, self.node - c.window_back), ahead + 1)
+        if self._odometry is None:
+            return np.arange(max(0, self.node - c.window_back), min(self.goal, self.node + c.window_ahead) + 1)
+        on = self.odometry_node()
+        return np.arange(max(0, on - 1), min(self.goal, on + 1) + 1)
 
     @torch.inference_mode()
     def scores(self, view: torch.Tensor, nodes: np.ndarray) -> np.ndarray:
         """(len(nodes),) the view's goal score against each node: the node is the goal, as when planning to it."""
         return np.array([float(self.score(view[None], self.nodes[int(i)])[0]) for i in nodes])
 
-    def update(self, view: torch.Tensor, driven_m: float | None = None) -> Localisation:
-        """Localise one view latent (C, 16, 16) and remember where it put the robot; `driven_m`: the odometry's
-        distance since the previous view (None: no odometry, the window alone bounds progress)."""
-        self.driven_m = np.inf if driven_m is None else self.driven_m + driven_m
+    def update(self, view: torch.Tensor, odometry: np.ndarray | None = None) -> Localisation:
+        """Localise one view latent (C, 16, 16) and remember where it put the robot; `odometry`: the robot's pose
+        (x, y, yaw) in its odometry frame when the view was taken (None: the window alone bounds progress)."""
+        if odometry is not None:
+            odometry = np.asarray(odometry, dtype=np.float64)
+            if self._odometry is not None and self.node is not None:
+                self._driven_m += float(np.linalg.norm(odometry[:2] - self._odometry[:2]))
+                if self._here is not None:
+                    self._here = compose_pose(self._here, relative_pose(self._odometry, odometry))
+            self._odometry = odometry
+        if self.node is not None and self._on is None and odometry is not None:  # the start node: the robot is there
+            self._on, self._driven_m = self.node, self.node * self.spacing_m
+            self._here = None if self.node_poses is None else self.node_poses[self.node].copy()
         window = self.window()
         scores = self.scores(view, window)
         best = int(np.argmin(scores))
@@ -110,8 +145,10 @@ class RouteTracker:
         c = self.config
         self.off_route = self.off_route + 1 if score > c.lost_score else 0
         lost = self.off_route >= c.lost_views
-        if not self.off_route and node != self.node:
-            self.node, self.driven_m = node, 0.0
+        if not self.off_route:
+            self.node = node
+        if self._on is not None:
+            self._on = self.odometry_node()
         self.latest = Localisation(node, score, min(node + c.lookahead, self.goal), lost,
                                    not lost and node == self.goal and score <= c.arrival_score)
         return self.latest

@@ -51,9 +51,11 @@ def test_views_that_are_copies_of_their_nodes_localise_exactly_and_shuffled_ones
     shuffled = copies.clone()
     shuffled[views] = copies[views[np.random.default_rng(0).permutation(len(views))]]
     wrong = localise_trajectory(shuffled, poses, COSINE)
-    for method in ("global", "tracker_no_lost"):
+    summary = summarise({"shuffled": wrong}, "cosine", "global")
+    assert summary["within_one"]["mean"] < 0.7 and summary["abs_error"]["mean"] > 1.0
+    for method in ("tracker", "tracker_no_lost"):  # odometry keeps the tracker beside the truth whatever it sees
         summary = summarise({"shuffled": wrong}, "cosine", method)
-        assert summary["within_one"]["mean"] < 0.7 and summary["abs_error"]["mean"] > 1.0, method
+        assert summary["within_one"]["mean"] > 0.9 and summary["exact"]["mean"] < 0.7, method
 
 
 def test_a_trajectory_of_nodes_only_has_nothing_to_localise():

@@ -16,16 +16,34 @@ def nodes() -> torch.Tensor:
     return torch.randn(6, 4, 16, 16, generator=torch.Generator().manual_seed(0))  # one node a metre
 
 
-def test_a_view_of_a_node_ahead_is_placed_there_once_odometry_says_it_can_be(nodes):
-    tracker = RouteTracker(nodes, goal_distance, TrackerConfig(window_ahead=3, lookahead=2), start=0)
-    held = tracker.update(nodes[3], driven_m=0.2)  # looks like node 3, but only 0.2 m driven: still at node 0
-    assert (held.node, held.subgoal) == (0, 2)
-    assert tracker.update(nodes[3], driven_m=0.2).node == 0  # 0.4 m: node 1 is still more than half a metre on
-    moved = tracker.update(nodes[1], driven_m=0.2)  # 0.6 m: node 1 is within reach, and the view is node 1
-    assert (moved.node, moved.subgoal, moved.score) == (1, 3, pytest.approx(0.0, abs=1e-6))
-    assert tracker.update(nodes[3], driven_m=3.0).node == 3  # odometry allows the whole window: the view decides
-    assert tracker.update(nodes[0], driven_m=0.0).node == 3  # no going back (window_back 0)
-    assert RouteTracker(nodes, goal_distance, start=0).update(nodes[2], driven_m=None).node == 2  # no odometry
+POSES = np.array([[float(i), 0.0, 0.0] for i in range(6)])  # a straight route, a node every metre along x
+
+
+def test_odometry_says_where_on_the_route_the_robot_is_and_the_view_chooses_among_the_nodes_beside_it(nodes):
+    tracker = RouteTracker(nodes, goal_distance, TrackerConfig(window_ahead=3, lookahead=1), start=0, node_poses=POSES)
+    odometry = np.array([5.0, 5.0, np.pi / 2])  # another odometry frame: the robot faces +y there, node 0's +x here
+    assert tracker.update(nodes[0], odometry).node == 0
+    assert tracker.window().tolist() == [0, 1]  # at node 0 by dead reckoning: it and the next are candidates
+    moved = tracker.update(nodes[1], odometry + [0.0, 0.6, 0.0])  # 0.6 m on along the robot's heading
+    assert (moved.node, moved.subgoal, moved.score) == (1, 2, pytest.approx(0.0, abs=1e-6))
+    assert tracker.update(nodes[3], odometry + [0.0, 3.6, 0.0]).node == 3  # 3.6 m on: nodes 3-5 are candidates
+    assert tracker.window().tolist() == [3, 4, 5]  # nearest by odometry: node 4, and one either side
+    assert tracker.update(nodes[0], odometry + [0.0, 3.6, 0.0]).node in (3, 4)  # a view of node 0 cannot go back
+    sideways = RouteTracker(nodes, goal_distance, start=0, node_poses=POSES)
+    sideways.update(nodes[0], odometry)
+    sideways.update(nodes[0], odometry + [3.0, 0.0, 0.0])  # 3 m to the robot's right: no node ahead comes nearer
+    assert sideways.window().tolist() == [0, 1]
+    assert RouteTracker(nodes, goal_distance, start=0).update(nodes[2]).node == 2  # no odometry: the window alone
+
+
+def test_without_node_poses_the_distance_driven_carries_progress(nodes):
+    tracker = RouteTracker(nodes, goal_distance, TrackerConfig(window_ahead=3), start=0)  # an inline route
+    tracker.update(nodes[0], np.zeros(3))
+    tracker.update(nodes[0], np.array([0.4, 0.0, 0.0]))
+    assert tracker.window().tolist() == [0, 1]  # 0.4 m driven: nearest node 0
+    assert tracker.update(nodes[1], np.array([0.6, 0.0, 0.0])).node == 1
+    tracker.update(nodes[1], np.array([0.6, 1.5, 0.0]))  # 2.1 m driven, in any direction
+    assert tracker.window().tolist() == [1, 2, 3]
 
 
 def test_localise_compares_the_first_view_with_every_node_and_the_goal_bounds_the_route(nodes):
@@ -43,20 +61,20 @@ def test_lost_takes_views_in_a_row_and_one_view_on_the_route_resets_it(nodes):
     config = TrackerConfig(lost_score=0.5, lost_views=3)
     tracker = RouteTracker(nodes, goal_distance, config, start=0)
     away = -nodes[0]  # 1 - cos = 2 against node 0
-    assert [tracker.update(away, 0.0).lost for _ in range(2)] == [False, False]
-    assert tracker.update(nodes[0], 0.0).lost is False  # back on the route: the count starts again
-    assert [tracker.update(away, 0.0).lost for _ in range(3)] == [False, False, True]
+    assert [tracker.update(away).lost for _ in range(2)] == [False, False]
+    assert tracker.update(nodes[0]).lost is False  # back on the route: the count starts again
+    assert [tracker.update(away).lost for _ in range(3)] == [False, False, True]
     assert tracker.node == 0  # off-route views never move the robot along the route
 
 
 def test_arrival_needs_the_goal_node_and_a_view_within_the_threshold(nodes):
-    tracker = RouteTracker(nodes, goal_distance, TrackerConfig(arrival_score=0.04), start=4)
+    tracker = RouteTracker(nodes, goal_distance, TrackerConfig(arrival_score=0.04), start=2, node_poses=POSES)
     near = nodes[5] + 0.05 * torch.randn(nodes[5].shape, generator=torch.Generator().manual_seed(1))
     assert float(goal_distance(near[None], nodes[5])[0]) < 0.04
-    assert not tracker.update(near, driven_m=0.1).arrived  # node 5 not yet reachable by odometry
-    at = tracker.update(near, driven_m=1.0)
+    assert not tracker.update(near, POSES[2]).arrived  # the goal's view, but odometry puts the robot at node 2
+    at = tracker.update(near, POSES[2] + [2.6, 0.0, 0.0])
     assert at.node == 5 and at.arrived
-    far = RouteTracker(nodes, goal_distance, TrackerConfig(arrival_score=1e-6), start=5).update(near, 0.0)
+    far = RouteTracker(nodes, goal_distance, TrackerConfig(arrival_score=1e-6), start=5).update(near)
     assert far.node == 5 and not far.arrived
 
 
@@ -65,4 +83,6 @@ def test_tracker_settings_are_checked():
         TrackerConfig(lookahead=0)
     with pytest.raises(RequestError):
         TrackerConfig(lost_views=0)
+    with pytest.raises(RequestError, match="node poses"):
+        RouteTracker(torch.zeros(3, 4, 16, 16), goal_distance, node_poses=np.zeros((2, 3)))
     assert np.isfinite(TrackerConfig().lost_score)
