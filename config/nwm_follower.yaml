@@ -17,3 +17,7 @@
     euler_steps: 0
     goal_score: "cosine"      # nwm_node's goal_score: cosine or learned
     stop_threshold: 0.0       # 0 = the score's calibrated threshold; negative never arrives
+    route_folder: ""          # a taught route to repeat via route_action; empty = drive to goal_topic's image
+    route_action: "nwm_node/follow_route"
+    route_start_node: -1      # -1 = localise among all nodes
+    route_goal_node: -1       # -1 = the route's last node

@@ -12,6 +12,7 @@
     image_topic_type: "both"  # raw (image), compressed (image/compressed) or both
     autostart: true           # false: stay unconfigured until a lifecycle manager (Nav2) configures it
     plan_action_name: "~/plan_trajectory"  # the action's name (rclpy applies no -r remap to actions)
+    route_action_name: "~/follow_route"    # the FollowRoute action's name
     # read at configure: may be set only while the node is unconfigured
     history_frames: 0         # 0 = the checkpoint's serving default
     dtype: "auto"             # auto (bfloat16 on AMX / AVX512-BF16 CPUs and bf16 GPUs, else float32), float32, bfloat16
@@ -32,6 +33,13 @@
     scan_timeout_s: 0.5       # a scan further than this from the newest frame is not used (the plan says so)
     camera_info_topic: ""     # sensor_msgs/CameraInfo whose K sets the field of view; empty = camera_info beside image
     camera_fov_degrees: 0.0   # field of view across the image width until a CameraInfo arrives; 0 = the model's camera
+    route_replan_period_s: 1.0  # a followed route re-plans toward its subgoal this often
+    route_window_back: 0      # route nodes behind / ahead of the last one a view is compared with (see docs)
+    route_window_ahead: 3
+    route_lookahead: 1        # the subgoal: this many nodes past the nearest one
+    route_lost_score: 0.0     # a view scoring worse than this against every window node is lost; 0 = the score's default
+    route_lost_views: 8       # this many such views in a row and the route stops as lost
+    route_arrival_score: 0.0  # the goal node is reached at this score; 0 = the goal score's calibrated threshold
     max_image_bytes: 8388608
     base_frame: "base_link"   # odometry child_frame_id must match; frame of plans made without odometry
     predicted_frame_id: ""    # frame id of predicted images and their CameraInfo; empty = the camera's frame id

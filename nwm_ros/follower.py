@@ -17,6 +17,12 @@ zero Twist at once: a base without a cmd_vel watchdog would otherwise keep the l
 (`nwm nav-eval` can also arrive when CEM's stop candidate beats its plan by `--stop-margin`;
 its default turns that off, and PlanTrajectory's result does not carry the stop candidate's score.)
 
+With `route_folder` set it repeats a taught route instead: once the first camera frame has come it sends
+one goal to nwm_node's `follow_route` (FollowRoute: the folder, `route_start_node`, `route_goal_node`),
+executes every plan the feedback carries as above, and on the result (the goal node reached, lost,
+aborted, canceled) stops for good with a zero Twist; `route_result` keeps it. nwm_node localises, plans and
+decides arrival; the follower loads no model.
+
     nwm_follower --ros-args -p goal_topic:=/my_goal_image -p replan_period_s:=2.0
 
 The three names are parameters, not remappings: rclpy 7.1.6 does not apply `-r` rules to action names.
@@ -40,9 +46,10 @@ from nwm_core.errors import NwmError
 from nwm_core.planning.arrival import ViewArrival, default_threshold
 from nwm_core.planning.cem import GOAL_SCORES, PlanConfig, goal_scorer
 from nwm_core.planning.learned_distance import load_goal_distance
+from nwm_core.route.folder import MAX_NODES
 from nwm_core.sim.follower import PlanFollower
 from nwm_core.trained_model import load_trained_model
-from nwm_msgs.action import PlanTrajectory
+from nwm_msgs.action import FollowRoute, PlanTrajectory
 from nwm_ros.conversions import image_to_rgb
 from nwm_ros.executor import run_node
 from nwm_ros.parameters import float_range, int_range, read_only
@@ -69,6 +76,13 @@ PARAMETERS = {
                                         "calibrated threshold (0.04 for cosine, the goal distance's arrival_m for "
                                         "learned), a negative value never arrives; read with each new goal image",
                                         -1.0, 100.0)),
+    "route_folder": ("", read_only("a taught route folder to repeat through nwm_node's follow_route; empty = drive to "
+                                   "goal_topic's goal image through plan_action")),
+    "route_action": ("nwm_node/follow_route", read_only("nwm_node's FollowRoute action")),
+    "route_start_node": (-1, int_range("the route node the robot starts at; -1 = localise among all nodes",
+                                       -1, MAX_NODES, read_only=True)),
+    "route_goal_node": (-1, int_range("the route node to stop at; -1 = the route's last", -1, MAX_NODES,
+                                      read_only=True)),
 }
 MAX_IMAGE_BYTES = 64 << 20
 
@@ -84,12 +98,17 @@ class FollowerNode(Node):
         self.frame: Image | None = None  # the newest camera frame
         if self.param("goal_score") not in GOAL_SCORES:
             raise NwmError(f"goal_score must be one of {GOAL_SCORES}, got '{self.param('goal_score')}'")
-        trained = load_trained_model(self.param("checkpoint") or None)
-        self.encode = trained.representation.encode
-        distance = (load_goal_distance(representation=trained.representation_name)
-                    if self.param("goal_score") == "learned" else None)
-        self.score = goal_scorer(PlanConfig(goal_score=self.param("goal_score")), distance)
-        self.default_threshold = default_threshold(self.param("goal_score"), distance)
+        self.route_mode = bool(self.param("route_folder"))
+        self.route_sent = False
+        self.route_result: FollowRoute.Result | None = None  # once the route goal has ended
+        self.route_feedback: FollowRoute.Feedback | None = None  # the newest
+        if not self.route_mode:  # nwm_node decides a route's arrival
+            trained = load_trained_model(self.param("checkpoint") or None)
+            self.encode = trained.representation.encode
+            distance = (load_goal_distance(representation=trained.representation_name)
+                        if self.param("goal_score") == "learned" else None)
+            self.score = goal_scorer(PlanConfig(goal_score=self.param("goal_score")), distance)
+            self.default_threshold = default_threshold(self.param("goal_score"), distance)
         self.arrival = threading.Event()  # set on arrival (others may wait on it); a new goal clears it
         self.halted = False
         self.idle = threading.Event()  # set while no request is in flight
@@ -97,10 +116,12 @@ class FollowerNode(Node):
         self.plan_handle = None  # the goal in flight, canceled at shutdown
         self.plans, self.failures = 0, 0
         self.cmd_vel = self.create_publisher(Twist, "cmd_vel", 10)
-        self.create_subscription(Image, self.param("goal_topic"), self.on_goal, LATCHED)
+        if not self.route_mode:
+            self.create_subscription(Image, self.param("goal_topic"), self.on_goal, LATCHED)
         self.image_subscription = self.create_subscription(Image, self.param("image_topic"), self.on_image,
                                                            qos_profile_sensor_data)
         self.planner = ActionClient(self, PlanTrajectory, self.param("plan_action"))
+        self.router = ActionClient(self, FollowRoute, self.param("route_action"))
         self.create_timer(self.param("replan_period_s"), self.request_plan)
         self.create_timer(1.0 / self.param("control_rate_hz"), self.publish_command)
 
@@ -144,6 +165,9 @@ class FollowerNode(Node):
         return True
 
     def request_plan(self) -> None:
+        if self.route_mode:
+            self.request_route()
+            return
         if self.arrived or self.halted or self.goal is None or not self.idle.is_set():
             return
         if self.frame is None:  # arrival is judged on the newest frame, so none is planned before the first
@@ -157,6 +181,59 @@ class FollowerNode(Node):
                                    top_k=self.param("top_k"), iterations=self.param("iterations"),
                                    euler_steps=self.param("euler_steps"))
         self.planner.send_goal_async(goal).add_done_callback(self.on_plan_accepted)
+
+    def request_route(self) -> None:
+        """Send the one route goal, once a camera frame has come and nwm_node's action is up."""
+        if self.route_sent or self.halted:
+            return
+        if self.frame is None:  # nwm_node localises the frames it keeps; none came yet
+            self.get_logger().info(f"waiting for the first camera frame on {self.image_subscription.topic_name}",
+                                   throttle_duration_sec=5.0)
+            return
+        if not self.router.server_is_ready():
+            return
+        self.route_sent = True
+        self.idle.clear()
+        goal = FollowRoute.Goal(route_folder=self.param("route_folder"), start_node=self.param("route_start_node"),
+                                goal_node=self.param("route_goal_node"), num_candidates=self.param("num_candidates"),
+                                top_k=self.param("top_k"), iterations=self.param("iterations"),
+                                euler_steps=self.param("euler_steps"))
+        self.get_logger().info(f"following the route {goal.route_folder}")
+        self.router.send_goal_async(goal, feedback_callback=self.on_route_feedback).add_done_callback(
+            self.on_route_accepted)
+
+    def on_route_accepted(self, future) -> None:
+        handle = future.result()
+        if not handle.accepted:
+            self.route_result = FollowRoute.Result(success=False, stop_reason="error",
+                                                   message="route goal rejected (nwm_node is busy)")
+            self._failed("route goal rejected")
+            return
+        self.plan_handle = handle
+        handle.get_result_async().add_done_callback(self.on_route_done)
+
+    def on_route_feedback(self, message) -> None:
+        """Execute each new plan of the route (a feedback's `plans` counts them)."""
+        feedback = message.feedback
+        self.route_feedback = feedback
+        if feedback.plans <= self.plans or self.halted or self.route_result is not None:
+            return
+        self.plans = feedback.plans
+        actions = np.array([(s.dx, s.dy, s.dtheta) for s in feedback.actions.steps], dtype=np.float64)
+        self.follower.accept(actions, self.now_s())
+
+    def on_route_done(self, future) -> None:
+        """The route ended: stand still for good; arrival is set when the goal node was reached."""
+        self.plan_handle = None
+        result = future.result().result
+        self.route_result = result
+        if not result.success:
+            self._failed(f"route ended ({result.stop_reason}): {result.message}")
+            return
+        self.stop_robot()
+        self.idle.set()
+        self.arrival.set()
+        self.get_logger().info(f"route done: {result.message}")
 
     def on_plan_accepted(self, future) -> None:
         handle = future.result()
@@ -180,10 +257,13 @@ class FollowerNode(Node):
         self.follower.accept(actions, self.now_s())
 
     def halt(self, timeout_s: float = 60.0) -> bool:
-        """Stop the robot, send no more requests and wait for the one in flight, so the graph can shut down
-        cleanly."""
+        """Stop the robot, send no more requests and wait for the one in flight (a route's is canceled), so the
+        graph can shut down cleanly."""
         self.halted = True
         self.stop_robot()
+        handle = self.plan_handle
+        if self.route_mode and handle is not None:  # a route runs until it ends: end it now
+            handle.cancel_goal_async()
         return self.idle.wait(timeout_s)
 
     def interrupt(self) -> None:

@@ -2,16 +2,16 @@
 
 It is a thin shell over `nwm_core.serving.Predictor`, split by concern: this file declares the
 parameters and runs the lifecycle; `frame_intake` takes camera and odometry, `services` answers
-~/predict_futures and ~/score_paths, `plan_action` runs ~/plan_trajectory, `scan_intake` keeps the
-laser returns and `diagnostics` reports. Configure loads the checkpoint, warms the model up and starts
-its background compile, and creates the publishers and the diagnostics timer; activate waits for the
-planner's compile and creates the subscriptions; deactivate destroys them; cleanup drops the model.
-The services and action exist from construction so that a request made before activation, or before
-the first frame, gets a clear "not ready".
+~/predict_futures and ~/score_paths, `plan_action` runs ~/plan_trajectory, `route_action` runs
+~/follow_route, `scan_intake` keeps the laser returns and `diagnostics` reports. Configure loads the
+checkpoint, warms the model up and starts its background compile, and creates the publishers and the
+diagnostics timer; activate waits for the planner's compile and creates the subscriptions; deactivate
+destroys them; cleanup drops the model. The services and actions exist from construction so that a
+request made before activation, or before the first frame, gets a clear "not ready".
 
 Requests compute one at a time (one lock around every model call): a prediction or a path scoring
-that arrives during a plan waits for it, and a second plan goal while one is accepted is rejected. A plan
-checks for cancellation after every CEM iteration and then ends CANCELED.
+that arrives during a plan waits for it, and a second plan or route goal while one is accepted is
+rejected. A plan checks for cancellation after every CEM iteration and then ends CANCELED.
 """
 
 from __future__ import annotations
@@ -46,6 +46,8 @@ from nwm_ros.lifecycle import guard_transition_ids
 from nwm_ros.parameter_rules import ParameterRules, declare_parameters
 from nwm_ros.parameters import float_range, int_range, read_only
 from nwm_ros.plan_action import PlanAction
+from nwm_ros.route_action import PARAMETERS as ROUTE_PARAMETERS
+from nwm_ros.route_action import RouteAction, RouteViews
 from nwm_ros.scan_intake import PARAMETERS as SCAN_PARAMETERS
 from nwm_ros.scan_intake import ScanIntake
 from nwm_ros.services import PredictionServices
@@ -105,6 +107,7 @@ PARAMETERS = {
         "goal distance, metres to go)"))),
     **SCAN_PARAMETERS,
     **CAMERA_PARAMETERS,
+    **ROUTE_PARAMETERS,
     "max_image_bytes": (8 * 1024 * 1024, int_range("largest image (raw or compressed, bytes) accepted on any input",
                                                    1024, 256 * 1024 * 1024)),
     "base_frame": ("base_link", ParameterDescriptor(description="robot frame: odometry child_frame_id must match it "
@@ -149,7 +152,7 @@ def compile_counts_problem(counts: list[int]) -> str | None:
     return None
 
 
-class NwmNode(FrameIntake, PredictionServices, PlanAction, LifecycleNode):
+class NwmNode(FrameIntake, PredictionServices, PlanAction, RouteAction, LifecycleNode):
     def __init__(self, **kwargs):
         super().__init__("nwm_node", **kwargs)
         guard_transition_ids(self)
@@ -161,7 +164,8 @@ class NwmNode(FrameIntake, PredictionServices, PlanAction, LifecycleNode):
         self.state_label = "unconfigured"
         self.counters = {"images_received": 0, "frames_kept": 0, "images_skipped": 0, "images_rejected": 0,
                          "odometry_received": 0, "odometry_rejected": 0, "requests": 0, "requests_failed": 0,
-                         "plans_canceled": 0, "plans_rejected_busy": 0, "history_resets": 0}
+                         "plans_canceled": 0, "plans_rejected_busy": 0, "routes_canceled": 0, "routes_lost": 0,
+                         "routes_rejected_busy": 0, "history_resets": 0}
         self.last_history_reset = ""
         self.warmup_s = 0.0  # seconds configure spent warming the eager path
         self.monotonic: Callable[[], float] = time.monotonic  # one clock for arrivals and diagnostics (tests move it)
@@ -199,6 +203,8 @@ class NwmNode(FrameIntake, PredictionServices, PlanAction, LifecycleNode):
                             callback_group=self.request_group)
         self.create_service(ScorePaths, "~/score_paths", self.on_score_paths, callback_group=self.request_group)
         self.plan_server = self._plan_server(self.param("plan_action_name"))
+        self.route_views = RouteViews()  # the kept frames a followed route localises
+        self.route_server = self._route_server(self.param("route_action_name"))
 
     def param(self, name: str):
         return self.get_parameter(name).value

@@ -10,11 +10,15 @@ from __future__ import annotations
 
 import time
 
+from nav_msgs.msg import Path
 from rclpy.action import ActionServer, CancelResponse, GoalResponse
 
 from nwm_core.errors import NwmError
+from nwm_core.serving import Predictor
+from nwm_core.serving.predictor import Plan
 from nwm_msgs.action import PlanTrajectory
 from nwm_ros.conversions import array_to_action_sequence, ns_to_stamp, poses_to_path, predicted_camera_info
+from nwm_ros.scan_intake import ScanCheck
 
 
 class PlanCanceled(Exception):
@@ -67,27 +71,8 @@ class PlanAction:
             goal_rgb = self._decode_goal(goal.goal_image)
             if goal_rgb is None:
                 raise NwmError("goal_image is empty: planning needs a goal frame")
-            if goal.num_candidates > self.param("max_candidates"):
-                raise NwmError(f"num_candidates {goal.num_candidates} "
-                               f"exceeds max_candidates={self.param('max_candidates')}")
-            if goal.num_steps > self.param("max_steps"):
-                raise NwmError(f"num_steps {goal.num_steps} exceeds max_steps={self.param('max_steps')}")
-            if goal.iterations > self.param("max_iterations"):
-                raise NwmError(f"iterations {goal.iterations} exceeds max_iterations={self.param('max_iterations')}")
-            with self._compute:  # waits for a running prediction
-                if goal_handle.is_cancel_requested:
-                    raise PlanCanceled("canceled before planning started")
-                predictor = self._ready_predictor()
-                snapshot = predictor.snapshot()  # the scan's returns are placed in this history's newest frame
-                scan = self.scan_intake.check(snapshot)
-                plan = predictor.plan(goal_rgb, num_candidates=goal.num_candidates or None,
-                                      num_steps=goal.num_steps or None,
-                                      top_k=goal.top_k or None, iterations=goal.iterations or None,
-                                      euler_steps=self._euler_steps(predictor, goal.euler_steps),
-                                      on_iteration=between_iterations, velocity=self.odometry_twist,
-                                      motion_prior_weight=self.param("plan_motion_prior_weight"),
-                                      goal_score=self.param("goal_score"), obstacles=scan.obstacles,
-                                      clearance_m=scan.clearance_m, snapshot=snapshot)
+            self._check_plan_counts(goal)
+            predictor, plan, scan = self._plan_toward(goal_rgb, goal, goal_handle, between_iterations)
             if goal_handle.is_cancel_requested:
                 raise PlanCanceled("canceled during the final prediction")
         except PlanCanceled as canceled:
@@ -100,16 +85,10 @@ class PlanAction:
             goal_handle.abort()
             result.success, result.message = False, str(error)
             return result
-        stamp = ns_to_stamp(plan.history_stamp_ns)
         result.success, result.message = True, f"planned {len(plan.actions)} steps in {plan.compute_ms:.0f} ms"
         result.message += self.scan_intake.report(scan, plan)
-        if plan.in_odometry_frame:
-            frame = self.odometry_frame
-        else:
-            frame = self.param("base_frame") or "base_link"
-            result.message += (f"; no odometry for the newest frame: the path is in '{frame}' "
-                               "(the robot at the history stamp), not the odometry frame")
-        result.path = poses_to_path(plan.poses, stamp, frame)
+        result.path, frame_note = self._plan_path(plan)
+        result.message += frame_note
         result.actions = array_to_action_sequence(plan.actions)
         result.score = float(plan.score)
         result.predicted_goal = self._predicted_frame(plan.predicted_goal, plan.history_stamp_ns, len(plan.actions),
@@ -122,3 +101,42 @@ class PlanAction:
         self.latency.add((time.perf_counter() - started) * 1e3)
         goal_handle.succeed()
         return result
+
+    def _check_plan_counts(self, goal) -> None:
+        """A goal's CEM counts (PlanTrajectory's, FollowRoute's; 0 = the default) against the node's limits."""
+        if goal.num_candidates > self.param("max_candidates"):
+            raise NwmError(f"num_candidates {goal.num_candidates} "
+                           f"exceeds max_candidates={self.param('max_candidates')}")
+        if goal.num_steps > self.param("max_steps"):
+            raise NwmError(f"num_steps {goal.num_steps} exceeds max_steps={self.param('max_steps')}")
+        if goal.iterations > self.param("max_iterations"):
+            raise NwmError(f"iterations {goal.iterations} exceeds max_iterations={self.param('max_iterations')}")
+
+    def _plan_toward(self, goal_rgb, goal, goal_handle, between_iterations) -> tuple[Predictor, Plan, ScanCheck]:
+        """CEM toward `goal_rgb` with `goal`'s counts over the current history, once a running prediction is done;
+        clear of the scan's returns where a scan is subscribed."""
+        with self._compute:  # waits for a running prediction
+            if goal_handle.is_cancel_requested:
+                raise PlanCanceled("canceled before planning started")
+            predictor = self._ready_predictor()
+            snapshot = predictor.snapshot()  # the scan's returns are placed in this history's newest frame
+            scan = self.scan_intake.check(snapshot)
+            plan = predictor.plan(goal_rgb, num_candidates=goal.num_candidates or None,
+                                  num_steps=goal.num_steps or None,
+                                  top_k=goal.top_k or None, iterations=goal.iterations or None,
+                                  euler_steps=self._euler_steps(predictor, goal.euler_steps),
+                                  on_iteration=between_iterations, velocity=self.odometry_twist,
+                                  motion_prior_weight=self.param("plan_motion_prior_weight"),
+                                  goal_score=self.param("goal_score"), obstacles=scan.obstacles,
+                                  clearance_m=scan.clearance_m, snapshot=snapshot)
+        return predictor, plan, scan
+
+    def _plan_path(self, plan: Plan) -> tuple[Path, str]:
+        """The plan's poses as a Path, and what a message adds when they are not in the odometry frame."""
+        stamp = ns_to_stamp(plan.history_stamp_ns)
+        if plan.in_odometry_frame:
+            return poses_to_path(plan.poses, stamp, self.odometry_frame), ""
+        frame = self.param("base_frame") or "base_link"
+        return poses_to_path(plan.poses, stamp, frame), (f"; no odometry for the newest frame: the path is in "
+                                                         f"'{frame}' (the robot at the history stamp), not the "
+                                                         "odometry frame")

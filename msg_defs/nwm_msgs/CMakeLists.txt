@@ -14,6 +14,7 @@ rosidl_generate_interfaces(${PROJECT_NAME}
   "srv/PredictFutures.srv"
   "srv/ScorePaths.srv"
   "action/PlanTrajectory.action"
+  "action/FollowRoute.action"
   DEPENDENCIES builtin_interfaces sensor_msgs nav_msgs action_msgs
 )
 
