@@ -1,4 +1,4 @@
-"""docs/parameters.md is what the three nodes declare: regenerating it gives the committed page byte for byte,
+"""docs/parameters.md is what the four nodes declare: regenerating it gives the committed page byte for byte,
 and every declared parameter has its row with its default, range and when a set applies."""
 
 from __future__ import annotations
