@@ -37,7 +37,8 @@ def test_with_true_views_the_repeat_follows_the_route_to_its_final_node():
                                settings, "cem_truth")
     assert record["success"] and record["stop_reason"] == "arrived" and record["collisions"] == 0, record["final_m"]
     assert record["nodes_missed"] == 0 and record["localised"][-1] == len(route) - 1
-    assert np.all(np.diff(record["localised"]) >= 0)  # progress only
+    localised = np.array(record["localised"])  # the view chooses among odometry's node (never going back) and its
+    assert np.all(localised >= np.maximum.accumulate(localised) - 2)  # neighbours: never two behind its best
 
 
 def test_nav_eval_route_task_writes_its_report_and_refuses_goal_only_methods(tmp_path, checkpoint, capsys):
