@@ -26,25 +26,32 @@ class PlanCanceled(Exception):
 
 
 class PlanAction:
-    def _plan_server(self, name: str) -> ActionServer:
-        """The action at `name`; a name rcl refuses leaves it at ~/plan_trajectory and fails configure."""
+    def _action_server(self, action_type, name: str, parameter: str, default: str, execute, on_goal) -> ActionServer:
+        """The action at `name`; a name rcl refuses leaves it at `default` and fails configure (`parameter`)."""
         try:
-            return ActionServer(self, PlanTrajectory, name, execute_callback=self.on_plan,
-                                goal_callback=self._on_plan_goal, cancel_callback=lambda _: CancelResponse.ACCEPT,
-                                callback_group=self.action_group)
+            return ActionServer(self, action_type, name, execute_callback=execute, goal_callback=on_goal,
+                                cancel_callback=lambda _: CancelResponse.ACCEPT, callback_group=self.action_group)
         except ValueError as error:  # rclpy's "invalid topic name"
-            self.startup_problems["plan_action_name"] = f"plan_action_name: {error}"
-            return self._plan_server("~/plan_trajectory")
+            self.startup_problems[parameter] = f"{parameter}: {error}"
+            return self._action_server(action_type, default, parameter, default, execute, on_goal)
 
-    def _on_plan_goal(self, goal) -> GoalResponse:
-        """One plan at a time: a goal while another is accepted is rejected (the client sees accepted=False)."""
+    def _claim_model(self, kind: str) -> GoalResponse:
+        """One plan or route at a time: a goal while another is accepted is rejected (the client sees
+        accepted=False) and counted as `<kind>s_rejected_busy`."""
         with self._plan_slot:
             if self._plan_busy:
-                self.counters["plans_rejected_busy"] += 1
-                self.get_logger().warning("rejected a plan goal: another plan is running (one at a time)")
+                self.counters[f"{kind}s_rejected_busy"] += 1
+                self.get_logger().warning(f"rejected a {kind} goal: a plan or route is running (one at a time)")
                 return GoalResponse.REJECT
             self._plan_busy = True
         return GoalResponse.ACCEPT
+
+    def _plan_server(self, name: str) -> ActionServer:
+        return self._action_server(PlanTrajectory, name, "plan_action_name", "~/plan_trajectory", self.on_plan,
+                                   self._on_plan_goal)
+
+    def _on_plan_goal(self, goal) -> GoalResponse:
+        return self._claim_model("plan")
 
     def on_plan(self, goal_handle):
         try:

@@ -25,7 +25,7 @@ from dataclasses import replace
 
 import numpy as np
 import torch
-from rclpy.action import ActionServer, CancelResponse, GoalResponse
+from rclpy.action import ActionServer, GoalResponse
 
 from nwm_core.errors import NwmError
 from nwm_core.planning.cem import PlanConfig, goal_scorer
@@ -142,24 +142,11 @@ class RouteRun:
 
 class RouteAction:
     def _route_server(self, name: str) -> ActionServer:
-        """The action at `name`; a name rcl refuses leaves it at ~/follow_route and fails configure."""
-        try:
-            return ActionServer(self, FollowRoute, name, execute_callback=self.on_follow_route,
-                                goal_callback=self._on_route_goal, cancel_callback=lambda _: CancelResponse.ACCEPT,
-                                callback_group=self.action_group)
-        except ValueError as error:  # rclpy's "invalid topic name"
-            self.startup_problems["route_action_name"] = f"route_action_name: {error}"
-            return self._route_server("~/follow_route")
+        return self._action_server(FollowRoute, name, "route_action_name", "~/follow_route", self.on_follow_route,
+                                   self._on_route_goal)
 
     def _on_route_goal(self, goal) -> GoalResponse:
-        """One goal at a time, a route or a plan: another while one is accepted is rejected."""
-        with self._plan_slot:
-            if self._plan_busy:
-                self.counters["routes_rejected_busy"] += 1
-                self.get_logger().warning("rejected a route goal: a route or plan is running (one at a time)")
-                return GoalResponse.REJECT
-            self._plan_busy = True
-        return GoalResponse.ACCEPT
+        return self._claim_model("route")
 
     def on_follow_route(self, goal_handle):
         try:
