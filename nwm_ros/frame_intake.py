@@ -74,8 +74,8 @@ class FrameIntake:
             rgb = decode()
             self.predictor.set_camera_fov(self.camera_intake.fov_for(rgb.shape))  # this stream's own camera
             pose = self.odometry.pose_at(stamp_ns)
-            self.predictor.add_frame(rgb, stamp_ns, pose, frame_id=message.header.frame_id)
-            self.route_views.add(rgb, pose)  # localised on the route being followed, if any
+            latent = self.predictor.add_frame(rgb, stamp_ns, pose, frame_id=message.header.frame_id)
+            self.route_views.add(latent, pose)  # localised on the route being followed, if any
         except NwmError as error:
             self.counters["images_rejected"] += 1
             self.get_logger().warning(f"rejected image: {error}", throttle_duration_sec=1.0)

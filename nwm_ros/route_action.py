@@ -30,7 +30,7 @@ from rclpy.action import ActionServer, GoalResponse
 from nwm_core.errors import NwmError
 from nwm_core.planning.cem import PlanConfig, goal_scorer
 from nwm_core.route import Localisation, Route, RouteCamera, RouteError, RouteTracker, TrackerConfig, \
-    default_tracker, load_route
+    default_tracker, encode_nodes, load_route
 from nwm_core.serving import Predictor
 from nwm_msgs.action import FollowRoute
 from nwm_ros.conversions import array_to_action_sequence, image_to_rgb, stamp_to_ns
@@ -67,18 +67,19 @@ PARAMETERS = {
 
 
 class RouteViews:
-    """The frames that entered the history since the route loop last took them, with their odometry poses (None:
-    unknown). Frame intake adds every kept frame; only while a route is followed are they kept."""
+    """The latents of the frames that entered the history since the route loop last took them (encoded once, by
+    `Predictor.add_frame`), with their odometry poses (None: unknown). Frame intake adds every kept frame; only
+    while a route is followed are they kept."""
 
     def __init__(self, limit: int = VIEWS_KEPT):
         self._lock = threading.Lock()
-        self._views: deque[tuple[np.ndarray, np.ndarray | None]] = deque(maxlen=limit)
+        self._views: deque[tuple[torch.Tensor, np.ndarray | None]] = deque(maxlen=limit)
         self._open = False
 
-    def add(self, rgb: np.ndarray, pose: np.ndarray | None) -> None:
+    def add(self, latent: torch.Tensor, pose: np.ndarray | None) -> None:
         with self._lock:
             if self._open:
-                self._views.append((rgb, None if pose is None else np.array(pose, dtype=np.float64)))
+                self._views.append((latent, None if pose is None else np.array(pose, dtype=np.float64)))
 
     def open(self) -> None:
         with self._lock:
@@ -90,7 +91,7 @@ class RouteViews:
             self._views.clear()
             self._open = False
 
-    def take(self) -> list[tuple[np.ndarray, np.ndarray | None]]:
+    def take(self) -> list[tuple[torch.Tensor, np.ndarray | None]]:
         with self._lock:
             views = list(self._views)
             self._views.clear()
@@ -103,9 +104,8 @@ class RouteRun:
 
     def __init__(self, route: Route, poses_known: bool, predictor: Predictor, score, config: TrackerConfig,
                  start: int | None, goal: int | None):
-        self.route, self.poses_known, self.encode = route, poses_known, predictor.encode
-        with torch.inference_mode():
-            nodes = torch.stack([self.encode(frame) for frame in route.frames])  # (N, C, 16, 16)
+        self.route, self.poses_known = route, poses_known
+        nodes = encode_nodes(route.frames, predictor.representation.encode).to(predictor.device)
         self.tracker = RouteTracker(nodes, score, config, start=start, goal=goal,
                                     node_poses=route.poses if poses_known else None, spacing_m=route.spacing_m,
                                     spacing_deg=route.spacing_deg)
@@ -114,16 +114,16 @@ class RouteRun:
         self.distance_m = 0.0
         self.plans = 0
 
-    def observe(self, views: list[tuple[np.ndarray, np.ndarray | None]]) -> Localisation | None:
-        """Localise `views` (frame, odometry pose or None) in order; the newest localisation (None before the
+    def observe(self, views: list[tuple[torch.Tensor, np.ndarray | None]]) -> Localisation | None:
+        """Localise `views` (latent, odometry pose or None) in order; the newest localisation (None before the
         first view)."""
-        for rgb, pose in views:
+        for latent, pose in views:
             if pose is not None:
                 if self.last_pose is not None:
                     self.distance_m += float(np.linalg.norm(pose[:2] - self.last_pose[:2]))
                 self.last_pose = pose
-            self.view = self.encode(rgb)
-            self.tracker.update(self.view, pose)
+            self.view = latent
+            self.tracker.update(latent, pose)
         return self.tracker.latest
 
     def subgoal_score(self, where: Localisation) -> float:

@@ -175,10 +175,11 @@ class KeptFrames:
         add_frame = node.predictor.add_frame
 
         def counted(rgb, stamp_ns, *args, **kwargs):
-            add_frame(rgb, stamp_ns, *args, **kwargs)
+            latent = add_frame(rgb, stamp_ns, *args, **kwargs)
             with self._entered:
                 self.stamps_ns.append(stamp_ns)
                 self._entered.notify_all()
+            return latent
         node.predictor.add_frame = counted
 
     def __len__(self) -> int:

@@ -14,14 +14,13 @@ from __future__ import annotations
 from dataclasses import replace
 
 import numpy as np
-import torch
 
 from nwm_core.evaluate.navigation import NavSettings, Replanning, Oracle, robot_scan, run_episode
 from nwm_core.planning import PlanConfig
 from nwm_core.planning.cem import goal_scorer
 from nwm_core.planning.true_forecast import TrueForecast
 from nwm_core.route.folder import Route
-from nwm_core.route.tracker import RouteTracker, TrackerConfig, default_tracker
+from nwm_core.route.tracker import RouteTracker, TrackerConfig, default_tracker, encode_nodes
 from nwm_core.serving import Predictor
 from nwm_core.sim.robot import Limits, SimRobot
 from nwm_core.sim.tasks import RouteTask
@@ -39,9 +38,7 @@ class RoutePolicy(Replanning):
                  tracker: TrackerConfig | None = None, distance=None, start_node: int | None = 0):
         super().__init__(settings)
         self.predictor, self.route, self.truth = predictor, route, truth
-        encode = predictor.representation.encode
-        with torch.inference_mode():
-            nodes = torch.cat([encode(route.frames[i:i + 32]) for i in range(0, len(route), 32)])
+        nodes = encode_nodes(route.frames, predictor.representation.encode)
         self.tracker = RouteTracker(nodes, goal_scorer(PlanConfig(goal_score=settings.goal_score), distance),
                                     tracker or default_tracker(settings.goal_score, distance, route.spacing_m),
                                     start=start_node, node_poses=route.poses, spacing_m=route.spacing_m,
@@ -50,9 +47,8 @@ class RoutePolicy(Replanning):
         self.localised: list[int] = []  # the nearest node of every frame
 
     def observe(self, now: float, robot: SimRobot, frame: np.ndarray) -> None:
-        self.predictor.add_frame(frame, int(round(now * 1e9)), robot.pose)
-        with torch.inference_mode():
-            where = self.tracker.update(self.predictor.encode(frame), robot.pose)
+        view = self.predictor.add_frame(frame, int(round(now * 1e9)), robot.pose)
+        where = self.tracker.update(view, robot.pose)
         self.localised.append(where.node)
 
     def replan(self, robot: SimRobot) -> np.ndarray | None:

@@ -57,6 +57,12 @@ def default_tracker(goal_score: str, distance=None, spacing_m: float = SPACING_M
     return config
 
 
+@torch.inference_mode()
+def encode_nodes(frames: np.ndarray, encode: Callable[[np.ndarray], torch.Tensor], batch: int = 32) -> torch.Tensor:
+    """(N, C, 16, 16) latents of a route's node frames (N, H, W, 3), `encode`d in batches."""
+    return torch.cat([encode(frames[i:i + batch]) for i in range(0, len(frames), batch)])
+
+
 @dataclass(frozen=True)
 class Localisation:
     node: int  # the nearest route node

@@ -153,8 +153,9 @@ class Predictor:
 
     @torch.inference_mode()
     def add_frame(self, rgb: np.ndarray, stamp_ns: int, pose: np.ndarray | None = None,
-                  frame_id: str = "camera") -> None:
-        """Encode one frame and slide the history window by it (the only cache update per frame)."""
+                  frame_id: str = "camera") -> torch.Tensor:
+        """Encode one frame and slide the history window by it (the only cache update per frame); its latent
+        (C, 16, 16), for callers that compare the view too (route localisation)."""
         latent = self.encode(rgb)
         with self._lock:
             previous = self._snapshot
@@ -169,6 +170,7 @@ class Predictor:
             length = min(self.history_frames, (previous.length if previous else 0) + 1)
             self._snapshot = HistorySnapshot(cache, length, stamp_ns, np.asarray(pose, dtype=np.float64), frame_id,
                                              rgb.shape, pose_known)
+        return latent
 
     def set_camera_fov(self, fov_degrees: float | None) -> None:
         """The stream's camera: the horizontal field of view (degrees) across the central square the representation
