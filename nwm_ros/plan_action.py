@@ -119,9 +119,11 @@ class PlanAction:
         if goal.iterations > self.param("max_iterations"):
             raise NwmError(f"iterations {goal.iterations} exceeds max_iterations={self.param('max_iterations')}")
 
-    def _plan_toward(self, goal_rgb, goal, goal_handle, between_iterations) -> tuple[Predictor, Plan, ScanCheck]:
+    def _plan_toward(self, goal_rgb, goal, goal_handle, between_iterations,
+                     goal_pose=None) -> tuple[Predictor, Plan, ScanCheck]:
         """CEM toward `goal_rgb` with `goal`'s counts over the current history, once a running prediction is done;
-        clear of the scan's returns where a scan is subscribed."""
+        clear of the scan's returns where a scan is subscribed; `goal_pose`: a metric goal in the robot's frame
+        (a route's final node located by scan matching) ranks the candidates instead."""
         with self._compute:  # waits for a running prediction
             if goal_handle.is_cancel_requested:
                 raise PlanCanceled("canceled before planning started")
@@ -135,7 +137,7 @@ class PlanAction:
                                   on_iteration=between_iterations, velocity=self.odometry_twist,
                                   motion_prior_weight=self.param("plan_motion_prior_weight"),
                                   goal_score=self.param("goal_score"), obstacles=scan.obstacles,
-                                  clearance_m=scan.clearance_m, snapshot=snapshot)
+                                  clearance_m=scan.clearance_m, snapshot=snapshot, goal_pose=goal_pose)
         return predictor, plan, scan
 
     def _plan_path(self, plan: Plan) -> tuple[Path, str]:

@@ -4,8 +4,9 @@ A mixin of `NwmNode`, beside `plan_action`. The route is a folder (`nwm_core.rou
 the model's representation and the camera's frame size) or inline frames in driving order (poses unknown: the
 tracker takes them a spacing apart). As `nav-eval --task route` (`evaluate.route_navigation.RoutePolicy`) does,
 every frame that enters the history is localised among a window of the route's nodes by the node's goal score,
-odometry carrying progress (`route.tracker.RouteTracker`); every `route_replan_period_s` the loop stops when the
-goal node is reached or the robot is lost (every window node scored worse than `route_lost_score` for
+odometry carrying progress (`route.tracker.RouteTracker`), as it comes between re-plans; the loop stops when the
+goal node is reached (by scan matching against the goal node's taught scan where the route has scans and `scan_topic`
+is set, else by the view) or the robot is lost (every window node scored worse than `route_lost_score` for
 `route_lost_views` frames in a row) and otherwise plans with CEM toward the subgoal, `route_lookahead` nodes
 ahead, clear of the scan where one is subscribed. Each plan goes out as feedback (path and actions) for a
 follower to execute, and on `~/plan`.
@@ -103,27 +104,29 @@ class RouteRun:
     (`RouteTracker.update`; dead reckoning over the node poses where the route has them), and the distance driven."""
 
     def __init__(self, route: Route, poses_known: bool, predictor: Predictor, score, config: TrackerConfig,
-                 start: int | None, goal: int | None):
+                 start: int | None, goal: int | None, scans: bool = False):
         self.route, self.poses_known = route, poses_known
         nodes = encode_nodes(route.frames, predictor.representation.encode).to(predictor.device)
         self.tracker = RouteTracker(nodes, score, config, start=start, goal=goal,
                                     node_poses=route.poses if poses_known else None, spacing_m=route.spacing_m,
-                                    spacing_deg=route.spacing_deg)
+                                    spacing_deg=route.spacing_deg, node_scans=route.scans if scans else None)
         self.view: torch.Tensor | None = None  # the newest view's latent
         self.last_pose: np.ndarray | None = None
         self.distance_m = 0.0
         self.plans = 0
 
-    def observe(self, views: list[tuple[torch.Tensor, np.ndarray | None]]) -> Localisation | None:
-        """Localise `views` (latent, odometry pose or None) in order; the newest localisation (None before the
+    def observe(self, views: list[tuple[torch.Tensor, np.ndarray | None]],
+                scan: np.ndarray | None = None) -> Localisation | None:
+        """Localise `views` (latent, odometry pose or None) in order, the newest with `scan` (P, 2), the newest
+        scan's returns in the newest frame's robot frame (None: none); the newest localisation (None before the
         first view)."""
-        for latent, pose in views:
+        for index, (latent, pose) in enumerate(views):
             if pose is not None:
                 if self.last_pose is not None:
                     self.distance_m += float(np.linalg.norm(pose[:2] - self.last_pose[:2]))
                 self.last_pose = pose
             self.view = latent
-            self.tracker.update(latent, pose)
+            self.tracker.update(latent, pose, scan if index == len(views) - 1 else None)
         return self.tracker.latest
 
     def subgoal_score(self, where: Localisation) -> float:
@@ -167,7 +170,8 @@ class RouteAction:
             self.route_views.open()  # from here on every kept frame is localised
             run = RouteRun(route, poses_known, predictor, *self._route_scoring(predictor, route),
                            start=None if goal.start_node < 0 else goal.start_node,
-                           goal=None if goal.goal_node < 0 else goal.goal_node)
+                           goal=None if goal.goal_node < 0 else goal.goal_node,
+                           scans=self.scan_intake.enabled and route.scans is not None)
             self.get_logger().info(f"following {route.source}: {len(route)} nodes, {route.length_m:.1f} m")
             where = self._drive_route(goal_handle, run)
         except PlanCanceled as canceled:
@@ -236,17 +240,17 @@ class RouteAction:
         wait_s = self.param("stale_error_s")
         while True:
             started = time.monotonic()
-            where = run.observe(self.route_views.take())
+            where = self._localise(run)
             while where is None:  # the first frame after the goal came
                 self._route_wait(goal_handle, time.monotonic() + WAIT_SLICE_S)
                 if time.monotonic() - started > wait_s:
                     raise NwmError(f"no camera frame entered the history for {wait_s:g} s (stale_error_s): "
                                    "nothing to localise on the route")
-                where = run.observe(self.route_views.take())
+                where = self._localise(run)
             if where.arrived or where.lost:
                 return where
             _, plan, scan = self._plan_toward(run.route.frames[where.subgoal], goal_handle.request, goal_handle,
-                                              between_iterations)
+                                              between_iterations, goal_pose=where.dock)
             self.scan_intake.report(scan, plan)
             run.plans += 1
             path, _ = self._plan_path(plan)
@@ -257,7 +261,18 @@ class RouteAction:
                 actions=array_to_action_sequence(plan.actions)))
             if self.state_label == "active" and self.plan_publisher is not None:
                 self.plan_publisher.publish(path)
-            self._route_wait(goal_handle, started + self.param("route_replan_period_s"))
+            where = self._route_wait(goal_handle, started + self.param("route_replan_period_s"), run)
+            if where is not None and (where.arrived or where.lost):
+                return where
+
+    def _localise(self, run: RouteRun) -> Localisation | None:
+        """`run.observe` of the frames that entered the history since the last call, the newest with the newest
+        scan where the route uses scans (the scan intake's returns relative to the newest history frame)."""
+        views = self.route_views.take()
+        scan = None
+        if views and run.tracker.node_scans is not None:
+            scan = self.scan_intake.check(self._ready_predictor().snapshot()).obstacles
+        return run.observe(views, scan)
 
     def _route_check(self, goal_handle) -> None:
         if goal_handle.is_cancel_requested:
@@ -265,13 +280,20 @@ class RouteAction:
         if self.state_label != "active":
             raise NwmError(f"node {self.state_label} while following the route")
 
-    def _route_wait(self, goal_handle, until: float) -> None:
-        """Sleep until the monotonic time `until`, looking for a cancel and deactivation meanwhile."""
+    def _route_wait(self, goal_handle, until: float, run: RouteRun | None = None) -> Localisation | None:
+        """Sleep until the monotonic time `until`, looking for a cancel and deactivation meanwhile; given `run`,
+        localise each frame as it comes and return early when one arrives or is lost (a robot passing the goal
+        node between re-plans stops there, not a re-plan later). The newest localisation, or None."""
+        where = None
         while True:
             self._route_check(goal_handle)
+            if run is not None:
+                where = self._localise(run)
+                if where is not None and (where.arrived or where.lost):
+                    return where
             left = until - time.monotonic()
             if left <= 0:
-                return
+                return where
             time.sleep(min(left, WAIT_SLICE_S))
 
     def _route_result(self, run: RouteRun | None, success: bool, stop_reason: str, message: str):

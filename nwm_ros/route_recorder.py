@@ -4,8 +4,9 @@ It subscribes to what nwm_node reads, with the same names and QoS (`image` and/o
 and the `camera_info` beside the image topic unless `camera_info_topic` names one), pairs and thins the frames
 as `nwm route from-bag` does (`nwm_core.route.recording.RouteRecording`: the nearest odometry pose within
 0.5 s, a node every `spacing_m` driven or `spacing_deg` turned, the newest frame as the goal) and logs one line
-per node. The folder `out` is written on `~/save` (std_srvs/Trigger; recording goes on after it) and at
-shutdown (SIGINT / SIGTERM).
+per node. With `scan_topic` set, each node also keeps the `sensor_msgs/LaserScan` stamped nearest its frame
+(within 0.5 s): the follower then stops at the final node by scan matching. The folder `out` is written on
+`~/save` (std_srvs/Trigger; recording goes on after it) and at shutdown (SIGINT / SIGTERM).
 
 Frames are recorded only once a field of view is known, from a CameraInfo that describes the frames' size or
 from `camera_fov_degrees`: a route without its camera could not be followed. Inputs that cannot be used (a
@@ -21,7 +22,7 @@ from nav_msgs.msg import Odometry
 from rclpy.callback_groups import MutuallyExclusiveCallbackGroup
 from rclpy.node import Node
 from rclpy.qos import qos_profile_sensor_data
-from sensor_msgs.msg import CameraInfo, CompressedImage, Image
+from sensor_msgs.msg import CameraInfo, CompressedImage, Image, LaserScan
 from std_srvs.srv import Trigger
 
 from nwm_core.errors import NwmError
@@ -34,6 +35,7 @@ from nwm_ros.executor import run_node
 from nwm_ros.node import IMAGE_TOPIC_TYPES, ODOMETRY_QOS, NwmNode
 from nwm_ros.parameter_rules import declare_parameters
 from nwm_ros.parameters import float_range, int_range, read_only
+from nwm_ros.scan_intake import ScanRejected, scan_returns
 
 PARAMETERS = {
     "out": ("", read_only("route folder to write (on ~/save and at shutdown); required")),
@@ -47,6 +49,8 @@ PARAMETERS = {
     "camera_fov_degrees": (0.0, float_range("horizontal field of view (degrees, across the full image width) used "
                                             "while no CameraInfo of the frames' size has arrived; 0 = none (frames "
                                             "wait for a CameraInfo)", 0.0, 179.0)),
+    "scan_topic": ("", read_only("sensor_msgs/LaserScan topic recorded with each node (taken as mounted at the "
+                                 "robot's base, as nwm_node takes it); empty = no scans")),
     "max_image_bytes": (8 * 1024 * 1024, int_range("largest image (raw or compressed, bytes) accepted", 1024,
                                                    1 << 30, read_only=True)),
 }
@@ -81,6 +85,9 @@ class RouteRecorderNode(Node):
         self.info_topic = camera_info_topic(self.param("camera_info_topic"), self.resolve_topic_name("image"))
         self.create_subscription(CameraInfo, self.info_topic, self.on_camera_info, qos_profile_sensor_data,
                                  callback_group=group)
+        if self.param("scan_topic"):
+            self.create_subscription(LaserScan, self.param("scan_topic"), self.on_scan, qos_profile_sensor_data,
+                                     callback_group=group)
         self.create_service(Trigger, "~/save", self.on_save, callback_group=group)
         self.get_logger().info(f"recording a route into {self.out} for representation '{self.representation}': a "
                                f"node every {self.recording.spacing.spacing_m:g} m or "
@@ -121,6 +128,12 @@ class RouteRecorderNode(Node):
             self._reject("odometry", error)
             return
         self.frame_id = message.header.frame_id or self.frame_id
+
+    def on_scan(self, message: LaserScan) -> None:
+        try:
+            self.recording.add_scan(self._stamp_ns(message.header), scan_returns(message))
+        except ScanRejected as error:
+            self._reject("scan", error)
 
     def on_image(self, message: Image) -> None:
         self._take_frame(message, "raw", lambda: image_to_rgb(message, self.param("max_image_bytes")))

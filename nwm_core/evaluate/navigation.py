@@ -56,7 +56,7 @@ from nwm_core.planning import PRIORS, PlanConfig
 from nwm_core.planning.cem import CLEARANCE_M, GOAL_SCORES, goal_scorer
 from nwm_core.planning.learned_distance import DEFAULT_GOAL_DISTANCE, load_goal_distance
 from nwm_core.planning.poses import compose_steps
-from nwm_core.planning.safety import safe_candidates, scan_points
+from nwm_core.planning.safety import safe_candidates
 from nwm_core.planning.samplers import (
     first_round_knots, fixed_knots, initial_knots, knots_to_steps, sample_knots, velocity_step,
 )
@@ -65,11 +65,10 @@ from nwm_core.planning.arrival import ViewArrival, default_threshold
 from nwm_core.sim.follower import OracleSteering, PlanFollower
 from nwm_core.sim.goal_field import GoalField
 from nwm_core.sim.robot import Limits, SimRobot
-from nwm_core.sim.scan import ScanConfig, simulated_scan
 from nwm_core.route.folder import Route
 from nwm_core.route.tracker import default_tracker
 from nwm_core.sim.tasks import NavigationTask, RouteTask, navigation_task, pose_error, route_task
-from nwm_core.route.teach import teach_route
+from nwm_core.route.teach import simulated_scan_points, teach_route
 from nwm_core.planning.true_forecast import TrueForecast
 from nwm_core.trained_model import describe, load_trained_model
 
@@ -155,9 +154,7 @@ def view_arrival(encode, goal_rgb: np.ndarray, settings: NavSettings, distance=N
 
 def robot_scan(robot: SimRobot) -> np.ndarray:
     """(P, 2) the simulated scan's returns in the robot's frame, as nwm_node reads `scan`."""
-    scan = ScanConfig()
-    return scan_points(simulated_scan(robot.world, robot.pose, scan), scan.angle_min, scan.angle_increment,
-                       scan.range_min, scan.range_max)
+    return simulated_scan_points(robot.world, robot.pose)
 
 
 class CemPolicy(Replanning):

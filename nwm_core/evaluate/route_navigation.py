@@ -5,7 +5,10 @@ route once while it is recorded (`route.teach.teach_route`, a node every metre o
 starts up to 0.5 m and 20 degrees off the taught start and follows the route through `RoutePolicy`: every
 camera frame is localised among the route's nodes (`route.tracker.RouteTracker`) and every re-plan is CEM
 toward the subgoal node's frame, through the same Predictor, follower and scan filter as goal navigation.
-Success = ending within 0.5 m and 30 degrees of the final node's pose; nodes missed = taught nodes the repeat
+With `--scan` the route's nodes carry the scans taught with them and the robot stops at the final node by scan
+matching (`RouteTracker`'s arrival), docking by metres once its scan matches the final node's; without, by the
+view. Success = ending within 0.5 m and 30 degrees of the
+final node's pose; nodes missed = taught nodes the repeat
 never came within 0.5 m of; the time limit is 10 s plus 3 s per metre of the shortest path.
 """
 
@@ -42,14 +45,19 @@ class RoutePolicy(Replanning):
         self.tracker = RouteTracker(nodes, goal_scorer(PlanConfig(goal_score=settings.goal_score), distance),
                                     tracker or default_tracker(settings.goal_score, distance, route.spacing_m),
                                     start=start_node, node_poses=route.poses, spacing_m=route.spacing_m,
-                                    spacing_deg=route.spacing_deg)
+                                    spacing_deg=route.spacing_deg, node_scans=route.scans if settings.scan else None)
         self.unsafe = 0
         self.localised: list[int] = []  # the nearest node of every frame
 
     def observe(self, now: float, robot: SimRobot, frame: np.ndarray) -> None:
+        """Localise the frame (with the scan taken with it, `--scan`); arriving stops the robot at this frame, not
+        at the next re-plan, which at 0.5 m/s would be up to half a metre on."""
         view = self.predictor.add_frame(frame, int(round(now * 1e9)), robot.pose)
-        where = self.tracker.update(view, robot.pose)
+        where = self.tracker.update(view, robot.pose, robot_scan(robot) if self.settings.scan else None)
         self.localised.append(where.node)
+        if where.arrived:
+            self.arrived, self.stop_reason = True, "arrived"
+            self.follower.stop()
 
     def replan(self, robot: SimRobot) -> np.ndarray | None:
         s, where = self.settings, self.tracker.latest
@@ -62,7 +70,7 @@ class RoutePolicy(Replanning):
                                    iterations=s.iterations, euler_steps=s.euler_steps or None,
                                    velocity=tuple(robot.twist), motion_prior_weight=s.motion_prior_weight,
                                    goal_score=s.goal_score, obstacles=robot_scan(robot) if s.scan else None,
-                                   clearance_m=s.clearance_m, forecast=forecast)
+                                   clearance_m=s.clearance_m, forecast=forecast, goal_pose=where.dock)
         self.plan_s += plan.compute_ms / 1e3
         self.unsafe += plan.unsafe
         return plan.actions

@@ -25,6 +25,11 @@ past a few metres; or "learned", a `GoalDistance` network's estimate of the metr
 the predicted endpoint to the goal (`nwm train-distance`): the terminal cost that lets a 2 s horizon
 head for a goal 6 m away or around a corner.
 
+A metric goal replaces the goal score where one is known: `goal_pose`, e.g. a taught route node located by
+matching the live scan to the node's (`route.scan_match`), ranks candidates by the metres from their endpoint
+to it (`poses.metres_to_pose`), which the view score cannot measure a metre from the goal; the world model is then
+asked only for the plan's own endpoint.
+
 Two more inputs make the same CEM the planner's own ceiling and keep it safe:
 - `forecast`: any function from candidates to endpoint latents in place of the world model, e.g. the
   synthetic renderer's true view (`nwm nav-eval --predictions truth`), scored by the very same rule;
@@ -52,7 +57,7 @@ import torch.nn.functional as F
 from nwm_core import flow
 from nwm_core.data.trajectory import STEP_SECONDS
 from nwm_core.errors import RequestError
-from nwm_core.planning.poses import compose_steps
+from nwm_core.planning.poses import compose_steps, metres_to_pose
 from nwm_core.planning.safety import safe_candidates
 from nwm_core.planning.samplers import (
     KNOTS, PRIORS, ActionPrior, first_round_knots, fixed_knots, initial_knots, knots_to_steps, sample_knots,
@@ -175,7 +180,7 @@ def plan(model, cache, goal_latent: torch.Tensor, config: PlanConfig = PlanConfi
          stop: threading.Event | None = None,
          distance: Callable[[torch.Tensor, torch.Tensor], torch.Tensor] | None = None,
          forecast: Callable[[torch.Tensor], torch.Tensor] | None = None,
-         obstacles: np.ndarray | None = None) -> PlanResult:
+         obstacles: np.ndarray | None = None, goal_pose: np.ndarray | None = None) -> PlanResult:
     """CEM toward `goal_latent` (C, 16, 16) from the history in `cache` (built once by the caller).
 
     `on_iteration(iterations_done, best_score_so_far)` is called after each CEM update, e.g.
@@ -188,7 +193,13 @@ def plan(model, cache, goal_latent: torch.Tensor, config: PlanConfig = PlanConfi
     `forecast`: actions (N, T, 3) -> endpoint latents (N, C, 16, 16), used instead of `model` and `cache`.
     `obstacles`: (P, 2) scan returns in the start frame (`safety.scan_points`); candidates that sweep
     within config.clearance_m of one are never elites.
+    `goal_pose`: (3,) the goal's pose (x, y, yaw) in the start frame, when it is known metrically: candidates are
+    ranked by `metres_to_pose` to it instead of the goal score, and only the plan is predicted.
     """
+    if goal_pose is not None:
+        goal_pose = np.asarray(goal_pose, dtype=np.float64)
+        if goal_pose.shape != (3,) or not np.isfinite(goal_pose).all():
+            raise RequestError(f"goal_pose must be a finite (x, y, yaw), got {goal_pose}")
     if goal_latent.ndim != 3:
         raise RequestError(f"goal latent must be (C, 16, 16), got {tuple(goal_latent.shape)}")
     goal_score = goal_scorer(config, distance)
@@ -196,7 +207,10 @@ def plan(model, cache, goal_latent: torch.Tensor, config: PlanConfig = PlanConfi
     timings = {"sampling_s": 0.0, "scoring_s": 0.0}
     start = time.perf_counter()
 
-    def score(actions: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+    def score(actions: torch.Tensor, plan_itself: bool = False) -> tuple[torch.Tensor | None, torch.Tensor]:
+        if goal_pose is not None and not plan_itself:
+            return None, torch.as_tensor(metres_to_pose(actions.double().cpu().numpy(), goal_pose),
+                                         dtype=torch.float32, device=actions.device)
         t0 = time.perf_counter()
         latents = (forecast(actions) if forecast is not None else
                    predict(model, cache, actions, config.mode, config.euler_steps, generator, config.step_seconds,
@@ -205,7 +219,8 @@ def plan(model, cache, goal_latent: torch.Tensor, config: PlanConfig = PlanConfi
         if latents.shape[1:] != goal_latent.shape:
             raise RequestError(f"goal latent is {tuple(goal_latent.shape)}, "
                                f"the model predicts {tuple(latents.shape[1:])}")
-        scores = goal_score(latents, goal_latent)
+        scores = goal_score(latents, goal_latent) if goal_pose is None else torch.as_tensor(
+            metres_to_pose(actions.double().cpu().numpy(), goal_pose), dtype=torch.float32, device=latents.device)
         timings["sampling_s"] += t1 - t0
         timings["scoring_s"] += time.perf_counter() - t1
         return latents, scores
@@ -241,7 +256,7 @@ def plan(model, cache, goal_latent: torch.Tensor, config: PlanConfig = PlanConfi
     final = knots_to_steps(mean.unsqueeze(0), config.steps)  # (1, steps, 3)
     if not is_safe(final)[0]:  # the mean of safe elites can cut a corner: keep the best elite itself
         final = actions[elite[0]][None]
-    latent, final_score = score(final)
+    latent, final_score = score(final, plan_itself=True)
     timings["total_s"] = time.perf_counter() - start
     plan_actions = final[0].double().cpu().numpy()
     return PlanResult(

@@ -1,10 +1,14 @@
 """A taught route on disk: numbered frames every `spacing_m` (or on a turn of `spacing_deg`), their poses, the camera.
 
     route/
-      manifest.json   {"format": "nwm-route", "version": 1, "representation": "ae", "camera": {...},
-                       "spacing_m": 1.0, "spacing_deg": 30.0, "frame_id": "odom",
+      manifest.json   {"format": "nwm-route", "version": 2, "representation": "ae", "camera": {...},
+                       "spacing_m": 1.0, "spacing_deg": 30.0, "frame_id": "odom", "scans": "scans.npz" | null,
                        "nodes": [{"image": "000.png", "pose": [x, y, yaw], "stamp_ns": ...}, ...]}
       000.png 001.png ...
+      scans.npz       (optional) each node's range scan as points (P, 2) in the robot's frame, "000", "001", ...
+
+Version 1 folders (no scans) still load. A node's scan is what lets the follower stop at the final node by scan
+matching (`route.scan_match`) rather than by the view, which barely sees a sideways metre.
 
 A route is what `nwm route record` (a live camera and odometry) and `nwm route from-bag` save, and what
 nwm_node's `~/follow_route` and `nwm nav-eval --task route` repeat. The frames are lossless PNG: they are
@@ -27,7 +31,9 @@ from nwm_core.data.image_codecs import decode_jpeg
 from nwm_core.data.trajectory import wrap_angle
 from nwm_core.errors import DataError
 
-FORMAT, VERSION = "nwm-route", 1
+FORMAT, VERSION = "nwm-route", 2
+READS = (1, 2)  # versions this nwm loads; 1 has no scans
+SCANS = "scans.npz"
 SPACING_M, SPACING_DEG = 1.0, 30.0  # a node every metre driven or every 30 degrees turned (`select_nodes`)
 MAX_NODES = 2000  # a 2 km route at the default spacing; more is a mistake, not a route
 
@@ -60,10 +66,13 @@ class Route:
     spacing_m: float = SPACING_M
     spacing_deg: float = SPACING_DEG
     frame_id: str = "odom"
+    scans: list[np.ndarray] | None = field(default=None, compare=False)  # per node (P, 2) scan points, or None
     source: str = field(default="", compare=False)  # where it was loaded from, for messages
 
     def __post_init__(self):
         check_nodes(self.frames, self.poses, self.stamps_ns, self.camera, self.source or "route")
+        if self.scans is not None:
+            self.scans = check_scans(self.scans, len(self.frames), self.source or "route")
 
     def __len__(self) -> int:
         return len(self.frames)
@@ -85,6 +94,9 @@ class Route:
         manifest.unlink(missing_ok=True)  # a half-written folder never looks complete
         for old in folder.glob("[0-9]*.png"):
             old.unlink()
+        (folder / SCANS).unlink(missing_ok=True)
+        if self.scans is not None:
+            np.savez(folder / SCANS, **{f"{i:03d}": points for i, points in enumerate(self.scans)})
         nodes = []
         for index, (frame, pose, stamp) in enumerate(zip(self.frames, self.poses, self.stamps_ns)):
             name = f"{index:03d}.png"
@@ -94,7 +106,8 @@ class Route:
         manifest.write_text(json.dumps({
             "format": FORMAT, "version": VERSION, "representation": self.representation,
             "camera": self.camera.to_dict(), "spacing_m": self.spacing_m, "spacing_deg": self.spacing_deg,
-            "frame_id": self.frame_id, "nodes": nodes}, indent=1) + "\n")
+            "frame_id": self.frame_id, "scans": None if self.scans is None else SCANS, "nodes": nodes},
+            indent=1) + "\n")
         return folder
 
 
@@ -113,6 +126,20 @@ def check_nodes(frames: np.ndarray, poses: np.ndarray, stamps_ns: np.ndarray, ca
         raise RouteError(f"{where}: poses must be {len(frames)} finite (x, y, yaw), got shape {poses.shape}")
     if stamps_ns.shape != (len(frames),):
         raise RouteError(f"{where}: {len(stamps_ns)} stamps for {len(frames)} nodes")
+
+
+def check_scans(scans, nodes: int, where: str) -> list[np.ndarray]:
+    """The nodes' scans as float32 (P, 2) points, or RouteError: one per node, finite (P may be 0: no returns)."""
+    if len(scans) != nodes:
+        raise RouteError(f"{where}: {len(scans)} scans for {nodes} nodes")
+    checked = []
+    for index, points in enumerate(scans):
+        points = np.asarray(points)
+        if points.ndim != 2 or points.shape[1] != 2 or not np.isfinite(points).all():
+            raise RouteError(f"{where}: node {index}'s scan must be finite (x, y) points (P, 2), "
+                             f"got shape {points.shape}")
+        checked.append(points.astype(np.float32))
+    return checked
 
 
 class NodeSpacing:
@@ -168,8 +195,9 @@ def load_route(folder: Path | str, representation: str | None = None,
         manifest = json.loads(manifest_file.read_text())
         if manifest.get("format") != FORMAT:
             raise RouteError(f"{manifest_file}: not an nwm route (format {manifest.get('format')!r})")
-        if manifest.get("version") != VERSION:
-            raise RouteError(f"{manifest_file}: route version {manifest.get('version')!r}, this nwm reads {VERSION}")
+        if manifest.get("version") not in READS:
+            raise RouteError(f"{manifest_file}: route version {manifest.get('version')!r}, this nwm reads "
+                             f"{' and '.join(map(str, READS))}")
         camera = RouteCamera(int(manifest["camera"]["width"]), int(manifest["camera"]["height"]),
                              float(manifest["camera"]["fov_degrees"]))
         nodes = manifest["nodes"]
@@ -179,6 +207,9 @@ def load_route(folder: Path | str, representation: str | None = None,
         route_representation = str(manifest["representation"])
         spacing = float(manifest["spacing_m"]), float(manifest["spacing_deg"])
         frame_id = str(manifest.get("frame_id", "odom"))
+        scans_name = manifest.get("scans")
+        if scans_name not in (None, SCANS):
+            raise RouteError(f"{manifest_file}: scans must be {SCANS!r} or null, got {scans_name!r}")
     except RouteError:
         raise
     except (ValueError, KeyError, TypeError) as error:
@@ -204,5 +235,19 @@ def load_route(folder: Path | str, representation: str | None = None,
             raise RouteError(f"{path}: a {frame.shape[1]}x{frame.shape[0]} frame in a route of "
                              f"{camera.width}x{camera.height} frames")
         frames.append(frame)
+    scans = None if scans_name is None else _load_scans(folder / scans_name, len(nodes))
     return Route(np.stack(frames), poses, stamps, camera, route_representation, *spacing, frame_id=frame_id,
-                 source=str(folder))
+                 scans=scans, source=str(folder))
+
+
+def _load_scans(path: Path, nodes: int) -> list[np.ndarray]:
+    """The node scans in `path` (numpy arrays only: no pickles), one per node, in node order."""
+    if not path.is_file():
+        raise RouteError(f"{path.parent}: the manifest names {path.name}, which is missing")
+    try:
+        with np.load(path, allow_pickle=False) as archive:
+            return [archive[f"{i:03d}"] for i in range(nodes)]
+    except KeyError as error:
+        raise RouteError(f"{path}: no scan for node {error}") from None
+    except (OSError, ValueError) as error:
+        raise RouteError(f"{path}: the scans do not load ({error})") from None

@@ -8,12 +8,15 @@ live `nwm_route_recorder` node (its subscriptions), so both pair and thin the sa
   is skipped and counted. Nearest, not interpolated: a node's pose is one the odometry reported;
 - the frames are thinned as they come (`folder.NodeSpacing`, what `select_nodes` does to a whole drive): the
   first, each one `spacing_m` driven or `spacing_deg` turned after the previous node, and the newest (the goal);
-- a frame is decoded only when it becomes a node, or when the route is taken while it is the newest.
+- a frame is decoded only when it becomes a node, or when the route is taken while it is the newest;
+- where range scans are recorded too (`add_scan`: the live recorder's `scan_topic`), each node keeps the scan
+  stamped nearest its frame within `max_gap_s`, or none ((0, 2): that node cannot be matched by scan).
 """
 
 from __future__ import annotations
 
 import json
+from collections import deque
 from collections.abc import Callable
 from pathlib import Path
 
@@ -41,6 +44,8 @@ from nwm_core.serving.intake import OdometryBuffer
 from nwm_core.trained_model import DEFAULT_CHECKPOINT, KIND
 
 MAX_GAP_S = 0.5  # a frame further than this from every odometry pose has no pose
+SCANS_KEPT = 64  # recent scans a frame may pair with: several seconds of a 10-40 Hz lidar
+NO_SCAN = np.zeros((0, 2), dtype=np.float32)
 
 
 class RouteRecording:
@@ -54,7 +59,10 @@ class RouteRecording:
         self.stamps_ns: list[int] = []
         self.frames_seen = self.frames_without_pose = 0
         self.along_m = 0.0  # metres from the first node to the last, node to node (`Route.along_m`)
-        self._newest: tuple[int, np.ndarray, Callable[[], np.ndarray]] | None = None  # the goal, if the drive ends
+        self.scans: list[np.ndarray] | None = None  # each node's scan, once any scan was added
+        self._recent_scans: deque[tuple[int, np.ndarray]] = deque(maxlen=SCANS_KEPT)
+        self._max_gap_ns = int(max_gap_s * 1e9)
+        self._newest: tuple[int, np.ndarray, Callable[[], np.ndarray], np.ndarray] | None = None  # the goal-to-be
 
     def __len__(self) -> int:
         """Nodes kept so far (the newest frame, the goal-to-be, not counted)."""
@@ -63,6 +71,19 @@ class RouteRecording:
     def add_odometry(self, stamp_ns: int, pose: np.ndarray) -> None:
         """A DataError for a non-finite pose or a stamp before the previous one."""
         self.odometry.add(int(stamp_ns), np.asarray(pose, dtype=np.float64))
+
+    def add_scan(self, stamp_ns: int, points: np.ndarray) -> None:
+        """A range scan's returns (P, 2) in the robot's frame, stamped `stamp_ns`; the nodes recorded before the
+        first scan get none."""
+        if self.scans is None:
+            self.scans = [NO_SCAN] * len(self.frames)
+        self._recent_scans.append((int(stamp_ns), np.asarray(points, dtype=np.float32).reshape(-1, 2)))
+
+    def _scan_at(self, stamp_ns: int) -> np.ndarray:
+        if not self._recent_scans:
+            return NO_SCAN
+        stamp, points = min(self._recent_scans, key=lambda scan: abs(scan[0] - stamp_ns))
+        return points if abs(stamp - stamp_ns) <= self._max_gap_ns else NO_SCAN
 
     def add_frame(self, stamp_ns: int, decode: Callable[[], np.ndarray]) -> bool | None:
         """Offer the frame stamped `stamp_ns` (`decode()` gives its RGB uint8 (H, W, 3), only if needed): True when
@@ -73,7 +94,7 @@ class RouteRecording:
             self.frames_without_pose += 1
             return None
         if not self.spacing.offer(pose):
-            self._newest = (int(stamp_ns), pose, decode)
+            self._newest = (int(stamp_ns), pose, decode, self._scan_at(int(stamp_ns)))
             return False
         if len(self.frames) >= MAX_NODES:
             raise RouteError(f"{MAX_NODES} nodes recorded: a route may have no more (a larger spacing_m?)")
@@ -84,6 +105,8 @@ class RouteRecording:
         self.frames.append(frame)
         self.poses.append(pose)
         self.stamps_ns.append(int(stamp_ns))
+        if self.scans is not None:
+            self.scans.append(self._scan_at(int(stamp_ns)))
         return True
 
     def _checked(self, frame: np.ndarray, index: int) -> np.ndarray:
@@ -106,15 +129,18 @@ class RouteRecording:
             raise RouteError(f"{where}: no frame had an odometry pose within {self.odometry.max_gap_ns / 1e9:g} s "
                              f"of its stamp ({self.frames_seen} frames, {self.frames_without_pose} without a pose)")
         frames, poses, stamps = list(self.frames), list(self.poses), list(self.stamps_ns)
+        scans = None if self.scans is None else list(self.scans)
         if self._newest is not None:
-            stamp_ns, pose, decode = self._newest
+            stamp_ns, pose, decode, scan = self._newest
             frames.append(self._checked(decode(), len(frames)))
             poses.append(pose)
             stamps.append(stamp_ns)
+            if scans is not None:
+                scans.append(scan)
         height, width = frames[0].shape[:2]
         camera = RouteCamera(int(width), int(height), check_fov_degrees(fov_degrees, f"{where}: field of view"))
         return Route(np.stack(frames), np.stack(poses), np.array(stamps, dtype=np.int64), camera, representation,
-                     self.spacing.spacing_m, self.spacing.spacing_deg, frame_id=frame_id, source=where)
+                     self.spacing.spacing_m, self.spacing.spacing_deg, frame_id=frame_id, scans=scans, source=where)
 
 
 def checkpoint_representation(checkpoint: str | Path | None = None) -> str:

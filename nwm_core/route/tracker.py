@@ -15,7 +15,17 @@ node it is standing on and a 1 m spacing keeps every subgoal within the world mo
 - Lost: every node of the window scores worse than `lost_score` for `lost_views` views in a row; the follower
   stops with that reason rather than wander (one bad view, a person walking past, is not lost).
 - Arrived: the goal node is the nearest and the view scores within `arrival_score` of it (the arrival rule
-  of `planning.arrival`, on the final node only: intermediate nodes are passed, never stopped at).
+  of `planning.arrival`, on the final node only: intermediate nodes are passed, never stopped at). Where the goal
+  node was taught with a range scan and the robot has one, the scan decides instead: once odometry or the view
+  puts the robot within a node of the goal, every live scan is matched to the goal node's (`route.scan_match`),
+  and the robot has arrived when the match holds (`scan_fitness` of its points paired) and puts it within
+  `scan_arrival_m` and `scan_arrival_deg` of the goal node's pose: half the radius and angle `nav-eval` counts as
+  success. The view cannot do this: a view 0.75 m beside the goal node scores like one 0.25 m from it, and at the
+  cosine's threshold it recognises only 16 % of the poses within 0.5 m and 10 degrees of it (tuning routes,
+  docs/results.md). Each match starts from the previous one carried by odometry, or from the goal node's pose;
+  a frame without a scan does not arrive (the follower subscribes to scans to use a route's). While a match
+  holds, `Localisation.dock` is the goal node's pose in the robot's frame: the follower docks there by metres
+  (`planning.plan`'s `goal_pose`) rather than by a view score that cannot see the last metre.
 """
 
 from __future__ import annotations
@@ -30,6 +40,7 @@ from nwm_core.data.trajectory import compose_pose, relative_pose, wrap_angle
 from nwm_core.errors import RequestError
 from nwm_core.planning.arrival import STOP_THRESHOLD, default_threshold
 from nwm_core.route.folder import SPACING_DEG, SPACING_M
+from nwm_core.route.scan_match import ScanMatch, match_scans
 
 
 @dataclass(frozen=True)
@@ -41,10 +52,15 @@ class TrackerConfig:
     lost_score: float = 0.5  # pooled 1 - cos (`default_tracker`: per score): every window node worse: off the route
     lost_views: int = 8  # consecutive such views (2 s at the camera's 4 Hz) and the robot is lost
     arrival_score: float = STOP_THRESHOLD
+    scan_arrival_m: float = 0.25  # with scans: arrived within this of the goal node's pose by scan matching ...
+    scan_arrival_deg: float = 15.0  # ... and this of its heading
+    scan_fitness: float = 0.7  # a scan match counts when this share of the live points pairs with the goal's scan
 
     def __post_init__(self):
         if min(self.window_back, self.window_ahead) < 0 or self.lookahead < 1 or self.lost_views < 1:
             raise RequestError(f"route tracking needs windows >= 0 and a lookahead >= 1, got {self}")
+        if not (self.scan_arrival_m > 0 and self.scan_arrival_deg > 0 and 0 < self.scan_fitness <= 1):
+            raise RequestError(f"scan arrival needs positive limits and a fitness in (0, 1], got {self}")
 
 
 def default_tracker(goal_score: str, distance=None, spacing_m: float = SPACING_M) -> TrackerConfig:
@@ -70,17 +86,24 @@ class Localisation:
     subgoal: int  # the node to plan toward
     lost: bool
     arrived: bool
+    goal_match: ScanMatch | None = None  # the live scan matched to the goal node's, once near it (routes with scans)
+    dock: np.ndarray | None = None  # (3,) the goal node's pose in the robot's frame, where the match holds
 
 
 class RouteTracker:
     """Localises views among `nodes` (N, C, 16, 16) route latents; `score(latents (M, C, 16, 16), goal (C, 16, 16))
     -> (M,)`, lower is nearer. `goal`: the last node to follow to (default: the route's last). `node_poses` (N, 3):
-    the taught odometry of the nodes (a route folder has them; an inline list of frames does not)."""
+    the taught odometry of the nodes (a route folder has them; an inline list of frames does not). `node_scans`: each
+    node's taught scan, (P, 2) points in its frame (None: arrival by the view alone)."""
 
     def __init__(self, nodes: torch.Tensor, score: Callable[[torch.Tensor, torch.Tensor], torch.Tensor],
                  config: TrackerConfig = TrackerConfig(), start: int | None = None, goal: int | None = None,
-                 node_poses: np.ndarray | None = None, spacing_m: float = SPACING_M, spacing_deg: float = SPACING_DEG):
+                 node_poses: np.ndarray | None = None, spacing_m: float = SPACING_M, spacing_deg: float = SPACING_DEG,
+                 node_scans: list[np.ndarray] | None = None):
         self.nodes, self.score, self.config = nodes, score, config
+        if node_scans is not None and len(node_scans) != len(nodes):
+            raise RequestError(f"{len(node_scans)} node scans for {len(nodes)} route nodes")
+        self.node_scans = node_scans
         self.node_poses = None if node_poses is None else np.asarray(node_poses, dtype=np.float64)
         if self.node_poses is not None and self.node_poses.shape != (len(nodes), 3):
             raise RequestError(f"node poses must be ({len(nodes)}, 3), got {self.node_poses.shape}")
@@ -97,6 +120,7 @@ class RouteTracker:
         self._here: np.ndarray | None = None  # dead reckoning in the route's frame (node poses), from the start node
         self._odometry: np.ndarray | None = None  # the newest odometry pose
         self._driven_m = 0.0  # odometry path length since the start node (routes without node poses)
+        self._match: tuple[ScanMatch, np.ndarray | None] | None = None  # the last good goal match, its odometry
 
     def odometry_node(self) -> int | None:
         """The node odometry alone puts the robot at, searched from the previous one to `window_ahead` after it: the
@@ -131,9 +155,23 @@ class RouteTracker:
         """(len(nodes),) the view's goal score against each node: the node is the goal, as when planning to it."""
         return np.array([float(self.score(view[None], self.nodes[int(i)])[0]) for i in nodes])
 
-    def update(self, view: torch.Tensor, odometry: np.ndarray | None = None) -> Localisation:
+    def match_goal(self, scan: np.ndarray) -> ScanMatch:
+        """The live scan (P, 2) matched to the goal node's, from the last good match moved by odometry since."""
+        initial = None
+        if self._match is not None:
+            match, odometry = self._match
+            initial = match.pose if odometry is None or self._odometry is None else \
+                compose_pose(match.pose, relative_pose(odometry, self._odometry))
+        match = match_scans(scan, self.node_scans[self.goal], initial)
+        if match.fitness >= self.config.scan_fitness:
+            self._match = match, self._odometry
+        return match
+
+    def update(self, view: torch.Tensor, odometry: np.ndarray | None = None,
+               scan: np.ndarray | None = None) -> Localisation:
         """Localise one view latent (C, 16, 16) and remember where it put the robot; `odometry`: the robot's pose
-        (x, y, yaw) in its odometry frame when the view was taken (None: the window alone bounds progress)."""
+        (x, y, yaw) in its odometry frame when the view was taken (None: the window alone bounds progress); `scan`:
+        the range scan taken with it, (P, 2) points in the robot's frame (None: none)."""
         if odometry is not None:
             odometry = np.asarray(odometry, dtype=np.float64)
             if self._odometry is not None and self.node is not None:
@@ -155,6 +193,18 @@ class RouteTracker:
             self.node = node
         if self._on is not None:
             self._on = self.odometry_node()
-        self.latest = Localisation(node, score, min(node + c.lookahead, self.goal), lost,
-                                   not lost and node == self.goal and score <= c.arrival_score)
+        near_goal = max(node, self._on if self._on is not None else node) >= self.goal - 1
+        by_scan = self.node_scans is not None and len(self.node_scans[self.goal]) > 0
+        match = self.match_goal(scan) if by_scan and near_goal and scan is not None else None
+        if not by_scan:
+            arrived = node == self.goal and score <= c.arrival_score
+        else:  # a frame without a scan waits for the next one: the view would stop short
+            arrived = (match is not None and match.fitness >= c.scan_fitness and match.metres <= c.scan_arrival_m
+                       and match.degrees <= c.scan_arrival_deg)
+        if by_scan and arrived and node != self.goal:  # the scan puts the robot at the goal node, metrically
+            node, score = self.goal, float(self.scores(view, np.array([self.goal]))[0])
+            self.node = node
+        dock = match.node_pose if match is not None and match.fitness >= c.scan_fitness else None
+        self.latest = Localisation(node, score, min(node + c.lookahead, self.goal), lost, not lost and arrived, match,
+                                   dock)
         return self.latest

@@ -349,14 +349,16 @@ class Predictor:
              motion_prior_weight: float | None = None, goal_score: str | None = None,
              obstacles: np.ndarray | None = None, clearance_m: float | None = None,
              forecast: Callable[[torch.Tensor], torch.Tensor] | None = None,
-             snapshot: HistorySnapshot | None = None) -> Plan:
+             snapshot: HistorySnapshot | None = None, goal_pose: np.ndarray | None = None) -> Plan:
         """CEM toward a goal frame over the current history; poses come back in the odometry frame.
 
         `velocity`: the robot's current (speed m/s, yaw rate rad/s) from odometry, the centre of CEM's samples.
         `motion_prior_weight`, `goal_score`, `clearance_m`: see `PlanConfig` (None: its default).
         `obstacles`: (P, 2) scan returns in the robot's frame at the newest history frame (`planning.safety`).
         `forecast`: candidates -> endpoint latents in place of the world model (`planning.plan`), e.g. true views.
-        `snapshot`: the history to plan over (default: the current one), e.g. the one `obstacles` were placed in."""
+        `snapshot`: the history to plan over (default: the current one), e.g. the one `obstacles` were placed in.
+        `goal_pose`: the goal's (x, y, yaw) in the robot's frame at the newest history frame, where it is known
+        metrically (a route node located by scan matching): CEM ranks by the metres to it (`planning.plan`)."""
         started = time.perf_counter()
         snapshot = snapshot or self.snapshot()
         snapshot.check_goal(goal_rgb)
@@ -372,7 +374,8 @@ class Predictor:
                             clearance_m=defaults.clearance_m if clearance_m is None else clearance_m)
         distance = self.goal_distance if config.goal_score == "learned" else None
         result = plan(self.model, snapshot.cache, self.encode_goal(goal_rgb), config, self._generator(), on_iteration,
-                      velocity, stop=self._stop, distance=distance, forecast=forecast, obstacles=obstacles)
+                      velocity, stop=self._stop, distance=distance, forecast=forecast, obstacles=obstacles,
+                      goal_pose=goal_pose)
         # relative (start frame) -> odom frame; without odometry the poses stay in the robot's frame
         origin = snapshot.pose if snapshot.pose_known else np.zeros(3)
         def to_world(poses):

@@ -8,7 +8,9 @@ import torch
 
 from nwm_core.data.synth.render import Camera, Renderer
 from nwm_core.data.trajectory import compose_pose, wrap_angle
+from nwm_core.errors import RequestError
 from nwm_core.planning.cem import PlanConfig, plan
+from nwm_core.planning.poses import metres_to_pose
 from nwm_core.planning.safety import scan_points, swept_positions
 from nwm_core.representation import load_representation
 from nwm_core.sim.scan import ScanConfig, simulated_scan
@@ -55,3 +57,34 @@ def test_cem_never_keeps_a_candidate_that_sweeps_into_a_scanned_wall(ae):
     for elite in result.elites:
         swept = swept_positions(torch.as_tensor(elite)[None])[0].numpy()
         assert np.linalg.norm(swept[:, None] - points[None], axis=-1).min() >= 0.4
+
+
+def test_a_metric_goal_ranks_by_metres_and_the_model_is_asked_only_for_the_plan(ae):
+    world, task = navigation_task(950_003)
+    renderer = Renderer(world, Camera())
+    asked = []
+    truth = TrueForecast(renderer, ae.encode, task.start)
+
+    def forecast(actions):
+        asked.append(len(actions))
+        return truth(actions)
+
+    goal = ae.encode(renderer.render(task.start[None]))[0]  # the view score alone would stand still
+    dock = np.array([0.6, 0.3, 0.4])  # the node to dock at, 0.67 m ahead and to the left, turned 23 degrees
+    result = plan(None, None, goal, PlanConfig(), torch.Generator().manual_seed(0), velocity=(0.3, 0.0),
+                  forecast=forecast, goal_pose=dock)
+    assert asked == [1]  # the plan's own endpoint, never the candidates
+    distances = metres_to_pose(result.candidates[-1], dock)
+    np.testing.assert_allclose(result.scores[-1], distances, rtol=1e-5)
+    assert result.score <= np.quantile(distances, 0.05) and result.score < distances[-1]  # beats standing still
+    end = result.poses[-1]
+    assert np.hypot(*(end[:2] - dock[:2])) < 0.25
+    with pytest.raises(RequestError, match="goal_pose"):
+        plan(None, None, goal, PlanConfig(), forecast=forecast, goal_pose=np.array([np.nan, 0.0, 0.0]))
+
+
+def test_metres_to_pose_counts_the_turn_still_to_make():
+    straight = np.tile([0.25, 0.0, 0.0], (1, 4, 1))  # 1 m straight on
+    assert metres_to_pose(straight, np.array([1.0, 0.0, 0.0]))[0] == pytest.approx(0.0, abs=1e-9)
+    assert metres_to_pose(straight, np.array([1.0, 0.0, 1.0]))[0] == pytest.approx(0.5)  # a radian: half a metre
+    assert metres_to_pose(straight, np.array([0.0, 0.0, 0.0]))[0] == pytest.approx(1.0)

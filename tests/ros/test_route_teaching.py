@@ -10,16 +10,18 @@ from rclpy.node import Node
 from rclpy.parameter import Parameter
 from rclpy.qos import qos_profile_sensor_data
 from ros_graph import camera_frame, camera_info, odometry, spin_until
-from sensor_msgs.msg import CameraInfo, Image
+from sensor_msgs.msg import CameraInfo, Image, LaserScan
 from std_srvs.srv import Trigger
 
 from nwm_core.data.rosbag import write_bag_trajectory
 from nwm_core.data.trajectory import Trajectory
 from nwm_core.errors import NwmError
 from nwm_core.route.folder import load_route
+from nwm_core.sim.scan import ScanConfig
 from nwm_ros.cli import run as nwm
 from nwm_ros.conversions import ns_to_stamp, rgb_to_image
 from nwm_ros.route_recorder import RouteRecorderNode
+from nwm_ros.sim import laser_scan
 
 START_NS = 1_700_000_000 * 1_000_000_000
 TIMEOUT_S = 30.0
@@ -78,6 +80,38 @@ def test_the_recorder_keeps_a_node_a_metre_and_saves_a_folder_that_loads(taught,
     recorder.save_at_exit()
     again = load_route(tmp_path / "route")
     assert len(again) == 5 and again.poses[-1, 0] == pytest.approx(3.5) and len(recorder.recording) == 4
+
+
+def test_with_scan_topic_each_node_keeps_its_scan_and_a_malformed_scan_is_counted(ros_context, executor, checkpoint,
+                                                                                 tmp_path):
+    recorder = RouteRecorderNode(context=ros_context, parameter_overrides=[
+        Parameter("out", value=str(tmp_path / "route")), Parameter("checkpoint", value=checkpoint),
+        Parameter("image_topic_type", value="raw"), Parameter("scan_topic", value="scan"),
+        Parameter("camera_fov_degrees", value=80.0)])
+    teacher = Node("teacher", context=ros_context)
+    images = teacher.create_publisher(Image, "image", qos_profile_sensor_data)
+    poses = teacher.create_publisher(Odometry, "odom", qos_profile_sensor_data)
+    scans = teacher.create_publisher(LaserScan, "scan", qos_profile_sensor_data)
+    executor.add_node(recorder)
+    executor.add_node(teacher)
+    assert spin_until(executor, lambda: all(p.get_subscription_count() for p in (images, poses, scans)), TIMEOUT_S)
+    config = ScanConfig(beams=8)
+    ranges = np.full(8, 2.0)
+    scans.publish(laser_scan(ranges[:3], config, ns_to_stamp(START_NS), "base_scan"))  # 3 ranges for 8 beams
+    assert spin_until(executor, lambda: recorder.rejected["scan"] == 1, TIMEOUT_S)
+    for step, x in enumerate((0.0, 1.0)):
+        stamp_ns = START_NS + step * 1_000_000_000
+        poses.publish(odometry(stamp_ns, x))
+        scans.publish(laser_scan(ranges, config, ns_to_stamp(stamp_ns), "base_scan"))
+        assert spin_until(executor, lambda: recorder.recording.odometry.last_stamp_ns == stamp_ns
+                          and recorder.recording._recent_scans and recorder.recording._recent_scans[-1][0] == stamp_ns,
+                          TIMEOUT_S)
+        images.publish(rgb_to_image(camera_frame(step), ns_to_stamp(stamp_ns), "camera"))
+        assert spin_until(executor, lambda: recorder.recording.frames_seen == step + 1, TIMEOUT_S)
+    recorder.save_at_exit()
+    route = load_route(tmp_path / "route")
+    assert len(route) == 2 and [len(points) for points in route.scans] == [8, 8]
+    np.testing.assert_allclose(np.hypot(*route.scans[1].T), 2.0, atol=1e-6)  # every beam's return, 2 m out
 
 
 def test_a_recorder_with_nothing_recorded_says_why_it_saves_nothing(taught, tmp_path):

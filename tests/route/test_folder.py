@@ -14,11 +14,13 @@ from nwm_core.route.folder import NodeSpacing, Route, RouteCamera, RouteError, l
 CAMERA = RouteCamera(32, 24, 90.0)
 
 
-def make_route(nodes: int = 3, representation: str = "pixel") -> Route:
+def make_route(nodes: int = 3, representation: str = "pixel", scans: bool = False) -> Route:
     rng = np.random.default_rng(0)
     frames = rng.integers(0, 256, (nodes, CAMERA.height, CAMERA.width, 3), dtype=np.uint8)
     poses = np.stack([np.arange(nodes, dtype=np.float64), np.zeros(nodes), np.linspace(0, 0.5, nodes)], axis=1)
-    return Route(frames, poses, np.arange(nodes, dtype=np.int64) * 1_000_000_000, CAMERA, representation)
+    node_scans = [rng.normal(size=(10 + i, 2)).astype(np.float32) for i in range(nodes)] if scans else None
+    return Route(frames, poses, np.arange(nodes, dtype=np.int64) * 1_000_000_000, CAMERA, representation,
+                 scans=node_scans)
 
 
 @pytest.fixture
@@ -42,6 +44,34 @@ def test_a_saved_route_loads_back_exactly(saved):
     assert sorted(p.name for p in saved.iterdir()) == ["000.png", "001.png", "002.png", "manifest.json"]
 
 
+def test_scans_travel_with_their_nodes_and_a_version_1_folder_still_loads(tmp_path):
+    route = make_route(scans=True)
+    folder = route.save(tmp_path / "route")
+    back = load_route(folder)
+    assert len(back.scans) == 3
+    for loaded, taught in zip(back.scans, route.scans):
+        np.testing.assert_array_equal(loaded, taught)
+    make_route().save(folder)  # saved again without scans: the old scans go too
+    assert not (folder / "scans.npz").exists() and load_route(folder).scans is None
+    edit_manifest(folder, lambda m: (m.update(version=1), m.pop("scans")))  # as nwm wrote routes before scans
+    assert load_route(folder).scans is None
+
+
+@pytest.mark.parametrize("damage, reason", [
+    (lambda f: np.savez(f / "scans.npz", **{"000": np.zeros((4, 2)), "001": np.zeros((4, 2))}), r"no scan for node"),
+    (lambda f: np.savez(f / "scans.npz", **{k: np.full((4, 2), np.nan) for k in ("000", "001", "002")}),
+     r"node 0's scan must be finite"),
+    (lambda f: (f / "scans.npz").write_bytes(b"not a zip"), r"the scans do not load"),
+    (lambda f: np.savez(f / "scans.npz", **{k: np.array([object()] * 4, dtype=object) for k in ("000", "001", "002")}),
+     r"the scans do not load"),  # a pickle inside the archive is never unpickled
+])
+def test_damaged_scans_are_refused_with_the_reason(tmp_path, damage, reason):
+    folder = make_route(scans=True).save(tmp_path / "route")
+    damage(folder)
+    with pytest.raises(RouteError, match=reason):
+        load_route(folder)
+
+
 def test_saving_again_replaces_the_old_route_whole(saved):
     make_route(nodes=2).save(saved)
     assert len(load_route(saved)) == 2 and not (saved / "002.png").exists()
@@ -54,7 +84,9 @@ def test_saving_again_replaces_the_old_route_whole(saved):
     (lambda f: (f / "manifest.json").write_text("{not json"), r"malformed manifest \(JSONDecodeError"),
     (lambda f: edit_manifest(f, lambda m: m["nodes"][0].pop("pose")), r"malformed manifest \(KeyError"),
     (lambda f: edit_manifest(f, lambda m: m.update(format="other")), r"not an nwm route \(format 'other'\)"),
-    (lambda f: edit_manifest(f, lambda m: m.update(version=2)), r"route version 2, this nwm reads 1"),
+    (lambda f: edit_manifest(f, lambda m: m.update(version=3)), r"route version 3, this nwm reads 1 and 2"),
+    (lambda f: edit_manifest(f, lambda m: m.update(scans="scans.npz")), r"names scans.npz, which is missing"),
+    (lambda f: edit_manifest(f, lambda m: m.update(scans="../elsewhere.npz")), r"scans must be 'scans.npz' or null"),
     (lambda f: edit_manifest(f, lambda m: m.update(nodes=[])), r"the route has no nodes"),
     (lambda f: edit_manifest(f, lambda m: m["nodes"][1].update(image="../001.png")),
      r"node frame ../001.png is missing"),

@@ -138,3 +138,23 @@ def test_the_representation_comes_from_the_checkpoint_sidecar(checkpoint, tmp_pa
         checkpoint_representation(tmp_path / "other")
     with pytest.raises(CheckpointError, match="missing.json: checkpoint file not found"):
         checkpoint_representation(tmp_path / "missing")
+
+
+def test_each_node_keeps_the_scan_stamped_nearest_its_frame():
+    recording = RouteRecording()
+    frame = lambda: np.zeros((4, 6, 3), np.uint8)  # noqa: E731
+    second = 1_000_000_000
+    for step in range(4):
+        recording.add_odometry(step * second, (float(step), 0.0, 0.0))
+    recording.add_frame(0, frame)  # node 0, before any scan: it has none
+    recording.add_scan(int(0.9 * second), np.full((5, 2), 1.0))
+    recording.add_scan(int(1.2 * second), np.full((7, 2), 2.0))
+    assert recording.add_frame(second, frame) is True  # node 1: the scan 0.1 s before beats the one 0.2 s after
+    assert recording.add_frame(3 * second, frame) is True  # node 3 m on: the nearest scan is 1.8 s old, so none
+    recording.add_scan(int(3.3 * second), np.full((3, 2), 3.0))
+    recording.add_odometry(int(3.4 * second), (3.2, 0.0, 0.0))
+    assert recording.add_frame(int(3.4 * second), frame) is False  # the goal-to-be keeps its scan too
+    route = recording.route(60.0, "pixel")
+    assert [len(points) for points in route.scans] == [0, 5, 0, 3]
+    assert route.scans[1][0, 0] == 1.0 and route.scans[3].dtype == np.float32
+    assert RouteRecording().scans is None  # a recording without scans makes a route without them

@@ -6,9 +6,12 @@ import numpy as np
 import pytest
 import torch
 
+from nwm_core.data.trajectory import compose_pose, relative_pose
 from nwm_core.errors import RequestError
 from nwm_core.planning.scoring import goal_distance
+from nwm_core.route.teach import simulated_scan_points
 from nwm_core.route.tracker import RouteTracker, TrackerConfig
+from nwm_core.sim.tasks import route_task
 
 
 @pytest.fixture
@@ -78,6 +81,25 @@ def test_arrival_needs_the_goal_node_and_a_view_within_the_threshold(nodes):
     assert far.node == 5 and not far.arrived
 
 
+def test_where_the_goal_node_has_a_scan_the_scan_decides_arrival_not_the_view(nodes):
+    world, task = route_task(950_003)
+    goal = task.goal  # the world pose of the route's last node (POSES[5] in the route's own frame)
+    scans = [np.zeros((0, 2))] * 5 + [simulated_scan_points(world, goal)]
+    tracker = RouteTracker(nodes, goal_distance, start=4, node_poses=POSES, node_scans=scans)
+    beside = tracker.update(nodes[5], POSES[4], simulated_scan_points(world, compose_pose(goal, [0.1, 0.8, 0.0])))
+    assert beside.node == 5 and beside.score == pytest.approx(0.0, abs=1e-6)  # the view: at the goal node exactly
+    assert not beside.arrived and beside.goal_match.metres == pytest.approx(np.hypot(0.1, 0.8), abs=0.03)
+    odometry = POSES[4] + [0.6, -0.75, 0.0]  # it drove 0.7 m toward the goal node's pose, by odometry
+    there = tracker.update(-nodes[5], odometry, simulated_scan_points(world, compose_pose(goal, [0.1, 0.05, 0.1])))
+    assert there.arrived and there.goal_match.metres < 0.15  # the view is nothing like the goal's: the scan decides
+    assert there.node == 5 and np.allclose(there.dock, relative_pose(compose_pose(goal, [0.1, 0.05, 0.1]), goal),
+                                           atol=0.03)  # and where to dock: the goal node in the robot's frame
+    unscanned = tracker.update(nodes[5], odometry)  # a frame without its scan waits for the next: the view would
+    assert unscanned.goal_match is None and not unscanned.arrived  # stop short, as it did beside the goal above
+    far = RouteTracker(nodes, goal_distance, start=0, node_poses=POSES, node_scans=scans)
+    assert far.update(nodes[0], POSES[0], scans[5]).goal_match is None  # nodes from the goal: never matched
+
+
 def test_tracker_settings_are_checked():
     with pytest.raises(RequestError, match="lookahead"):
         TrackerConfig(lookahead=0)
@@ -86,3 +108,7 @@ def test_tracker_settings_are_checked():
     with pytest.raises(RequestError, match="node poses"):
         RouteTracker(torch.zeros(3, 4, 16, 16), goal_distance, node_poses=np.zeros((2, 3)))
     assert np.isfinite(TrackerConfig().lost_score)
+    with pytest.raises(RequestError, match="scan arrival"):
+        TrackerConfig(scan_fitness=0.0)
+    with pytest.raises(RequestError, match="2 node scans for 3"):
+        RouteTracker(torch.zeros(3, 4, 16, 16), goal_distance, node_scans=[np.zeros((0, 2))] * 2)
