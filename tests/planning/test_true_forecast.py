@@ -88,3 +88,5 @@ def test_metres_to_pose_counts_the_turn_still_to_make():
     assert metres_to_pose(straight, np.array([1.0, 0.0, 0.0]))[0] == pytest.approx(0.0, abs=1e-9)
     assert metres_to_pose(straight, np.array([1.0, 0.0, 1.0]))[0] == pytest.approx(0.5)  # a radian: half a metre
     assert metres_to_pose(straight, np.array([0.0, 0.0, 0.0]))[0] == pytest.approx(1.0)
+    assert metres_to_pose(straight, np.array([1.25, 0.0, 1.0]))[0] == pytest.approx(0.25 + 0.5 * 0.5)  # half weight
+    assert metres_to_pose(straight, np.array([1.0, 0.8, 1.5]))[0] == pytest.approx(0.8)  # far: position only
