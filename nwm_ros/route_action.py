@@ -185,7 +185,10 @@ class RouteAction:
             return self._route_result(run, False, ERROR, str(error))
         if where.arrived:
             goal_handle.succeed()
-            why = f"reached goal node {run.tracker.goal} (score {where.score:.3f})"
+            match = where.goal_match
+            why = (f"reached goal node {run.tracker.goal} (score {where.score:.3f})" if match is None else
+                   f"reached goal node {run.tracker.goal}: {match.metres:.2f} m and {match.degrees:.0f} deg from "
+                   f"its pose by scan matching ({match.fitness:.0%} of the returns paired)")
             return self._route_result(run, True, ARRIVED, why)
         self.counters["routes_lost"] += 1
         goal_handle.abort()

@@ -1,7 +1,8 @@
 """`nwm route record | from-bag`: teach a route, a folder of frames a spacing apart with their poses and camera.
 
-- record: run `nwm_route_recorder` on the live camera and odometry (the topics nwm_node reads) until Ctrl-C,
-  which writes the folder; `ros2 service call /nwm_route_recorder/save std_srvs/srv/Trigger` writes it earlier.
+- record: run `nwm_route_recorder` on the live camera and odometry (the topics nwm_node reads), and the range scan
+  with `--scan-topic`, until Ctrl-C, which writes the folder; `ros2 service call /nwm_route_recorder/save
+  std_srvs/srv/Trigger` writes it earlier. A route with scans is docked at its last node by scan matching.
 - from-bag: the same route from a recorded drive: each camera frame with the odometry pose stamped nearest to it
   (within 0.5 s), thinned to a node every `--spacing-m` or `--spacing-deg`, the camera from the bag's CameraInfo
   or `--fov-degrees`. The folder format is `nwm_core/route/folder.py`'s.
@@ -32,6 +33,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     _spacing(record)
     record.add_argument("--fov-degrees", type=float, default=0.0,
                         help="the camera's horizontal field of view across its width, while no CameraInfo arrives")
+    record.add_argument("--scan-topic", default="",
+                        help="sensor_msgs/LaserScan topic recorded with each node, e.g. scan (default: none)")
     record.add_argument("--image-topic-type", choices=("raw", "compressed", "both"), default="both",
                         help="camera input: raw (image), compressed (image/compressed) or both")
     record.add_argument("--remap", action="append", default=[], metavar="FROM:=TO",
@@ -83,6 +86,8 @@ def run_record(args: argparse.Namespace) -> int:
     _check_out(args.out, args.force)
     parameters = {"out": str(args.out.resolve()), "spacing_m": args.spacing_m, "spacing_deg": args.spacing_deg,
                   "camera_fov_degrees": args.fov_degrees, "image_topic_type": args.image_topic_type}
+    if args.scan_topic:
+        parameters["scan_topic"] = args.scan_topic
     if args.checkpoint:
         parameters["checkpoint"] = str(Path(args.checkpoint).resolve())
     ros_args = ["--ros-args"] + [f for name, value in parameters.items() for f in ("-p", f"{name}:={value}")]
