@@ -64,6 +64,14 @@ PARAMETERS = {
     "route_arrival_score": (0.0, float_range("the goal node is reached when it is the nearest and the view scores at "
                                              "most this against it; 0 = the goal score's calibrated threshold (0.04 "
                                              "for cosine, the goal distance's arrival_m for learned)", 0.0, 100.0)),
+    "route_scan_arrival_m": (_TRACKER.scan_arrival_m, float_range("a route with scans (and scan_topic set) has arrived "
+                                                                  "when the scan match puts the robot this close to "
+                                                                  "the goal node's pose (m)", 0.01, 10.0)),
+    "route_scan_arrival_deg": (_TRACKER.scan_arrival_deg, float_range(
+        "and within this of the goal node's heading (degrees, scan matching)", 0.1, 180.0)),
+    "route_scan_fitness": (_TRACKER.scan_fitness, float_range("a scan match holds (arrival, docking) when this share "
+                                                              "of the live returns pairs with the goal node's scan",
+                                                              0.05, 1.0)),
 }
 
 
@@ -208,7 +216,10 @@ class RouteAction:
                          window_ahead=self.param("route_window_ahead"), lookahead=self.param("route_lookahead"),
                          lost_score=self.param("route_lost_score") or defaults.lost_score,
                          lost_views=self.param("route_lost_views"),
-                         arrival_score=self.param("route_arrival_score") or defaults.arrival_score)
+                         arrival_score=self.param("route_arrival_score") or defaults.arrival_score,
+                         scan_arrival_m=self.param("route_scan_arrival_m"),
+                         scan_arrival_deg=self.param("route_scan_arrival_deg"),
+                         scan_fitness=self.param("route_scan_fitness"))
         return goal_scorer(PlanConfig(goal_score=goal_score), distance), config
 
     def _goal_route(self, goal, predictor: Predictor) -> tuple[Route, bool]:
