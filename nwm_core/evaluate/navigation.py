@@ -480,7 +480,22 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                              "(default: 6 20)")
     parser.add_argument("--gif-episodes", type=int, default=1, help="animated GIFs of the first N episodes' CEM run")
     parser.add_argument("--threads", type=int, default=1, help="torch CPU threads")
+    parser.add_argument("--shard", type=shard, default=(0, 1), metavar="I/N",
+                        help="run only the episodes whose index is I modulo N, appending to the same --out as the "
+                             "other shards (one process per core); the same command without --shard then writes "
+                             "the report of them all")
     parser.add_argument("--out", type=Path, default=Path("docs/results/nav_eval"), help="output folder")
+
+
+def shard(text: str) -> tuple[int, int]:
+    """`--shard I/N` -> (I, N), 0 <= I < N."""
+    try:
+        index, count = (int(part) for part in text.split("/"))
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"--shard {text!r}: expected I/N, e.g. 0/2") from None
+    if not 0 <= index < count:
+        raise argparse.ArgumentTypeError(f"--shard {text!r}: needs 0 <= I < N")
+    return index, count
 
 
 def _settings_and_methods(args) -> tuple[NavSettings, list[str]]:
@@ -552,7 +567,9 @@ def run(args: argparse.Namespace) -> int:
     done = {(r["method"], r["seed"]) for r in records}
     first_seed = SPLITS[args.split]
     seeds = range(first_seed, first_seed + args.episodes)
-    todo = [(seed, m) for seed in seeds for m in methods if (m, seed) not in done]
+    index, count = args.shard
+    todo = [(seed, m) for seed in seeds for m in methods
+            if (m, seed) not in done and (seed - first_seed) % count == index]
     print(f"nav-eval {model}: {args.episodes} episodes x {len(methods)} methods, {len(todo)} to run "
           f"({len(done)} already in {args.out / 'episodes.jsonl'})", flush=True)
     tasks: dict[int, tuple] = {}
@@ -568,7 +585,8 @@ def run(args: argparse.Namespace) -> int:
                 tasks[seed] = (*navigation_task(seed, *goal_range), None)
         return tasks[seed]
 
-    with (args.out / "episodes.jsonl").open("a") as log:
+    with (args.out / "episodes.jsonl").open("ab", buffering=0) as log:  # one write per record: shards interleave
+        # whole lines (appends to a local file are atomic per write)
         for seed, method in tqdm(todo, desc="nav-eval", unit="episode"):
             world, task, route = task_of(seed)
             if routes:
@@ -578,8 +596,10 @@ def run(args: argparse.Namespace) -> int:
                 record = run_episode(world, task, make_policy(method, world, task, settings, trained, distance),
                                      settings, method)
             records.append(record)
-            log.write(json.dumps(record) + "\n")
-            log.flush()
+            log.write((json.dumps(record) + "\n").encode())
+    if count > 1:
+        print(f"shard {index}/{count} done: run the command without --shard for the pictures and the report")
+        return 0
     records = [r for r in records if r["seed"] in seeds and r["method"] in methods]
     fresh = {seed for seed, _ in todo}  # pictures of episodes run before are already drawn
     for index, seed in enumerate(seeds):

@@ -139,3 +139,21 @@ def test_the_search_with_the_true_distance_arrives_and_random_ranks_keep_their_s
     blind = replace(settings, scan=False)
     record = run_episode(world, task, make_policy("random", world, task, blind, trained), blind, "random")
     assert not record["success"]
+
+
+def test_shards_split_the_episodes_and_the_unsharded_command_reports_them_all(tmp_path, capsys):
+    out = tmp_path / "nav"
+    argv = ["nav-eval", "--methods", "oracle", "--episodes", "3", "--time-limit", "5", "--out", str(out)]
+    assert main(argv + ["--shard", "1/2"]) == 0
+    assert "shard 1/2 done" in capsys.readouterr().out and not (out / "nav_eval.json").exists()
+    first = [json.loads(line)["seed"] for line in (out / "episodes.jsonl").read_text().splitlines()]
+    assert first == [NAV_SEED + 1]  # index 1 of 0, 1, 2
+    assert main(argv + ["--shard", "0/2"]) == 0
+    seeds = sorted(json.loads(line)["seed"] for line in (out / "episodes.jsonl").read_text().splitlines())
+    assert seeds == [NAV_SEED, NAV_SEED + 1, NAV_SEED + 2]
+    assert main(argv) == 0 and "0 to run (3 already in" in capsys.readouterr().out
+    assert json.loads((out / "nav_eval.json").read_text())["summary"]["methods"]["oracle"]["episodes"] == 3
+    assert (out / "episode_940002.png").is_file()
+    with pytest.raises(SystemExit):
+        main(argv + ["--shard", "2/2"])
+    assert "needs 0 <= I < N" in capsys.readouterr().err
