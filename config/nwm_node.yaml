@@ -40,6 +40,9 @@
     route_lost_score: 0.0     # a view scoring worse than this against every window node is lost; 0 = the score's default
     route_lost_views: 8       # this many such views in a row and the route stops as lost
     route_arrival_score: 0.0  # the goal node is reached at this score; 0 = the goal score's calibrated threshold
+    route_scan_arrival_m: 0.25   # a route with scans (scan_topic set) arrives this close to the goal node by scan matching
+    route_scan_arrival_deg: 15.0 # and within this of its heading
+    route_scan_fitness: 0.7      # the share of live returns a scan match must pair to hold (arrival, docking)
     max_image_bytes: 8388608
     base_frame: "base_link"   # odometry child_frame_id must match; frame of plans made without odometry
     predicted_frame_id: ""    # frame id of predicted images and their CameraInfo; empty = the camera's frame id
