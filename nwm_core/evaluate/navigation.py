@@ -585,8 +585,8 @@ def run(args: argparse.Namespace) -> int:
                 tasks[seed] = (*navigation_task(seed, *goal_range), None)
         return tasks[seed]
 
-    with (args.out / "episodes.jsonl").open("ab", buffering=0) as log:  # one write per record: shards interleave
-        # whole lines (appends to a local file are atomic per write)
+    # unbuffered, one write per record: shards appending to one file interleave whole lines
+    with (args.out / "episodes.jsonl").open("ab", buffering=0) as log:
         for seed, method in tqdm(todo, desc="nav-eval", unit="episode"):
             world, task, route = task_of(seed)
             if routes:

@@ -7,9 +7,8 @@ camera frame is localised among the route's nodes (`route.tracker.RouteTracker`)
 toward the subgoal node's frame, through the same Predictor, follower and scan filter as goal navigation.
 With `--scan` the route's nodes carry the scans taught with them and the robot stops at the final node by scan
 matching (`RouteTracker`'s arrival), docking by metres once its scan matches the final node's; without, by the
-view. Success = ending within 0.5 m and 30 degrees of the
-final node's pose; nodes missed = taught nodes the repeat
-never came within 0.5 m of; the time limit is 10 s plus 3 s per metre of the shortest path.
+view. Success = ending within 0.5 m and 30 degrees of the final node's pose; nodes missed = taught nodes the
+repeat never came within 0.5 m of; the time limit is 10 s plus 3 s per metre of the shortest path.
 """
 
 from __future__ import annotations

@@ -208,9 +208,12 @@ def plan(model, cache, goal_latent: torch.Tensor, config: PlanConfig = PlanConfi
     start = time.perf_counter()
 
     def score(actions: torch.Tensor, plan_itself: bool = False) -> tuple[torch.Tensor | None, torch.Tensor]:
-        if goal_pose is not None and not plan_itself:
-            return None, torch.as_tensor(metres_to_pose(actions.double().cpu().numpy(), goal_pose),
-                                         dtype=torch.float32, device=actions.device)
+        """(latents or None, scores): with a metric goal the candidates are scored by metres, unpredicted."""
+        if goal_pose is not None:
+            metres = torch.as_tensor(metres_to_pose(actions.double().cpu().numpy(), goal_pose), dtype=torch.float32,
+                                     device=actions.device)
+            if not plan_itself:
+                return None, metres
         t0 = time.perf_counter()
         latents = (forecast(actions) if forecast is not None else
                    predict(model, cache, actions, config.mode, config.euler_steps, generator, config.step_seconds,
@@ -219,8 +222,7 @@ def plan(model, cache, goal_latent: torch.Tensor, config: PlanConfig = PlanConfi
         if latents.shape[1:] != goal_latent.shape:
             raise RequestError(f"goal latent is {tuple(goal_latent.shape)}, "
                                f"the model predicts {tuple(latents.shape[1:])}")
-        scores = goal_score(latents, goal_latent) if goal_pose is None else torch.as_tensor(
-            metres_to_pose(actions.double().cpu().numpy(), goal_pose), dtype=torch.float32, device=latents.device)
+        scores = goal_score(latents, goal_latent) if goal_pose is None else metres.to(latents.device)
         timings["sampling_s"] += t1 - t0
         timings["scoring_s"] += time.perf_counter() - t1
         return latents, scores

@@ -61,7 +61,6 @@ class RouteRecording:
         self.along_m = 0.0  # metres from the first node to the last, node to node (`Route.along_m`)
         self.scans: list[np.ndarray] | None = None  # each node's scan, once any scan was added
         self._recent_scans: deque[tuple[int, np.ndarray]] = deque(maxlen=SCANS_KEPT)
-        self._max_gap_ns = int(max_gap_s * 1e9)
         self._newest: tuple[int, np.ndarray, Callable[[], np.ndarray], np.ndarray] | None = None  # the goal-to-be
 
     def __len__(self) -> int:
@@ -83,7 +82,7 @@ class RouteRecording:
         if not self._recent_scans:
             return NO_SCAN
         stamp, points = min(self._recent_scans, key=lambda scan: abs(scan[0] - stamp_ns))
-        return points if abs(stamp - stamp_ns) <= self._max_gap_ns else NO_SCAN
+        return points if abs(stamp - stamp_ns) <= self.odometry.max_gap_ns else NO_SCAN
 
     def add_frame(self, stamp_ns: int, decode: Callable[[], np.ndarray]) -> bool | None:
         """Offer the frame stamped `stamp_ns` (`decode()` gives its RGB uint8 (H, W, 3), only if needed): True when

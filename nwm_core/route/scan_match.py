@@ -20,7 +20,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from nwm_core.data.trajectory import relative_pose, wrap_angle
+from nwm_core.data.trajectory import compose_pose, relative_pose
 from nwm_core.errors import RequestError
 
 
@@ -72,7 +72,7 @@ def match_scans(live: np.ndarray, taught: np.ndarray, initial: np.ndarray | None
             break
         rotation, translation = rigid_fit(moved[keep], taught[nearest[keep]])
         step = np.array([*translation, np.arctan2(rotation[1, 0], rotation[0, 0])])
-        pose = _compose(step, pose)
+        pose = compose_pose(step, pose)  # the step, found in the taught frame, after the pose so far
     _, distance = _nearest(transform(live, pose), taught)
     inliers = distance < inlier_m
     rms = float(np.sqrt(np.mean(distance[inliers] ** 2))) if inliers.any() else float("inf")
@@ -81,15 +81,7 @@ def match_scans(live: np.ndarray, taught: np.ndarray, initial: np.ndarray | None
 
 def transform(points: np.ndarray, pose: np.ndarray) -> np.ndarray:
     """(P, 2) points of a frame at `pose` (x, y, yaw) expressed in the frame `pose` is given in."""
-    c, s = np.cos(pose[2]), np.sin(pose[2])
-    return points @ np.array([[c, s], [-s, c]]) + pose[:2]
-
-
-def _compose(step: np.ndarray, pose: np.ndarray) -> np.ndarray:
-    """The transform `step` applied after `pose`, both in the taught frame."""
-    c, s = np.cos(step[2]), np.sin(step[2])
-    x, y = c * pose[0] - s * pose[1] + step[0], s * pose[0] + c * pose[1] + step[1]
-    return np.array([x, y, wrap_angle(pose[2] + step[2])])
+    return compose_pose(pose, np.pad(points, ((0, 0), (0, 1))))[:, :2]
 
 
 def _nearest(points: np.ndarray, reference: np.ndarray) -> tuple[np.ndarray, np.ndarray]:

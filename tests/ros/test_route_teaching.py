@@ -27,19 +27,26 @@ START_NS = 1_700_000_000 * 1_000_000_000
 TIMEOUT_S = 30.0
 
 
+def recording_graph(ros_context, executor, checkpoint, tmp_path, topics: dict, **parameters):
+    """(recorder, teacher node, its publishers in `topics` order): nwm_route_recorder on raw images writing
+    tmp_path/route (`parameters` set besides), and a teacher publishing each topic name -> message type, both on
+    `executor` and connected."""
+    recorder = RouteRecorderNode(context=ros_context, parameter_overrides=[
+        Parameter("out", value=str(tmp_path / "route")), Parameter("checkpoint", value=checkpoint),
+        Parameter("image_topic_type", value="raw"), *(Parameter(k, value=v) for k, v in parameters.items())])
+    teacher = Node("teacher", context=ros_context)
+    publishers = [teacher.create_publisher(kind, name, qos_profile_sensor_data) for name, kind in topics.items()]
+    executor.add_node(recorder)
+    executor.add_node(teacher)
+    assert spin_until(executor, lambda: all(p.get_subscription_count() for p in publishers), TIMEOUT_S)
+    return recorder, teacher, publishers
+
+
 @pytest.fixture
 def taught(ros_context, executor, checkpoint, tmp_path):
     """(recorder, publish(step, x), teacher node): the recorder on raw images, writing tmp_path/route."""
-    recorder = RouteRecorderNode(context=ros_context, parameter_overrides=[
-        Parameter("out", value=str(tmp_path / "route")), Parameter("checkpoint", value=checkpoint),
-        Parameter("image_topic_type", value="raw")])
-    teacher = Node("teacher", context=ros_context)
-    images = teacher.create_publisher(Image, "image", qos_profile_sensor_data)
-    poses = teacher.create_publisher(Odometry, "odom", qos_profile_sensor_data)
-    infos = teacher.create_publisher(CameraInfo, "camera_info", qos_profile_sensor_data)
-    executor.add_node(recorder)
-    executor.add_node(teacher)
-    assert spin_until(executor, lambda: all(p.get_subscription_count() for p in (images, poses, infos)), TIMEOUT_S)
+    recorder, teacher, (images, poses, infos) = recording_graph(
+        ros_context, executor, checkpoint, tmp_path, {"image": Image, "odom": Odometry, "camera_info": CameraInfo})
 
     def publish(step: int, x: float) -> None:
         """Odometry at `x`, then the camera frame, both stamped `step` quarter seconds on; each one taken."""
@@ -84,17 +91,9 @@ def test_the_recorder_keeps_a_node_a_metre_and_saves_a_folder_that_loads(taught,
 
 def test_with_scan_topic_each_node_keeps_its_scan_and_a_malformed_scan_is_counted(ros_context, executor, checkpoint,
                                                                                  tmp_path):
-    recorder = RouteRecorderNode(context=ros_context, parameter_overrides=[
-        Parameter("out", value=str(tmp_path / "route")), Parameter("checkpoint", value=checkpoint),
-        Parameter("image_topic_type", value="raw"), Parameter("scan_topic", value="scan"),
-        Parameter("camera_fov_degrees", value=80.0)])
-    teacher = Node("teacher", context=ros_context)
-    images = teacher.create_publisher(Image, "image", qos_profile_sensor_data)
-    poses = teacher.create_publisher(Odometry, "odom", qos_profile_sensor_data)
-    scans = teacher.create_publisher(LaserScan, "scan", qos_profile_sensor_data)
-    executor.add_node(recorder)
-    executor.add_node(teacher)
-    assert spin_until(executor, lambda: all(p.get_subscription_count() for p in (images, poses, scans)), TIMEOUT_S)
+    recorder, _, (images, poses, scans) = recording_graph(
+        ros_context, executor, checkpoint, tmp_path, {"image": Image, "odom": Odometry, "scan": LaserScan},
+        scan_topic="scan", camera_fov_degrees=80.0)
     config = ScanConfig(beams=8)
     ranges = np.full(8, 2.0)
     scans.publish(laser_scan(ranges[:3], config, ns_to_stamp(START_NS), "base_scan"))  # 3 ranges for 8 beams
