@@ -85,6 +85,8 @@ def transform(points: np.ndarray, pose: np.ndarray) -> np.ndarray:
 
 
 def _nearest(points: np.ndarray, reference: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    squared = ((points[:, None, :] - reference[None, :, :]) ** 2).sum(-1)
+    """Each point's nearest reference point and its distance: |p|^2 - 2 p.q + |q|^2 as one matrix product (a
+    tracker matches a scan per camera frame, 4 Hz)."""
+    squared = (points ** 2).sum(1)[:, None] - 2.0 * points @ reference.T + (reference ** 2).sum(1)[None, :]
     index = squared.argmin(1)
-    return index, np.sqrt(squared[np.arange(len(points)), index])
+    return index, np.sqrt(np.maximum(squared[np.arange(len(points)), index], 0.0))
