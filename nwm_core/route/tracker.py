@@ -11,6 +11,13 @@ node it is standing on and a 1 m spacing keeps every subgoal within the world mo
   the node ahead of a view (it sees the same things, larger): without odometry one view 3 m short of the goal
   localised at the goal and the robot aimed 7 m away; re-anchoring dead reckoning at each view's node compounded
   that lean node by node. Routes without node poses count the distance driven instead.
+- Scans hold dead reckoning to the route. Dead reckoning alone carries the start's error along the route: a start
+  20 degrees off the taught heading, read as the start node's pose, puts the dead-reckoned pose 3.4 m from the
+  robot after 10 m. Where the route was taught with scans and the robot has one, each live scan is matched to the
+  scan of the node odometry puts it at (`route.scan_match`, from the dead-reckoned pose in that node's frame), and a
+  match that holds (`scan_fitness`) and moves the estimate less than `relocalise_m` / `relocalise_deg` replaces it:
+  lidar teach and repeat's localisation against the taught map. A scan match is metric, with no lean ahead: it is
+  the view's node, not the scan's pose, that must never re-anchor dead reckoning.
 - Start: a given node, or "localise" (`start=None`): the first view is compared with every node.
 - Lost: every node of the window scores worse than `lost_score` for `lost_views` views in a row; the follower
   stops with that reason rather than wander (one bad view, a person walking past, is not lost).
@@ -54,12 +61,15 @@ class TrackerConfig:
     arrival_score: float = STOP_THRESHOLD
     scan_arrival_m: float = 0.25  # with scans: arrived within this of the goal node's pose by scan matching ...
     scan_arrival_deg: float = 15.0  # ... and this of its heading
-    scan_fitness: float = 0.7  # a scan match counts when this share of the live points pairs with the goal's scan
+    scan_fitness: float = 0.7  # a scan match counts when this share of the live points pairs with the node's scan
+    relocalise_m: float = 1.0  # a scan match re-anchors dead reckoning when it moves it less than this ...
+    relocalise_deg: float = 30.0  # ... and this (larger: more likely the match converged onto other walls)
 
     def __post_init__(self):
         if min(self.window_back, self.window_ahead) < 0 or self.lookahead < 1 or self.lost_views < 1:
             raise RequestError(f"route tracking needs windows >= 0 and a lookahead >= 1, got {self}")
-        if not (self.scan_arrival_m > 0 and self.scan_arrival_deg > 0 and 0 < self.scan_fitness <= 1):
+        if not (self.scan_arrival_m > 0 and self.scan_arrival_deg > 0 and 0 < self.scan_fitness <= 1
+                and self.relocalise_m >= 0 and self.relocalise_deg >= 0):
             raise RequestError(f"scan arrival needs positive limits and a fitness in (0, 1], got {self}")
 
 
@@ -122,6 +132,12 @@ class RouteTracker:
         self._driven_m = 0.0  # odometry path length since the start node (routes without node poses)
         self._match: tuple[ScanMatch, np.ndarray | None] | None = None  # the last good goal match, its odometry
 
+    @property
+    def route_pose(self) -> np.ndarray | None:
+        """(3,) the robot's pose in the route's frame (node poses) by dead reckoning from the start node, held to
+        the route by scan matching where it has scans; None before a start or without node poses."""
+        return None if self._here is None else self._here.copy()
+
     def odometry_node(self) -> int | None:
         """The node odometry alone puts the robot at, searched from the previous one to `window_ahead` after it: the
         nearest to the dead-reckoned pose in spacings of position and heading (with node poses; ties ahead), or the
@@ -155,6 +171,21 @@ class RouteTracker:
         """(len(nodes),) the view's goal score against each node: the node is the goal, as when planning to it."""
         return np.array([float(self.score(view[None], self.nodes[int(i)])[0]) for i in nodes])
 
+    def relocalise(self, scan: np.ndarray) -> ScanMatch | None:
+        """Match the live scan (P, 2) to the taught scan of the node odometry puts the robot at, from the
+        dead-reckoned pose in that node's frame; a match that holds and moves the estimate less than the config's
+        limits becomes the dead-reckoned pose. None where that node has no scan."""
+        on = self.odometry_node()
+        if not len(self.node_scans[on]):
+            return None
+        estimate = relative_pose(self.node_poses[on], self._here)  # the robot in the node's frame
+        match = match_scans(scan, self.node_scans[on], estimate)
+        moved, c = relative_pose(estimate, match.pose), self.config
+        if (match.fitness >= c.scan_fitness and np.hypot(*moved[:2]) <= c.relocalise_m
+                and np.degrees(abs(moved[2])) <= c.relocalise_deg):
+            self._here = compose_pose(self.node_poses[on], match.pose)
+        return match
+
     def match_goal(self, scan: np.ndarray) -> ScanMatch:
         """The live scan (P, 2) matched to the goal node's, from the last good match moved by odometry since."""
         initial = None
@@ -182,6 +213,9 @@ class RouteTracker:
         if self.node is not None and self._on is None and odometry is not None:  # the start node: the robot is there
             self._on, self._driven_m = self.node, self.node * self.spacing_m
             self._here = None if self.node_poses is None else self.node_poses[self.node].copy()
+        by_scan = self.node_scans is not None and len(self.node_scans[self.goal]) > 0
+        if self.node_scans is not None and scan is not None and self._here is not None:
+            self.relocalise(scan)
         window = self.window()
         scores = self.scores(view, window)
         best = int(np.argmin(scores))
@@ -194,7 +228,6 @@ class RouteTracker:
         if self._on is not None:
             self._on = self.odometry_node()
         near_goal = max(node, self._on if self._on is not None else node) >= self.goal - 1
-        by_scan = self.node_scans is not None and len(self.node_scans[self.goal]) > 0
         match = self.match_goal(scan) if by_scan and near_goal and scan is not None else None
         if not by_scan:
             arrived = node == self.goal and score <= c.arrival_score

@@ -9,7 +9,8 @@ import torch
 from nwm_core.data.trajectory import compose_pose, relative_pose
 from nwm_core.errors import RequestError
 from nwm_core.planning.scoring import goal_distance
-from nwm_core.route.teach import simulated_scan_points
+from nwm_core.evaluate.navigation import NavSettings
+from nwm_core.route.teach import simulated_scan_points, teach_route
 from nwm_core.route.tracker import RouteTracker, TrackerConfig
 from nwm_core.sim.tasks import route_task
 
@@ -98,6 +99,37 @@ def test_where_the_goal_node_has_a_scan_the_scan_decides_arrival_not_the_view(no
     assert unscanned.goal_match is None and not unscanned.arrived  # stop short, as it did beside the goal above
     far = RouteTracker(nodes, goal_distance, start=0, node_poses=POSES, node_scans=scans)
     assert far.update(nodes[0], POSES[0], scans[5]).goal_match is None  # nodes from the goal: never matched
+
+
+def test_scans_hold_dead_reckoning_to_the_route_where_the_start_was_off():
+    world, task = route_task(950_003)
+    route = teach_route(world, task, NavSettings().camera, "none")
+    nodes = torch.randn(len(route), 4, 16, 16, generator=torch.Generator().manual_seed(0))
+    start = compose_pose(route.poses[0], [0.3, -0.4, np.radians(20.0)])  # 0.5 m and 20 degrees off node 0
+    frame = np.array([5.0, 5.0, np.pi / 2])  # the robot's odometry frame: anything but the route's
+    later = compose_pose(route.poses[2], [0.2, 0.1, 0.1])  # driven on to beside node 2
+
+    def odometry(pose):
+        return compose_pose(frame, relative_pose(start, pose))
+
+    def error(tracker, pose):
+        moved = relative_pose(tracker.route_pose, pose)
+        return np.hypot(*moved[:2]), np.degrees(abs(moved[2]))
+
+    scanned = RouteTracker(nodes, goal_distance, start=0, node_poses=route.poses, node_scans=route.scans)
+    blind = RouteTracker(nodes, goal_distance, start=0, node_poses=route.poses)
+    for tracker, scan in ((scanned, simulated_scan_points(world, start)), (blind, None)):
+        tracker.update(nodes[0], odometry(start), scan)
+    assert np.allclose(blind.route_pose, route.poses[0])  # without scans: the start node's pose, 0.5 m off
+    assert error(scanned, start)[0] < 0.03 and error(scanned, start)[1] < 1.0
+    blind.update(nodes[2], odometry(later))
+    scanned.update(nodes[2], odometry(later), simulated_scan_points(world, later))
+    assert error(blind, later)[0] > 0.3  # still the start's error (rotated), carried along by dead reckoning
+    assert error(scanned, later)[0] < 0.03 and error(scanned, later)[1] < 1.0
+    elsewhere = compose_pose(later, [0.0, 0.0, np.pi])  # a scan that matches nothing near: dead reckoning stands
+    before = scanned.route_pose
+    scanned.update(nodes[2], odometry(later), simulated_scan_points(world, elsewhere))
+    assert np.allclose(scanned.route_pose, before)
 
 
 def test_tracker_settings_are_checked():
