@@ -53,6 +53,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                           help="sensor_msgs/CameraInfo topic (default: camera_info beside the image topic)")
     from_bag.add_argument("--fov-degrees", type=float,
                           help="the camera's horizontal field of view across its width, for bags without a CameraInfo")
+    from_bag.add_argument("--scan-topic",
+                          help="sensor_msgs/LaserScan topic to keep with each node (the follower then stops at the "
+                               "final node by scan matching); default: none")
     _spacing(from_bag)
     from_bag.add_argument("--force", action="store_true", help="replace an existing folder")
     from_bag.set_defaults(_route_run=run_from_bag)
@@ -72,11 +75,13 @@ def run_from_bag(args: argparse.Namespace) -> int:
 
     _check_out(args.out, args.force)
     route = route_from_bag(args.bag, checkpoint_representation(args.checkpoint), args.image_topic, args.odom_topic,
-                           args.camera_info_topic, args.fov_degrees, args.spacing_m, args.spacing_deg)
+                           args.camera_info_topic, args.fov_degrees, args.spacing_m, args.spacing_deg,
+                           args.scan_topic)
     route.save(args.out)
     print(f"wrote {args.out}: {len(route)} nodes over {route.length_m:.1f} m, {route.camera.width}x"
           f"{route.camera.height} frames at {route.camera.fov_degrees:.2f} deg, representation "
-          f"'{route.representation}'")
+          f"'{route.representation}'" + ("" if route.scans is None else
+                                         f", {sum(len(scan) > 0 for scan in route.scans)} nodes with a scan"))
     return 0
 
 

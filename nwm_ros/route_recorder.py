@@ -35,7 +35,7 @@ from nwm_ros.executor import run_node
 from nwm_ros.node import IMAGE_TOPIC_TYPES, ODOMETRY_QOS, NwmNode
 from nwm_ros.parameter_rules import declare_parameters
 from nwm_ros.parameters import float_range, int_range, read_only
-from nwm_ros.scan_intake import ScanRejected, scan_returns
+from nwm_core.planning.safety import ScanRejected, scan_returns
 
 PARAMETERS = {
     "out": ("", read_only("route folder to write (on ~/save and at shutdown); required")),

@@ -25,12 +25,11 @@ from sensor_msgs.msg import LaserScan
 
 from nwm_core.data.trajectory import compose_pose, relative_pose
 from nwm_core.errors import NwmError
-from nwm_core.planning.safety import scan_points
+from nwm_core.planning.safety import ScanRejected, scan_returns
 from nwm_core.serving.predictor import HistorySnapshot, Plan
 from nwm_core.sim.robot import ROBOT_RADIUS
 from nwm_ros.parameters import float_range
 
-MAX_BEAMS = 4096  # the obstacle check measures every swept pose against every return: bound its cost
 NOT_CHECKED = "candidates were not checked for obstacles"
 
 # robot_radius + safety_margin = 0.4 m, PlanConfig's default clearance
@@ -46,44 +45,6 @@ PARAMETERS = {
                                         "(the plan says so); diagnostics WARN when no valid scan arrived for this "
                                         "long", 0.01, 60.0)),
 }
-
-
-class ScanRejected(NwmError):
-    """A malformed scan; `reason` is the short key it is counted under."""
-
-    def __init__(self, reason: str, message: str):
-        super().__init__(message)
-        self.reason = reason
-
-
-def scan_returns(message: LaserScan) -> np.ndarray:
-    """(P, 2) returns of a checked LaserScan in its own frame; a malformed scan raises ScanRejected."""
-    count = len(message.ranges)
-    if count == 0:
-        raise ScanRejected("empty", "scan has no ranges")
-    if count > MAX_BEAMS:
-        raise ScanRejected("ranges_length", f"scan has {count} ranges, more than {MAX_BEAMS}")
-    fields = {name: float(getattr(message, name))
-              for name in ("angle_min", "angle_max", "angle_increment", "range_min", "range_max")}
-    bad = [f"{name}={value}" for name, value in fields.items() if not np.isfinite(value)]
-    if bad:
-        raise ScanRejected("non_finite_limits", f"scan limits are not finite: {', '.join(bad)}")
-    if not 0 <= fields["range_min"] < fields["range_max"]:
-        raise ScanRejected("range_limits", f"scan range limits must satisfy 0 <= range_min < range_max, got "
-                                           f"{fields['range_min']}, {fields['range_max']}")
-    span, increment = fields["angle_max"] - fields["angle_min"], fields["angle_increment"]
-    if count > 1 and (increment == 0 or span * increment < 0 or abs(span) > 2 * np.pi + abs(increment)):
-        raise ScanRejected("angle_increment", f"angle_increment {increment} does not step from angle_min "
-                                              f"{fields['angle_min']} to angle_max {fields['angle_max']} "
-                                              "(at most one full turn)")
-    if count > 1 and abs(count - 1 - span / increment) > 1.01:  # angle_max: the last beam's, or one step past it
-        raise ScanRejected("ranges_length", f"scan has {count} ranges but angle_min..angle_max at angle_increment "
-                                            f"makes {span / increment + 1:.0f}")
-    if len(message.intensities) not in (0, count):
-        raise ScanRejected("intensities_length", f"scan has {len(message.intensities)} intensities for {count} "
-                                                 "ranges (empty or one per range)")
-    return scan_points(np.asarray(message.ranges, dtype=np.float64), fields["angle_min"], increment,
-                       fields["range_min"], fields["range_max"])
 
 
 @dataclass(frozen=True)

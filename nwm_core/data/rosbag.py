@@ -31,6 +31,7 @@ ODOMETRY_TOPICS = ("/odom", "/jackal_velocity_controller/odom")
 COMPRESSED_IMAGE, RAW_IMAGE, ODOMETRY = ("sensor_msgs/msg/CompressedImage", "sensor_msgs/msg/Image",
                                          "nav_msgs/msg/Odometry")
 CAMERA_INFO = "sensor_msgs/msg/CameraInfo"
+LASER_SCAN = "sensor_msgs/msg/LaserScan"
 STORAGES = ("mcap", "sqlite3", "ros1")
 
 @contextmanager

@@ -9,8 +9,9 @@ live `nwm_route_recorder` node (its subscriptions), so both pair and thin the sa
 - the frames are thinned as they come (`folder.NodeSpacing`, what `select_nodes` does to a whole drive): the
   first, each one `spacing_m` driven or `spacing_deg` turned after the previous node, and the newest (the goal);
 - a frame is decoded only when it becomes a node, or when the route is taken while it is the newest;
-- where range scans are recorded too (`add_scan`: the live recorder's `scan_topic`), each node keeps the scan
-  stamped nearest its frame within `max_gap_s`, or none ((0, 2): that node cannot be matched by scan).
+- where range scans are recorded too (`add_scan`: the live recorder's `scan_topic`, a bag's `--scan-topic`), each
+  node keeps the scan stamped nearest its frame within `max_gap_s`, or none ((0, 2): that node cannot be matched
+  by scan).
 """
 
 from __future__ import annotations
@@ -29,6 +30,7 @@ from nwm_core.data.rosbag import (
     CAMERA_INFO,
     COMPRESSED_IMAGE,
     IMAGE_TOPICS,
+    LASER_SCAN,
     ODOMETRY,
     ODOMETRY_TOPICS,
     RAW_IMAGE,
@@ -39,6 +41,7 @@ from nwm_core.data.rosbag import (
     open_bag,
 )
 from nwm_core.errors import CheckpointError, DataError
+from nwm_core.planning.safety import ScanRejected, scan_returns
 from nwm_core.route.folder import MAX_NODES, SPACING_DEG, SPACING_M, NodeSpacing, Route, RouteCamera, RouteError
 from nwm_core.serving.intake import OdometryBuffer
 from nwm_core.trained_model import DEFAULT_CHECKPOINT, KIND
@@ -162,10 +165,12 @@ def checkpoint_representation(checkpoint: str | Path | None = None) -> str:
 def route_from_bag(path: Path, representation: str, image_topic: str | None = None,
                    odometry_topic: str | None = None, camera_info_topic: str | None = None,
                    fov_degrees: float | None = None, spacing_m: float = SPACING_M,
-                   spacing_deg: float = SPACING_DEG) -> Route:
+                   spacing_deg: float = SPACING_DEG, scan_topic: str | None = None) -> Route:
     """The route a bag's drive teaches: its camera frames (CompressedImage or Image) and odometry through a
     `RouteRecording`, the field of view from its CameraInfo (the `camera_info` beside the image topic, or
-    `camera_info_topic`) or else `fov_degrees`. Topics default as `nwm bag convert` reads them."""
+    `camera_info_topic`) or else `fov_degrees`; with `scan_topic`, each node keeps the `sensor_msgs/LaserScan`
+    stamped nearest its frame (taken as mounted at the robot's base, as nwm_node takes it). Topics default as
+    `nwm bag convert` reads them."""
     path = Path(path)
     if not path.exists():
         raise DataError(f"{path}: bag not found")
@@ -178,7 +183,11 @@ def route_from_bag(path: Path, representation: str, image_topic: str | None = No
         info_name = camera_info_topic or camera_info_topic_of(image_name)
         if camera_info_topic and info_name not in topics:
             raise DataError(f"{path}: no camera info topic {info_name}; the bag has {', '.join(sorted(topics))}")
+        if scan_topic and scan_topic not in topics:
+            raise DataError(f"{path}: no scan topic {scan_topic}; the bag has {', '.join(sorted(topics))}")
         wanted = {image_name: (COMPRESSED_IMAGE, RAW_IMAGE), odometry_name: (ODOMETRY,), info_name: (CAMERA_INFO,)}
+        if scan_topic:
+            wanted[scan_topic] = (LASER_SCAN,)
         for topic, types in wanted.items():
             if topics.get(topic, types[0]) not in types:
                 raise DataError(f"{path}: topic {topic} has type {topics[topic]}, expected {' or '.join(types)}")
@@ -193,7 +202,12 @@ def route_from_bag(path: Path, representation: str, image_topic: str | None = No
                 continue
             stamp_ns = header_stamp_ns(message, recorded_ns)
             where = f"{path}: {topic} message {index}"
-            if topic == odometry_name:
+            if topic == scan_topic:
+                try:
+                    recording.add_scan(stamp_ns, scan_returns(message))
+                except ScanRejected as error:
+                    raise DataError(f"{where}: {error}") from None
+            elif topic == odometry_name:
                 pose = message.pose.pose
                 try:
                     recording.add_odometry(stamp_ns, (pose.position.x, pose.position.y,
@@ -204,7 +218,7 @@ def route_from_bag(path: Path, representation: str, image_topic: str | None = No
             else:
                 recording.add_frame(stamp_ns, lambda m=message, t=msgtype, w=where: (
                     decode_jpeg(m.data, w) if t == COMPRESSED_IMAGE else raw_image_to_rgb(m, w)))
-    for topic in (image_name, odometry_name):
+    for topic in (image_name, odometry_name, *([scan_topic] if scan_topic else [])):
         if not counts[topic]:
             raise DataError(f"{path}: topic {topic} has no messages")
     camera = camera_fov(infos, info_name, path)

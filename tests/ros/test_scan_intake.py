@@ -14,7 +14,8 @@ from nwm_core.errors import NwmError
 from nwm_core.serving.predictor import HistorySnapshot
 from nwm_core.sim.scan import ScanConfig
 from nwm_ros.conversions import ns_to_stamp
-from nwm_ros.scan_intake import MAX_BEAMS, NOT_CHECKED, ScanIntake, scan_returns
+from nwm_core.planning.safety import MAX_BEAMS, scan_returns
+from nwm_ros.scan_intake import NOT_CHECKED, ScanIntake
 from nwm_ros.sim import laser_scan
 
 T0 = 100 * 10**9

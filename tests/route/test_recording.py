@@ -12,7 +12,14 @@ from rosbags.rosbag2 import StoragePlugin, Writer
 from rosbags.typesys import Stores, get_typestore
 
 from nwm_core.data.image_codecs import decode_jpeg, encode_jpeg
-from nwm_core.data.rosbag import COMPRESSED_IMAGE, ODOMETRY, odometry_message, stamped_header, write_bag_trajectory
+from nwm_core.data.rosbag import (
+    COMPRESSED_IMAGE,
+    LASER_SCAN,
+    ODOMETRY,
+    odometry_message,
+    stamped_header,
+    write_bag_trajectory,
+)
 from nwm_core.data.trajectory import Trajectory
 from nwm_core.errors import CheckpointError, DataError
 from nwm_core.route.folder import RouteError, load_route, select_nodes
@@ -59,16 +66,29 @@ def test_spacing_and_the_field_of_view_are_options(drive, tmp_path):
         route_from_bag(blind, "pixel", fov_degrees=200.0)
 
 
-def write_bag(path, odometry_poses, with_image: bool = True):
-    """A bag of one odometry message per pose (and one camera frame after each), 4 Hz from EPOCH_S."""
+def laser_scan(stamp_ns: int, ranges, angle_increment: float = np.pi / 2):
+    """A LaserScan of `ranges` from angle 0 on (a bag's message type)."""
+    return JAZZY.types[LASER_SCAN](
+        header=stamped_header(JAZZY, stamp_ns, "base_link"), angle_min=0.0,
+        angle_max=(len(ranges) - 1) * angle_increment, angle_increment=angle_increment, time_increment=0.0,
+        scan_time=0.0, range_min=0.1, range_max=10.0, ranges=np.asarray(ranges, np.float32),
+        intensities=np.zeros(0, np.float32))
+
+
+def write_bag(path, odometry_poses, with_image: bool = True, scans=None):
+    """A bag of one odometry message per pose (and one camera frame after each), 4 Hz from EPOCH_S; `scans`: one
+    LaserScan message per pose, before its frame."""
     with Writer(path, version=9, storage_plugin=StoragePlugin.MCAP) as writer:
         odometry = writer.add_connection("/odom", ODOMETRY, typestore=JAZZY)
         image = writer.add_connection("/image/compressed", COMPRESSED_IMAGE, typestore=JAZZY) if with_image else None
+        scan = writer.add_connection("/scan", LASER_SCAN, typestore=JAZZY) if scans is not None else None
         jpeg = np.frombuffer(encode_jpeg(np.zeros((24, 32, 3), np.uint8)), np.uint8)
         for step, pose in enumerate(odometry_poses):
             stamp_ns = int(EPOCH_S * 1e9) + step * 250_000_000
             writer.write(odometry, stamp_ns, JAZZY.serialize_cdr(odometry_message(JAZZY, np.asarray(pose), stamp_ns),
                                                                  ODOMETRY))
+            if scan is not None:
+                writer.write(scan, stamp_ns, JAZZY.serialize_cdr(scans[step](stamp_ns), LASER_SCAN))
             if image is not None:
                 message = JAZZY.types[COMPRESSED_IMAGE](header=stamped_header(JAZZY, stamp_ns, "camera"),
                                                         format="jpeg", data=jpeg)
@@ -96,6 +116,25 @@ def test_bags_a_route_cannot_come_from_are_refused_with_the_reason(drive, tmp_pa
         route_from_bag(bag, "pixel")
     with pytest.raises(DataError, match=r"nowhere: bag not found"):
         route_from_bag(tmp_path / "nowhere", "pixel")
+
+
+def test_a_bag_with_a_scan_topic_gives_each_node_its_scan(tmp_path):
+    poses = [(0.25 * i, 0.0, 0.0) for i in range(9)]  # 2 m straight: nodes at 0, 1 and 2 m
+    scans = [lambda stamp_ns, i=i: laser_scan(stamp_ns, [1.0 + i, 2.0]) for i in range(9)]  # ahead, then left
+    route = route_from_bag(write_bag(tmp_path / "scanned", poses, scans=scans), "pixel", fov_degrees=90.0,
+                           scan_topic="/scan")
+    assert len(route) == 3 and [len(points) for points in route.scans] == [2, 2, 2]
+    np.testing.assert_allclose([points[0, 0] for points in route.scans], [1.0, 5.0, 9.0], atol=1e-6)  # each its own
+    np.testing.assert_allclose(route.scans[0][1], [0.0, 2.0], atol=1e-6)  # the second beam, 90 degrees left
+    assert route_from_bag(tmp_path / "scanned", "pixel", fov_degrees=90.0).scans is None  # no topic: no scans
+    with pytest.raises(DataError, match=r"no scan topic /lidar; the bag has /image/compressed, /odom, /scan"):
+        route_from_bag(tmp_path / "scanned", "pixel", fov_degrees=90.0, scan_topic="/lidar")
+    with pytest.raises(DataError, match=r"topic /odom has type nav_msgs/msg/Odometry, expected sensor_msgs/msg/Lase"):
+        route_from_bag(tmp_path / "scanned", "pixel", fov_degrees=90.0, scan_topic="/odom")
+    broken = scans[:4] + [lambda stamp_ns: laser_scan(stamp_ns, [1.0, 2.0], angle_increment=0.0)] + scans[5:]
+    with pytest.raises(DataError, match=r"broken: /scan message 4: angle_increment 0.0 does not step"):
+        route_from_bag(write_bag(tmp_path / "broken", poses, scans=broken), "pixel", fov_degrees=90.0,
+                       scan_topic="/scan")
 
 
 def test_frames_pair_with_the_nearest_odometry_and_wait_for_one():
