@@ -17,7 +17,9 @@ node it is standing on and a 1 m spacing keeps every subgoal within the world mo
   scan of the node odometry puts it at (`route.scan_match`, from the dead-reckoned pose in that node's frame), and a
   match that holds (`scan_fitness`) and moves the estimate less than `relocalise_m` / `relocalise_deg` replaces it:
   lidar teach and repeat's localisation against the taught map. A scan match is metric, with no lean ahead: it is
-  the view's node, not the scan's pose, that must never re-anchor dead reckoning.
+  the view's node, not the scan's pose, that must never re-anchor dead reckoning. While a match holds, the node
+  odometry gives may also go back (a robot that turned and drove back is planned on from where it is) and the
+  goal node's match starts from the dead-reckoned pose.
 - Start: a given node, or "localise" (`start=None`): the first view is compared with every node.
 - Lost: every node of the window scores worse than `lost_score` for `lost_views` views in a row; the follower
   stops with that reason rather than wander (one bad view, a person walking past, is not lost).
@@ -131,6 +133,7 @@ class RouteTracker:
         self._odometry: np.ndarray | None = None  # the newest odometry pose
         self._driven_m = 0.0  # odometry path length since the start node (routes without node poses)
         self._match: tuple[ScanMatch, np.ndarray | None] | None = None  # the last good goal match, its odometry
+        self._held = False  # the newest scan match held dead reckoning to the route (`relocalise`)
 
     @property
     def route_pose(self) -> np.ndarray | None:
@@ -142,10 +145,13 @@ class RouteTracker:
         """The node odometry alone puts the robot at, searched from the previous one to `window_ahead` after it: the
         nearest to the dead-reckoned pose in spacings of position and heading (with node poses; ties ahead), or the
         one the distance driven has reached (without). Dead reckoning runs from the start node on and is never
-        snapped to a view's node: the score's lean to the node ahead would compound at every node."""
+        snapped to a view's node: the score's lean to the node ahead would compound at every node. While a scan
+        match holds it to the route, the search also goes `window_ahead` back: a robot that turned and drove back
+        along the route is planned on from where it is, not from the node it had reached."""
         if self._on is None or self._odometry is None:
             return self._on
-        ahead = np.arange(self._on, min(self.goal, self._on + self.config.window_ahead) + 1)
+        first = max(0, self._on - self.config.window_ahead) if self._held else self._on
+        ahead = np.arange(first, min(self.goal, self._on + self.config.window_ahead) + 1)
         if self.node_poses is None:
             distance = np.abs(ahead * self.spacing_m - self._driven_m) / self.spacing_m
         else:
@@ -177,19 +183,24 @@ class RouteTracker:
         limits becomes the dead-reckoned pose. None where that node has no scan."""
         on = self.odometry_node()
         if not len(self.node_scans[on]):
+            self._held = False
             return None
         estimate = relative_pose(self.node_poses[on], self._here)  # the robot in the node's frame
         match = match_scans(scan, self.node_scans[on], estimate)
         moved, c = relative_pose(estimate, match.pose), self.config
-        if (match.fitness >= c.scan_fitness and np.hypot(*moved[:2]) <= c.relocalise_m
-                and np.degrees(abs(moved[2])) <= c.relocalise_deg):
+        self._held = bool(match.fitness >= c.scan_fitness and np.hypot(*moved[:2]) <= c.relocalise_m
+                          and np.degrees(abs(moved[2])) <= c.relocalise_deg)
+        if self._held:
             self._here = compose_pose(self.node_poses[on], match.pose)
         return match
 
     def match_goal(self, scan: np.ndarray) -> ScanMatch:
-        """The live scan (P, 2) matched to the goal node's, from the last good match moved by odometry since."""
+        """The live scan (P, 2) matched to the goal node's, from the dead-reckoned pose while a scan match holds it
+        to the route, else from the last good match moved by odometry since."""
         initial = None
-        if self._match is not None:
+        if self._held:
+            initial = relative_pose(self.node_poses[self.goal], self._here)
+        elif self._match is not None:
             match, odometry = self._match
             initial = match.pose if odometry is None or self._odometry is None else \
                 compose_pose(match.pose, relative_pose(odometry, self._odometry))

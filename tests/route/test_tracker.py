@@ -130,6 +130,11 @@ def test_scans_hold_dead_reckoning_to_the_route_where_the_start_was_off():
     before = scanned.route_pose
     scanned.update(nodes[2], odometry(later), simulated_scan_points(world, elsewhere))
     assert np.allclose(scanned.route_pose, before)
+    back = compose_pose(route.poses[0], [0.1, 0.0, np.pi])  # turned round and drove back to node 0
+    for tracker, scan in ((scanned, simulated_scan_points(world, later)), (blind, None)):
+        tracker.update(nodes[2], odometry(later), scan)  # the match holds again
+        tracker.update(nodes[0], odometry(back), None if scan is None else simulated_scan_points(world, back))
+    assert scanned.odometry_node() == 0 and blind.odometry_node() >= 2  # without scans, progress never goes back
 
 
 def test_tracker_settings_are_checked():
