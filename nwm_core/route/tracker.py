@@ -178,10 +178,13 @@ class RouteTracker:
         return np.array([float(self.score(view[None], self.nodes[int(i)])[0]) for i in nodes])
 
     def relocalise(self, scan: np.ndarray) -> ScanMatch | None:
-        """Match the live scan (P, 2) to the taught scan of the node odometry puts the robot at, from the
-        dead-reckoned pose in that node's frame; a match that holds and moves the estimate less than the config's
-        limits becomes the dead-reckoned pose. None where that node has no scan."""
-        on = self.odometry_node()
+        """Match the live scan (P, 2) to the taught scan of the node nearest the dead-reckoned pose (within
+        `window_ahead` nodes of the odometry's node either way), from that pose in the node's frame; a match that
+        holds and moves the estimate less than the config's limits becomes the dead-reckoned pose. None where that
+        node has no scan."""
+        reach = self.config.window_ahead
+        near = np.arange(max(0, self._on - reach), min(len(self.nodes) - 1, self._on + reach) + 1)
+        on = int(near[np.argmin(np.linalg.norm(self.node_poses[near, :2] - self._here[:2], axis=1))])
         if not len(self.node_scans[on]):
             self._held = False
             return None
