@@ -27,6 +27,7 @@ from dataclasses import replace
 import numpy as np
 import torch
 from rclpy.action import ActionServer, GoalResponse
+from rcl_interfaces.msg import ParameterDescriptor
 
 from nwm_core.errors import NwmError
 from nwm_core.planning.cem import PlanConfig, goal_scorer
@@ -69,6 +70,10 @@ PARAMETERS = {
                                                                   "the goal node's pose (m)", 0.01, 10.0)),
     "route_scan_arrival_deg": (_TRACKER.scan_arrival_deg, float_range(
         "and within this of the goal node's heading (degrees, scan matching)", 0.1, 180.0)),
+    "route_scan_relocalise": (_TRACKER.relocalise, ParameterDescriptor(
+        description="a route with scans (and scan_topic set): match each scan to the nearest node's to hold dead "
+                    "reckoning to the route, for odometry that drifts; off: dead reckoning from the start node (on "
+                    "held-out sim routes the model's repeats succeeded less often with it, docs/results.md)")),
     "route_scan_fitness": (_TRACKER.scan_fitness, float_range("a scan match holds (arrival, docking) when this share "
                                                               "of the live returns pairs with the goal node's scan",
                                                               0.05, 1.0)),
@@ -219,7 +224,8 @@ class RouteAction:
                          arrival_score=self.param("route_arrival_score") or defaults.arrival_score,
                          scan_arrival_m=self.param("route_scan_arrival_m"),
                          scan_arrival_deg=self.param("route_scan_arrival_deg"),
-                         scan_fitness=self.param("route_scan_fitness"))
+                         scan_fitness=self.param("route_scan_fitness"),
+                         relocalise=self.param("route_scan_relocalise"))
         return goal_scorer(PlanConfig(goal_score=goal_score), distance), config
 
     def _goal_route(self, goal, predictor: Predictor) -> tuple[Route, bool]:

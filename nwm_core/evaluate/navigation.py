@@ -452,6 +452,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--goal-distance", help="goal-distance checkpoint (default: the embedded one)")
     parser.add_argument("--scan", action="store_true",
                         help="CEM drops candidates whose swept footprint reaches a simulated 360-degree scan return")
+    parser.add_argument("--relocalise", action="store_true",
+                        help="--task route with --scan: scan matching holds the tracker's dead reckoning to the route "
+                             "(TrackerConfig.relocalise; off by default)")
     parser.add_argument("--clearance", type=float, default=defaults.clearance_m,
                         help="with --scan: robot radius + safety margin (m)")
     parser.add_argument("--time-limit", type=float, default=defaults.time_limit_s, help="seconds of simulated time")
@@ -559,7 +562,8 @@ def run(args: argparse.Namespace) -> int:
     if goal_range != GOAL_RANGE_M:  # another task set: its own folder (the default's folders predate the option)
         identity["goal_range_m"] = list(goal_range)
     if routes:
-        identity["task"], identity["tracker"] = "route", asdict(default_tracker(settings.goal_score, distance))
+        tracker = replace(default_tracker(settings.goal_score, distance), relocalise=args.relocalise)
+        identity["task"], identity["tracker"] = "route", asdict(tracker)
         if set(methods) - set(ROUTE_METHODS):
             raise DataError(f"--task route runs {', '.join(ROUTE_METHODS)}; drop "
                             f"{', '.join(sorted(set(methods) - set(ROUTE_METHODS)))}")
@@ -590,7 +594,7 @@ def run(args: argparse.Namespace) -> int:
         for seed, method in tqdm(todo, desc="nav-eval", unit="episode"):
             world, task, route = task_of(seed)
             if routes:
-                policy = make_route_policy(method, task, route, settings, trained, distance)
+                policy = make_route_policy(method, task, route, settings, trained, distance, args.relocalise)
                 record = run_route_episode(world, task, route, policy, settings, method)
             else:
                 record = run_episode(world, task, make_policy(method, world, task, settings, trained, distance),

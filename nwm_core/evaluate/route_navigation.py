@@ -7,7 +7,8 @@ camera frame is localised among the route's nodes (`route.tracker.RouteTracker`)
 toward the subgoal node's frame, through the same Predictor, follower and scan filter as goal navigation.
 With `--scan` the route's nodes carry the scans taught with them and the robot stops at the final node by scan
 matching (`RouteTracker`'s arrival), docking by metres once its scan matches the final node's; without, by the
-view. Success = ending within 0.5 m and 30 degrees of the final node's pose; nodes missed = taught nodes the
+view; `--relocalise` also holds the tracker's dead reckoning to the route by scan matching. Success = ending
+within 0.5 m and 30 degrees of the final node's pose; nodes missed = taught nodes the
 repeat never came within 0.5 m of; the time limit is 10 s plus 3 s per metre of the shortest path.
 """
 
@@ -80,11 +81,13 @@ def route_settings(settings: NavSettings, task: RouteTask) -> NavSettings:
     return replace(settings, time_limit_s=10.0 + 3.0 * task.shortest_m)
 
 
-def make_route_policy(method: str, task: RouteTask, route: Route, settings: NavSettings, trained, distance=None):
+def make_route_policy(method: str, task: RouteTask, route: Route, settings: NavSettings, trained, distance=None,
+                      relocalise: bool = False):
     if method == "oracle":
         return Oracle(task, Limits())
+    tracker = replace(default_tracker(settings.goal_score, distance, route.spacing_m), relocalise=relocalise)
     return RoutePolicy(Predictor(trained, goal_distance=distance), route, settings, truth=method == "cem_truth",
-                       distance=distance)
+                       tracker=tracker, distance=distance)
 
 
 def run_route_episode(world, task: RouteTask, route: Route, policy, settings: NavSettings, method: str) -> dict:

@@ -11,12 +11,15 @@ node it is standing on and a 1 m spacing keeps every subgoal within the world mo
   the node ahead of a view (it sees the same things, larger): without odometry one view 3 m short of the goal
   localised at the goal and the robot aimed 7 m away; re-anchoring dead reckoning at each view's node compounded
   that lean node by node. Routes without node poses count the distance driven instead.
-- Scans hold dead reckoning to the route. Dead reckoning alone carries the start's error along the route: a start
-  20 degrees off the taught heading, read as the start node's pose, puts the dead-reckoned pose 3.4 m from the
-  robot after 10 m. Where the route was taught with scans and the robot has one, each live scan is matched to the
-  scan of the node odometry puts it at (`route.scan_match`, from the dead-reckoned pose in that node's frame), and a
-  match that holds (`scan_fitness`) and moves the estimate less than `relocalise_m` / `relocalise_deg` replaces it:
-  lidar teach and repeat's localisation against the taught map. A scan match is metric, with no lean ahead: it is
+- Scans may hold dead reckoning to the route (`relocalise`, off by default). Dead reckoning alone carries the
+  start's error along the route: a start 20 degrees off the taught heading, read as the start node's pose, puts
+  the dead-reckoned pose 3.4 m from the robot after 10 m (on logged tuning repeats its error is a median 0.77 m,
+  with scans 0.005 m). Yet on held-out routes the model's repeats succeeded less often with it (docs/results.md),
+  so it is a choice for robots whose odometry drifts, not the default. Where the route was taught with scans,
+  `relocalise` is on and the robot has a scan, each live scan is matched to the scan of the node nearest the
+  dead-reckoned pose (`route.scan_match`, from that pose in the node's frame), and a match that holds
+  (`scan_fitness`) and moves the estimate less than `relocalise_m` / `relocalise_deg` replaces it: lidar teach
+  and repeat's localisation against the taught map. A scan match is metric, with no lean ahead: it is
   the view's node, not the scan's pose, that must never re-anchor dead reckoning. While a match holds, the node
   odometry gives may also go back (a robot that turned and drove back is planned on from where it is) and the
   goal node's match starts from the dead-reckoned pose.
@@ -64,6 +67,7 @@ class TrackerConfig:
     scan_arrival_m: float = 0.25  # with scans: arrived within this of the goal node's pose by scan matching ...
     scan_arrival_deg: float = 15.0  # ... and this of its heading
     scan_fitness: float = 0.7  # a scan match counts when this share of the live points pairs with the node's scan
+    relocalise: bool = False  # scans hold dead reckoning to the route (off: worse with the model, docs/results.md)
     relocalise_m: float = 1.0  # a scan match re-anchors dead reckoning when it moves it less than this ...
     relocalise_deg: float = 30.0  # ... and this (larger: more likely the match converged onto other walls)
 
@@ -228,7 +232,7 @@ class RouteTracker:
             self._on, self._driven_m = self.node, self.node * self.spacing_m
             self._here = None if self.node_poses is None else self.node_poses[self.node].copy()
         by_scan = self.node_scans is not None and len(self.node_scans[self.goal]) > 0
-        if self.node_scans is not None and scan is not None and self._here is not None:
+        if self.config.relocalise and self.node_scans is not None and scan is not None and self._here is not None:
             self.relocalise(scan)
         window = self.window()
         scores = self.scores(view, window)

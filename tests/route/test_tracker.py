@@ -101,7 +101,7 @@ def test_where_the_goal_node_has_a_scan_the_scan_decides_arrival_not_the_view(no
     assert far.update(nodes[0], POSES[0], scans[5]).goal_match is None  # nodes from the goal: never matched
 
 
-def test_scans_hold_dead_reckoning_to_the_route_where_the_start_was_off():
+def test_relocalising_scans_hold_dead_reckoning_to_the_route_where_the_start_was_off():
     world, task = route_task(950_003)
     route = teach_route(world, task, NavSettings().camera, "none")
     nodes = torch.randn(len(route), 4, 16, 16, generator=torch.Generator().manual_seed(0))
@@ -116,14 +116,16 @@ def test_scans_hold_dead_reckoning_to_the_route_where_the_start_was_off():
         moved = relative_pose(tracker.route_pose, pose)
         return np.hypot(*moved[:2]), np.degrees(abs(moved[2]))
 
-    scanned = RouteTracker(nodes, goal_distance, start=0, node_poses=route.poses, node_scans=route.scans)
-    blind = RouteTracker(nodes, goal_distance, start=0, node_poses=route.poses)
-    for tracker, scan in ((scanned, simulated_scan_points(world, start)), (blind, None)):
-        tracker.update(nodes[0], odometry(start), scan)
-    assert np.allclose(blind.route_pose, route.poses[0])  # without scans: the start node's pose, 0.5 m off
+    scanned = RouteTracker(nodes, goal_distance, TrackerConfig(relocalise=True), start=0, node_poses=route.poses,
+                           node_scans=route.scans)
+    blind = RouteTracker(nodes, goal_distance, start=0, node_poses=route.poses, node_scans=route.scans)  # default:
+    # scans dock at the goal but do not relocalise
+    for tracker in (scanned, blind):
+        tracker.update(nodes[0], odometry(start), simulated_scan_points(world, start))
+    assert np.allclose(blind.route_pose, route.poses[0])  # not relocalised: the start node's pose, 0.5 m off
     assert error(scanned, start)[0] < 0.03 and error(scanned, start)[1] < 1.0
-    blind.update(nodes[2], odometry(later))
-    scanned.update(nodes[2], odometry(later), simulated_scan_points(world, later))
+    for tracker in (scanned, blind):
+        tracker.update(nodes[2], odometry(later), simulated_scan_points(world, later))
     assert error(blind, later)[0] > 0.3  # still the start's error (rotated), carried along by dead reckoning
     assert error(scanned, later)[0] < 0.03 and error(scanned, later)[1] < 1.0
     elsewhere = compose_pose(later, [0.0, 0.0, np.pi])  # a scan that matches nothing near: dead reckoning stands
@@ -131,10 +133,10 @@ def test_scans_hold_dead_reckoning_to_the_route_where_the_start_was_off():
     scanned.update(nodes[2], odometry(later), simulated_scan_points(world, elsewhere))
     assert np.allclose(scanned.route_pose, before)
     back = compose_pose(route.poses[0], [0.1, 0.0, np.pi])  # turned round and drove back to node 0
-    for tracker, scan in ((scanned, simulated_scan_points(world, later)), (blind, None)):
-        tracker.update(nodes[2], odometry(later), scan)  # the match holds again
-        tracker.update(nodes[0], odometry(back), None if scan is None else simulated_scan_points(world, back))
-    assert scanned.odometry_node() == 0 and blind.odometry_node() >= 2  # without scans, progress never goes back
+    for tracker in (scanned, blind):
+        tracker.update(nodes[2], odometry(later), simulated_scan_points(world, later))  # the match holds again
+        tracker.update(nodes[0], odometry(back), simulated_scan_points(world, back))
+    assert scanned.odometry_node() == 0 and blind.odometry_node() >= 2  # not relocalised: progress never goes back
 
 
 def test_tracker_settings_are_checked():

@@ -2,7 +2,7 @@
 
 Replays the 4 Hz poses of logged route repeats (an `episodes.jsonl` of `nwm nav-eval --task route`) through two
 `RouteTracker`s started at node 0: one with the route's taught scans and the simulated scan at each pose (each
-scan matched to the nearest node's, `RouteTracker.relocalise`), one without. The view does not move the route
+scan matched to the nearest node's, `TrackerConfig.relocalise`), one without. The view does not move the route
 pose, so the views are blank. Printed: the position and heading error of `route_pose` against the true pose
 over all frames. The repeats used for docs/results.md were the 20 tuning routes with true views:
 
@@ -20,7 +20,7 @@ from nwm_core.data.trajectory import relative_pose
 from nwm_core.evaluate.navigation import NavSettings
 from nwm_core.planning.scoring import goal_distance
 from nwm_core.route.teach import simulated_scan_points, teach_route
-from nwm_core.route.tracker import RouteTracker
+from nwm_core.route.tracker import RouteTracker, TrackerConfig
 from nwm_core.sim.tasks import route_task
 
 records = [json.loads(line) for line in open(sys.argv[1])]
@@ -31,7 +31,8 @@ for record in records:
     poses = np.array(record["poses"])[1:len(record["localised"]) + 1]  # the frames the tracker saw
     views = torch.zeros(len(route), 4, 16, 16)
     for name, scans in (("held by scans", route.scans), ("dead reckoning alone", None)):
-        tracker = RouteTracker(views, goal_distance, start=0, node_poses=route.poses, node_scans=scans)
+        tracker = RouteTracker(views, goal_distance, TrackerConfig(relocalise=scans is not None), start=0,
+                               node_poses=route.poses, node_scans=scans)
         for pose in poses:
             tracker.update(views[0], pose, None if scans is None else simulated_scan_points(world, pose))
             error = relative_pose(tracker.route_pose, pose)
