@@ -73,7 +73,7 @@ PARAMETERS = {
     "route_scan_relocalise": (_TRACKER.relocalise, ParameterDescriptor(
         description="a route with scans (and scan_topic set): match each scan to the nearest node's to hold dead "
                     "reckoning to the route, for odometry that drifts; off: dead reckoning from the start node (on "
-                    "held-out sim routes the model's repeats succeeded less often with it, docs/results.md)")),
+                    "held-out sim routes, whose odometry is exact, it did not change success: docs/results.md)")),
     "route_scan_fitness": (_TRACKER.scan_fitness, float_range("a scan match holds (arrival, docking) when this share "
                                                               "of the live returns pairs with the goal node's scan",
                                                               0.05, 1.0)),

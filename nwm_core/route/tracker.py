@@ -14,8 +14,9 @@ node it is standing on and a 1 m spacing keeps every subgoal within the world mo
 - Scans may hold dead reckoning to the route (`relocalise`, off by default). Dead reckoning alone carries the
   start's error along the route: a start 20 degrees off the taught heading, read as the start node's pose, puts
   the dead-reckoned pose 3.4 m from the robot after 10 m (on logged tuning repeats its error is a median 0.77 m,
-  with scans 0.005 m). Yet on held-out routes the model's repeats succeeded less often with it (docs/results.md),
-  so it is a choice for robots whose odometry drifts, not the default. Where the route was taught with scans,
+  with scans 0.005 m). Yet on held-out sim routes, whose odometry is exact, it did not change success (paired
+  0.00 [-0.12, 0.12] with the model, docs/results.md), so it is a choice for robots whose odometry drifts, not the
+  default. Where the route was taught with scans,
   `relocalise` is on and the robot has a scan, each live scan is matched to the scan of the node nearest the
   dead-reckoned pose (`route.scan_match`, from that pose in the node's frame), and a match that holds
   (`scan_fitness`) and moves the estimate less than `relocalise_m` / `relocalise_deg` replaces it: lidar teach
