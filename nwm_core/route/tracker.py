@@ -16,14 +16,13 @@ node it is standing on and a 1 m spacing keeps every subgoal within the world mo
   the dead-reckoned pose 3.4 m from the robot after 10 m (on logged tuning repeats its error is a median 0.77 m,
   with scans 0.005 m). Yet on held-out sim routes, whose odometry is exact, it did not change success (paired
   0.00 [-0.12, 0.12] with the model, docs/results.md), so it is a choice for robots whose odometry drifts, not the
-  default. Where the route was taught with scans,
-  `relocalise` is on and the robot has a scan, each live scan is matched to the scan of the node nearest the
-  dead-reckoned pose (`route.scan_match`, from that pose in the node's frame), and a match that holds
-  (`scan_fitness`) and moves the estimate less than `relocalise_m` / `relocalise_deg` replaces it: lidar teach
-  and repeat's localisation against the taught map. A scan match is metric, with no lean ahead: it is
-  the view's node, not the scan's pose, that must never re-anchor dead reckoning. While a match holds, the node
-  odometry gives may also go back (a robot that turned and drove back is planned on from where it is) and the
-  goal node's match starts from the dead-reckoned pose.
+  default. Where the route was taught with scans, `relocalise` is on and the robot has a scan, each live scan is
+  matched to the scan of the node nearest the dead-reckoned pose (`route.scan_match`, from that pose in the node's
+  frame), and a match that holds (`scan_fitness`) and moves the estimate less than `relocalise_m` /
+  `relocalise_deg` replaces it: lidar teach and repeat's localisation against the taught map. A scan match is
+  metric, with no lean ahead: it is the view's node, not the scan's pose, that must never re-anchor dead reckoning.
+  While a match holds, the node odometry gives may also go back (a robot that turned and drove back is planned on
+  from where it is) and the goal node's match starts from the dead-reckoned pose.
 - Start: a given node, or "localise" (`start=None`): the first view is compared with every node.
 - Lost: every node of the window scores worse than `lost_score` for `lost_views` views in a row; the follower
   stops with that reason rather than wander (one bad view, a person walking past, is not lost).
@@ -68,7 +67,7 @@ class TrackerConfig:
     scan_arrival_m: float = 0.25  # with scans: arrived within this of the goal node's pose by scan matching ...
     scan_arrival_deg: float = 15.0  # ... and this of its heading
     scan_fitness: float = 0.7  # a scan match counts when this share of the live points pairs with the node's scan
-    relocalise: bool = False  # scans hold dead reckoning to the route (off: worse with the model, docs/results.md)
+    relocalise: bool = False  # scans hold dead reckoning to the route (off: sim success unchanged, results.md)
     relocalise_m: float = 1.0  # a scan match re-anchors dead reckoning when it moves it less than this ...
     relocalise_deg: float = 30.0  # ... and this (larger: more likely the match converged onto other walls)
 
@@ -77,7 +76,8 @@ class TrackerConfig:
             raise RequestError(f"route tracking needs windows >= 0 and a lookahead >= 1, got {self}")
         if not (self.scan_arrival_m > 0 and self.scan_arrival_deg > 0 and 0 < self.scan_fitness <= 1
                 and self.relocalise_m >= 0 and self.relocalise_deg >= 0):
-            raise RequestError(f"scan arrival needs positive limits and a fitness in (0, 1], got {self}")
+            raise RequestError(f"scan arrival needs positive limits and a fitness in (0, 1], relocalisation limits "
+                               f">= 0, got {self}")
 
 
 def default_tracker(goal_score: str, distance=None, spacing_m: float = SPACING_M) -> TrackerConfig:
@@ -182,17 +182,17 @@ class RouteTracker:
         """(len(nodes),) the view's goal score against each node: the node is the goal, as when planning to it."""
         return np.array([float(self.score(view[None], self.nodes[int(i)])[0]) for i in nodes])
 
-    def relocalise(self, scan: np.ndarray) -> ScanMatch | None:
+    def relocalise(self, scan: np.ndarray) -> None:
         """Match the live scan (P, 2) to the taught scan of the node nearest the dead-reckoned pose (within
         `window_ahead` nodes of the odometry's node either way), from that pose in the node's frame; a match that
-        holds and moves the estimate less than the config's limits becomes the dead-reckoned pose. None where that
-        node has no scan."""
+        holds and moves the estimate less than the config's limits becomes the dead-reckoned pose. A node without a
+        scan holds nothing."""
         reach = self.config.window_ahead
         near = np.arange(max(0, self._on - reach), min(len(self.nodes) - 1, self._on + reach) + 1)
         on = int(near[np.argmin(np.linalg.norm(self.node_poses[near, :2] - self._here[:2], axis=1))])
         if not len(self.node_scans[on]):
             self._held = False
-            return None
+            return
         estimate = relative_pose(self.node_poses[on], self._here)  # the robot in the node's frame
         match = match_scans(scan, self.node_scans[on], estimate)
         moved, c = relative_pose(estimate, match.pose), self.config
@@ -200,7 +200,6 @@ class RouteTracker:
                           and np.degrees(abs(moved[2])) <= c.relocalise_deg)
         if self._held:
             self._here = compose_pose(self.node_poses[on], match.pose)
-        return match
 
     def match_goal(self, scan: np.ndarray) -> ScanMatch:
         """The live scan (P, 2) matched to the goal node's, from the dead-reckoned pose while a scan match holds it
@@ -232,7 +231,6 @@ class RouteTracker:
         if self.node is not None and self._on is None and odometry is not None:  # the start node: the robot is there
             self._on, self._driven_m = self.node, self.node * self.spacing_m
             self._here = None if self.node_poses is None else self.node_poses[self.node].copy()
-        by_scan = self.node_scans is not None and len(self.node_scans[self.goal]) > 0
         if self.config.relocalise and self.node_scans is not None and scan is not None and self._here is not None:
             self.relocalise(scan)
         window = self.window()
@@ -247,6 +245,7 @@ class RouteTracker:
         if self._on is not None:
             self._on = self.odometry_node()
         near_goal = max(node, self._on if self._on is not None else node) >= self.goal - 1
+        by_scan = self.node_scans is not None and len(self.node_scans[self.goal]) > 0
         match = self.match_goal(scan) if by_scan and near_goal and scan is not None else None
         if not by_scan:
             arrived = node == self.goal and score <= c.arrival_score
