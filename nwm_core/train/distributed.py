@@ -27,6 +27,13 @@ class World:
         dist.all_reduce(tensor, op=dist.ReduceOp.MAX)
         return float(tensor.item())
 
+    def barrier(self) -> None:
+        """Wait for every rank: rank 0 saves the checkpoint after the last step while the others are done, and a
+        rank that tore gloo down meanwhile aborted at exit now and then ("terminate called without an active
+        exception", seen in CI)."""
+        if self.size > 1:
+            dist.barrier()
+
     def mean(self, value: float) -> float:
         if self.size == 1:
             return value

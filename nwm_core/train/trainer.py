@@ -179,7 +179,9 @@ def train(cfg: TrainConfig) -> TrainedModel | None:
     torch.manual_seed(cfg.seed)
     world = init_world(cfg.device)
     try:
-        return _train(cfg, world, started)
+        trained = _train(cfg, world, started)
+        world.barrier()  # on success only: a rank that raised must not leave the others waiting here
+        return trained
     finally:
         close_world(world)
 
