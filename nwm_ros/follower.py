@@ -101,6 +101,7 @@ class FollowerNode(Node):
         self.route_mode = bool(self.param("route_folder"))
         self.route_sent = False
         self.route_result: FollowRoute.Result | None = None  # once the route goal has ended
+        self.route_ended = threading.Event()  # set with route_result, for those who wait on it
         self.route_feedback: FollowRoute.Feedback | None = None  # the newest
         if not self.route_mode:  # nwm_node decides a route's arrival
             trained = load_trained_model(self.param("checkpoint") or None)
@@ -205,8 +206,8 @@ class FollowerNode(Node):
     def on_route_accepted(self, future) -> None:
         handle = future.result()
         if not handle.accepted:
-            self.route_result = FollowRoute.Result(success=False, stop_reason="error",
-                                                   message="route goal rejected (nwm_node is busy)")
+            self._end_route(FollowRoute.Result(success=False, stop_reason="error",
+                                               message="route goal rejected (nwm_node is busy)"))
             self._failed("route goal rejected")
             return
         self.plan_handle = handle
@@ -226,7 +227,7 @@ class FollowerNode(Node):
         """The route ended: stand still for good; arrival is set when the goal node was reached."""
         self.plan_handle = None
         result = future.result().result
-        self.route_result = result
+        self._end_route(result)
         if not result.success:
             self._failed(f"route ended ({result.stop_reason}): {result.message}")
             return
@@ -284,6 +285,10 @@ class FollowerNode(Node):
         if self.context.ok():
             self.stop_robot()
         return super().destroy_node()
+
+    def _end_route(self, result: FollowRoute.Result) -> None:
+        self.route_result = result
+        self.route_ended.set()
 
     def _failed(self, why: str) -> None:
         self.stop_robot()  # the plan being executed was made for a view that is now older than the failed one

@@ -157,9 +157,7 @@ def test_the_follower_stops_for_good_when_nwm_node_refuses_its_route(ros_context
                             sim_parameters={"camera_width": 64, "camera_height": 48})
     follower = navigation.follower
     try:
-        deadline = time.monotonic() + TIMEOUT_S
-        while follower.route_result is None and time.monotonic() < deadline:
-            time.sleep(0.1)
+        follower.route_ended.wait(TIMEOUT_S)
         result = follower.route_result
         assert result is not None and result.stop_reason == "error" and "no such route folder" in result.message
         assert follower.failures == 1 and not follower.arrived and follower.route_sent

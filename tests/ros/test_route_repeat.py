@@ -118,8 +118,7 @@ def test_a_route_taught_in_nwm_sim_is_repeated_through_nwm_node_and_nwm_follower
     follower, sim = navigation.follower, navigation.sim
     started = time.monotonic()
     try:
-        while follower.route_result is None and time.monotonic() - started < REPEAT_S:
-            time.sleep(0.5)
+        follower.route_ended.wait(REPEAT_S)
         result, feedback = follower.route_result, follower.route_feedback
         final_m = float(np.linalg.norm(sim.robot.pose[:2] - route.poses[-1, :2]))
         seen = "no feedback" if feedback is None else (f"last at node {feedback.current_node} of {len(route)}, "
