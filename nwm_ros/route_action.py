@@ -74,6 +74,9 @@ PARAMETERS = {
         description="a route with scans (and scan_topic set): match each scan to the nearest node's to hold dead "
                     "reckoning to the route, for odometry that drifts; off: dead reckoning from the start node (on "
                     "held-out sim routes, whose odometry is exact, it did not change success: docs/results.md)")),
+    "route_rejoin_m": (_TRACKER.rejoin_m, float_range("with route_scan_relocalise: a robot held more than this off the "
+                                                      "taught path (m) plans back to its subgoal node's pose by "
+                                                      "metres; 0 = off", 0.0, 10.0)),
     "route_scan_fitness": (_TRACKER.scan_fitness, float_range("a scan match holds (arrival, docking) when this share "
                                                               "of the live returns pairs with the goal node's scan",
                                                               0.05, 1.0)),
@@ -225,7 +228,7 @@ class RouteAction:
                          scan_arrival_m=self.param("route_scan_arrival_m"),
                          scan_arrival_deg=self.param("route_scan_arrival_deg"),
                          scan_fitness=self.param("route_scan_fitness"),
-                         relocalise=self.param("route_scan_relocalise"))
+                         relocalise=self.param("route_scan_relocalise"), rejoin_m=self.param("route_rejoin_m"))
         return goal_scorer(PlanConfig(goal_score=goal_score), distance), config
 
     def _goal_route(self, goal, predictor: Predictor) -> tuple[Route, bool]:
@@ -270,7 +273,7 @@ class RouteAction:
             if where.arrived or where.lost:
                 return where
             _, plan, scan = self._plan_toward(run.route.frames[where.subgoal], goal_handle.request, goal_handle,
-                                              between_iterations, goal_pose=where.dock)
+                                              between_iterations, goal_pose=where.metric_goal)
             self.scan_intake.report(scan, plan)
             run.plans += 1
             path, _ = self._plan_path(plan)

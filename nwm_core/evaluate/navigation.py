@@ -385,7 +385,8 @@ def summarise(records: list[dict], methods: list[str]) -> dict:
     metrics = METRICS + (("nodes_missed",) if records and all("nodes_missed" in r for r in records) else ())
     summary = {m: {"episodes": len(rs),
                    **{k: _interval([value(r, k) for r in rs], [r["seed"] for r in rs]) for k in metrics},
-                   "plan_s_per_call": sum(r["plan_s"] for r in rs) / max(1, sum(r["plan_calls"] for r in rs))}
+                   "plan_s_per_call": sum(r["plan_s"] for r in rs) / max(1, sum(r["plan_calls"] for r in rs)),
+                   "rejoin_share": sum(r.get("rejoin_plans", 0) for r in rs) / max(1, sum(r["plan_calls"] for r in rs))}
                for m, rs in by.items()}
     paired = {}
     if "cem" in by:
@@ -426,6 +427,10 @@ def markdown(report: dict) -> str:
         lines.append(f"| {LABELS[m]} | {d['episodes']} | {f(d['success'])} | {f(d['reached'])} | {f(d['spl'])} | "
                      f"{f(d['time_to_goal_s'], 1)} | {f(d['collisions'])} | {f(d['final_m'])} |"
                      + (f" {f(d.get('nodes_missed'), 1)} |" if routes else ""))
+    rejoined = {m: d["rejoin_share"] for m, d in report["summary"]["methods"].items() if d.get("rejoin_share")}
+    if rejoined:
+        lines += ["", "Plans made by metres back to the taught path (`--rejoin`, the robot held off it by scan "
+                  "matching): " + ", ".join(f"{LABELS[m]} {share:.1%}" for m, share in rejoined.items()) + "."]
     if report["summary"]["paired"]:
         lines += ["", "Paired differences, CEM - method (positive: CEM better):", "",
                   "| method | success | SPL |", "|---|---:|---:|"]
@@ -455,6 +460,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--relocalise", action="store_true",
                         help="--task route with --scan: scan matching holds the tracker's dead reckoning to the route "
                              "(TrackerConfig.relocalise; off by default)")
+    parser.add_argument("--rejoin", type=float, default=0.0, metavar="M",
+                        help="--task route with --relocalise: a robot held more than M metres off the taught path "
+                             "plans back to it by metres (TrackerConfig.rejoin_m; 0, the default: off)")
     parser.add_argument("--clearance", type=float, default=defaults.clearance_m,
                         help="with --scan: robot radius + safety margin (m)")
     parser.add_argument("--time-limit", type=float, default=defaults.time_limit_s, help="seconds of simulated time")
@@ -562,7 +570,8 @@ def run(args: argparse.Namespace) -> int:
     if goal_range != GOAL_RANGE_M:  # another task set: its own folder (the default's folders predate the option)
         identity["goal_range_m"] = list(goal_range)
     if routes:
-        tracker = replace(default_tracker(settings.goal_score, distance), relocalise=args.relocalise)
+        tracker = replace(default_tracker(settings.goal_score, distance), relocalise=args.relocalise,
+                          rejoin_m=args.rejoin)
         identity["task"], identity["tracker"] = "route", asdict(tracker)
         if set(methods) - set(ROUTE_METHODS):
             raise DataError(f"--task route runs {', '.join(ROUTE_METHODS)}; drop "
@@ -594,7 +603,7 @@ def run(args: argparse.Namespace) -> int:
         for seed, method in tqdm(todo, desc="nav-eval", unit="episode"):
             world, task, route = task_of(seed)
             if routes:
-                policy = make_route_policy(method, task, route, settings, trained, distance, args.relocalise)
+                policy = make_route_policy(method, task, route, settings, trained, distance, tracker)
                 record = run_route_episode(world, task, route, policy, settings, method)
             else:
                 record = run_episode(world, task, make_policy(method, world, task, settings, trained, distance),

@@ -7,7 +7,8 @@ camera frame is localised among the route's nodes (`route.tracker.RouteTracker`)
 toward the subgoal node's frame, through the same Predictor, follower and scan filter as goal navigation.
 With `--scan` the route's nodes carry the scans taught with them and the robot stops at the final node by scan
 matching (`RouteTracker`'s arrival), docking by metres once its scan matches the final node's; without, by the
-view; `--relocalise` also holds the tracker's dead reckoning to the route by scan matching. Success = ending
+view; `--relocalise` also holds the tracker's dead reckoning to the route by scan matching, and `--rejoin M` plans
+back to the taught path by metres when that pose is more than M off it. Success = ending
 within 0.5 m and 30 degrees of the final node's pose; nodes missed = taught nodes the
 repeat never came within 0.5 m of; the time limit is 10 s plus 3 s per metre of the shortest path.
 """
@@ -47,6 +48,7 @@ class RoutePolicy(Replanning):
                                     start=start_node, node_poses=route.poses, spacing_m=route.spacing_m,
                                     spacing_deg=route.spacing_deg, node_scans=route.scans if settings.scan else None)
         self.unsafe = 0
+        self.rejoin_plans = 0  # plans made by metres back to the taught path (`TrackerConfig.rejoin_m`)
         self.localised: list[int] = []  # the nearest node of every frame
 
     def observe(self, now: float, robot: SimRobot, frame: np.ndarray) -> None:
@@ -70,9 +72,10 @@ class RoutePolicy(Replanning):
                                    iterations=s.iterations, euler_steps=s.euler_steps or None,
                                    velocity=tuple(robot.twist), motion_prior_weight=s.motion_prior_weight,
                                    goal_score=s.goal_score, obstacles=robot_scan(robot) if s.scan else None,
-                                   clearance_m=s.clearance_m, forecast=forecast, goal_pose=where.dock)
+                                   clearance_m=s.clearance_m, forecast=forecast, goal_pose=where.metric_goal)
         self.plan_s += plan.compute_ms / 1e3
         self.unsafe += plan.unsafe
+        self.rejoin_plans += where.dock is None and where.rejoin is not None
         return plan.actions
 
 
@@ -82,10 +85,10 @@ def route_settings(settings: NavSettings, task: RouteTask) -> NavSettings:
 
 
 def make_route_policy(method: str, task: RouteTask, route: Route, settings: NavSettings, trained, distance=None,
-                      relocalise: bool = False):
+                      tracker: TrackerConfig | None = None):
+    """`tracker`: the repeat's tracker (default: the goal score's, `default_tracker`)."""
     if method == "oracle":
         return Oracle(task, Limits())
-    tracker = replace(default_tracker(settings.goal_score, distance, route.spacing_m), relocalise=relocalise)
     return RoutePolicy(Predictor(trained, goal_distance=distance), route, settings, truth=method == "cem_truth",
                        tracker=tracker, distance=distance)
 
@@ -97,5 +100,5 @@ def run_route_episode(world, task: RouteTask, route: Route, policy, settings: Na
     poses = np.array(record["poses"])
     near = np.linalg.norm(route.poses[:, None, :2] - poses[None, :, :2], axis=-1).min(axis=1)
     record.update(nodes=len(route), nodes_missed=int((near > settings.success_m).sum()), route_m=route.length_m,
-                  localised=getattr(policy, "localised", None))
+                  localised=getattr(policy, "localised", None), rejoin_plans=getattr(policy, "rejoin_plans", 0))
     return record

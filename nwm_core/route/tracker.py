@@ -23,6 +23,10 @@ node it is standing on and a 1 m spacing keeps every subgoal within the world mo
   metric, with no lean ahead: it is the view's node, not the scan's pose, that must never re-anchor dead reckoning.
   While a match holds, the node odometry gives may also go back (a robot that turned and drove back is planned on
   from where it is) and the goal node's match starts from the dead-reckoned pose.
+- Rejoin (`rejoin_m`, with `relocalise`; off by default): where a scan match holds the pose and it is more than
+  `rejoin_m` off the taught path, the subgoal is `lookahead` nodes past the odometry's node and the follower plans
+  to its pose by metres (`Localisation.rejoin`) until back. The repeats that failed on tuning routes left the
+  path in open space (a turn away at a corner, a loop) and the subgoal's view did not bring them back.
 - Start: a given node, or "localise" (`start=None`): the first view is compared with every node.
 - Lost: every node of the window scores worse than `lost_score` for `lost_views` views in a row; the follower
   stops with that reason rather than wander (one bad view, a person walking past, is not lost).
@@ -70,14 +74,19 @@ class TrackerConfig:
     relocalise: bool = False  # scans hold dead reckoning to the route (off: sim success unchanged, results.md)
     relocalise_m: float = 1.0  # a scan match re-anchors dead reckoning when it moves it less than this ...
     relocalise_deg: float = 30.0  # ... and this (larger: more likely the match converged onto other walls)
+    rejoin_m: float = 0.0  # with relocalise: a robot held this far off the taught path plans back to it by metres
+    # (0: off)
 
     def __post_init__(self):
         if min(self.window_back, self.window_ahead) < 0 or self.lookahead < 1 or self.lost_views < 1:
             raise RequestError(f"route tracking needs windows >= 0 and a lookahead >= 1, got {self}")
         if not (self.scan_arrival_m > 0 and self.scan_arrival_deg > 0 and 0 < self.scan_fitness <= 1
-                and self.relocalise_m >= 0 and self.relocalise_deg >= 0):
-            raise RequestError(f"scan arrival needs positive limits and a fitness in (0, 1], relocalisation limits "
-                               f">= 0, got {self}")
+                and self.relocalise_m >= 0 and self.relocalise_deg >= 0 and self.rejoin_m >= 0):
+            raise RequestError(f"scan arrival needs positive limits and a fitness in (0, 1], relocalisation and "
+                               f"rejoin limits >= 0, got {self}")
+        if self.rejoin_m and not self.relocalise:
+            raise RequestError("rejoin_m needs relocalise: only a pose held by scan matching says how far off the "
+                               "taught path the robot is")
 
 
 def default_tracker(goal_score: str, distance=None, spacing_m: float = SPACING_M) -> TrackerConfig:
@@ -105,6 +114,13 @@ class Localisation:
     arrived: bool
     goal_match: ScanMatch | None = None  # the live scan matched to the goal node's, once near it (routes with scans)
     dock: np.ndarray | None = None  # (3,) the goal node's pose in the robot's frame, where the match holds
+    rejoin: np.ndarray | None = None  # (3,) the subgoal node's pose in the robot's frame, when held off the path
+
+    @property
+    def metric_goal(self) -> np.ndarray | None:
+        """The pose to plan toward by metres (`planning.plan`'s `goal_pose`) instead of the subgoal's view: the
+        goal node's to dock, else the subgoal's to rejoin the path; None: plan by the view."""
+        return self.dock if self.dock is not None else self.rejoin
 
 
 class RouteTracker:
@@ -256,6 +272,21 @@ class RouteTracker:
             node, score = self.goal, float(self.scores(view, np.array([self.goal]))[0])
             self.node = node
         dock = match.node_pose if match is not None and match.fitness >= c.scan_fitness else None
-        self.latest = Localisation(node, score, min(node + c.lookahead, self.goal), lost, not lost and arrived, match,
-                                   dock)
+        subgoal = min(node + c.lookahead, self.goal)
+        rejoin = None
+        if c.rejoin_m and self._held and self.off_path_m() > c.rejoin_m:
+            subgoal = min(self._on + c.lookahead, self.goal)  # the view's node means little this far off the path
+            rejoin = relative_pose(self._here, self.node_poses[subgoal])
+        self.latest = Localisation(node, score, subgoal, lost, not lost and arrived, match, dock, rejoin)
         return self.latest
+
+    def off_path_m(self) -> float:
+        """How far the dead-reckoned pose is from the taught path: the polyline through the nodes within
+        `window_ahead` of the odometry's node either way."""
+        reach = self.config.window_ahead
+        near = self.node_poses[max(0, self._on - reach):min(self.goal, self._on + reach) + 1, :2]
+        if len(near) == 1:
+            return float(np.linalg.norm(near[0] - self._here[:2]))
+        start, step = near[:-1], np.diff(near, axis=0)
+        along = np.clip(((self._here[:2] - start) * step).sum(1) / np.maximum((step * step).sum(1), 1e-12), 0.0, 1.0)
+        return float(np.linalg.norm(start + along[:, None] * step - self._here[:2], axis=1).min())

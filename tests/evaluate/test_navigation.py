@@ -44,6 +44,10 @@ def test_summary_pairs_cem_with_each_baseline_by_episode():
     assert summary["methods"]["cem"]["success"]["mean"] == 0.75
     assert summary["methods"]["random"]["time_to_goal_s"]["n"] == 1  # over reached episodes only
     assert summary["paired"]["cem_minus_random"]["success"]["mean"] == pytest.approx(0.5)
+    assert summary["methods"]["cem"]["rejoin_share"] == 0.0  # records without rejoin_plans (goal tasks) made none
+    for r in records:  # route repeats count their plans back to the taught path
+        r["rejoin_plans"] = int(r["method"] == "cem" and r["seed"] < 2)
+    assert summarise(records, ["cem", "random"])["methods"]["cem"]["rejoin_share"] == pytest.approx(0.5)
 
 
 def test_nav_eval_writes_report_and_pictures_and_resumes(tmp_path, checkpoint, capsys):

@@ -139,6 +139,29 @@ def test_relocalising_scans_hold_dead_reckoning_to_the_route_where_the_start_was
     assert scanned.odometry_node() == 0 and blind.odometry_node() >= 2  # not relocalised: progress never goes back
 
 
+def test_a_robot_held_off_the_taught_path_plans_back_to_its_subgoal_by_metres():
+    world, task = route_task(950_003)
+    route = teach_route(world, task, NavSettings().camera, "none")
+    nodes = torch.randn(len(route), 4, 16, 16, generator=torch.Generator().manual_seed(0))
+    config = TrackerConfig(relocalise=True, rejoin_m=0.6)
+    tracker = RouteTracker(nodes, goal_distance, config, start=0, node_poses=route.poses, node_scans=route.scans)
+    on_path = compose_pose(route.poses[2], [0.0, 0.3, 0.0])  # 0.3 m beside node 2: the view leads
+    off_path = compose_pose(route.poses[2], [0.0, 0.9, 0.0])  # 0.9 m beside it: back by metres
+    tracker.update(nodes[0], route.poses[0], simulated_scan_points(world, route.poses[0]))
+    near = tracker.update(nodes[2], on_path, simulated_scan_points(world, on_path))
+    assert near.rejoin is None and near.metric_goal is None and tracker.off_path_m() == pytest.approx(0.3, abs=0.05)
+    away = tracker.update(nodes[2], off_path, simulated_scan_points(world, off_path))
+    assert tracker.off_path_m() == pytest.approx(0.9, abs=0.05)
+    assert away.rejoin is not None and away.metric_goal is away.rejoin
+    assert away.subgoal == tracker.odometry_node() + 1
+    assert np.allclose(away.rejoin, relative_pose(off_path, route.poses[away.subgoal]), atol=0.05)
+    unheld = RouteTracker(nodes, goal_distance, config, start=0, node_poses=route.poses)
+    unheld.update(nodes[0], route.poses[0])  # no scans: nothing holds the pose, so nothing says how far off it is
+    assert unheld.update(nodes[2], off_path).rejoin is None
+    with pytest.raises(RequestError, match="rejoin_m needs relocalise"):
+        TrackerConfig(rejoin_m=0.5)
+
+
 def test_tracker_settings_are_checked():
     with pytest.raises(RequestError, match="lookahead"):
         TrackerConfig(lookahead=0)
