@@ -165,7 +165,7 @@ class NwmNode(FrameIntake, PredictionServices, PlanAction, RouteAction, Lifecycl
         self.counters = {"images_received": 0, "frames_kept": 0, "images_skipped": 0, "images_rejected": 0,
                          "odometry_received": 0, "odometry_rejected": 0, "requests": 0, "requests_failed": 0,
                          "plans_canceled": 0, "plans_rejected_busy": 0, "routes_canceled": 0, "routes_lost": 0,
-                         "routes_rejected_busy": 0, "history_resets": 0}
+                         "routes_rejected_busy": 0, "route_rejoin_plans": 0, "history_resets": 0}
         self.last_history_reset = ""
         self.warmup_s = 0.0  # seconds configure spent warming the eager path
         self.monotonic: Callable[[], float] = time.monotonic  # one clock for arrivals and diagnostics (tests move it)
