@@ -399,6 +399,22 @@ def summarise(records: list[dict], methods: list[str]) -> dict:
     return {"methods": summary, "paired": paired}
 
 
+def paired_with(records: list[dict], other: Path) -> dict:
+    """Each method's success and SPL minus the same method's in another nav-eval folder, paired by episode (the
+    seeds both ran): how a change of settings moved the same routes or goals."""
+    lines = (other / "episodes.jsonl").read_text().splitlines()
+    theirs = {(r["method"], r["seed"]): r for r in (json.loads(line) for line in lines if line.strip())}
+    methods = {}
+    for method in dict.fromkeys(r["method"] for r in records):
+        common = [(r, theirs[method, r["seed"]]) for r in records
+                  if r["method"] == method and (method, r["seed"]) in theirs]
+        if common:
+            seeds = [r["seed"] for r, _ in common]
+            methods[method] = {"episodes": len(common), **{k: _interval([float(r[k]) - float(t[k]) for r, t in common],
+                                                                        seeds) for k in ("success", "spl")}}
+    return {"folder": str(other), "methods": methods}
+
+
 def markdown(report: dict) -> str:
     def f(d, p=2):
         return "–" if d is None else f"{d['mean']:.{p}f} [{d['low']:.{p}f}, {d['high']:.{p}f}]"
@@ -431,6 +447,12 @@ def markdown(report: dict) -> str:
     if rejoined:
         lines += ["", "Plans made by metres back to the taught path (`--rejoin`, the robot held off it by scan "
                   "matching): " + ", ".join(f"{LABELS[m]} {share:.1%}" for m, share in rejoined.items()) + "."]
+    if report.get("paired_with"):
+        other = report["paired_with"]
+        lines += ["", f"Paired by episode with `{other['folder']}` (this run - that one, the same method):", "",
+                  "| method | episodes | success | SPL |", "|---|---:|---:|---:|"]
+        lines += [f"| {LABELS[m]} | {d['episodes']} | {f(d['success'])} | {f(d['spl'])} |"
+                  for m, d in other["methods"].items()]
     if report["summary"]["paired"]:
         lines += ["", "Paired differences, CEM - method (positive: CEM better):", "",
                   "| method | success | SPL |", "|---|---:|---:|"]
@@ -496,6 +518,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                              "other shards (one process per core); the same command without --shard then writes "
                              "the report of them all")
     parser.add_argument("--out", type=Path, default=Path("docs/results/nav_eval"), help="output folder")
+    parser.add_argument("--paired-with", type=Path, metavar="DIR",
+                        help="another nav-eval folder: the report adds each method's success and SPL minus that "
+                             "folder's, paired by episode")
 
 
 def shard(text: str) -> tuple[int, int]:
@@ -567,6 +592,8 @@ def run(args: argparse.Namespace) -> int:
     goal_range = tuple(args.goal_range or (ROUTE_RANGE_M if routes else GOAL_RANGE_M))
     if not 0 < goal_range[0] < goal_range[1]:
         raise DataError(f"--goal-range needs 0 < MIN_M < MAX_M, got {goal_range[0]:g} {goal_range[1]:g}")
+    if args.paired_with and not (args.paired_with / "episodes.jsonl").is_file():  # before the episodes run
+        raise DataError(f"--paired-with {args.paired_with}: no nav-eval episodes.jsonl there")
     if goal_range != GOAL_RANGE_M:  # another task set: its own folder (the default's folders predate the option)
         identity["goal_range_m"] = list(goal_range)
     if routes:
@@ -632,6 +659,8 @@ def run(args: argparse.Namespace) -> int:
               "task": args.task,
               "tasks": [task_of(s)[1].to_dict() for s in seeds],
               "summary": summarise(records, methods)}
+    if args.paired_with:
+        report["paired_with"] = paired_with(records, args.paired_with)
     (args.out / "nav_eval.json").write_text(json.dumps(report, indent=1) + "\n")
     (args.out / "nav_eval.md").write_text(markdown(report))
     print((args.out / "nav_eval.md").read_text())

@@ -13,7 +13,7 @@ from dataclasses import replace
 from nwm_core.cli import main
 from nwm_core.data.splits import NAV_SEED, NAV_TUNING_SEED
 from nwm_core.evaluate.navigation import (
-    SPLITS, ConstantVelocity, NavSettings, Oracle, make_policy, run_episode, summarise,
+    SPLITS, ConstantVelocity, NavSettings, Oracle, make_policy, paired_with, run_episode, summarise,
 )
 from nwm_core.sim.robot import Limits
 from nwm_core.sim.tasks import navigation_task
@@ -48,6 +48,18 @@ def test_summary_pairs_cem_with_each_baseline_by_episode():
     for r in records:  # route repeats count their plans back to the taught path
         r["rejoin_plans"] = int(r["method"] == "cem" and r["seed"] < 2)
     assert summarise(records, ["cem", "random"])["methods"]["cem"]["rejoin_share"] == pytest.approx(0.5)
+
+
+def test_paired_with_another_folder_subtracts_its_episodes_of_the_same_method(tmp_path):
+    def record(method, seed, ok):
+        return {"method": method, "seed": seed, "success": ok, "spl": 0.8 * ok}
+    ours = [record("cem", s, s < 3) for s in range(4)] + [record("oracle", s, True) for s in range(4)]
+    (tmp_path / "episodes.jsonl").write_text("".join(json.dumps(r) + "\n" for r in
+                                                     [record("cem", s, s < 1) for s in range(3)]  # seeds 0-2 only
+                                                     + [record("oracle", s, True) for s in range(4)]))
+    paired = paired_with(ours, tmp_path)["methods"]
+    assert paired["cem"]["episodes"] == 3 and paired["cem"]["success"]["mean"] == pytest.approx(2 / 3)
+    assert paired["cem"]["spl"]["mean"] == pytest.approx(0.8 * 2 / 3) and paired["oracle"]["success"]["mean"] == 0.0
 
 
 def test_nav_eval_writes_report_and_pictures_and_resumes(tmp_path, checkpoint, capsys):

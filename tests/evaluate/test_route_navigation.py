@@ -56,7 +56,13 @@ def test_nav_eval_route_task_writes_its_report_and_refuses_goal_only_methods(tmp
     assert cem["nodes"] >= 6 and len(cem["localised"]) > 0 and cem["plan_calls"] > 0
     assert cem["rejoin_plans"] == 0  # no --rejoin: every plan is toward a subgoal's view
     assert (out / "episode_940000.png").stat().st_size > 0
+    assert main(argv + ["--paired-with", str(out)]) == 0  # nothing left to run: the report, paired with itself
+    paired = json.loads((out / "nav_eval.json").read_text())["paired_with"]["methods"]
+    assert paired["cem"]["episodes"] == 1 and paired["cem"]["success"]["mean"] == 0.0
+    assert f"Paired by episode with `{out}`" in (out / "nav_eval.md").read_text()
     capsys.readouterr()
+    assert main(argv + ["--paired-with", str(tmp_path / "none")]) == 2
+    assert "no nav-eval episodes.jsonl there" in capsys.readouterr().err
     assert main(argv[:-2] + ["--methods", "random", "--out", str(tmp_path / "x")]) == 2
     assert "--task route runs cem, cem_truth, oracle" in capsys.readouterr().err
     assert main(argv[:-2] + ["--rejoin", "0.75", "--out", str(tmp_path / "y")]) == 2  # without --relocalise
