@@ -195,6 +195,9 @@ class NwmNode(FrameIntake, PredictionServices, PlanAction, RouteAction, Lifecycl
         self._compute = threading.Lock()
         self._plan_slot = threading.Lock()
         self._plan_busy = False
+        # the diagnostics timer runs on another executor thread than the lifecycle transitions: a report being
+        # published while cleanup destroyed its publisher raised InvalidHandle out of the executor's spin
+        self._diagnostics_lock = threading.Lock()
         self.input_group = MutuallyExclusiveCallbackGroup()
         self.request_group = MutuallyExclusiveCallbackGroup()
         self.action_group = MutuallyExclusiveCallbackGroup()
@@ -360,24 +363,25 @@ class NwmNode(FrameIntake, PredictionServices, PlanAction, RouteAction, Lifecycl
         for publisher in (self.plan_publisher, self.image_publisher, self.image_info_publisher):
             if publisher is not None:
                 self.destroy_lifecycle_publisher(publisher)
-        if self.diagnostics_publisher is not None:
-            self.destroy_publisher(self.diagnostics_publisher)
-        if self.diagnostics_timer is not None:
-            self.destroy_timer(self.diagnostics_timer)
         self.plan_publisher = self.image_publisher = self.image_info_publisher = None
-        self.diagnostics_publisher = self.diagnostics_timer = None
+        with self._diagnostics_lock:
+            if self.diagnostics_publisher is not None:
+                self.destroy_publisher(self.diagnostics_publisher)
+            if self.diagnostics_timer is not None:
+                self.destroy_timer(self.diagnostics_timer)
+            self.diagnostics_publisher = self.diagnostics_timer = None
 
     # --- diagnostics -------------------------------------------------------------------------
     def diagnostics(self) -> DiagnosticStatus:
         return diagnostics.status(self, self.monotonic())
 
     def publish_diagnostics(self) -> None:
-        publisher = self.diagnostics_publisher
-        if publisher is None:
-            return
-        array = DiagnosticArray(status=[self.diagnostics()])
-        array.header.stamp = self.get_clock().now().to_msg()
-        publisher.publish(array)
+        with self._diagnostics_lock:  # never a publisher that cleanup is destroying
+            if self.diagnostics_publisher is None:
+                return
+            array = DiagnosticArray(status=[self.diagnostics()])
+            array.header.stamp = self.get_clock().now().to_msg()
+            self.diagnostics_publisher.publish(array)
 
 
 def bring_up(node: NwmNode) -> bool:

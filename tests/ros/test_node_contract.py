@@ -81,6 +81,40 @@ def test_deactivate_cleanup_and_configure_again_keep_the_node_serving(graph):
     assert spin_until(executor, lambda: images.get_subscription_count() == 1)
 
 
+def test_cleanup_while_a_diagnostics_report_is_built_waits_for_it_to_be_published(graph):
+    """The diagnostics timer runs on its own executor thread: cleanup must not destroy the publisher under a report
+    being published (CI saw InvalidHandle raised out of the executor's spin)."""
+    executor, node, client_node = graph
+    activate(node)
+    building, release, errors = threading.Event(), threading.Event(), []
+    status = node.diagnostics
+
+    def slow_status():
+        building.set()
+        release.wait(TIMEOUT_S)
+        return status()
+
+    def publish():
+        try:
+            node.publish_diagnostics()
+        except Exception as error:  # noqa: BLE001 - the test reports it
+            errors.append(error)
+
+    node.diagnostics = slow_status
+    reporter = threading.Thread(target=publish)
+    reporter.start()
+    assert building.wait(TIMEOUT_S)
+    node.trigger_deactivate()
+    cleanup = threading.Thread(target=node.trigger_cleanup)
+    cleanup.start()
+    cleanup.join(timeout=QUICK_S)  # without the lock, cleanup destroys the publisher now
+    release.set()
+    reporter.join(TIMEOUT_S)
+    cleanup.join(TIMEOUT_S)
+    assert not errors, errors
+    assert node.predictor is None and node.diagnostics_publisher is None
+
+
 def test_a_lifecycle_manager_drives_a_node_with_autostart_off(ros_context, checkpoint):
     """autostart:=false leaves the node unconfigured for Nav2's lifecycle manager, which uses these services."""
     from nwm_ros.node import bring_up
