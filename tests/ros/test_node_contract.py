@@ -83,7 +83,7 @@ def test_deactivate_cleanup_and_configure_again_keep_the_node_serving(graph):
 
 def test_cleanup_while_a_diagnostics_report_is_built_waits_for_it_to_be_published(graph):
     """The diagnostics timer runs on its own executor thread: cleanup must not destroy the publisher under a report
-    being published (CI saw InvalidHandle raised out of the executor's spin)."""
+    being published (a full run saw InvalidHandle raised out of the executor's spin)."""
     executor, node, client_node = graph
     activate(node)
     building, release, errors = threading.Event(), threading.Event(), []
