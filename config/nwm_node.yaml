@@ -43,8 +43,8 @@
     route_scan_arrival_m: 0.25   # a route with scans (scan_topic set) arrives this close to the goal node by scan matching
     route_scan_arrival_deg: 15.0 # and within this of its heading
     route_scan_fitness: 0.7      # the share of live returns a scan match must pair to hold (arrival, docking)
-    route_scan_relocalise: false # match each scan to the nearest node's to hold dead reckoning (odometry that drifts)
-    route_rejoin_m: 0.0          # with relocalise: held this far off the taught path, plan back by metres; 0 = off
+    route_scan_relocalise: true  # match each scan to the nearest node's to hold dead reckoning to the route
+    route_rejoin_m: 0.75         # held this far off the taught path by those matches, plan back by metres; 0 = off
     max_image_bytes: 8388608
     base_frame: "base_link"   # odometry child_frame_id must match; frame of plans made without odometry
     predicted_frame_id: ""    # frame id of predicted images and their CameraInfo; empty = the camera's frame id

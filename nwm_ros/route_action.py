@@ -72,11 +72,12 @@ PARAMETERS = {
         "and within this of the goal node's heading (degrees, scan matching)", 0.1, 180.0)),
     "route_scan_relocalise": (_TRACKER.relocalise, ParameterDescriptor(
         description="a route with scans (and scan_topic set): match each scan to the nearest node's to hold dead "
-                    "reckoning to the route, for odometry that drifts; off: dead reckoning from the start node (on "
-                    "held-out sim routes, whose odometry is exact, it did not change success: docs/results.md)")),
-    "route_rejoin_m": (_TRACKER.rejoin_m, float_range("with route_scan_relocalise: a robot held more than this off the "
+                    "reckoning to the route (a start off the taught one, odometry that drifts) and tell how far off "
+                    "the taught path the robot is (route_rejoin_m); off: dead reckoning from the start node")),
+    "route_rejoin_m": (_TRACKER.rejoin_m, float_range("a robot held by route_scan_relocalise more than this off the "
                                                       "taught path (m) plans back to its subgoal node's pose by "
-                                                      "metres; 0 = off", 0.0, 10.0)),
+                                                      "metres until back; 0 = off (on held-out sim routes it raised "
+                                                      "success: docs/results.md)", 0.0, 10.0)),
     "route_scan_fitness": (_TRACKER.scan_fitness, float_range("a scan match holds (arrival, docking) when this share "
                                                               "of the live returns pairs with the goal node's scan",
                                                               0.05, 1.0)),

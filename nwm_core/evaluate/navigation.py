@@ -66,7 +66,7 @@ from nwm_core.sim.follower import OracleSteering, PlanFollower
 from nwm_core.sim.goal_field import GoalField
 from nwm_core.sim.robot import Limits, SimRobot
 from nwm_core.route.folder import Route
-from nwm_core.route.tracker import default_tracker
+from nwm_core.route.tracker import TrackerConfig, default_tracker
 from nwm_core.sim.tasks import NavigationTask, RouteTask, navigation_task, pose_error, route_task
 from nwm_core.route.teach import simulated_scan_points, teach_route
 from nwm_core.planning.true_forecast import TrueForecast
@@ -479,12 +479,13 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--goal-distance", help="goal-distance checkpoint (default: the embedded one)")
     parser.add_argument("--scan", action="store_true",
                         help="CEM drops candidates whose swept footprint reaches a simulated 360-degree scan return")
-    parser.add_argument("--relocalise", action="store_true",
+    parser.add_argument("--relocalise", action=argparse.BooleanOptionalAction, default=TrackerConfig.relocalise,
                         help="--task route with --scan: scan matching holds the tracker's dead reckoning to the route "
-                             "(TrackerConfig.relocalise; off by default)")
-    parser.add_argument("--rejoin", type=float, default=0.0, metavar="M",
-                        help="--task route with --relocalise: a robot held more than M metres off the taught path "
-                             "plans back to it by metres (TrackerConfig.rejoin_m; 0, the default: off)")
+                             "(TrackerConfig.relocalise; on by default)")
+    parser.add_argument("--rejoin", type=float, default=TrackerConfig.rejoin_m, metavar="M",
+                        help="--task route with --scan: a robot held (--relocalise) more than M metres off the "
+                             "taught path plans back to it by metres (TrackerConfig.rejoin_m, default %(default)s; "
+                             "0: off)")
     parser.add_argument("--clearance", type=float, default=defaults.clearance_m,
                         help="with --scan: robot radius + safety margin (m)")
     parser.add_argument("--time-limit", type=float, default=defaults.time_limit_s, help="seconds of simulated time")

@@ -7,9 +7,9 @@ camera frame is localised among the route's nodes (`route.tracker.RouteTracker`)
 toward the subgoal node's frame, through the same Predictor, follower and scan filter as goal navigation.
 With `--scan` the route's nodes carry the scans taught with them and the robot stops at the final node by scan
 matching (`RouteTracker`'s arrival), docking by metres once its scan matches the final node's; without, by the
-view; `--relocalise` also holds the tracker's dead reckoning to the route by scan matching, and `--rejoin M` plans
-back to the taught path by metres when that pose is more than M off it. Success = ending
-within 0.5 m and 30 degrees of the final node's pose; nodes missed = taught nodes the
+view. With `--scan` the tracker's dead reckoning is also held to the route by scan matching (`--no-relocalise`:
+not), and a robot that pose puts more than `--rejoin` (0.75 m) off the taught path plans back by metres.
+Success = ending within 0.5 m and 30 degrees of the final node's pose; nodes missed = taught nodes the
 repeat never came within 0.5 m of; the time limit is 10 s plus 3 s per metre of the shortest path.
 """
 

@@ -11,22 +11,24 @@ node it is standing on and a 1 m spacing keeps every subgoal within the world mo
   the node ahead of a view (it sees the same things, larger): without odometry one view 3 m short of the goal
   localised at the goal and the robot aimed 7 m away; re-anchoring dead reckoning at each view's node compounded
   that lean node by node. Routes without node poses count the distance driven instead.
-- Scans may hold dead reckoning to the route (`relocalise`, off by default). Dead reckoning alone carries the
-  start's error along the route: a start 20 degrees off the taught heading, read as the start node's pose, puts
-  the dead-reckoned pose 3.4 m from the robot after 10 m (on logged tuning repeats its error is a median 0.77 m,
-  with scans 0.005 m). Yet on held-out sim routes, whose odometry is exact, it did not change success (paired
-  0.00 [-0.12, 0.12] with the model, docs/results.md), so it is a choice for robots whose odometry drifts, not the
-  default. Where the route was taught with scans, `relocalise` is on and the robot has a scan, each live scan is
+- Scans hold dead reckoning to the route (`relocalise`). Dead reckoning alone carries the start's error along
+  the route: a start 20 degrees off the taught heading, read as the start node's pose, puts the dead-reckoned
+  pose 3.4 m from the robot after 10 m (on logged tuning repeats its error is a median 0.77 m, with scans
+  0.005 m). Alone it did not change success on held-out sim routes, whose odometry is exact (paired 0.00
+  [-0.12, 0.12] with the model, docs/results.md); with rejoin below it is the default. Where the route was taught
+  with scans, `relocalise` is on and the robot has a scan, each live scan is
   matched to the scan of the node nearest the dead-reckoned pose (`route.scan_match`, from that pose in the node's
   frame), and a match that holds (`scan_fitness`) and moves the estimate less than `relocalise_m` /
   `relocalise_deg` replaces it: lidar teach and repeat's localisation against the taught map. A scan match is
   metric, with no lean ahead: it is the view's node, not the scan's pose, that must never re-anchor dead reckoning.
   While a match holds, the node odometry gives may also go back (a robot that turned and drove back is planned on
   from where it is) and the goal node's match starts from the dead-reckoned pose.
-- Rejoin (`rejoin_m`, with `relocalise`; off by default): where a scan match holds the pose and it is more than
-  `rejoin_m` off the taught path, the subgoal is `lookahead` nodes past the odometry's node and the follower plans
-  to its pose by metres (`Localisation.rejoin`) until back. The repeats that failed on tuning routes left the
-  path in open space (a turn away at a corner, a loop) and the subgoal's view did not bring them back.
+- Rejoin (`rejoin_m`; it acts only where `relocalise` holds the pose: nothing else says how far off the path the
+  robot is): where a scan match holds the pose and it is more than `rejoin_m` off the taught path, the subgoal is
+  `lookahead` nodes past the odometry's node and the follower plans to its pose by metres (`Localisation.rejoin`)
+  until back. The repeats that failed on tuning routes left the path in open space (a turn away at a corner, a
+  loop) and the subgoal's view did not bring them back. On held-out routes with the model it raised success from
+  0.60 to 0.84 (paired +0.24 [0.12, 0.38]), with 7.6 % of the plans made by metres (docs/results.md).
 - Start: a given node, or "localise" (`start=None`): the first view is compared with every node.
 - Lost: every node of the window scores worse than `lost_score` for `lost_views` views in a row; the follower
   stops with that reason rather than wander (one bad view, a person walking past, is not lost).
@@ -71,11 +73,11 @@ class TrackerConfig:
     scan_arrival_m: float = 0.25  # with scans: arrived within this of the goal node's pose by scan matching ...
     scan_arrival_deg: float = 15.0  # ... and this of its heading
     scan_fitness: float = 0.7  # a scan match counts when this share of the live points pairs with the node's scan
-    relocalise: bool = False  # scans hold dead reckoning to the route (off: sim success unchanged, results.md)
+    relocalise: bool = True  # scans hold dead reckoning to the route (where it has scans and the robot a scan)
     relocalise_m: float = 1.0  # a scan match re-anchors dead reckoning when it moves it less than this ...
     relocalise_deg: float = 30.0  # ... and this (larger: more likely the match converged onto other walls)
-    rejoin_m: float = 0.0  # with relocalise: a robot held this far off the taught path plans back to it by metres
-    # (0: off)
+    rejoin_m: float = 0.75  # a robot held (relocalise) this far off the taught path plans back to it by metres
+    # (0: off; 1.5 times nav-eval's success radius, set from tuning replays: docs/results.md)
 
     def __post_init__(self):
         if min(self.window_back, self.window_ahead) < 0 or self.lookahead < 1 or self.lost_views < 1:
@@ -84,9 +86,6 @@ class TrackerConfig:
                 and self.relocalise_m >= 0 and self.relocalise_deg >= 0 and self.rejoin_m >= 0):
             raise RequestError(f"scan arrival needs positive limits and a fitness in (0, 1], relocalisation and "
                                f"rejoin limits >= 0, got {self}")
-        if self.rejoin_m and not self.relocalise:
-            raise RequestError("rejoin_m needs relocalise: only a pose held by scan matching says how far off the "
-                               "taught path the robot is")
 
 
 def default_tracker(goal_score: str, distance=None, spacing_m: float = SPACING_M) -> TrackerConfig:

@@ -54,7 +54,7 @@ def test_nav_eval_route_task_writes_its_report_and_refuses_goal_only_methods(tmp
     assert "taught routes with corners 6-20 m long" in markdown and "nodes missed |" in markdown
     cem = json.loads((out / "episodes.jsonl").read_text().splitlines()[0])
     assert cem["nodes"] >= 6 and len(cem["localised"]) > 0 and cem["plan_calls"] > 0
-    assert cem["rejoin_plans"] == 0  # no --rejoin: every plan is toward a subgoal's view
+    assert cem["rejoin_plans"] == 0  # no --scan: nothing holds the pose off the path, every plan follows a view
     assert (out / "episode_940000.png").stat().st_size > 0
     assert main(argv + ["--paired-with", str(out)]) == 0  # nothing left to run: the report, paired with itself
     paired = json.loads((out / "nav_eval.json").read_text())["paired_with"]["methods"]
@@ -65,7 +65,5 @@ def test_nav_eval_route_task_writes_its_report_and_refuses_goal_only_methods(tmp
     assert "no nav-eval episodes.jsonl there" in capsys.readouterr().err
     assert main(argv[:-2] + ["--methods", "random", "--out", str(tmp_path / "x")]) == 2
     assert "--task route runs cem, cem_truth, oracle" in capsys.readouterr().err
-    assert main(argv[:-2] + ["--rejoin", "0.75", "--out", str(tmp_path / "y")]) == 2  # without --relocalise
-    assert "rejoin_m needs relocalise" in capsys.readouterr().err
     assert make_route_policy("oracle", task=route_task(940_000)[1], route=None, settings=NavSettings(),
                              trained=None).plan_calls == 0

@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+from dataclasses import replace
+
 import numpy as np
 import pytest
 import torch
@@ -116,10 +118,9 @@ def test_relocalising_scans_hold_dead_reckoning_to_the_route_where_the_start_was
         moved = relative_pose(tracker.route_pose, pose)
         return np.hypot(*moved[:2]), np.degrees(abs(moved[2]))
 
-    scanned = RouteTracker(nodes, goal_distance, TrackerConfig(relocalise=True), start=0, node_poses=route.poses,
-                           node_scans=route.scans)
-    blind = RouteTracker(nodes, goal_distance, start=0, node_poses=route.poses, node_scans=route.scans)  # default:
-    # scans dock at the goal but do not relocalise
+    scanned = RouteTracker(nodes, goal_distance, start=0, node_poses=route.poses, node_scans=route.scans)  # default
+    blind = RouteTracker(nodes, goal_distance, TrackerConfig(relocalise=False), start=0, node_poses=route.poses,
+                         node_scans=route.scans)  # scans dock at the goal but do not relocalise
     for tracker in (scanned, blind):
         tracker.update(nodes[0], odometry(start), simulated_scan_points(world, start))
     assert np.allclose(blind.route_pose, route.poses[0])  # not relocalised: the start node's pose, 0.5 m off
@@ -158,8 +159,10 @@ def test_a_robot_held_off_the_taught_path_plans_back_to_its_subgoal_by_metres():
     unheld = RouteTracker(nodes, goal_distance, config, start=0, node_poses=route.poses)
     unheld.update(nodes[0], route.poses[0])  # no scans: nothing holds the pose, so nothing says how far off it is
     assert unheld.update(nodes[2], off_path).rejoin is None
-    with pytest.raises(RequestError, match="rejoin_m needs relocalise"):
-        TrackerConfig(rejoin_m=0.5)
+    unrelocalised = RouteTracker(nodes, goal_distance, replace(config, relocalise=False), start=0,
+                                 node_poses=route.poses, node_scans=route.scans)
+    unrelocalised.update(nodes[0], route.poses[0], simulated_scan_points(world, route.poses[0]))
+    assert unrelocalised.update(nodes[2], off_path, simulated_scan_points(world, off_path)).rejoin is None
 
 
 def test_tracker_settings_are_checked():
