@@ -277,7 +277,7 @@ class RouteAction:
                                               between_iterations, goal_pose=where.metric_goal)
             self.scan_intake.report(scan, plan)
             run.plans += 1
-            self.counters["route_rejoin_plans"] += where.dock is None and where.rejoin is not None
+            self.counters["route_rejoin_plans"] += where.rejoin is not None
             path, _ = self._plan_path(plan)
             goal_handle.publish_feedback(FollowRoute.Feedback(
                 current_node=where.node, subgoal_node=where.subgoal, node_score=where.score,

@@ -75,7 +75,7 @@ class RoutePolicy(Replanning):
                                    clearance_m=s.clearance_m, forecast=forecast, goal_pose=where.metric_goal)
         self.plan_s += plan.compute_ms / 1e3
         self.unsafe += plan.unsafe
-        self.rejoin_plans += where.dock is None and where.rejoin is not None
+        self.rejoin_plans += where.rejoin is not None
         return plan.actions
 
 

@@ -16,11 +16,11 @@ node it is standing on and a 1 m spacing keeps every subgoal within the world mo
   pose 3.4 m from the robot after 10 m (on logged tuning repeats its error is a median 0.77 m, with scans
   0.005 m). Alone it did not change success on held-out sim routes, whose odometry is exact (paired 0.00
   [-0.12, 0.12] with the model, docs/results.md); with rejoin below it is the default. Where the route was taught
-  with scans, `relocalise` is on and the robot has a scan, each live scan is
-  matched to the scan of the node nearest the dead-reckoned pose (`route.scan_match`, from that pose in the node's
-  frame), and a match that holds (`scan_fitness`) and moves the estimate less than `relocalise_m` /
-  `relocalise_deg` replaces it: lidar teach and repeat's localisation against the taught map. A scan match is
-  metric, with no lean ahead: it is the view's node, not the scan's pose, that must never re-anchor dead reckoning.
+  with scans, `relocalise` is on and the robot has a scan, each live scan is matched to the scan of the node
+  nearest the dead-reckoned pose (`route.scan_match`, from that pose in the node's frame), and a match that holds
+  (`scan_fitness`) and moves the estimate less than `relocalise_m` / `relocalise_deg` replaces it: lidar teach and
+  repeat's localisation against the taught map. A scan match is metric, with no lean ahead: it is the view's node,
+  not the scan's pose, that must never re-anchor dead reckoning.
   While a match holds, the node odometry gives may also go back (a robot that turned and drove back is planned on
   from where it is) and the goal node's match starts from the dead-reckoned pose.
 - Rejoin (`rejoin_m`; it acts only where `relocalise` holds the pose: nothing else says how far off the path the
@@ -114,6 +114,7 @@ class Localisation:
     goal_match: ScanMatch | None = None  # the live scan matched to the goal node's, once near it (routes with scans)
     dock: np.ndarray | None = None  # (3,) the goal node's pose in the robot's frame, where the match holds
     rejoin: np.ndarray | None = None  # (3,) the subgoal node's pose in the robot's frame, when held off the path
+    # and not docking
 
     @property
     def metric_goal(self) -> np.ndarray | None:
@@ -272,10 +273,10 @@ class RouteTracker:
             self.node = node
         dock = match.node_pose if match is not None and match.fitness >= c.scan_fitness else None
         subgoal = min(node + c.lookahead, self.goal)
-        rejoin = None
-        if c.rejoin_m and self._held and self.off_path_m() > c.rejoin_m:
+        off_path = bool(c.rejoin_m and self._held and self.off_path_m() > c.rejoin_m)
+        if off_path:
             subgoal = min(self._on + c.lookahead, self.goal)  # the view's node means little this far off the path
-            rejoin = relative_pose(self._here, self.node_poses[subgoal])
+        rejoin = relative_pose(self._here, self.node_poses[subgoal]) if off_path and dock is None else None
         self.latest = Localisation(node, score, subgoal, lost, not lost and arrived, match, dock, rejoin)
         return self.latest
 
