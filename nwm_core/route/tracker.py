@@ -26,12 +26,15 @@ node it is standing on and a 1 m spacing keeps every subgoal within the world mo
 - Rejoin (`rejoin_m`; it acts only where `relocalise` holds the pose: nothing else says how far off the path the
   robot is): where a scan match holds the pose and it is more than `rejoin_m` off the taught path, the subgoal is
   `lookahead` nodes past the odometry's node and the follower plans to its pose by metres (`Localisation.rejoin`)
-  until back. The repeats that failed on tuning routes left the path in open space (a turn away at a corner, a
+  until back within half of `rejoin_m` (without that margin a robot at the limit switched every frame between the
+  view and the metres). So it does where the view recognises no window node (`lost_score`) while the scan holds
+  the pose: a robot facing a corner's wall knows where it is, and such views never count toward lost. The repeats that failed on tuning routes left the path in open space (a turn away at a corner, a
   loop) and the subgoal's view did not bring them back. On held-out routes with the model it raised success from
   0.60 to 0.84 (paired +0.24 [0.12, 0.38]), with 7.6 % of the plans made by metres (docs/results.md).
 - Start: a given node, or "localise" (`start=None`): the first view is compared with every node.
-- Lost: every node of the window scores worse than `lost_score` for `lost_views` views in a row; the follower
-  stops with that reason rather than wander (one bad view, a person walking past, is not lost).
+- Lost: every node of the window scores worse than `lost_score` for `lost_views` views in a row, without a scan
+  match holding the pose (rejoin on); the follower stops with that reason rather than wander (one bad view, a
+  person walking past, is not lost).
 - Arrived: the goal node is the nearest and the view scores within `arrival_score` of it (the arrival rule
   of `planning.arrival`, on the final node only: intermediate nodes are passed, never stopped at). Where the goal
   node was taught with a range scan and the robot has one, the scan decides instead: once odometry or the view
@@ -155,6 +158,7 @@ class RouteTracker:
         self._driven_m = 0.0  # odometry path length since the start node (routes without node poses)
         self._match: tuple[ScanMatch, np.ndarray | None] | None = None  # the last good goal match, its odometry
         self._held = False  # the newest scan match held dead reckoning to the route (`relocalise`)
+        self._rejoining = False  # planning back to the path by metres (`rejoin_m`), until within half of it
 
     @property
     def route_pose(self) -> np.ndarray | None:
@@ -178,7 +182,10 @@ class RouteTracker:
         else:
             metres = np.linalg.norm(self.node_poses[ahead, :2] - self._here[:2], axis=1) / self.spacing_m
             turns = np.abs(wrap_angle(self.node_poses[ahead, 2] - self._here[2])) / np.radians(self.spacing_deg)
-            distance = np.hypot(metres, turns)  # in spacings: a node is a metre driven or 30 degrees turned on
+            # in spacings: a node is a metre driven or 30 degrees turned on. The turn saturates at one spacing: it
+            # tells apart the nodes of a turn on the spot, but a robot facing away from the route is not nearer a
+            # node 4 m on for facing its way (on tuning repeats that jump sent rejoins 4 m ahead)
+            distance = np.hypot(metres, np.minimum(turns, 1.0))
         return int(ahead[len(ahead) - 1 - np.argmin(distance[::-1])])
 
     def window(self) -> np.ndarray:
@@ -254,9 +261,11 @@ class RouteTracker:
         best = int(np.argmin(scores))
         node, score = int(window[best]), float(scores[best])
         c = self.config
-        self.off_route = self.off_route + 1 if score > c.lost_score else 0
+        unrecognised = score > c.lost_score  # no window node looks like this view
+        rejoin_held = bool(c.rejoin_m and self._held)  # a scan match says where on the route the robot is
+        self.off_route = self.off_route + 1 if unrecognised and not rejoin_held else 0
         lost = self.off_route >= c.lost_views
-        if not self.off_route:
+        if not unrecognised:
             self.node = node
         if self._on is not None:
             self._on = self.odometry_node()
@@ -273,7 +282,8 @@ class RouteTracker:
             self.node = node
         dock = match.node_pose if match is not None and match.fitness >= c.scan_fitness else None
         subgoal = min(node + c.lookahead, self.goal)
-        off_path = bool(c.rejoin_m and self._held and self.off_path_m() > c.rejoin_m)
+        off_path = rejoin_held and (unrecognised or self.off_path_m() > c.rejoin_m / (2 if self._rejoining else 1))
+        self._rejoining = off_path
         if off_path:
             subgoal = min(self._on + c.lookahead, self.goal)  # the view's node means little this far off the path
         rejoin = relative_pose(self._here, self.node_poses[subgoal]) if off_path and dock is None else None

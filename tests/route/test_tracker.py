@@ -165,6 +165,50 @@ def test_a_robot_held_off_the_taught_path_plans_back_to_its_subgoal_by_metres():
     assert unrelocalised.update(nodes[2], off_path, simulated_scan_points(world, off_path)).rejoin is None
 
 
+def test_a_robot_facing_away_from_the_route_is_placed_by_position_not_at_a_node_facing_its_way(nodes):
+    bent = np.array([[0.0, 0.0, 0.0], [1.0, 0.0, 0.0], [2.0, 0.0, np.pi / 2], [2.0, 1.0, np.pi / 2],
+                     [2.0, 2.0, np.pi / 2], [2.0, 3.0, np.pi / 2]])  # east 2 m, then north
+    tracker = RouteTracker(nodes, goal_distance, start=0, node_poses=bent)
+    tracker.update(nodes[0], np.zeros(3))
+    tracker.update(nodes[0], np.array([0.0, 0.0, np.pi / 2]))  # turned on the spot at node 0 to face north
+    assert tracker.odometry_node() == 0  # not node 2, 2 m away, for facing north as it does
+
+
+def test_a_view_that_matches_no_node_while_the_scan_holds_the_pose_plans_by_metres_and_is_never_lost():
+    world, task = route_task(950_003)
+    route = teach_route(world, task, NavSettings().camera, "none")
+    nodes = torch.randn(len(route), 4, 16, 16, generator=torch.Generator().manual_seed(0))
+    away = torch.randn(4, 16, 16, generator=torch.Generator().manual_seed(1)) * 10  # like no node
+    config = TrackerConfig(relocalise=True, rejoin_m=0.6, lost_score=0.5, lost_views=2)
+    tracker = RouteTracker(nodes, goal_distance, config, start=0, node_poses=route.poses, node_scans=route.scans)
+    tracker.update(nodes[0], route.poses[0], simulated_scan_points(world, route.poses[0]))
+    on_path = compose_pose(route.poses[1], [0.0, 0.1, 0.0])
+    for _ in range(3):
+        where = tracker.update(away, on_path, simulated_scan_points(world, on_path))
+        assert not where.lost and where.rejoin is not None  # held on the path: back to the subgoal by metres
+    assert where.subgoal == tracker.odometry_node() + 1
+    assert np.allclose(where.rejoin, relative_pose(on_path, route.poses[where.subgoal]), atol=0.05)
+    assert tracker.update(nodes[1], on_path, simulated_scan_points(world, on_path)).rejoin is None  # recognised
+    unheld = RouteTracker(nodes, goal_distance, config, start=0, node_poses=route.poses)  # no scans: lost, as before
+    unheld.update(nodes[0], route.poses[0])
+    assert [unheld.update(away, on_path).lost for _ in range(2)] == [False, True]
+
+
+def test_a_rejoin_lasts_until_the_robot_is_back_within_half_the_limit():
+    world, task = route_task(950_003)
+    route = teach_route(world, task, NavSettings().camera, "none")
+    nodes = torch.randn(len(route), 4, 16, 16, generator=torch.Generator().manual_seed(0))
+    tracker = RouteTracker(nodes, goal_distance, TrackerConfig(relocalise=True, rejoin_m=0.6), start=0,
+                           node_poses=route.poses, node_scans=route.scans)
+    tracker.update(nodes[0], route.poses[0], simulated_scan_points(world, route.poses[0]))
+
+    def beside(metres: float):
+        pose = compose_pose(route.poses[2], [0.0, metres, 0.0])
+        return tracker.update(nodes[2], pose, simulated_scan_points(world, pose)).rejoin is not None
+
+    assert [beside(m) for m in (0.45, 0.9, 0.45, 0.25, 0.45)] == [False, True, True, False, False]
+
+
 def test_tracker_settings_are_checked():
     with pytest.raises(RequestError, match="lookahead"):
         TrackerConfig(lookahead=0)
