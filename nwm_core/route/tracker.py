@@ -27,8 +27,10 @@ node it is standing on and a 1 m spacing keeps every subgoal within the world mo
   robot is): where a scan match holds the pose and it is more than `rejoin_m` off the taught path, the subgoal is
   `lookahead` nodes past the odometry's node and the follower plans to its pose by metres (`Localisation.rejoin`)
   until back within half of `rejoin_m` (without that margin a robot at the limit switched every frame between the
-  view and the metres). So it does where the view recognises no window node (`lost_score`) while the scan holds
-  the pose: a robot facing a corner's wall knows where it is, and such views never count toward lost. The repeats that failed on tuning routes left the path in open space (a turn away at a corner, a
+  view and the metres). So it does where the robot faces more than `rejoin_deg` from the route's heading (on tuning
+  repeats with true views, robots turned round beside the path drove back along it by the view), and where the view
+  recognises no window node (`lost_score`) while the scan holds the pose: a robot facing a corner's wall knows
+  where it is, and such views never count toward lost. The repeats that failed on tuning routes left the path in open space (a turn away at a corner, a
   loop) and the subgoal's view did not bring them back. On held-out routes with the model it raised success from
   0.60 to 0.84 (paired +0.24 [0.12, 0.38]), with 7.6 % of the plans made by metres (docs/results.md).
 - Start: a given node, or "localise" (`start=None`): the first view is compared with every node.
@@ -81,12 +83,15 @@ class TrackerConfig:
     relocalise_deg: float = 30.0  # ... and this (larger: more likely the match converged onto other walls)
     rejoin_m: float = 0.75  # a robot held (relocalise) this far off the taught path plans back to it by metres
     # (0: off; 1.5 times nav-eval's success radius, set from tuning replays: docs/results.md)
+    rejoin_deg: float = 90.0  # ... and so does one held facing this far from the route's heading (the route ahead
+    # is out of the camera's view, beside or behind it), with rejoin on
 
     def __post_init__(self):
         if min(self.window_back, self.window_ahead) < 0 or self.lookahead < 1 or self.lost_views < 1:
             raise RequestError(f"route tracking needs windows >= 0 and a lookahead >= 1, got {self}")
         if not (self.scan_arrival_m > 0 and self.scan_arrival_deg > 0 and 0 < self.scan_fitness <= 1
-                and self.relocalise_m >= 0 and self.relocalise_deg >= 0 and self.rejoin_m >= 0):
+                and self.relocalise_m >= 0 and self.relocalise_deg >= 0 and self.rejoin_m >= 0
+                and 0 < self.rejoin_deg <= 180):
             raise RequestError(f"scan arrival needs positive limits and a fitness in (0, 1], relocalisation and "
                                f"rejoin limits >= 0, got {self}")
 
@@ -282,13 +287,21 @@ class RouteTracker:
             self.node = node
         dock = match.node_pose if match is not None and match.fitness >= c.scan_fitness else None
         subgoal = min(node + c.lookahead, self.goal)
-        off_path = rejoin_held and (unrecognised or self.off_path_m() > c.rejoin_m / (2 if self._rejoining else 1))
+        margin = 2 if self._rejoining else 1  # once rejoining, until back within half of either limit
+        off_path = rejoin_held and (unrecognised or self.off_path_m() > c.rejoin_m / margin
+                                    or np.degrees(self.off_heading()) > c.rejoin_deg / margin)
         self._rejoining = off_path
         if off_path:
             subgoal = min(self._on + c.lookahead, self.goal)  # the view's node means little this far off the path
         rejoin = relative_pose(self._here, self.node_poses[subgoal]) if off_path and dock is None else None
         self.latest = Localisation(node, score, subgoal, lost, not lost and arrived, match, dock, rejoin)
         return self.latest
+
+    def off_heading(self) -> float:
+        """How far (radians) the dead-reckoned heading is from the route's: from the taught heading of the odometry's
+        node or of the next one, whichever is nearer (at a corner the robot may have turned already)."""
+        ahead = self.node_poses[self._on:min(self.goal, self._on + 1) + 1, 2]
+        return float(np.abs(wrap_angle(ahead - self._here[2])).min())
 
     def off_path_m(self) -> float:
         """How far the dead-reckoned pose is from the taught path: the polyline through the nodes within
