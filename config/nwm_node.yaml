@@ -45,6 +45,7 @@
     route_scan_fitness: 0.7      # the share of live returns a scan match must pair to hold (arrival, docking)
     route_scan_relocalise: true  # match each scan to the nearest node's to hold dead reckoning to the route
     route_rejoin_m: 0.75         # held this far off the taught path by those matches, plan back by metres; 0 = off
+    route_rejoin_deg: 90.0       # or held facing this far from the route's heading (degrees); 180 = never
     max_image_bytes: 8388608
     base_frame: "base_link"   # odometry child_frame_id must match; frame of plans made without odometry
     predicted_frame_id: ""    # frame id of predicted images and their CameraInfo; empty = the camera's frame id

@@ -76,8 +76,13 @@ PARAMETERS = {
                     "the taught path the robot is (route_rejoin_m); off: dead reckoning from the start node")),
     "route_rejoin_m": (_TRACKER.rejoin_m, float_range("a robot held by route_scan_relocalise more than this off the "
                                                       "taught path (m) plans back to its subgoal node's pose by "
-                                                      "metres until back; 0 = off (on held-out sim routes it raised "
-                                                      "success: docs/results.md)", 0.0, 10.0)),
+                                                      "metres until back within half of it; 0 = off, and so are "
+                                                      "route_rejoin_deg and planning by metres where the view matches "
+                                                      "no node (on held-out sim routes it raised success: "
+                                                      "docs/results.md)", 0.0, 10.0)),
+    "route_rejoin_deg": (_TRACKER.rejoin_deg, float_range("with route_rejoin_m: a robot held facing more than this "
+                                                          "from the route's heading (degrees) plans back by metres "
+                                                          "too, until within half of it; 180 = never", 1.0, 180.0)),
     "route_scan_fitness": (_TRACKER.scan_fitness, float_range("a scan match holds (arrival, docking) when this share "
                                                               "of the live returns pairs with the goal node's scan",
                                                               0.05, 1.0)),
@@ -229,7 +234,8 @@ class RouteAction:
                          scan_arrival_m=self.param("route_scan_arrival_m"),
                          scan_arrival_deg=self.param("route_scan_arrival_deg"),
                          scan_fitness=self.param("route_scan_fitness"),
-                         relocalise=self.param("route_scan_relocalise"), rejoin_m=self.param("route_rejoin_m"))
+                         relocalise=self.param("route_scan_relocalise"), rejoin_m=self.param("route_rejoin_m"),
+                         rejoin_deg=self.param("route_rejoin_deg"))
         return goal_scorer(PlanConfig(goal_score=goal_score), distance), config
 
     def _goal_route(self, goal, predictor: Predictor) -> tuple[Route, bool]:

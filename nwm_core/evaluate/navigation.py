@@ -485,7 +485,10 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--rejoin", type=float, default=TrackerConfig.rejoin_m, metavar="M",
                         help="--task route with --scan: a robot held (--relocalise) more than M metres off the "
                              "taught path plans back to it by metres (TrackerConfig.rejoin_m, default %(default)s; "
-                             "0: off)")
+                             "0: off, and so are the rules below)")
+    parser.add_argument("--rejoin-deg", type=float, default=TrackerConfig.rejoin_deg, metavar="DEG",
+                        help="with --rejoin: so does a robot held facing more than DEG degrees from the route's "
+                             "heading (TrackerConfig.rejoin_deg, default %(default)s; 180: never)")
     parser.add_argument("--clearance", type=float, default=defaults.clearance_m,
                         help="with --scan: robot radius + safety margin (m)")
     parser.add_argument("--time-limit", type=float, default=defaults.time_limit_s, help="seconds of simulated time")
@@ -599,7 +602,7 @@ def run(args: argparse.Namespace) -> int:
         identity["goal_range_m"] = list(goal_range)
     if routes:
         tracker = replace(default_tracker(settings.goal_score, distance), relocalise=args.relocalise,
-                          rejoin_m=args.rejoin)
+                          rejoin_m=args.rejoin, rejoin_deg=args.rejoin_deg)
         identity["task"], identity["tracker"] = "route", asdict(tracker)
         if set(methods) - set(ROUTE_METHODS):
             raise DataError(f"--task route runs {', '.join(ROUTE_METHODS)}; drop "

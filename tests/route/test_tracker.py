@@ -209,6 +209,27 @@ def test_a_rejoin_lasts_until_the_robot_is_back_within_half_the_limit():
     assert [beside(m) for m in (0.45, 0.9, 0.45, 0.25, 0.45)] == [False, True, True, False, False]
 
 
+def test_a_robot_held_on_the_path_but_facing_back_along_it_plans_by_metres():
+    world, task = route_task(950_003)
+    route = teach_route(world, task, NavSettings().camera, "none")
+    nodes = torch.randn(len(route), 4, 16, 16, generator=torch.Generator().manual_seed(0))
+    tracker = RouteTracker(nodes, goal_distance, TrackerConfig(relocalise=True, rejoin_m=0.6, rejoin_deg=90.0),
+                           start=0, node_poses=route.poses, node_scans=route.scans)
+    tracker.update(nodes[0], route.poses[0], simulated_scan_points(world, route.poses[0]))
+
+    def turned(degrees: float):
+        pose = compose_pose(route.poses[1], [0.0, 0.0, np.radians(degrees)])
+        return tracker.update(nodes[1], pose, simulated_scan_points(world, pose))
+
+    assert turned(30.0).rejoin is None  # on the path, a node's turn off its heading: the view leads
+    back = turned(150.0)
+    assert back.rejoin is not None and np.degrees(tracker.off_heading()) > 90.0
+    assert back.subgoal == tracker.odometry_node() + 1  # the subgoal ahead, not a node behind it faces
+    assert turned(60.0).rejoin is not None and turned(30.0).rejoin is None  # until within half the limit
+    with pytest.raises(RequestError):
+        TrackerConfig(rejoin_deg=0.0)
+
+
 def test_tracker_settings_are_checked():
     with pytest.raises(RequestError, match="lookahead"):
         TrackerConfig(lookahead=0)
