@@ -151,7 +151,7 @@ def markdown(report: dict) -> str:
              "tracker: `RouteTracker`'s answer, the view choosing among the node dead reckoning puts the robot at "
              "and its two neighbours (default settings, started at node 0, views in driving order): within one "
              "node is then mostly the odometry's doing, and its exact share is what the view adds. "
-             "Mean [95% bootstrap over trajectories]; target: within one node in >= {TARGET:.2f} "
+             f"Mean [95% bootstrap over trajectories]; target: within one node in >= {TARGET:.2f} "
              "of the views, per dataset.", "",
              "| dataset | score | method | trajectories | views | within one node | exact | mean abs node error | "
              "target |", "|---|---|---|---:|---:|---:|---:|---:|---|"]

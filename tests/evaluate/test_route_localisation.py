@@ -76,5 +76,6 @@ def test_route_eval_on_the_shared_data_localises_every_go_stanford_trajectory(sh
             assert row["trajectories"] == len(every) and row["views"] > 100
             assert 0 <= row["within_one"]["low"] <= row["within_one"]["mean"] <= row["within_one"]["high"] <= 1
             assert row["exact"]["mean"] <= row["within_one"]["mean"]
-    assert "| go_stanford | learned | tracker |" in (out / "route_localisation.md").read_text()
+    page = (out / "route_localisation.md").read_text()
+    assert "| go_stanford | learned | tracker |" in page and "within one node in >= 0.90 of the views" in page
     assert (out / "route_localisation.png").stat().st_size > 10_000
