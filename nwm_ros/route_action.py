@@ -7,9 +7,9 @@ every frame that enters the history is localised among a window of the route's n
 odometry carrying progress (`route.tracker.RouteTracker`), as it comes between re-plans; the loop stops when the
 goal node is reached (by scan matching against the goal node's taught scan where the route has scans and `scan_topic`
 is set, else by the view) or the robot is lost (every window node scored worse than `route_lost_score` for
-`route_lost_views` frames in a row) and otherwise plans with CEM toward the subgoal, `route_lookahead` nodes
-ahead, clear of the scan where one is subscribed. Each plan goes out as feedback (path and actions) for a
-follower to execute, and on `~/plan`.
+`route_lost_views` frames in a row, no scan match holding its pose) and otherwise plans with CEM toward the
+subgoal, `route_lookahead` nodes ahead, clear of the scan where one is subscribed. Each plan goes out as
+feedback (path and actions) for a follower to execute, and on `~/plan`.
 
 One goal at a time, shared with ~/plan_trajectory: a route or plan goal while either is accepted is rejected.
 A goal is canceled between CEM iterations and between re-plans, and aborted when the node leaves the active

@@ -446,7 +446,8 @@ def markdown(report: dict) -> str:
     rejoined = {m: d["rejoin_share"] for m, d in report["summary"]["methods"].items() if d.get("rejoin_share")}
     if rejoined:
         lines += ["", "Plans made by metres back to the taught path (`--rejoin`: the robot held by scan matching "
-                  "off it, facing away from it or seeing no node): " + ", ".join(f"{LABELS[m]} {share:.1%}" for m, share in rejoined.items()) + "."]
+                  "off it, facing away from it or seeing no node): "
+                  + ", ".join(f"{LABELS[m]} {share:.1%}" for m, share in rejoined.items()) + "."]
     if report.get("paired_with"):
         other = report["paired_with"]
         lines += ["", f"Paired by episode with `{other['folder']}` (this run - that one, the same method):", "",

@@ -26,13 +26,13 @@ node it is standing on and a 1 m spacing keeps every subgoal within the world mo
 - Rejoin (`rejoin_m`; it acts only where `relocalise` holds the pose: nothing else says how far off the path the
   robot is): where a scan match holds the pose and it is more than `rejoin_m` off the taught path, the subgoal is
   `lookahead` nodes past the odometry's node and the follower plans to its pose by metres (`Localisation.rejoin`)
-  until back within half of `rejoin_m` (without that margin a robot at the limit switched every frame between the
-  view and the metres). So it does where the robot faces more than `rejoin_deg` from the route's heading (on tuning
-  repeats with true views, robots turned round beside the path drove back along it by the view), and where the view
-  recognises no window node (`lost_score`) while the scan holds the pose: a robot facing a corner's wall knows
-  where it is, and such views never count toward lost. The repeats that failed on tuning routes left the path in open space (a turn away at a corner, a
-  loop) and the subgoal's view did not bring them back. On held-out routes with the model it raised success from
-  0.60 to 0.84 (paired +0.24 [0.12, 0.38]), with 7.6 % of the plans made by metres (docs/results.md).
+  until back within half of `rejoin_m`. The repeats that failed on tuning routes left the path in open space (a
+  turn away at a corner, a loop) and the subgoal's view did not bring them back; on held-out routes with the model
+  rejoin raised success from 0.60 to 0.84 (paired +0.24 [0.12, 0.38]). It also plans by metres where the robot
+  faces more than `rejoin_deg` from the route's heading (robots turned round beside the path drove back along it by
+  the view), and where the view matches no window node (`lost_score`) while the scan holds the pose: a robot
+  facing a corner's wall knows where it is, so such views never count toward lost. The margin of half the limits
+  keeps a robot at a limit from switching between the view and the metres every frame (docs/results.md).
 - Start: a given node, or "localise" (`start=None`): the first view is compared with every node.
 - Lost: every node of the window scores worse than `lost_score` for `lost_views` views in a row, without a scan
   match holding the pose (rejoin on); the follower stops with that reason rather than wander (one bad view, a
