@@ -25,6 +25,21 @@ def nodes() -> torch.Tensor:
 POSES = np.array([[float(i), 0.0, 0.0] for i in range(6)])  # a straight route, a node every metre along x
 
 
+@pytest.fixture(scope="module")
+def taught():
+    """(world, route, node latents): a route the oracle taught in tuning world 950003, with its scans."""
+    world, task = route_task(950_003)
+    route = teach_route(world, task, NavSettings().camera, "none")
+    return world, route, torch.randn(len(route), 4, 16, 16, generator=torch.Generator().manual_seed(0))
+
+
+def held_at_start(config: TrackerConfig, world, route, nodes) -> RouteTracker:
+    """A scan-holding tracker on `route`, fed the start node's view, pose and scan."""
+    tracker = RouteTracker(nodes, goal_distance, config, start=0, node_poses=route.poses, node_scans=route.scans)
+    tracker.update(nodes[0], route.poses[0], simulated_scan_points(world, route.poses[0]))
+    return tracker
+
+
 def test_odometry_says_where_on_the_route_the_robot_is_and_the_view_chooses_among_the_nodes_beside_it(nodes):
     tracker = RouteTracker(nodes, goal_distance, TrackerConfig(window_ahead=3, lookahead=1), start=0, node_poses=POSES)
     odometry = np.array([5.0, 5.0, np.pi / 2])  # another odometry frame: the robot faces +y there, node 0's +x here
@@ -103,10 +118,8 @@ def test_where_the_goal_node_has_a_scan_the_scan_decides_arrival_not_the_view(no
     assert far.update(nodes[0], POSES[0], scans[5]).goal_match is None  # nodes from the goal: never matched
 
 
-def test_relocalising_scans_hold_dead_reckoning_to_the_route_where_the_start_was_off():
-    world, task = route_task(950_003)
-    route = teach_route(world, task, NavSettings().camera, "none")
-    nodes = torch.randn(len(route), 4, 16, 16, generator=torch.Generator().manual_seed(0))
+def test_relocalising_scans_hold_dead_reckoning_to_the_route_where_the_start_was_off(taught):
+    world, route, nodes = taught
     start = compose_pose(route.poses[0], [0.3, -0.4, np.radians(20.0)])  # 0.5 m and 20 degrees off node 0
     frame = np.array([5.0, 5.0, np.pi / 2])  # the robot's odometry frame: anything but the route's
     later = compose_pose(route.poses[2], [0.2, 0.1, 0.1])  # driven on to beside node 2
@@ -140,15 +153,12 @@ def test_relocalising_scans_hold_dead_reckoning_to_the_route_where_the_start_was
     assert scanned.odometry_node() == 0 and blind.odometry_node() >= 2  # not relocalised: progress never goes back
 
 
-def test_a_robot_held_off_the_taught_path_plans_back_to_its_subgoal_by_metres():
-    world, task = route_task(950_003)
-    route = teach_route(world, task, NavSettings().camera, "none")
-    nodes = torch.randn(len(route), 4, 16, 16, generator=torch.Generator().manual_seed(0))
+def test_a_robot_held_off_the_taught_path_plans_back_to_its_subgoal_by_metres(taught):
+    world, route, nodes = taught
     config = TrackerConfig(relocalise=True, rejoin_m=0.6)
-    tracker = RouteTracker(nodes, goal_distance, config, start=0, node_poses=route.poses, node_scans=route.scans)
+    tracker = held_at_start(config, world, route, nodes)
     on_path = compose_pose(route.poses[2], [0.0, 0.3, 0.0])  # 0.3 m beside node 2: the view leads
     off_path = compose_pose(route.poses[2], [0.0, 0.9, 0.0])  # 0.9 m beside it: back by metres
-    tracker.update(nodes[0], route.poses[0], simulated_scan_points(world, route.poses[0]))
     near = tracker.update(nodes[2], on_path, simulated_scan_points(world, on_path))
     assert near.rejoin is None and near.metric_goal is None and tracker.off_path_m() == pytest.approx(0.3, abs=0.05)
     away = tracker.update(nodes[2], off_path, simulated_scan_points(world, off_path))
@@ -174,14 +184,11 @@ def test_a_robot_facing_away_from_the_route_is_placed_by_position_not_at_a_node_
     assert tracker.odometry_node() == 0  # not node 2, 2 m away, for facing north as it does
 
 
-def test_a_view_that_matches_no_node_while_the_scan_holds_the_pose_plans_by_metres_and_is_never_lost():
-    world, task = route_task(950_003)
-    route = teach_route(world, task, NavSettings().camera, "none")
-    nodes = torch.randn(len(route), 4, 16, 16, generator=torch.Generator().manual_seed(0))
+def test_a_view_that_matches_no_node_while_the_scan_holds_the_pose_plans_by_metres_and_is_never_lost(taught):
+    world, route, nodes = taught
     away = torch.randn(4, 16, 16, generator=torch.Generator().manual_seed(1)) * 10  # like no node
     config = TrackerConfig(relocalise=True, rejoin_m=0.6, lost_score=0.5, lost_views=2)
-    tracker = RouteTracker(nodes, goal_distance, config, start=0, node_poses=route.poses, node_scans=route.scans)
-    tracker.update(nodes[0], route.poses[0], simulated_scan_points(world, route.poses[0]))
+    tracker = held_at_start(config, world, route, nodes)
     on_path = compose_pose(route.poses[1], [0.0, 0.1, 0.0])
     for _ in range(3):
         where = tracker.update(away, on_path, simulated_scan_points(world, on_path))
@@ -194,13 +201,9 @@ def test_a_view_that_matches_no_node_while_the_scan_holds_the_pose_plans_by_metr
     assert [unheld.update(away, on_path).lost for _ in range(2)] == [False, True]
 
 
-def test_a_rejoin_lasts_until_the_robot_is_back_within_half_the_limit():
-    world, task = route_task(950_003)
-    route = teach_route(world, task, NavSettings().camera, "none")
-    nodes = torch.randn(len(route), 4, 16, 16, generator=torch.Generator().manual_seed(0))
-    tracker = RouteTracker(nodes, goal_distance, TrackerConfig(relocalise=True, rejoin_m=0.6), start=0,
-                           node_poses=route.poses, node_scans=route.scans)
-    tracker.update(nodes[0], route.poses[0], simulated_scan_points(world, route.poses[0]))
+def test_a_rejoin_lasts_until_the_robot_is_back_within_half_the_limit(taught):
+    world, route, nodes = taught
+    tracker = held_at_start(TrackerConfig(relocalise=True, rejoin_m=0.6), world, route, nodes)
 
     def beside(metres: float):
         pose = compose_pose(route.poses[2], [0.0, metres, 0.0])
@@ -209,13 +212,9 @@ def test_a_rejoin_lasts_until_the_robot_is_back_within_half_the_limit():
     assert [beside(m) for m in (0.45, 0.9, 0.45, 0.25, 0.45)] == [False, True, True, False, False]
 
 
-def test_a_robot_held_on_the_path_but_facing_back_along_it_plans_by_metres():
-    world, task = route_task(950_003)
-    route = teach_route(world, task, NavSettings().camera, "none")
-    nodes = torch.randn(len(route), 4, 16, 16, generator=torch.Generator().manual_seed(0))
-    tracker = RouteTracker(nodes, goal_distance, TrackerConfig(relocalise=True, rejoin_m=0.6, rejoin_deg=90.0),
-                           start=0, node_poses=route.poses, node_scans=route.scans)
-    tracker.update(nodes[0], route.poses[0], simulated_scan_points(world, route.poses[0]))
+def test_a_robot_held_on_the_path_but_facing_back_along_it_plans_by_metres(taught):
+    world, route, nodes = taught
+    tracker = held_at_start(TrackerConfig(relocalise=True, rejoin_m=0.6, rejoin_deg=90.0), world, route, nodes)
 
     def turned(degrees: float):
         pose = compose_pose(route.poses[1], [0.0, 0.0, np.radians(degrees)])
