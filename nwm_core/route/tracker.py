@@ -93,7 +93,7 @@ class TrackerConfig:
                 and self.relocalise_m >= 0 and self.relocalise_deg >= 0 and self.rejoin_m >= 0
                 and 0 < self.rejoin_deg <= 180):
             raise RequestError(f"scan arrival needs positive limits and a fitness in (0, 1], relocalisation and "
-                               f"rejoin limits >= 0, got {self}")
+                               f"rejoin limits >= 0 and rejoin_deg in (0, 180], got {self}")
 
 
 def default_tracker(goal_score: str, distance=None, spacing_m: float = SPACING_M) -> TrackerConfig:
@@ -288,12 +288,11 @@ class RouteTracker:
         dock = match.node_pose if match is not None and match.fitness >= c.scan_fitness else None
         subgoal = min(node + c.lookahead, self.goal)
         margin = 2 if self._rejoining else 1  # once rejoining, until back within half of either limit
-        off_path = rejoin_held and (unrecognised or self.off_path_m() > c.rejoin_m / margin
-                                    or np.degrees(self.off_heading()) > c.rejoin_deg / margin)
-        self._rejoining = off_path
-        if off_path:
-            subgoal = min(self._on + c.lookahead, self.goal)  # the view's node means little this far off the path
-        rejoin = relative_pose(self._here, self.node_poses[subgoal]) if off_path and dock is None else None
+        self._rejoining = rejoin_held and (unrecognised or self.off_path_m() > c.rejoin_m / margin
+                                           or np.degrees(self.off_heading()) > c.rejoin_deg / margin)
+        if self._rejoining:
+            subgoal = min(self._on + c.lookahead, self.goal)  # the view's node means little where it cannot lead
+        rejoin = relative_pose(self._here, self.node_poses[subgoal]) if self._rejoining and dock is None else None
         self.latest = Localisation(node, score, subgoal, lost, not lost and arrived, match, dock, rejoin)
         return self.latest
 
