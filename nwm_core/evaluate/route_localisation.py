@@ -45,7 +45,9 @@ from nwm_core.errors import DataError
 from nwm_core.evaluate.bootstrap import interval
 from nwm_core.evaluate.protocol import load_eval_sets
 from nwm_core.planning.cem import GOAL_SCORES, PlanConfig, goal_scorer
-from nwm_core.planning.learned_distance import load_goal_distance
+from nwm_core.checkpoint import read_checkpoint
+from nwm_core.evaluate.real_eval import trained_episodes
+from nwm_core.planning.learned_distance import DEFAULT_GOAL_DISTANCE, load_goal_distance
 from nwm_core.route.folder import SPACING_DEG, SPACING_M, select_nodes
 from nwm_core.route.tracker import RouteTracker, TrackerConfig, default_tracker
 from nwm_core.trained_model import describe, load_trained_model
@@ -54,6 +56,16 @@ METHODS = ("global", "tracker", "tracker_no_lost")
 NO_LOST = TrackerConfig(lost_score=math.inf)  # the tracker's localiser alone: no view is ever off the route
 TARGET = 0.90  # the share of views within one node that localisation must reach, per dataset
 TIE_TOLERANCE = 1e-9  # pose distances (spacing units) this close are a tie, resolved toward the node ahead
+
+
+def distance_trained_on(path: str | Path) -> set[str]:
+    """The real runs a goal-distance checkpoint trained on, with those of any it was fine-tuned from (`--init`)."""
+    config, seen = read_checkpoint(path)[1], set()
+    while config:
+        training = config.get("training") or {}
+        seen |= trained_episodes(training)
+        config = training.get("init")
+    return seen
 
 
 def nearest_node(poses: np.ndarray, node_poses: np.ndarray, spacing_m: float = SPACING_M,
@@ -105,6 +117,8 @@ def localise_trajectory(latents: torch.Tensor, poses: np.ndarray, scorers: dict,
     out = {"nodes": nodes.tolist(), "views": views.tolist(), "truth": truth.tolist(),
            "truth_position": truth_position.tolist(), "localised": {}}
     for name, score in scorers.items():
+        if score is None:  # this score's distance trained on the trajectory: nothing held out to measure
+            continue
         scores = score_matrix(view_latents, node_latents, score)
         found = {"global": scores.argmin(axis=1)}
         found["tracker"], best, lost = track(view_latents, node_latents, score, node_poses, poses[views],
@@ -122,14 +136,19 @@ def frame_rows(trajectories: dict[str, dict], score: str, method: str, truth: st
     "truth_position")."""
     names, errors = [], []
     for name, t in trajectories.items():
+        if score not in t["localised"]:
+            continue  # left out: the score's goal distance trained on it
         node, reference = np.array(t["localised"][score][method]["node"]), np.array(t[truth])
         names += [name] * len(node)
         errors.append(np.abs(node - reference))
-    return {"episodes": np.array(names), "abs_error": np.concatenate(errors).astype(np.float64)}
+    return {"episodes": np.array(names), "abs_error": np.concatenate(errors or [np.zeros(0)]).astype(np.float64)}
 
 
-def summarise(trajectories: dict[str, dict], score: str, method: str, truth: str = "truth") -> dict:
+def summarise(trajectories: dict[str, dict], score: str, method: str, truth: str = "truth") -> dict | None:
+    """None when every trajectory was left out of `score`."""
     rows = frame_rows(trajectories, score, method, truth)
+    if len(rows["abs_error"]) == 0:
+        return None
     episodes, error = rows["episodes"], rows["abs_error"]
     return {"views": len(error), "trajectories": len(set(episodes)),
             "within_one": interval((error <= 1).astype(np.float64), episodes),
@@ -161,6 +180,14 @@ def markdown(report: dict) -> str:
                 met = "met" if d["within_one"]["mean"] >= TARGET else "missed"
                 lines.append(f"| {dataset} | {score} | {method} | {d['trajectories']} | {d['views']} | "
                              f"{_f(d['within_one'])} | {_f(d['exact'])} | {_f(d['abs_error'])} | {met} |")
+    lines += [""] if report.get("goal_distance") else []
+    for d in report.get("goal_distance", []):
+        lines.append(f"Learned goal distance {d['checkpoint']}: trained on "
+                     + (f"{len(d['trained_on'])} real runs ({', '.join(d['trained_on'])})" if d["trained_on"]
+                        else "no real run (synthetic worlds only)") + ".")
+    if report.get("left_out"):
+        lines.append(f"Left out of the learned rows, as every goal distance trained on them: "
+                     f"{', '.join(report['left_out'])}.")
     lines += ["", "Against position-only truth (the nearest node by position alone, ties to the node ahead): within "
               "one node / exact. The two truths agree on "
               + ", ".join(f"{_pct(a)} of {d}'s views" for d, a in report["truth_agreement"].items()) + ".", "",
@@ -201,7 +228,7 @@ def plot_localisation(path: Path, examples: list[tuple[str, np.ndarray, dict]], 
     """A PNG: per example (title, poses (T, 3), `localise_trajectory`'s record) and score a row, per method a
     panel: the path, its nodes (numbered), and each view joined to the node it was put at, coloured by its error
     (green: the truth's node, orange: one off, red: further)."""
-    rows = [(example, score) for example in examples for score in scores]
+    rows = [(example, score) for example in examples for score in scores if score in example[2]["localised"]]
     extents = [np.ptp(poses[:, :2], axis=0) + 0.5 for (_, poses, _), _ in rows]
     heights = [float(np.clip(dy / dx, 0.35, 1.5)) for dx, dy in extents]  # each row as tall as its path
     width = 4.5
@@ -238,7 +265,12 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--scores", default=",".join(GOAL_SCORES), help="comma-separated goal scores to compare")
     parser.add_argument("--checkpoint", help="world model whose representation encodes the frames (default: the "
                                              "embedded one)")
-    parser.add_argument("--goal-distance", help="goal-distance checkpoint (default: the embedded one)")
+    parser.add_argument("--goal-distance", help="goal-distance checkpoint (default: the embedded one); the real "
+                                                "runs it trained on are left out of the learned rows")
+    parser.add_argument("--fold-goal-distance", metavar="PATTERN",
+                        help="one goal distance per fold, {fold} in the path (`nwm train-distance --real all "
+                             "--hold-out-fold k`): each run is localised by the one that never trained on it")
+    parser.add_argument("--folds", type=int, default=4, help="how many --fold-goal-distance checkpoints")
     parser.add_argument("--spacing-m", type=float, default=SPACING_M, help="route node spacing, metres driven")
     parser.add_argument("--spacing-deg", type=float, default=SPACING_DEG, help="route node spacing, degrees turned")
     parser.add_argument("--threads", type=int, default=1, help="torch CPU threads")
@@ -248,7 +280,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 def _command(args: argparse.Namespace) -> str:
     parts = ["nwm route-eval"]
     defaults = {"datasets": "go_stanford,go2", "scores": ",".join(GOAL_SCORES), "checkpoint": None,
-                "goal_distance": None, "spacing_m": SPACING_M, "spacing_deg": SPACING_DEG, "threads": 1}
+                "goal_distance": None, "fold_goal_distance": None, "folds": 4, "spacing_m": SPACING_M,
+                "spacing_deg": SPACING_DEG, "threads": 1}
     parts += [f"--{k.replace('_', '-')} {getattr(args, k)}" for k, v in defaults.items() if getattr(args, k) != v]
     return " ".join(parts + [f"--out {args.out}"])
 
@@ -261,11 +294,29 @@ def run(args: argparse.Namespace) -> int:
     unknown = [s for s in scores if s not in GOAL_SCORES]
     if unknown or not scores:
         raise DataError(f"--scores {args.scores!r}: choose from {', '.join(GOAL_SCORES)}")
-    scorers, trackers = {}, {}
-    for name in scores:
-        distance = load_goal_distance(args.goal_distance, trained.representation_name) if name == "learned" else None
-        scorers[name] = goal_scorer(PlanConfig(goal_score=name), distance)
-        trackers[name] = default_tracker(name, distance, args.spacing_m)  # what the follower localises with
+    if args.fold_goal_distance and args.goal_distance:
+        raise DataError("give --goal-distance (one for every run) or --fold-goal-distance (one per fold), not both")
+    if args.fold_goal_distance and "{fold}" not in args.fold_goal_distance:
+        raise DataError(f"--fold-goal-distance {args.fold_goal_distance!r}: needs {{fold}} where the fold's number "
+                        "goes")
+    distances = []  # (checkpoint, GoalDistance, the real runs it trained on): one per fold, or one for every run
+    if "learned" in scores:
+        paths = ([args.fold_goal_distance.format(fold=k) for k in range(args.folds)] if args.fold_goal_distance
+                 else [args.goal_distance or DEFAULT_GOAL_DISTANCE])
+        distances = [(str(p), load_goal_distance(p, trained.representation_name), distance_trained_on(p))
+                     for p in paths]
+    fixed = {name: goal_scorer(PlanConfig(goal_score=name)) for name in scores if name != "learned"}
+    trackers = {name: default_tracker(name, None, args.spacing_m) for name in fixed}
+
+    def scorers_for(trajectory: str) -> tuple[dict, dict]:
+        """Each score's scorer and tracker for `trajectory`; the learned one from the first distance that never
+        trained on it (None: every one did, it is left out of the learned rows)."""
+        chosen = dict(fixed)
+        unseen = [d for _, d, seen in distances if trajectory not in seen]
+        if "learned" in scores:
+            chosen["learned"] = goal_scorer(PlanConfig(goal_score="learned"), unseen[0]) if unseen else None
+        learned = {"learned": default_tracker("learned", unseen[0], args.spacing_m)} if unseen else {}
+        return chosen, {**trackers, **learned}
     sources, skipped = real_sources(), {}
     wanted = [d.strip() for d in args.datasets.split(",") if d.strip()]
     for name in wanted:
@@ -280,43 +331,54 @@ def run(args: argparse.Namespace) -> int:
         raise DataError("no real dataset with frames to localise: " + "; ".join(f"{k}: {v}" for k, v in
                                                                             skipped.items()))
     sets = load_eval_sets(specs, trained.representation)
-    records, poses_of = {}, {}
+    records, poses_of, left_out = {}, {}, []
     total = sum(len(s.trajectories) for s in sets)
     with tqdm(total=total, desc="route-eval", unit="trajectory") as bar:
         for eval_set in sets:
             records[eval_set.name] = {}
             for t in eval_set.trajectories:
+                scorers, tracker_settings = scorers_for(t.name)
+                if "learned" in scorers and scorers["learned"] is None:
+                    left_out.append(f"{eval_set.name}/{t.name}")
                 record = localise_trajectory(t.latents, t.poses, scorers, args.spacing_m, args.spacing_deg,
-                                             trackers)
+                                             tracker_settings)
                 if record is None:
                     print(f"route-eval: {eval_set.name}/{t.name}: every frame is a node, nothing to localise")
                 else:
                     records[eval_set.name][t.name] = record
                     poses_of[(eval_set.name, t.name)] = t.poses
                 bar.update(1)
-    summary = {d: {s: {m: summarise(r, s, m) for m in METHODS} for s in scores} for d, r in records.items() if r}
-    summary_position = {d: {s: {m: summarise(r, s, m, "truth_position") for m in METHODS} for s in scores}
-                        for d, r in records.items() if r}
+    summary = {d: {s: {m: summarise(r, s, m) for m in METHODS} for s in scores if summarise(r, s, "global")}
+               for d, r in records.items() if r}
+    summary_position = {d: {s: {m: summarise(records[d], s, m, "truth_position") for m in METHODS}
+                            for s in by_score} for d, by_score in summary.items()}
     agreement = {d: float(np.mean(np.concatenate([np.equal(t["truth"], t["truth_position"]) for t in r.values()])))
                  for d, r in records.items() if r}
-    lost = {d: {s: {"lost": float(np.mean(np.concatenate([t["localised"][s]["tracker"]["lost"]
-                                                          for t in r.values()]))),
-                    **dict(zip(("score_p10", "score_median", "score_p90"), np.percentile(np.concatenate(
-                        [t["localised"][s]["tracker"]["score"] for t in r.values()]), [10, 50, 90]).tolist()))}
-                for s in scores} for d, r in records.items() if r}
+    lost = {}
+    for d, by_score in summary.items():
+        lost[d] = {}
+        for s in by_score:
+            chosen = [t["localised"][s]["tracker"] for t in records[d].values() if s in t["localised"]]
+            lost[d][s] = {"lost": float(np.mean(np.concatenate([c["lost"] for c in chosen]))),
+                          **dict(zip(("score_p10", "score_median", "score_p90"), np.percentile(
+                              np.concatenate([c["score"] for c in chosen]), [10, 50, 90]).tolist()))}
     examples = []  # the trajectory of most nodes in each dataset
     for dataset, r in records.items():
         if r:
-            name = max(r, key=lambda n: (len(r[n]["nodes"]), n))
+            name = max(r, key=lambda n: (all(k in r[n]["localised"] for k in scores), len(r[n]["nodes"]), n))
             examples.append((f"{dataset}/{name}", poses_of[(dataset, name)], r[name]))
+    learned_tracker = {**trackers, **({"learned": default_tracker("learned", distances[0][1], args.spacing_m)}
+                                      if distances else {})}
     args.out.mkdir(parents=True, exist_ok=True)
     figure = plot_localisation(args.out / "route_localisation.png", examples, scores) if examples else None
     report = {"model": describe(trained), "settings": {"spacing_m": args.spacing_m, "spacing_deg": args.spacing_deg,
-                                                       "tracker": {k: asdict(c) for k, c in trackers.items()},
+                                                       "tracker": {k: asdict(c) for k, c in learned_tracker.items()},
                                                        "data": specs,
                                                        "target_within_one": TARGET},
               "summary": summary, "summary_position": summary_position, "truth_agreement": agreement,
-              "tracker_lost": lost, "skipped": skipped, "figure": figure.name if figure else None,
+              "tracker_lost": lost, "skipped": skipped, "left_out": left_out,
+              "goal_distance": [{"checkpoint": p, "trained_on": sorted(seen)} for p, _, seen in distances],
+              "figure": figure.name if figure else None,
               "figure_trajectories": ", ".join(e[0] for e in examples), "command": _command(args),
               "seconds": time.perf_counter() - started, "trajectories": records}
     (args.out / "route_localisation.json").write_text(json.dumps(report, indent=1) + "\n")

@@ -80,10 +80,15 @@ class GoalField:
         path = self.path_m(pose[:2])
         if not np.isfinite(path):
             return path
-        along = min(1.0, path / 1.0)
-        heading = abs(float(wrap_angle(self.first_leg_bearing(pose[:2]) - pose[2]))) if along > 0 else 0.0
-        yaw = abs(float(wrap_angle(self.goal[2] - pose[2])))
-        return path + YAW_METRES * (along * heading + (1 - along) * yaw)
+        heading = abs(float(wrap_angle(self.first_leg_bearing(pose[:2]) - pose[2]))) if path > 0 else 0.0
+        return float(with_turns(path, heading, abs(float(wrap_angle(self.goal[2] - pose[2])))))
 
 
-__all__ = ["GoalField", "YAW_METRES"]
+def with_turns(path_m, heading, yaw):
+    """The module docstring's metres to go from the path length, the |heading error| to its first leg and the |yaw
+    error| to the goal (radians); numpy arrays broadcast, so odometry targets (`train.real_pairs`) share it."""
+    along = np.minimum(1.0, path_m / 1.0)
+    return path_m + YAW_METRES * (along * heading + (1 - along) * yaw)
+
+
+__all__ = ["GoalField", "YAW_METRES", "with_turns"]

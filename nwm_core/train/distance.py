@@ -14,6 +14,12 @@ worlds renders only the new ones). Validation worlds (`splits.DISTANCE_VAL_SEED`
 their Spearman correlation and mean error are logged every 250 steps, the weights of the best one are kept
 (the pairs of a few hundred worlds are memorised within a few thousand steps), and its figures are stored in
 the checkpoint's config.
+
+    nwm train-distance --init nwm_core/weights/goal_distance --real train --steps 800 --lr 1e-3   # + real frames
+
+`--real` mixes in pairs of real trajectories' frames with odometry targets (`train.real_pairs`), a share of
+each batch; `--real all --hold-out-fold k` leaves out `nwm real-eval`'s fold k, so `nwm route-eval
+--fold-goal-distance` localises every run with a distance that never saw it.
 """
 
 from __future__ import annotations
@@ -45,6 +51,7 @@ from nwm_core.representation import load_representation
 from nwm_core.sim.goal_field import GoalField
 from nwm_core.sim.robot import ROBOT_RADIUS
 from nwm_core.sim.tasks import PATH_CLEARANCE, navigation_task, pose_error
+from nwm_core.train.real_pairs import REAL_SETS, RealPairs, real_pairs, real_trajectories
 from nwm_core.train.schedule import budget_progress, warmup_cosine_lr
 
 MAX_PATH_M = 8.0  # views farther than this from their goal are not drawn
@@ -269,6 +276,34 @@ def ranking_loss(log_metres: torch.Tensor, metres: torch.Tensor) -> torch.Tensor
     return F.softplus(-logits)[nearer].mean() if nearer.any() else log_metres.sum() * 0
 
 
+def draw_batch(train: dict[str, torch.Tensor], members: torch.Tensor, real: RealPairs | None,
+               args: argparse.Namespace, generator: torch.Generator) -> tuple[torch.Tensor, ...]:
+    """(views, goals, metres, singles): `singles` single pairs first (a `--real-share` of them real, a tenth of
+    them a goal with itself), then whole groups of GROUP_SIZE to rank: half the batch of synthetic candidate
+    groups when there are any, then `--real-groups` real node groups (a view and goals of its own run)."""
+    singles = args.batch_size - (args.batch_size // 2 // GROUP_SIZE) * GROUP_SIZE if len(members) else \
+        args.batch_size
+    chosen = members[torch.randint(len(members), ((args.batch_size - singles) // GROUP_SIZE,),
+                                   generator=generator)] if len(members) else members
+    index = torch.cat([torch.randint(len(train["metres"]), (singles,), generator=generator), chosen.reshape(-1)])
+    views, goals = train["views"][index].float(), train["goals"][train["goal_index"][index]].float()
+    metres = train["metres"][index].clone()
+    if real is not None:
+        pick = torch.randint(len(real), (int(args.real_share * singles),), generator=generator)
+        views[:len(pick)], goals[:len(pick)] = real.frames[real.view[pick]], real.frames[real.goal[pick]]
+        metres[:len(pick)] = real.metres[pick]
+        if args.real_groups:
+            pick = real.groups(args.real_groups, GROUP_SIZE, generator).reshape(-1)
+            views = torch.cat([views, real.frames[real.view[pick]].float()])
+            goals = torch.cat([goals, real.frames[real.goal[pick]].float()])
+            metres = torch.cat([metres, real.metres[pick]])
+    flip = torch.rand(len(metres), generator=generator) < 0.5  # a mirrored pair is as far apart
+    views[flip], goals[flip] = views[flip].flip(-1), goals[flip].flip(-1)
+    same = (torch.rand(len(metres), generator=generator) < IDENTITY_SHARE) & (torch.arange(len(metres)) < singles)
+    views[same], metres[same] = goals[same], 0.0
+    return views, goals, metres, singles
+
+
 def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--out", type=Path, default=DEFAULT_GOAL_DISTANCE.with_suffix(""),
                         help="checkpoint path without suffix (default: the embedded goal distance)")
@@ -294,6 +329,21 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                              "run it 1.6x faster; a CPU without them about 7x slower) or float32; auto: bfloat16 "
                              "where it is native; the weights stay float32 either way")
     parser.add_argument("--state-dir", type=Path, default=Path("out/distance"), help="cached pair latents")
+    parser.add_argument("--real", choices=("none",) + REAL_SETS, default="none",
+                        help="mix in pairs of real trajectories' frames (`train.real_pairs`): train, the world "
+                             "model's training runs; all, every run with frames (less --hold-out-fold); none: "
+                             "synthetic pairs only. With real pairs the last step's weights are kept: the synthetic "
+                             "validation worlds cannot tell whether real frames are placed better")
+    parser.add_argument("--real-share", type=float, default=0.5, help="of each batch's single pairs: real ones")
+    parser.add_argument("--real-groups", type=int, default=0,
+                        help=f"real node groups per batch: a frame and {GROUP_SIZE} goal frames of its run, trained "
+                             "to rank as route localisation ranks nodes (the --rank-weight loss; 0: none)")
+    parser.add_argument("--folds", type=int, default=4, help="episode-disjoint folds of `nwm real-eval` over every "
+                                                             "real run, for --hold-out-fold")
+    parser.add_argument("--hold-out-fold", type=int, help="with --real all: leave this fold's runs out (a fold "
+                                                          "model for `nwm route-eval --fold-goal-distance`)")
+    parser.add_argument("--init", type=Path, metavar="CHECKPOINT",
+                        help="start from this goal distance's weights (fine-tuning) instead of at random")
     parser.add_argument("--calibration-tasks", type=int, default=40,
                         help=f"navigation tuning tasks (seeds {NAV_TUNING_SEED} on) the arrival threshold is set on")
     parser.add_argument("--calibrate-only", type=Path, metavar="CHECKPOINT",
@@ -319,12 +369,24 @@ def run(args: argparse.Namespace) -> int:
                          args.worlds, *data, "pairs (train)", args.workers, args.groups)
     val = cached_pairs(args.state_dir / f"val_{args.val_worlds}{layout}.safetensors", representation, DISTANCE_VAL_SEED,
                        args.val_worlds, *data, "pairs (val)", args.workers, args.groups)
+    real = None
+    if args.real != "none":
+        if not 0 < args.real_share <= 1:
+            raise DataError(f"--real-share {args.real_share}: must be in (0, 1]")
+        real = real_pairs(real_trajectories(args.real, representation, args.folds, args.hold_out_fold), MAX_PATH_M)
+        print(f"train-distance: {len(real)} real pairs of {len(real.trajectories)} trajectories")
     members = group_members(train["group"])  # (groups, GROUP_SIZE) view indices
     bf16 = args.precision == "bf16" or (args.precision == "auto" and native_bfloat16())
     criterion = "group_spearman" if args.groups else "spearman"  # what early stopping keeps the best of
     data_s = time.perf_counter() - started
     cfg = DistanceConfig(channels=representation.channels, width=args.width, representation=args.representation)
-    model = GoalDistance(cfg).to(memory_format=torch.channels_last)  # oneDNN's layout; saved contiguous
+    model = GoalDistance(cfg)
+    if args.init:
+        start = load_goal_distance(args.init, args.representation)
+        if start.cfg.width != cfg.width:
+            raise DataError(f"--init {args.init}: width {start.cfg.width}, but --width {cfg.width}")
+        model.load_state_dict(start.state_dict())
+    model = model.train().requires_grad_(True).to(memory_format=torch.channels_last)  # oneDNN's layout
     optimiser = torch.optim.AdamW(model.parameters(), lr=args.lr, weight_decay=1e-4)
     generator = torch.Generator().manual_seed(args.seed)
     log_path = args.out.with_name(args.out.name + ".train.jsonl")
@@ -336,27 +398,16 @@ def run(args: argparse.Namespace) -> int:
             lr = warmup_cosine_lr(progress, args.lr)
             for group in optimiser.param_groups:
                 group["lr"] = lr
-            singles = args.batch_size - (args.batch_size // 2 // GROUP_SIZE) * GROUP_SIZE if len(members) else \
-                args.batch_size
-            chosen = members[torch.randint(len(members), ((args.batch_size - singles) // GROUP_SIZE,),
-                                           generator=generator)] if len(members) else members
-            index = torch.cat([torch.randint(len(train["metres"]), (singles,), generator=generator),
-                               chosen.reshape(-1)])  # singles first, then whole candidate groups
-            views, goals = train["views"][index].float(), train["goals"][train["goal_index"][index]].float()
-            flip = torch.rand(len(index), generator=generator) < 0.5  # a mirrored pair is as far apart
-            views[flip], goals[flip] = views[flip].flip(-1), goals[flip].flip(-1)
-            metres = train["metres"][index].clone()
-            same = (torch.rand(len(index), generator=generator) < IDENTITY_SHARE) & (torch.arange(len(index)) < singles)
-            views[same], metres[same] = goals[same], 0.0
+            views, goals, metres, singles = draw_batch(train, members, real, args, generator)
             weight = 1 + NEAR_WEIGHT * torch.exp(-metres / NEAR_M_SCALE)
             with torch.autocast("cpu", torch.bfloat16, enabled=bf16):
                 log_metres = model.log_metres(views.contiguous(memory_format=torch.channels_last),
                                               goals.contiguous(memory_format=torch.channels_last))
             error = F.smooth_l1_loss(F.softplus(log_metres), torch.log1p(metres), beta=0.1, reduction="none")
             loss = (weight * error).sum() / weight.sum()
-            if len(chosen):
-                loss = loss + args.rank_weight * ranking_loss(F.softplus(log_metres[singles:]).view(len(chosen), -1),
-                                                              metres[singles:].view(len(chosen), -1))
+            if len(metres) > singles:  # whole groups after the singles
+                loss = loss + args.rank_weight * ranking_loss(F.softplus(log_metres[singles:]).view(-1, GROUP_SIZE),
+                                                              metres[singles:].view(-1, GROUP_SIZE))
             optimiser.zero_grad(set_to_none=True)
             loss.backward()
             optimiser.step()
@@ -373,11 +424,15 @@ def run(args: argparse.Namespace) -> int:
                 bar.set_postfix(loss=f"{record['loss']:.4f}", val_spearman=f"{record['spearman']:.3f}")
                 log.write(json.dumps(record) + "\n")
                 log.flush()
-    model.load_state_dict(best["state"])
+    if real is None:
+        model.load_state_dict(best["state"])
     metrics = validate(model.eval(), val)
     training = {"args": {k: str(v) if isinstance(v, Path) else v for k, v in vars(args).items() if k != "_run"},
                 "steps": step, "data_s": round(data_s, 1), "wall_s": round(time.perf_counter() - started, 1),
-                "train_pairs": len(train["metres"]), "best_step": best["step"], "bfloat16_autocast": bf16,
+                "train_pairs": len(train["metres"]), "best_step": best["step"] if real is None else step,
+                "bfloat16_autocast": bf16,
+                "data": {"real": {"trajectories": real.trajectories, "pairs": len(real)}} if real else {},
+                "init": read_checkpoint(args.init)[1] if args.init else None,
                 "validation": metrics}
     groups = (f", within candidate groups {metrics['group_spearman']:.3f} (regret {metrics['group_regret_m']:.2f} m)"
               if args.groups else "")

@@ -9,7 +9,9 @@ import numpy as np
 import torch
 
 from nwm_core.cli import main
-from nwm_core.evaluate.route_localisation import METHODS, localise_trajectory, nearest_node, summarise
+from nwm_core.evaluate.route_localisation import (METHODS, distance_trained_on, localise_trajectory, nearest_node,
+                                                  summarise)
+from nwm_core.planning.learned_distance import DEFAULT_GOAL_DISTANCE
 from nwm_core.planning.cem import PlanConfig, goal_scorer
 
 COSINE = {"cosine": goal_scorer(PlanConfig(goal_score="cosine"))}
@@ -70,12 +72,18 @@ def test_route_eval_on_the_shared_data_localises_every_go_stanford_trajectory(sh
     report = json.loads((out / "route_localisation.json").read_text())
     every = sorted(p.name for p in (shared_data / "go_stanford").iterdir() if p.is_dir())
     assert sorted(report["trajectories"]["go_stanford"]) == every
+    trained = distance_trained_on(DEFAULT_GOAL_DISTANCE)  # the embedded distance's real runs: not measured on
+    assert report["left_out"] == [f"go_stanford/{n}" for n in every if n in trained]
+    records = report["trajectories"]["go_stanford"]
+    assert all(("learned" in records[n]["localised"]) == (n not in trained) for n in every)
     for score in ("cosine", "learned"):
+        runs = every if score == "cosine" else [n for n in every if n not in trained]
         for method in METHODS:
             row = report["summary"]["go_stanford"][score][method]
-            assert row["trajectories"] == len(every) and row["views"] > 100
+            assert row["trajectories"] == len(runs) and row["views"] == sum(len(records[n]["views"]) for n in runs)
             assert 0 <= row["within_one"]["low"] <= row["within_one"]["mean"] <= row["within_one"]["high"] <= 1
             assert row["exact"]["mean"] <= row["within_one"]["mean"]
+    assert report["summary"]["go_stanford"]["cosine"]["global"]["views"] > 100
     page = (out / "route_localisation.md").read_text()
     assert "| go_stanford | learned | tracker |" in page and "within one node in >= 0.90 of the views" in page
     assert (out / "route_localisation.png").stat().st_size > 10_000
