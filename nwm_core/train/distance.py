@@ -424,19 +424,20 @@ def run(args: argparse.Namespace) -> int:
                 bar.set_postfix(loss=f"{record['loss']:.4f}", val_spearman=f"{record['spearman']:.3f}")
                 log.write(json.dumps(record) + "\n")
                 log.flush()
+    kept = step if real is not None else best["step"]  # with real pairs, the last step's (see --real)
     if real is None:
         model.load_state_dict(best["state"])
     metrics = validate(model.eval(), val)
     training = {"args": {k: str(v) if isinstance(v, Path) else v for k, v in vars(args).items() if k != "_run"},
                 "steps": step, "data_s": round(data_s, 1), "wall_s": round(time.perf_counter() - started, 1),
-                "train_pairs": len(train["metres"]), "best_step": best["step"] if real is None else step,
+                "train_pairs": len(train["metres"]), "best_step": kept,
                 "bfloat16_autocast": bf16,
                 "data": {"real": {"trajectories": real.trajectories, "pairs": len(real)}} if real else {},
                 "init": read_checkpoint(args.init)[1] if args.init else None,
                 "validation": metrics}
     groups = (f", within candidate groups {metrics['group_spearman']:.3f} (regret {metrics['group_regret_m']:.2f} m)"
               if args.groups else "")
-    print(f"train-distance: {step} steps, kept step {best['step']}'s weights: validation Spearman "
+    print(f"train-distance: {step} steps, kept step {kept}'s weights: validation Spearman "
           f"{metrics['spearman']:.3f}{groups}, mean error {metrics['mae_m']:.2f} m on {metrics['pairs']} pairs")
     return _calibrate_and_save(model, representation, training, args)
 
