@@ -53,6 +53,7 @@ from nwm_msgs.action import FollowRoute, PlanTrajectory
 from nwm_ros.conversions import image_to_rgb
 from nwm_ros.executor import run_node
 from nwm_ros.parameters import float_range, int_range, read_only
+from nwm_ros.services import NOT_READY
 from nwm_ros.sim import LATCHED
 
 PARAMETERS = {
@@ -227,6 +228,14 @@ class FollowerNode(Node):
         """The route ended: stand still for good; arrival is set when the goal node was reached."""
         self.plan_handle = None
         result = future.result().result
+        if not result.success and result.message.startswith(NOT_READY) and self.plans == 0 and not self.halted:
+            # nwm_node has no frame in its history yet (ours came first) or is not active: a state that passes,
+            # so the route goes again with the next request rather than ending for good
+            self.get_logger().info(f"nwm_node is not ready ({result.message}); sending the route again",
+                                   throttle_duration_sec=5.0)
+            self.route_sent = False
+            self.idle.set()
+            return
         self._end_route(result)
         if not result.success:
             self._failed(f"route ended ({result.stop_reason}): {result.message}")

@@ -29,6 +29,7 @@ from nwm_ros.conversions import (
 
 MODES = {PredictFutures.Request.MODE_DIRECT: "direct", PredictFutures.Request.MODE_ROLLOUT: "rollout"}
 STEP_NS = int(STEP_SECONDS * 1e9)
+NOT_READY = "not ready:"  # what a request made before activation or the first frame is answered with: it passes
 
 
 class PredictionServices:
@@ -37,9 +38,10 @@ class PredictionServices:
         if self.state_label in ("finalized", "shutting down"):
             raise NwmError(f"not serving: node is {self.state_label} and takes no more requests; start it again")
         if predictor is None or self.state_label != "active":
-            raise NwmError(f"not ready: node is {self.state_label}; configure and activate it first")
+            raise NwmError(f"{NOT_READY} node is {self.state_label}; configure and activate it first")
         if predictor.history_length == 0:
-            raise NwmError("not ready: no camera frame has entered the history yet (topics image or image/compressed)")
+            raise NwmError(f"{NOT_READY} no camera frame has entered the history yet (topics image or "
+                           "image/compressed)")
         return predictor
 
     def _decode_goal(self, image: Image):

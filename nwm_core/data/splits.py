@@ -11,7 +11,9 @@ from __future__ import annotations
 from pathlib import Path
 from typing import Sequence
 
-from nwm_core.errors import NwmError
+import numpy as np
+
+from nwm_core.errors import DataError, NwmError
 from nwm_core.data.gnm import GNM_RATE_HZ, rate_suffix
 
 SHARED_DATA = Path(__file__).resolve().parents[2].parent / "shared" / "data"
@@ -58,6 +60,25 @@ def adoption_seed(round_: int) -> int:
     if not 0 <= round_ < ADOPTION_ROUNDS:
         raise NwmError(f"adoption round {round_} is outside 0-{ADOPTION_ROUNDS - 1}, the rounds kept for adoption")
     return ADOPTION_SEED + round_ * ADOPTION_ROUND_WORLDS
+
+
+def episode_folds(episodes: np.ndarray, folds: int) -> np.ndarray:
+    """(N,) fold of each pair: whole episodes, largest first into the fold with the fewest pairs so far."""
+    names, sizes = np.unique(episodes, return_counts=True)
+    filled, fold_of = np.zeros(folds, dtype=np.int64), {}
+    for k in np.argsort(-sizes, kind="stable"):
+        fold_of[names[k]] = int(np.argmin(filled))
+        filled[fold_of[names[k]]] += sizes[k]
+    return np.array([fold_of[e] for e in episodes], dtype=np.int64)
+
+
+def assign_folds(lengths: dict[str, int], folds: int) -> dict[str, int]:
+    """{episode: fold}: whole episodes, balanced by steps (`episode_folds`), every fold non-empty."""
+    if not 2 <= folds <= len(lengths):
+        raise DataError(f"--folds {folds}: need between 2 and the {len(lengths)} episodes")
+    names = np.repeat(np.array(sorted(lengths)), [lengths[n] for n in sorted(lengths)])
+    fold_of = episode_folds(names, folds)
+    return {str(name): int(fold_of[np.flatnonzero(names == name)[0]]) for name in sorted(lengths)}
 
 
 def synth_source(count: int, first_seed: int, steps: int) -> str:

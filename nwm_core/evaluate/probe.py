@@ -24,7 +24,7 @@ import numpy as np
 import torch
 
 from nwm_core.data.samples import EncodedTrajectory
-from nwm_core.data.splits import probe_sources
+from nwm_core.data.splits import episode_folds, probe_sources
 from nwm_core.data.trajectory import STEP_SECONDS, relative_pose
 from nwm_core.errors import DataError, NwmError
 from nwm_core.representation import load_representation
@@ -41,16 +41,6 @@ def pair_features(latents: torch.Tensor, gap: int) -> np.ndarray:
     flat = latents.reshape(len(latents), -1).double().numpy()  # (T, D)
     first, second = flat[:-gap], flat[gap:]
     return np.concatenate([first, second, second - first], axis=1)
-
-
-def episode_folds(episodes: np.ndarray, folds: int) -> np.ndarray:
-    """(N,) fold of each pair: whole episodes, largest first into the fold with the fewest pairs so far."""
-    names, sizes = np.unique(episodes, return_counts=True)
-    filled, fold_of = np.zeros(folds, dtype=np.int64), {}
-    for k in np.argsort(-sizes, kind="stable"):
-        fold_of[names[k]] = int(np.argmin(filled))
-        filled[fold_of[names[k]]] += sizes[k]
-    return np.array([fold_of[e] for e in episodes], dtype=np.int64)
 
 
 def _centred(gram: np.ndarray, train: np.ndarray, rows: np.ndarray) -> tuple[np.ndarray, np.ndarray]:

@@ -4,7 +4,7 @@
     nwm real-eval --folds 4 --fold-checkpoint out/folds/fold{fold}/world_model   # one model per fold
 
 Every real trajectory with frames in the workspace (`data.splits.real_sources`: 4 go_stanford, 13 Go2) goes
-into one of K folds, whole episodes only (`probe.episode_folds`: largest first into the fold with the fewest
+into one of K folds, whole episodes only (`data.splits.episode_folds`: largest first into the fold with the fewest
 steps so far, so the split is a pure function of the episodes and K). Fold k is judged with the model trained
 without it (`--fold-checkpoint`, `{fold}` in the path), or with one checkpoint for every fold (`--checkpoint`,
 default the embedded one). Either way an episode that a checkpoint's training record names is dropped from
@@ -32,13 +32,12 @@ from pathlib import Path
 import numpy as np
 import torch
 
-from nwm_core.data.splits import real_sources
+from nwm_core.data.splits import assign_folds, real_sources
 from nwm_core.data.trajectory import STEP_SECONDS
 from nwm_core.errors import DataError
 from nwm_core.evaluate.bootstrap import interval
 from nwm_core.evaluate.counterfactual import mirror_gains, model_predictor, summarise_mirror
 from nwm_core.evaluate.plan import evaluate_set
-from nwm_core.evaluate.probe import episode_folds
 from nwm_core.evaluate.protocol import EvalSet, load_eval_sets
 from nwm_core.evaluate.run import evaluate_model
 from nwm_core.model.precision import CHOICES
@@ -47,15 +46,6 @@ from nwm_core.trained_model import describe, load_trained_model
 
 HORIZONS = (1.0, 2.0)
 MIRROR_KEYS = ("psnr_gain", "latent_gain", "true_wins")
-
-
-def assign_folds(lengths: dict[str, int], folds: int) -> dict[str, int]:
-    """{episode: fold}: whole episodes, balanced by steps (`probe.episode_folds`), every fold non-empty."""
-    if not 2 <= folds <= len(lengths):
-        raise DataError(f"--folds {folds}: need between 2 and the {len(lengths)} episodes")
-    names = np.repeat(np.array(sorted(lengths)), [lengths[n] for n in sorted(lengths)])
-    fold_of = episode_folds(names, folds)
-    return {str(name): int(fold_of[np.flatnonzero(names == name)[0]]) for name in sorted(lengths)}
 
 
 def trained_episodes(training: dict) -> set[str]:

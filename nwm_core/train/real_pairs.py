@@ -19,7 +19,9 @@ from dataclasses import dataclass
 import numpy as np
 import torch
 
-from nwm_core.data.samples import EncodedTrajectory
+from nwm_core.data.samples import EncodedTrajectory, encode_trajectory
+from nwm_core.data.sources import DataSource, load_trajectories
+from nwm_core.data.splits import GO2_TRAIN, GO_STANFORD_TRAIN, SHARED_DATA, assign_folds, real_sources
 from nwm_core.data.trajectory import wrap_angle
 from nwm_core.errors import DataError
 from nwm_core.sim.goal_field import with_turns
@@ -87,11 +89,6 @@ def real_trajectories(which: str, representation, folds: int = 4, hold_out: int 
     """The encoded real trajectories of `which` ("train": go_stanford's and Go2's training runs, those the world
     model and the representation learnt from; "all": every run with frames, less fold `hold_out` of `folds` when
     given, the folds being `nwm real-eval`'s, so fold k is the same runs wherever it is named)."""
-    from nwm_core.data.sources import DataSource, load_trajectories
-    from nwm_core.data.splits import GO2_TRAIN, GO_STANFORD_TRAIN, SHARED_DATA, real_sources
-    from nwm_core.data.samples import encode_trajectory
-    from nwm_core.evaluate.real_eval import assign_folds
-
     if which not in REAL_SETS:
         raise DataError(f"--real {which!r}: choose from {', '.join(REAL_SETS)}")
     if hold_out is not None and (which != "all" or not 0 <= hold_out < folds):

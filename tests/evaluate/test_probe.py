@@ -7,7 +7,8 @@ import torch
 from nwm_core.cli import main
 from nwm_core.data.samples import EncodedTrajectory
 from nwm_core.errors import DataError
-from nwm_core.evaluate.probe import episode_folds, motion_probe, ridge_probe
+from nwm_core.data.splits import episode_folds
+from nwm_core.evaluate.probe import motion_probe, ridge_probe
 
 
 def _pairs(seed: int = 0, episodes: int = 8, per_episode: int = 40, dims: int = 200):

@@ -10,7 +10,8 @@ import torch
 
 from nwm_core.cli import main
 from nwm_core.errors import DataError
-from nwm_core.evaluate.real_eval import Pool, _filter, assign_folds, summarise_pool, trained_episodes
+from nwm_core.data.splits import assign_folds
+from nwm_core.evaluate.real_eval import Pool, _filter, summarise_pool, trained_episodes
 from nwm_core.model import ModelConfig, WorldModel
 from nwm_core.representation import load_representation
 from nwm_core.trained_model import TrainedModel

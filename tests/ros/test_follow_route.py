@@ -166,3 +166,38 @@ def test_the_follower_stops_for_good_when_nwm_node_refuses_its_route(ros_context
         assert navigation.sim.robot.distance_m == 0.0 and navigation.model.counters["requests_failed"] == 1
     finally:
         navigation.close()
+
+
+class _Done:
+    """A finished action result future, as `get_result_async` hands one to its callback."""
+
+    def __init__(self, result: FollowRoute.Result):
+        self._result = type("Response", (), {"result": result})()
+
+    def result(self):
+        return self._result
+
+
+def test_the_follower_sends_its_route_again_while_nwm_node_is_not_ready_and_stops_on_any_other_error(ros_context):
+    from rclpy.parameter import Parameter as RosParameter
+
+    from nwm_ros.follower import FollowerNode
+
+    follower = FollowerNode(context=ros_context, parameter_overrides=[
+        RosParameter("route_folder", value="/routes/lab")])
+    try:
+        follower.route_sent = True  # as request_route leaves it
+        follower.idle.clear()
+        follower.on_route_done(_Done(FollowRoute.Result(
+            success=False, stop_reason="error",
+            message="not ready: no camera frame has entered the history yet (topics image or image/compressed)")))
+        assert not follower.route_sent and follower.idle.is_set()  # the next request sends it again
+        assert follower.failures == 0 and follower.route_result is None and not follower.route_ended.is_set()
+
+        follower.route_sent = True
+        follower.on_route_done(_Done(FollowRoute.Result(success=False, stop_reason="error",
+                                                        message="no such route folder: /routes/lab")))
+        assert follower.route_sent and follower.failures == 1 and follower.route_ended.is_set()
+        assert follower.route_result.message.startswith("no such route folder")
+    finally:
+        follower.destroy_node()
