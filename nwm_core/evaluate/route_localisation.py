@@ -348,7 +348,8 @@ def run(args: argparse.Namespace) -> int:
                     records[eval_set.name][t.name] = record
                     poses_of[(eval_set.name, t.name)] = t.poses
                 bar.update(1)
-    summary = {d: {s: {m: summarise(r, s, m) for m in METHODS} for s in scores if summarise(r, s, "global")}
+    summary = {d: {s: by_method for s in scores
+                   if (by_method := {m: summarise(r, s, m) for m in METHODS})["global"]}
                for d, r in records.items() if r}
     summary_position = {d: {s: {m: summarise(records[d], s, m, "truth_position") for m in METHODS}
                             for s in by_score} for d, by_score in summary.items()}

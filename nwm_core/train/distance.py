@@ -380,9 +380,10 @@ def run(args: argparse.Namespace) -> int:
     criterion = "group_spearman" if args.groups else "spearman"  # what early stopping keeps the best of
     data_s = time.perf_counter() - started
     cfg = DistanceConfig(channels=representation.channels, width=args.width, representation=args.representation)
-    model = GoalDistance(cfg)
+    model, init_config = GoalDistance(cfg), None
     if args.init:
         start = load_goal_distance(args.init, args.representation)
+        init_config = read_checkpoint(args.init)[1]
         if start.cfg.width != cfg.width:
             raise DataError(f"--init {args.init}: width {start.cfg.width}, but --width {cfg.width}")
         model.load_state_dict(start.state_dict())
@@ -433,7 +434,7 @@ def run(args: argparse.Namespace) -> int:
                 "train_pairs": len(train["metres"]), "best_step": kept,
                 "bfloat16_autocast": bf16,
                 "data": {"real": {"trajectories": real.trajectories, "pairs": len(real)}} if real else {},
-                "init": read_checkpoint(args.init)[1] if args.init else None,
+                "init": init_config,
                 "validation": metrics}
     groups = (f", within candidate groups {metrics['group_spearman']:.3f} (regret {metrics['group_regret_m']:.2f} m)"
               if args.groups else "")

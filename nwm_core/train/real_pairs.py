@@ -15,6 +15,7 @@ and `nwm route-eval` leaves those out.
 from __future__ import annotations
 
 from dataclasses import dataclass
+from functools import cached_property
 
 import numpy as np
 import torch
@@ -49,13 +50,18 @@ class RealPairs:
     def __len__(self) -> int:
         return len(self.metres)
 
+    @cached_property
+    def _view_spans(self) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+        """Per frame its first pair and its pair count, and the frames with more than one pair (drawn by `groups`
+        every step, so counted once)."""
+        per_view = torch.bincount(self.view, minlength=len(self.frames))
+        return torch.cumsum(per_view, 0) - per_view, per_view, torch.nonzero(per_view > 1).squeeze(1)
+
     def groups(self, count: int, size: int, generator: torch.Generator) -> torch.Tensor:
         """(count, size) pair indices: per row one view frame and `size` of its pairs (goals of its own run, drawn
         with replacement), the nodes a localiser ranks for that view. A frame's pairs are contiguous (built
         view by view)."""
-        per_view = torch.bincount(self.view, minlength=len(self.frames))
-        first = torch.cumsum(per_view, 0) - per_view
-        frames = torch.nonzero(per_view > 1).squeeze(1)
+        first, per_view, frames = self._view_spans
         frame = frames[torch.randint(len(frames), (count,), generator=generator)]
         offset = (torch.rand(count, size, generator=generator) * per_view[frame, None]).long()
         return first[frame, None] + offset
@@ -99,8 +105,13 @@ def real_trajectories(which: str, representation, folds: int = 4, hold_out: int 
         raise DataError(f"--real {which}: no real trajectory with frames under {SHARED_DATA} (the shared real data "
                         "is not beside this checkout)")
     if which == "train":
-        return [t for t in encoded if t.name in set(GO_STANFORD_TRAIN) | set(GO2_TRAIN)]
-    if hold_out is None:
-        return encoded
-    fold_of = assign_folds({t.name: len(t) for t in encoded}, folds)
-    return [t for t in encoded if fold_of[t.name] != hold_out]
+        chosen = [t for t in encoded if t.name in set(GO_STANFORD_TRAIN) | set(GO2_TRAIN)]
+    elif hold_out is None:
+        chosen = encoded
+    else:
+        fold_of = assign_folds({t.name: len(t) for t in encoded}, folds)
+        chosen = [t for t in encoded if fold_of[t.name] != hold_out]
+    if not chosen:
+        raise DataError(f"--real {which}: none of the {len(encoded)} real trajectories under {SHARED_DATA} is "
+                        f"{'a training run' if which == 'train' else 'outside the held-out fold'}")
+    return chosen

@@ -55,6 +55,18 @@ def test_a_fold_hold_out_needs_every_run_and_a_fold_that_exists():
         real_trajectories("some", None)
 
 
+def test_a_selection_with_no_run_is_refused_with_the_reason_not_a_torch_error(monkeypatch):
+    import nwm_core.train.real_pairs as module
+
+    other = _run("not_a_training_run", np.zeros((3, 3)))
+    with_frames = type("Recorded", (), {"frames": np.zeros((3, 8, 8, 3), np.uint8)})()
+    monkeypatch.setattr(module, "load_trajectories", lambda sources: {"gnm": [with_frames]})
+    monkeypatch.setattr(module, "encode_trajectory", lambda t, representation: other)  # only its name is not "train"
+    with pytest.raises(DataError, match="none of the 1 real trajectories .* is a training run"):
+        real_trajectories("train", None)
+    assert real_trajectories("all", None) == [other]
+
+
 TINY = ["--worlds", "1", "--val-worlds", "1", "--goals", "1", "--views", "8", "--steps", "20", "--minutes", "1",
         "--threads", "1", "--width", "8", "--calibration-tasks", "1"]
 
