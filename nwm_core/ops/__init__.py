@@ -1,4 +1,4 @@
-"""Functional kernels, each checkable against a naive loop: no modules, no parameters."""
+"""Functional kernels, no modules and no parameters; `ops.naive` holds the plain loop each one is checked against."""
 
 from nwm_core.ops.attention import attention_lse, merge_attention
 from nwm_core.ops.gdn import gdn_scan

@@ -1,4 +1,4 @@
-"""Each op against a naive loop written here, in float32 with tight tolerances."""
+"""Each op against its plain loop (`nwm_core.ops.naive`), in float32 with tight tolerances."""
 
 import itertools
 
@@ -15,33 +15,14 @@ from nwm_core.ops import (
     linear_read,
     linear_summary,
     merge_attention,
+    phi,
     window_attention,
     window_cells,
     window_mask,
 )
+from nwm_core.ops import naive
 
 G, W = 16, 8
-
-
-def naive_window_attention(q, k, v, window, shift):
-    """Per query: softmax over keys in the same rolled tile whose original positions are no
-    more than window - 1 apart on each axis (i.e. not wrapped around by the roll)."""
-    batch, heads, P, d = q.shape
-    frames = k.shape[2] // P
-    out = torch.zeros_like(q)
-    pos = [(i // G, i % G) for i in range(P)]
-    def tile(rc):
-        return (((rc[0] - shift) % G) // window, ((rc[1] - shift) % G) // window)
-    for i, pi in enumerate(pos):
-        keys = [
-            f * P + j
-            for f in range(frames)
-            for j, pj in enumerate(pos)
-            if tile(pi) == tile(pj) and abs(pi[0] - pj[0]) < window and abs(pi[1] - pj[1]) < window
-        ]
-        scores = (q[:, :, i : i + 1] @ k[:, :, keys].mT) / d**0.5
-        out[:, :, i] = (scores.softmax(-1) @ v[:, :, keys])[:, :, 0]
-    return out
 
 
 @pytest.mark.parametrize("shift, frames, kv_batch", [(0, 1, 2), (4, 1, 2), (4, 3, 1), (0, 2, 1)])
@@ -49,7 +30,7 @@ def test_window_attention_matches_naive(shift, frames, kv_batch):
     g = torch.Generator().manual_seed(0)
     q = torch.randn(2, 2, G * G, 8, generator=g)
     k, v = (torch.randn(kv_batch, 2, frames * G * G, 8, generator=g) for _ in range(2))
-    expected = naive_window_attention(q, k.expand(2, -1, -1, -1), v.expand(2, -1, -1, -1), W, shift)
+    expected = naive.window_attention(q, k.expand(2, -1, -1, -1), v.expand(2, -1, -1, -1), G, W, shift)
     torch.testing.assert_close(window_attention(q, k, v, (G, G), W, shift), expected, rtol=1e-5, atol=1e-5)
 
 
@@ -92,12 +73,7 @@ def test_linear_matches_naive_and_summaries_add():
     q, k = torch.randn(2, 3, 7, 5, generator=g), torch.randn(2, 3, 11, 5, generator=g)
     v = torch.randn(2, 3, 11, 6, generator=g)
     M, u = linear_summary(k, v)
-    def phi(x):  # ELU + 1
-        return torch.where(x > 0, x + 1, torch.exp(x))
-    expected = torch.zeros(2, 3, 7, 6)
-    for b, h, i in itertools.product(range(2), range(3), range(7)):
-        weights = torch.stack([phi(q[b, h, i]) @ phi(k[b, h, j]) for j in range(11)])
-        expected[b, h, i] = (weights[:, None] * v[b, h]).sum(0) / (weights.sum() + 1e-6)
+    expected = naive.linear_attention(q, k, v)
     torch.testing.assert_close(linear_read(phi(q), M, u), expected, rtol=1e-5, atol=1e-6)
     Ma, ua = linear_summary(k[:, :, :4], v[:, :, :4])
     Mb, ub = linear_summary(k[:, :, 4:], v[:, :, 4:])
@@ -120,19 +96,10 @@ def gdn_inputs(seed, batch=2, heads=2, frames=5, tokens=6, dk=4, dv=3):
 def test_gdn_scan_matches_naive_column_recurrence():
     x = gdn_inputs(3)
     y, (S, r) = gdn_scan(**x)
-    batch, heads, frames, tokens, dk = x["k"].shape
-    for b, h in itertools.product(range(batch), range(heads)):
-        Sn, rn = torch.zeros(x["v"].shape[-1], dk), torch.zeros(dk)
-        for t in range(frames):
-            col = {name: x[name][b, h, t].T for name in ("q", "k", "v", "q_rot", "k_rot")}  # d x P
-            beta, a = x["beta"][b, h, t], x["alpha"][b, h, t]
-            B, Bbar, U = col["k"] * beta, col["k_rot"] * beta, col["v"] * beta
-            Sn = a * (Sn - (Sn @ Bbar) @ col["k_rot"].T) + U @ col["k_rot"].T
-            rn = a * (rn - B @ (col["k"].T @ rn)) + B @ torch.ones(tokens)
-            Y = Sn @ col["q_rot"] / (rn @ col["q"] + 1e-6)
-            torch.testing.assert_close(y[b, h, t], Y.T, rtol=1e-5, atol=1e-5)
-        torch.testing.assert_close(S[b, h], Sn, rtol=1e-5, atol=1e-6)
-        torch.testing.assert_close(r[b, h], rn, rtol=1e-5, atol=1e-6)
+    y_naive, (S_naive, r_naive) = naive.gdn_scan(**x)
+    torch.testing.assert_close(y, y_naive, rtol=1e-5, atol=1e-5)
+    torch.testing.assert_close(S, S_naive, rtol=1e-5, atol=1e-6)
+    torch.testing.assert_close(r, r_naive, rtol=1e-5, atol=1e-6)
 
 
 def test_gdn_scan_all_at_once_equals_frame_by_frame():
@@ -176,24 +143,6 @@ def test_geometry_built_while_serving_still_trains():
     assert trainable.grad is not None and torch.isfinite(trainable.grad).all()
 
 
-def naive_yaw_warp(tokens, dtheta, grid, fov_degrees):
-    """Per new column: its bearing turned by dtheta, the old column position it falls on, linear interpolation."""
-    import math
-
-    focal = (grid / 2) / math.tan(math.radians(fov_degrees) / 2)
-    rows = tokens[0].unflatten(0, (grid, grid))  # (rows, cols, D)
-    out = torch.zeros_like(rows)
-    for col in range(grid):
-        bearing = math.atan((grid / 2 - col - 0.5) / focal) + dtheta
-        if abs(bearing) >= math.pi / 2:
-            continue
-        x = grid / 2 - focal * math.tan(bearing) - 0.5  # in column-centre units
-        for old in (math.floor(x), math.floor(x) + 1):
-            if 0 <= old < grid:
-                out[:, col] += max(0.0, 1 - abs(x - old)) * rows[:, old]
-    return out.flatten(0, 1)
-
-
 @pytest.mark.parametrize("degrees", [0.0, 7.0, -23.0, 64.0, -100.0])
 def test_yaw_warp_matches_a_loop(degrees):
     from nwm_core.ops.warp import yaw_warp, yaw_warp_matrix
@@ -201,7 +150,7 @@ def test_yaw_warp_matches_a_loop(degrees):
     tokens = torch.randn(1, G * G, 5, generator=torch.Generator().manual_seed(3))
     dtheta = torch.tensor([torch.pi * degrees / 180])
     warped = yaw_warp(tokens, yaw_warp_matrix(dtheta, G, 73.74), G)[0]
-    torch.testing.assert_close(warped, naive_yaw_warp(tokens, float(dtheta), G, 73.74), rtol=1e-4, atol=1e-5)
+    torch.testing.assert_close(warped, naive.yaw_warp(tokens, float(dtheta), G, 73.74), rtol=1e-4, atol=1e-5)
 
 
 def test_yaw_warp_latent_is_yaw_warp_on_the_channel_first_grid():
@@ -230,26 +179,6 @@ def test_yaw_warp_is_the_identity_without_a_turn_and_sees_less_the_more_it_turns
             and matrix[2, -1, : G // 2 + 1].sum() > 0.99)
 
 
-def naive_pose_warp(tokens, action, grid, fov_degrees, range_m):
-    """Per new column: the point range_m along its ray from the moved pose, its bearing from the old pose."""
-    import math
-
-    dx, dy, dtheta = action
-    focal = (grid / 2) / math.tan(math.radians(fov_degrees) / 2)
-    rows = tokens[0].unflatten(0, (grid, grid))  # (rows, cols, D)
-    out = torch.zeros_like(rows)
-    for col in range(grid):
-        ray = math.atan((grid / 2 - col - 0.5) / focal) + dtheta
-        px, py = dx + range_m * math.cos(ray), dy + range_m * math.sin(ray)
-        if px <= 0:
-            continue
-        x = grid / 2 - focal * py / px - 0.5  # tan of the old bearing is py / px
-        for old in (math.floor(x), math.floor(x) + 1):
-            if 0 <= old < grid:
-                out[:, col] += max(0.0, 1 - abs(x - old)) * rows[:, old]
-    return out.flatten(0, 1)
-
-
 @pytest.mark.parametrize("action", [(1.2, 0.75, 1.117), (1.2, -0.75, -1.117), (0.5, 0.0, 0.0), (0.0, 0.3, -0.4)])
 @pytest.mark.parametrize("range_m", [1.5, 4.0])
 def test_pose_warp_matches_a_loop(action, range_m):
@@ -257,7 +186,7 @@ def test_pose_warp_matches_a_loop(action, range_m):
 
     tokens = torch.randn(1, G * G, 5, generator=torch.Generator().manual_seed(5))
     warped = yaw_warp(tokens, pose_warp_matrix(torch.tensor([action]), G, 73.74, range_m), G)[0]
-    torch.testing.assert_close(warped, naive_pose_warp(tokens, action, G, 73.74, range_m), rtol=1e-4, atol=1e-4)
+    torch.testing.assert_close(warped, naive.pose_warp(tokens, action, G, 73.74, range_m), rtol=1e-4, atol=1e-4)
 
 
 def test_pose_warp_is_the_yaw_warp_without_a_move_or_far_away_and_keeps_more_in_sight_on_an_arc():
