@@ -24,6 +24,7 @@ from nwm_core.ops import (
     attention_lse,
     cell_attention,
     gdn_scan,
+    gdn_state,
     linear_read,
     linear_summary,
     merge_attention,
@@ -253,7 +254,7 @@ class GatedDeltaNet(HistoryMixer):
         return {**products, "q": products["k"], "q_rot": products["k_rot"]}
 
     def state(self, products):
-        _, (S, r) = gdn_scan(q=None, q_rot=None, **products)
+        S, r = gdn_state(**products)
         return {"S": S, "r": r}
 
     def forward(self, x, ctx=None, state=None):

@@ -1,7 +1,7 @@
 """Functional kernels, no modules and no parameters; `ops.naive` holds the plain loop each one is checked against."""
 
 from nwm_core.ops.attention import attention_lse, merge_attention
-from nwm_core.ops.gdn import gdn_scan
+from nwm_core.ops.gdn import gdn_scan, gdn_state
 from nwm_core.ops.linear import linear_read, linear_summary, phi
 from nwm_core.ops.window import (
     cell_attention,
@@ -16,6 +16,7 @@ __all__ = [
     "attention_lse",
     "cell_attention",
     "gdn_scan",
+    "gdn_state",
     "linear_read",
     "linear_summary",
     "merge_attention",

@@ -19,23 +19,8 @@ from __future__ import annotations
 import torch
 
 
-def gdn_scan(
-    q: torch.Tensor | None,
-    k: torch.Tensor,
-    v: torch.Tensor,
-    q_rot: torch.Tensor | None,
-    k_rot: torch.Tensor,
-    beta: torch.Tensor,
-    alpha: torch.Tensor,
-    state: tuple[torch.Tensor, torch.Tensor] | None = None,
-    eps: float = 1e-6,
-) -> tuple[torch.Tensor | None, tuple[torch.Tensor, torch.Tensor]]:
-    """q, k, q_rot, k_rot (B, h, T, P, dk); v (B, h, T, P, dv); beta (B, h, T, P); alpha (B, h, T).
-
-    Returns y (B, h, T, P, dv), or None when q is None (only the state is wanted), and the
-    state (S (B, h, dv, dk), r (B, h, dk)) after frame T. A given `state` (possibly batch 1,
-    broadcast) continues an earlier scan.
-    """
+def _states(k, v, k_rot, beta, alpha, state):
+    """The state (S, r) after each of the T frames, from `state` (None: zeros)."""
     batch, heads, frames, _, dk = k.shape
     if state is None:
         S, r = k.new_zeros(batch, heads, v.shape[-1], dk), k.new_zeros(batch, heads, dk)
@@ -51,8 +36,39 @@ def gdn_scan(
         S = a[..., None] * (S - S @ erase_S[:, :, t]) + write_S[:, :, t]
         r = a * (r - (erase_r[:, :, t] @ r[..., None]).squeeze(-1)) + write_r[:, :, t]
         states.append((S, r))
-    if q is None:
-        return None, (S, r)
+    return states
+
+
+def gdn_state(
+    k: torch.Tensor,
+    v: torch.Tensor,
+    k_rot: torch.Tensor,
+    beta: torch.Tensor,
+    alpha: torch.Tensor,
+    state: tuple[torch.Tensor, torch.Tensor] | None = None,
+) -> tuple[torch.Tensor, torch.Tensor]:
+    """The state (S (B, h, dv, dk), r (B, h, dk)) after frame T of k, k_rot (B, h, T, P, dk), v (B, h, T, P, dv),
+    beta (B, h, T, P), alpha (B, h, T), continuing `state` when given; no output is read (a history needs none)."""
+    return _states(k, v, k_rot, beta, alpha, state)[-1]
+
+
+def gdn_scan(
+    q: torch.Tensor,
+    k: torch.Tensor,
+    v: torch.Tensor,
+    q_rot: torch.Tensor,
+    k_rot: torch.Tensor,
+    beta: torch.Tensor,
+    alpha: torch.Tensor,
+    state: tuple[torch.Tensor, torch.Tensor] | None = None,
+    eps: float = 1e-6,
+) -> tuple[torch.Tensor, tuple[torch.Tensor, torch.Tensor]]:
+    """q, k, q_rot, k_rot (B, h, T, P, dk); v (B, h, T, P, dv); beta (B, h, T, P); alpha (B, h, T).
+
+    Returns y (B, h, T, P, dv) and the state (S (B, h, dv, dk), r (B, h, dk)) after frame T. A given `state`
+    (possibly batch 1, broadcast) continues an earlier scan.
+    """
+    states = _states(k, v, k_rot, beta, alpha, state)
     S_all = torch.stack([s for s, _ in states], 2)  # (B, h, T, dv, dk)
     r_all = torch.stack([r for _, r in states], 2)  # (B, h, T, dk)
-    return (q_rot @ S_all.mT) / (q @ r_all[..., None] + eps), (S, r)
+    return (q_rot @ S_all.mT) / (q @ r_all[..., None] + eps), states[-1]

@@ -12,6 +12,7 @@ from nwm_core.ops import (
     attention_lse,
     cell_attention,
     gdn_scan,
+    gdn_state,
     linear_read,
     linear_summary,
     merge_attention,
@@ -102,7 +103,7 @@ def test_gdn_scan_matches_naive_column_recurrence():
     torch.testing.assert_close(r, r_naive, rtol=1e-5, atol=1e-6)
 
 
-def test_gdn_scan_all_at_once_equals_frame_by_frame():
+def test_gdn_scan_all_at_once_equals_frame_by_frame_and_its_state_alone():
     x = gdn_inputs(4)
     y, (S, r) = gdn_scan(**x)
     state, ys = None, []
@@ -112,6 +113,9 @@ def test_gdn_scan_all_at_once_equals_frame_by_frame():
     torch.testing.assert_close(torch.cat(ys, 2), y, rtol=1e-6, atol=1e-6)
     torch.testing.assert_close(state[0], S, rtol=1e-6, atol=1e-6)
     torch.testing.assert_close(state[1], r, rtol=1e-6, atol=1e-6)
+    S_only, r_only = gdn_state(**{n: v for n, v in x.items() if n not in ("q", "q_rot")})  # no outputs read
+    torch.testing.assert_close(S_only, S, rtol=0, atol=0)
+    torch.testing.assert_close(r_only, r, rtol=0, atol=0)
 
 
 def test_lse_merge_equals_one_softmax_over_the_union():
