@@ -348,9 +348,11 @@ def run(args: argparse.Namespace) -> int:
                     records[eval_set.name][t.name] = record
                     poses_of[(eval_set.name, t.name)] = t.poses
                 bar.update(1)
-    summary = {d: {s: by_method for s in scores
-                   if (by_method := {m: summarise(r, s, m) for m in METHODS})["global"]}
-               for d, r in records.items() if r}
+    summary = {}
+    for d, r in records.items():
+        if r:
+            by_score = {s: {m: summarise(r, s, m) for m in METHODS} for s in scores}
+            summary[d] = {s: by_method for s, by_method in by_score.items() if by_method["global"]}
     summary_position = {d: {s: {m: summarise(records[d], s, m, "truth_position") for m in METHODS}
                             for s in by_score} for d, by_score in summary.items()}
     agreement = {d: float(np.mean(np.concatenate([np.equal(t["truth"], t["truth_position"]) for t in r.values()])))
