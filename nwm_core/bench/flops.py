@@ -5,7 +5,8 @@ scores and values, the linear-attention read, the GDN frame update. Left out: el
 work (norms, activations, adaLN modulation, residuals, softmax, RoPE, phi), which is
 memory-bound and small next to the products; leaving it out makes achieved GFLOP/s
 directly comparable to a dense matmul rate. Masked window tiles count dense, as the
-kernels compute them. `tests/bench/test_flops.py` checks these formulas against a hand count
+kernels compute them. Each mixer states its own terms (`flops`, `history_flops` in `model.mixers`); this
+module adds the rest and sums them. `tests/bench/test_flops.py` checks the total against a hand count
 and against torch's FlopCounterMode on real forward passes.
 
 Notation: P target tokens, D width, h heads, d = D / h, R MLP hidden width, C latent
@@ -33,45 +34,31 @@ cache build inside every velocity call, once per query.
 
 from __future__ import annotations
 
-from nwm_core.ops import window_cells
+from functools import lru_cache
+
+from nwm_core.model.mixers import HistoryMixer, make_mixer
 
 
 def _attention(queries: int, keys: int, dim: int) -> int:
     return 4 * queries * keys * dim
 
 
-def _cells(cfg, shifted: bool, frames: int) -> int:
-    """Attention of every target token to its window cell in `frames` frames."""
-    groups = window_cells((cfg.grid, cfg.grid), cfg.window, cfg.window // 2 if shifted else 0)[2]
-    return 4 * frames * cfg.width * sum(cells * size**2 for cells, size in groups)
-
-
 def _mlp(cfg, dim: int) -> int:
     return 4 * cfg.tokens * dim * int(dim * cfg.mlp_ratio)
 
 
-def _self_mixer(cfg, kind: str, frames: int) -> int:
-    P, D, h = cfg.tokens, cfg.width, cfg.heads
-    projections = 8 * P * D * D
-    if kind == "full":
-        return projections + _attention(P, P, D)
-    if kind in ("W", "SWA"):
-        return projections + _cells(cfg, kind == "SWA", 1)
-    if kind == "joint":
-        return projections + _attention(P, P + frames * P, D)
-    if kind == "GDN":
-        d = D // h
-        return projections + 2 * P * D * h + 2 * D * h + 8 * P * D * d + 2 * D * d * d + 2 * D * d + 2 * P * D
-    raise ValueError(f"unknown self-mixer {kind!r}")
+@lru_cache(maxsize=64)
+def _mixer(kind: str, cross: bool, width: int, heads: int, grid: int, window: int):
+    """One mixer of a schedule entry, built once per shape: each mixer states its own FLOPs (`flops`,
+    `history_flops`), so this count follows the modules rather than a copy of them. A few width^2 weights."""
+    return make_mixer(kind, cross, width, heads, grid, window)
 
 
-def _cross_mixer(cfg, kind: str, frames: int) -> int:
-    P, D = cfg.tokens, cfg.width
-    if kind == "L":
-        return 4 * P * D * D + 2 * P * D * (D // cfg.heads) + 2 * P * D
-    if kind == "SWA":
-        return 4 * P * D * D + _cells(cfg, True, frames)
-    raise ValueError(f"unknown cross-mixer {kind!r}")
+def _mixers(cfg):
+    """Per target block, its self-mixer and, if any, its cross-mixer."""
+    def built(kind, cross):
+        return _mixer(kind, cross, cfg.width, cfg.heads, cfg.grid, cfg.window)
+    return [[built(s, False)] + ([built(c, True)] if c else []) for s, c in cfg.schedule()]
 
 
 def _head(cfg) -> int:
@@ -84,30 +71,18 @@ def query_flops(cfg, frames: int) -> int:
     """FLOPs of one velocity call for one query against a built cache of `frames` frames."""
     P, D, f = cfg.tokens, cfg.width, cfg.fourier_features
     total = 5 * (4 * f * D + 2 * D * D) + 10 * D * D + 2 * P * cfg.latent_channels * D
-    for self_kind, cross_kind in cfg.schedule():
-        mixers = 1 if cross_kind is None else 2
-        total += 6 * (mixers + 1) * D * D + _mlp(cfg, D) + _self_mixer(cfg, self_kind, frames)
-        if cross_kind is not None:
-            total += _cross_mixer(cfg, cross_kind, frames)
+    for mixers in _mixers(cfg):
+        total += 6 * (len(mixers) + 1) * D * D + _mlp(cfg, D) + sum(m.flops(P, frames) for m in mixers)
     return total + _head(cfg)
 
 
 def cache_flops(cfg, frames: int) -> int:
     """FLOPs of `build_cache` for one history window of `frames` frames."""
-    P, D, h = cfg.tokens, cfg.width, cfg.heads
-    d = D // h
+    P, D = cfg.tokens, cfg.width
     context_block = 8 * P * D * D + _attention(P, P, D) + _mlp(cfg, D)
     total = 2 * (frames + 1) * P * cfg.latent_channels * D + cfg.context_depth * frames * context_block
-    kv = 4 * frames * P * D * D
-    for self_kind, cross_kind in cfg.schedule():
-        if self_kind == "joint":
-            total += kv
-        elif self_kind == "GDN":
-            total += frames * (6 * P * D * D + 2 * P * D * h + 2 * D * h + 6 * P * D * d + 2 * D * d * d + 2 * D * d)
-        if cross_kind == "L":
-            total += kv + 2 * frames * P * D * d
-        elif cross_kind == "SWA":
-            total += kv
+    for mixers in _mixers(cfg):
+        total += sum(m.history_flops(P, frames) for m in mixers if isinstance(m, HistoryMixer))
     return total
 
 

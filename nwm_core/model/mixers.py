@@ -71,6 +71,13 @@ class Attention(nn.Module):
         if kind != "full":
             self.cells = CellLayout(self.grid, window, window // 2 if kind == "SWA" else 0)
 
+    def flops(self, tokens: int, frames: int) -> int:
+        """Matrix-product FLOPs for one query of `tokens` tokens (the target frame alone: `frames` is unused)."""
+        dim = self.proj.in_features
+        if self.kind == "full":
+            return 8 * tokens * dim * dim + 4 * tokens * tokens * dim
+        return 8 * tokens * dim * dim + 4 * dim * sum(cells * size**2 for cells, size in self.cells.groups)
+
     def forward(self, x, ctx=None, state=None):
         if self.kind != "full":
             cells = self.cells
@@ -89,6 +96,15 @@ class HistoryMixer(nn.Module):
 
     def state(self, products: dict) -> dict:
         """The per-frame products of the window -> what `forward(x, state=...)` reads."""
+        raise NotImplementedError
+
+    def flops(self, tokens: int, frames: int) -> int:
+        """Matrix-product FLOPs for one query of `tokens` tokens against a cache of `frames` history frames
+        (`bench.flops` sums them; elementwise work is left out)."""
+        raise NotImplementedError
+
+    def history_flops(self, tokens: int, frames: int) -> int:
+        """Matrix-product FLOPs of this mixer's part of the cache build, `frames` frames of `tokens` tokens."""
         raise NotImplementedError
 
 
@@ -110,6 +126,10 @@ class KVHistoryMixer(HistoryMixer):
         k, v = self.history_kv(ctx)
         return {"k": k, "v": v}
 
+    def history_flops(self, tokens, frames):
+        dim = self.proj.in_features
+        return 4 * frames * tokens * dim * dim  # the context's K and V projections
+
 
 class JointAttention(KVHistoryMixer):
     """Global-Softmax: one softmax over [target; history] keys. History has its own K/V projection."""
@@ -120,6 +140,10 @@ class JointAttention(KVHistoryMixer):
 
     def state(self, products):
         return {name: t.flatten(2, 3) for name, t in products.items()}  # (B, heads, H*P, d), a view
+
+    def flops(self, tokens, frames):
+        dim = self.proj.in_features
+        return 8 * tokens * dim * dim + 4 * tokens * (tokens + frames * tokens) * dim
 
     def forward(self, x, ctx=None, state=None):
         q, k, v = split_heads(self.qkv(x), 3, self.heads)
@@ -155,6 +179,14 @@ class LinearCross(KVHistoryMixer):
 
     def state(self, products):
         return {"M": products["M"].sum(2), "u": products["u"].sum(2)}
+
+    def flops(self, tokens, frames):  # q and proj, phi(q) M and phi(q) u: flat in the history's length
+        dim = self.proj.in_features
+        return 4 * tokens * dim * dim + 2 * tokens * dim * (dim // self.heads) + 2 * tokens * dim
+
+    def history_flops(self, tokens, frames):  # K/V and the per-frame summaries phi(K)^T V
+        dim = self.proj.in_features
+        return super().history_flops(tokens, frames) + 2 * frames * tokens * dim * (dim // self.heads)
 
     def forward(self, x, ctx=None, state=None):
         (fq,) = split_heads(phi(self.q(x)), 1, self.heads)
@@ -192,6 +224,10 @@ class WindowCross(KVHistoryMixer):
                 for part, (cells, size) in zip(parts, groups)
             ]
         return state
+
+    def flops(self, tokens, frames):
+        dim = self.proj.in_features
+        return 4 * tokens * dim * dim + 4 * frames * dim * sum(cells * size**2 for cells, size in self.cells.groups)
 
     def forward(self, x, ctx=None, state=None):
         if state is None:
@@ -256,6 +292,18 @@ class GatedDeltaNet(HistoryMixer):
     def state(self, products):
         S, r = gdn_state(**products)
         return {"S": S, "r": r}
+
+    def flops(self, tokens, frames):  # one target frame on the state: features, one scan step, its read
+        D, h = self.proj.in_features, self.heads
+        d = D // h
+        return 8 * tokens * D * D + 2 * tokens * D * h + 2 * D * h + 8 * tokens * D * d + 2 * D * d * d + 2 * D * d \
+            + 2 * tokens * D
+
+    def history_flops(self, tokens, frames):  # features (no queries read) and the scan over the frames
+        D, h = self.proj.in_features, self.heads
+        d = D // h
+        return frames * (6 * tokens * D * D + 2 * tokens * D * h + 2 * D * h + 6 * tokens * D * d + 2 * D * d * d
+                         + 2 * D * d)
 
     def forward(self, x, ctx=None, state=None):
         f = self.features(x[:, None])
