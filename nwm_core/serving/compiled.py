@@ -8,14 +8,21 @@ once, at start-up (`Predictor.compile_queries`) or on a background thread while 
 (`BackgroundCompile`): a query whose shapes were warmed runs the compiled code and any other runs
 eagerly, and no request ever waits for a compile. Freezing copies the weights in, so only a private
 serving copy, which nothing trains, is compiled.
+
+A background compile also steps aside while a request runs (`RequestGate`): CPython hands the GIL to a
+waiting thread only every `sys.getswitchinterval()` (5 ms), and an eager torch op releases it while it
+runs, so a request competing with a compile thread in pure Python (dynamo's tracing, inductor's code
+generation) waits up to 5 ms after each of its hundreds of ops: 13.7x slower, measured (docs/bench.md).
 """
 
 from __future__ import annotations
 
 import os
+import sys
 import threading
 import time
-from collections.abc import Callable, Sequence
+from collections.abc import Callable, Iterator, Sequence
+from contextlib import contextmanager
 
 import torch
 from torch._inductor import config as inductor_config
@@ -79,22 +86,63 @@ class CompiledQueries:
             self._compiling.release()
 
 
+class RequestGate:
+    """The requests in flight, which a background compile waits out.
+
+    Requests enter `with gate.request():`; the compile thread calls `pause` at each of its Python calls (a
+    profile hook on that thread alone) and sleeps there while any request runs. Should a request wait on
+    something the paused thread holds (a module being imported, a logging handler), the thread resumes
+    after `patience_s` and does not pause again for that request: a request is never held up longer."""
+
+    def __init__(self, patience_s: float = 1.0):
+        self.patience_s = patience_s
+        self._lock, self._idle = threading.Lock(), threading.Event()
+        self._idle.set()
+        self._in_flight = 0
+        self._busy_spell = 0  # counts the spells of requests in flight (an idle gate between two ends one)
+        self._waited_out = -1  # the spell the compile thread stopped pausing for
+
+    @contextmanager
+    def request(self) -> Iterator[None]:
+        with self._lock:
+            if self._in_flight == 0:
+                self._busy_spell += 1
+                self._idle.clear()
+            self._in_flight += 1
+        try:
+            yield
+        finally:
+            with self._lock:
+                self._in_flight -= 1
+                if self._in_flight == 0:
+                    self._idle.set()
+
+    def pause(self, *_profile_args) -> None:
+        """Block while requests are in flight (at most `patience_s` per spell of them); a `sys.setprofile` hook."""
+        if self._idle.is_set() or self._waited_out == self._busy_spell:
+            return
+        spell = self._busy_spell
+        if not self._idle.wait(self.patience_s):
+            self._waited_out = spell
+
+
 class BackgroundCompile:
     """Compiles for each candidate count in turn on a thread of its own, while requests are served.
 
     `warm(count)` compiles one count and returns its seconds (`Predictor.compile_queries`); `on_done(count,
     state, seconds, error)` hears of each count as it finishes, on the compile thread. The thread runs at
     the lowest CPU priority (Linux nice 19, inherited by the compiler processes it starts), so a request
-    served eagerly meanwhile keeps the cores; a count whose compile fails is reported and stays eager.
+    served eagerly meanwhile keeps the cores, and it pauses while `gate` has requests in flight, so they
+    keep the GIL too; a count whose compile fails is reported and stays eager.
     """
 
     def __init__(self, warm: Callable[[int], float], counts: Sequence[int],
-                 on_done: Callable[[int, str, float, str], None] | None = None):
+                 on_done: Callable[[int, str, float, str], None] | None = None, gate: RequestGate | None = None):
         self.counts = tuple(dict.fromkeys(counts))  # in order, once each
         self.states: dict[int, str] = dict.fromkeys(self.counts, "queued")  # queued, compiling, ready, failed, skipped
         self.seconds: dict[int, float] = {}
         self.errors: dict[int, str] = {}
-        self._warm, self._on_done, self._cancel = warm, on_done, threading.Event()
+        self._warm, self._on_done, self._cancel, self._gate = warm, on_done, threading.Event(), gate
         self._done = {count: threading.Event() for count in self.counts}
         self._thread = threading.Thread(target=self._run, name="nwm-compile", daemon=True)
 
@@ -107,6 +155,8 @@ class BackgroundCompile:
             os.setpriority(os.PRIO_PROCESS, threading.get_native_id(), 19)  # this thread only (Linux)
         except (AttributeError, OSError):  # elsewhere: normal priority
             pass
+        if self._gate is not None:
+            sys.setprofile(self._gate.pause)  # this thread only
         for count in self.counts:
             if self._cancel.is_set():
                 self.states[count] = "skipped"

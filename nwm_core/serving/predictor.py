@@ -10,6 +10,7 @@ seen, the window is filled by repeating the first frame (as NWM does at episode 
 from __future__ import annotations
 
 import copy
+import functools
 import hashlib
 import math
 import threading
@@ -26,7 +27,7 @@ from nwm_core.errors import RequestError
 from nwm_core.planning import PRIORS, PlanConfig, compose_steps, goal_distance, plan, predict
 from nwm_core.planning.learned_distance import GoalDistance, load_goal_distance
 from nwm_core.planning.paths import path_step_actions
-from nwm_core.serving.compiled import BackgroundCompile, CompiledQueries
+from nwm_core.serving.compiled import BackgroundCompile, CompiledQueries, RequestGate
 from nwm_core.trained_model import TrainedModel, describe, load_trained_model
 
 
@@ -75,6 +76,15 @@ class Plan:
     unsafe: int = 0  # candidates the obstacle filter dropped in the last CEM round
 
 
+def _request(method):
+    """A prediction or plan: the predictor's background compile pauses while it runs (`RequestGate`)."""
+    @functools.wraps(method)
+    def served(self, *args, **kwargs):
+        with self.requests.request():
+            return method(self, *args, **kwargs)
+    return served
+
+
 class Predictor:
     def __init__(self, trained: TrainedModel, history_frames: int | None = None, euler_steps: int | None = None,
                  device: str = "cpu", seed: int = 0, dtype: str = "auto", hide_unseen: bool | None = None,
@@ -102,6 +112,7 @@ class Predictor:
         self._camera_fov = self._camera_tensor(None)
         self.compiled_candidates: list[int] = []
         self.background_compile: BackgroundCompile | None = None
+        self.requests = RequestGate()  # predictions and plans in flight, which a background compile waits out
         self._goals: OrderedDict[tuple, torch.Tensor] = OrderedDict()  # goal image digest -> latent, newest last
         self._stop = threading.Event()
 
@@ -249,7 +260,7 @@ class Predictor:
         if not counts or min(counts) < 1:
             raise RequestError(f"candidate counts to compile for must be >= 1, got {list(counts)}")
         self._compiled_queries()  # the private copy, made here and not under a request
-        self.background_compile = BackgroundCompile(self.compile_queries, counts, on_done).start()
+        self.background_compile = BackgroundCompile(self.compile_queries, counts, on_done, self.requests).start()
         return self.background_compile
 
     @torch.inference_mode()
@@ -299,6 +310,7 @@ class Predictor:
     def _generator(self) -> torch.Generator:
         return torch.Generator(self.device).manual_seed(self.seed)  # same noise for every call: paired comparisons
 
+    @_request
     @torch.inference_mode()
     def predict(self, actions: np.ndarray, mode: str = "direct", euler_steps: int | None = None,
                 goal_rgb: np.ndarray | None = None, return_frames: bool = True, snapshot: HistorySnapshot | None = None,
@@ -342,6 +354,7 @@ class Predictor:
         return self.predict(path_step_actions(origins, paths), "direct", euler_steps, goal_rgb, return_frames,
                             snapshot=snapshot, shared_noise=True)
 
+    @_request
     @torch.inference_mode()
     def plan(self, goal_rgb: np.ndarray, num_candidates: int | None = None, num_steps: int | None = None,
              top_k: int | None = None, iterations: int | None = None, euler_steps: int | None = None,

@@ -2,13 +2,14 @@
 
 import copy
 import threading
+import time
 
 import pytest
 import torch
 
 from nwm_core.errors import RequestError
 from nwm_core.serving import Predictor
-from nwm_core.serving.compiled import BackgroundCompile
+from nwm_core.serving.compiled import BackgroundCompile, RequestGate
 
 from tests.serving.conftest import actions, frames
 
@@ -113,6 +114,65 @@ def test_background_compile_serves_eagerly_meanwhile_and_compiled_once_ready(tra
     finally:
         gate.set()
     assert background.wait([7], 10.0) and background.states == {7: "ready"}
+
+
+def test_a_background_compile_pauses_while_a_request_runs_and_resumes_after_it(trained):
+    """A compile thread in pure Python takes the GIL from an eager request after each of its torch ops (13.7x slower
+    through the node, docs/bench.md): it waits the request out instead, and goes on once it is answered."""
+    predictor = Predictor(trained, dtype="bfloat16")
+    predictor.add_frame(frames(1)[0], 0)
+    stop, progress, during = threading.Event(), [], []
+
+    def busy_compile(count: int) -> float:  # dynamo's tracing stand-in: Python calls, no wait of its own
+        while not stop.is_set():
+            progress.append(count)
+        return 0.0
+
+    decode = predictor.representation.decode
+
+    def slow_decode(latents):  # a request that lets go of the GIL for 0.2 s, as a torch op does
+        before = len(progress)
+        time.sleep(0.2)
+        during.append(len(progress) - before)
+        return decode(latents)
+
+    predictor.representation.decode = slow_decode
+    background = BackgroundCompile(busy_compile, [1], gate=predictor.requests).start()
+    try:
+        while len(progress) < 1000:  # compiling
+            time.sleep(0.01)
+        predictor.predict(actions(2))
+        answered = len(progress)
+        predictor.plan(frames(1)[0], num_candidates=4, iterations=1, top_k=2)
+    finally:
+        stop.set()
+    assert background.wait([1], 10.0) and background.states == {1: "ready"}
+    assert during == [0, 0]  # not one call of the compile while the prediction, then the plan, ran
+    assert len(progress) > answered  # and it went on between and after them
+
+
+def test_a_request_waiting_on_the_paused_compile_thread_is_let_through_after_the_gates_patience():
+    gate = RequestGate(patience_s=0.3)
+    holding, started, released = threading.Lock(), threading.Event(), threading.Event()
+
+    def compile_holding_a_lock(count: int) -> float:  # e.g. in the middle of an import the request needs
+        with holding:
+            started.set()
+            while not released.is_set():
+                pass
+        return 0.0
+
+    background = BackgroundCompile(compile_holding_a_lock, [1], gate=gate).start()
+    assert started.wait(10.0)
+    with gate.request():
+        time.sleep(0.05)  # the thread pauses at its next call, the lock held
+        released.set()
+        waiting = time.monotonic()
+        assert holding.acquire(timeout=10.0)  # it resumed after the gate's patience, for the rest of this request
+        waited = time.monotonic() - waiting
+        holding.release()
+    assert waited > 0.1  # it was paused: running, it would have let go of the lock at once
+    assert background.wait([1], 10.0) and background.states == {1: "ready"}
 
 
 def test_a_failed_or_canceled_background_compile_is_reported_and_leaves_eager_serving(trained):
