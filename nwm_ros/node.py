@@ -271,7 +271,8 @@ class NwmNode(FrameIntake, PredictionServices, PlanAction, RouteAction, Lifecycl
         self.warmup_s = self.predictor.warm_up([*counts, *COMPILE_DEFAULT, 32, 1])  # warm_up takes each once
         message = f"warmed up in {self.warmup_s:.1f} s"
         if counts:
-            self.predictor.compile_in_background(counts, on_done=self._compiled)
+            waited_for = [PLANNER_CANDIDATES] if self.param("compile_wait_s") else []  # `_await_planner_compile`
+            self.predictor.compile_in_background(counts, on_done=self._compiled, before_serving=waited_for)
             message += f"; compiling the query path for {', '.join(map(str, counts))} candidates in the background"
         self.get_logger().info(message)
 

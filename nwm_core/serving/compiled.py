@@ -130,15 +130,20 @@ class BackgroundCompile:
     """Compiles for each candidate count in turn on a thread of its own, while requests are served.
 
     `warm(count)` compiles one count and returns its seconds (`Predictor.compile_queries`); `on_done(count,
-    state, seconds, error)` hears of each count as it finishes, on the compile thread. The thread runs at
-    the lowest CPU priority (Linux nice 19, inherited by the compiler processes it starts), so a request
-    served eagerly meanwhile keeps the cores, and it pauses while `gate` has requests in flight, so they
-    keep the GIL too; a count whose compile fails is reported and stays eager.
+    state, seconds, error)` hears of each count as it finishes, on the compile thread. The thread runs on
+    idle CPU only (Linux SCHED_IDLE, inherited by the compiler processes it starts; nice 19 alone still
+    took a core from an eager request's threads between their parallel regions), so a request served
+    eagerly meanwhile keeps the cores, and it pauses while `gate` has requests in flight, so they
+    keep the GIL too; a count whose compile fails is reported and stays eager. The pause's profile hook
+    slows a compile 2.6x (docs/bench.md), so `before_serving` counts, which a server waits for before it
+    takes requests, compile without it.
     """
 
     def __init__(self, warm: Callable[[int], float], counts: Sequence[int],
-                 on_done: Callable[[int, str, float, str], None] | None = None, gate: RequestGate | None = None):
+                 on_done: Callable[[int, str, float, str], None] | None = None, gate: RequestGate | None = None,
+                 before_serving: Sequence[int] = ()):
         self.counts = tuple(dict.fromkeys(counts))  # in order, once each
+        self.before_serving = frozenset(before_serving)
         self.states: dict[int, str] = dict.fromkeys(self.counts, "queued")  # queued, compiling, ready, failed, skipped
         self.seconds: dict[int, float] = {}
         self.errors: dict[int, str] = {}
@@ -151,13 +156,14 @@ class BackgroundCompile:
         return self
 
     def _run(self) -> None:
-        try:
-            os.setpriority(os.PRIO_PROCESS, threading.get_native_id(), 19)  # this thread only (Linux)
-        except (AttributeError, OSError):  # elsewhere: normal priority
+        try:  # this thread only, and the compiler processes it starts (Linux); elsewhere: normal priority
+            os.setpriority(os.PRIO_PROCESS, threading.get_native_id(), 19)
+            os.sched_setscheduler(threading.get_native_id(), os.SCHED_IDLE, os.sched_param(0))
+        except (AttributeError, OSError):
             pass
-        if self._gate is not None:
-            sys.setprofile(self._gate.pause)  # this thread only
         for count in self.counts:
+            served_meanwhile = self._gate is not None and count not in self.before_serving
+            sys.setprofile(self._gate.pause if served_meanwhile else None)  # this thread only
             if self._cancel.is_set():
                 self.states[count] = "skipped"
             else:

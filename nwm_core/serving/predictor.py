@@ -253,14 +253,18 @@ class Predictor:
         self.model.compiled_queries = self.model.compiled_queries or CompiledQueries(self.model)
         return self.model.compiled_queries
 
-    def compile_in_background(self, counts: list[int], on_done=None) -> BackgroundCompile:
+    def compile_in_background(self, counts: list[int], on_done=None,
+                              before_serving: list[int] = ()) -> BackgroundCompile:
         """`compile_queries` for each of `counts` in turn on a background thread (`BackgroundCompile`), while
-        requests are served: eagerly until their count is ready, then compiled. A server's start-up path.
-        `on_done(count, state, seconds, error)` is called on the compile thread as each count finishes."""
+        requests are served: eagerly until their count is ready, then compiled, the compile pausing while one
+        runs. A server's start-up path. `on_done(count, state, seconds, error)` is called on the compile thread
+        as each count finishes; `before_serving`: counts the server waits for before it takes requests, which
+        need no pausing and compile 2.6x sooner without it."""
         if not counts or min(counts) < 1:
             raise RequestError(f"candidate counts to compile for must be >= 1, got {list(counts)}")
         self._compiled_queries()  # the private copy, made here and not under a request
-        self.background_compile = BackgroundCompile(self.compile_queries, counts, on_done, self.requests).start()
+        self.background_compile = BackgroundCompile(self.compile_queries, counts, on_done, self.requests,
+                                                   before_serving).start()
         return self.background_compile
 
     @torch.inference_mode()

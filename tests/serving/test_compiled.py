@@ -116,9 +116,11 @@ def test_background_compile_serves_eagerly_meanwhile_and_compiled_once_ready(tra
     assert background.wait([7], 10.0) and background.states == {7: "ready"}
 
 
-def test_a_background_compile_pauses_while_a_request_runs_and_resumes_after_it(trained):
+@pytest.mark.parametrize("before_serving", [False, True])
+def test_a_background_compile_pauses_while_a_request_runs_and_resumes_after_it(trained, before_serving):
     """A compile thread in pure Python takes the GIL from an eager request after each of its torch ops (13.7x slower
-    through the node, docs/bench.md): it waits the request out instead, and goes on once it is answered."""
+    through the node, docs/bench.md): it waits the request out instead, and goes on once it is answered. A count
+    compiled before serving begins runs without the pause's hook, at full speed."""
     predictor = Predictor(trained, dtype="bfloat16")
     predictor.add_frame(frames(1)[0], 0)
     stop, progress, during = threading.Event(), [], []
@@ -137,7 +139,8 @@ def test_a_background_compile_pauses_while_a_request_runs_and_resumes_after_it(t
         return decode(latents)
 
     predictor.representation.decode = slow_decode
-    background = BackgroundCompile(busy_compile, [1], gate=predictor.requests).start()
+    background = BackgroundCompile(busy_compile, [1], gate=predictor.requests,
+                                   before_serving=[1] if before_serving else []).start()
     try:
         while len(progress) < 1000:  # compiling
             time.sleep(0.01)
@@ -147,8 +150,11 @@ def test_a_background_compile_pauses_while_a_request_runs_and_resumes_after_it(t
     finally:
         stop.set()
     assert background.wait([1], 10.0) and background.states == {1: "ready"}
-    assert during == [0, 0]  # not one call of the compile while the prediction, then the plan, ran
-    assert len(progress) > answered  # and it went on between and after them
+    if before_serving:
+        assert min(during) > 0  # unhooked, it ran on during both
+    else:
+        assert during == [0, 0]  # not one call of the compile while the prediction, then the plan, ran
+        assert len(progress) > answered  # and it went on between and after them
 
 
 def test_a_request_waiting_on_the_paused_compile_thread_is_let_through_after_the_gates_patience():
