@@ -55,7 +55,7 @@ from nwm_ros.shutdown import end_process
 
 # The planner's candidates (and the demo's batch) alone by default: compiled, they are 1.2-1.3x faster, while a
 # score_paths batch of 32 gains about 1.1x and a plan's final 1-candidate prediction ~10 ms. A compile running
-# beside requests also holds the GIL for seconds at times (requests then stall), so none runs after activation
+# beside requests pauses for each, but they still take 1.5-1.9x their eager time, so none runs after activation
 # unless asked for.
 PLANNER_CANDIDATES = PlanConfig().candidates
 COMPILE_DEFAULT = (PLANNER_CANDIDATES,)
@@ -81,9 +81,9 @@ PARAMETERS = {
     "compile_candidates": (list(COMPILE_DEFAULT), ParameterDescriptor(description=(
         "candidate counts whose query path is compiled (inductor, 1.2-1.3x faster in bfloat16) on a background "
         "thread after configure, in this order; other counts, and these until compiled, run eagerly. Default: "
-        "the planner's 120 (activation waits for it). A compile still running while requests are served can "
-        "stall them for seconds at times (it holds the GIL). [0] = never; set while unconfigured (read at "
-        "configure)"))),
+        "the planner's 120 (activation waits for it). A compile still running while requests are served pauses "
+        "for each of them and runs on idle CPU, but requests meanwhile take 1.5-1.9x their eager time. [0] = never; "
+        "set while unconfigured (read at configure)"))),
     "compile_wait_s": (180.0, float_range("activation waits up to this long for the planner's 120 candidates to be "
                                          "compiled (where listed), so the first plan runs as fast as later ones; "
                                          "0 = activate at once and serve eagerly until compiled", 0.0, 3600.0)),

@@ -12,7 +12,7 @@ serving copy, which nothing trains, is compiled.
 A background compile also steps aside while a request runs (`RequestGate`): CPython hands the GIL to a
 waiting thread only every `sys.getswitchinterval()` (5 ms), and an eager torch op releases it while it
 runs, so a request competing with a compile thread in pure Python (dynamo's tracing, inductor's code
-generation) waits up to 5 ms after each of its hundreds of ops: 13.7x slower, measured (docs/bench.md).
+generation) waits up to 5 ms after each of its hundreds of ops: 19-21x slower, measured (docs/bench.md).
 """
 
 from __future__ import annotations
@@ -118,12 +118,12 @@ class RequestGate:
                     self._idle.set()
 
     def pause(self, *_profile_args) -> None:
-        """Block while requests are in flight (at most `patience_s` per spell of them); a `sys.setprofile` hook."""
-        if self._idle.is_set() or self._waited_out == self._busy_spell:
-            return
-        spell = self._busy_spell
-        if not self._idle.wait(self.patience_s):
-            self._waited_out = spell
+        """Block while requests are in flight (at most `patience_s` per spell of them); a `sys.setprofile` hook.
+        Woken, it looks again: another spell may have begun before this thread got the GIL back."""
+        while not self._idle.is_set() and self._waited_out != self._busy_spell:
+            spell = self._busy_spell
+            if not self._idle.wait(self.patience_s):
+                self._waited_out = spell
 
 
 class BackgroundCompile:

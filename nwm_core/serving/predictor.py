@@ -76,8 +76,9 @@ class Plan:
     unsafe: int = 0  # candidates the obstacle filter dropped in the last CEM round
 
 
-def _request(method):
-    """A prediction or plan: the predictor's background compile pauses while it runs (`RequestGate`)."""
+def _pauses_compile(method):
+    """A prediction, a plan or a history update: the predictor's background compile pauses while it runs
+    (`RequestGate`), so that the GIL stays with what a client waits for."""
     @functools.wraps(method)
     def served(self, *args, **kwargs):
         with self.requests.request():
@@ -112,7 +113,7 @@ class Predictor:
         self._camera_fov = self._camera_tensor(None)
         self.compiled_candidates: list[int] = []
         self.background_compile: BackgroundCompile | None = None
-        self.requests = RequestGate()  # predictions and plans in flight, which a background compile waits out
+        self.requests = RequestGate()  # predictions, plans and frames in flight, which a background compile waits out
         self._goals: OrderedDict[tuple, torch.Tensor] = OrderedDict()  # goal image digest -> latent, newest last
         self._stop = threading.Event()
 
@@ -162,6 +163,7 @@ class Predictor:
                 self._goals.popitem(last=False)
         return latent
 
+    @_pauses_compile
     @torch.inference_mode()
     def add_frame(self, rgb: np.ndarray, stamp_ns: int, pose: np.ndarray | None = None,
                   frame_id: str = "camera") -> torch.Tensor:
@@ -314,7 +316,7 @@ class Predictor:
     def _generator(self) -> torch.Generator:
         return torch.Generator(self.device).manual_seed(self.seed)  # same noise for every call: paired comparisons
 
-    @_request
+    @_pauses_compile
     @torch.inference_mode()
     def predict(self, actions: np.ndarray, mode: str = "direct", euler_steps: int | None = None,
                 goal_rgb: np.ndarray | None = None, return_frames: bool = True, snapshot: HistorySnapshot | None = None,
@@ -358,7 +360,7 @@ class Predictor:
         return self.predict(path_step_actions(origins, paths), "direct", euler_steps, goal_rgb, return_frames,
                             snapshot=snapshot, shared_noise=True)
 
-    @_request
+    @_pauses_compile
     @torch.inference_mode()
     def plan(self, goal_rgb: np.ndarray, num_candidates: int | None = None, num_steps: int | None = None,
              top_k: int | None = None, iterations: int | None = None, euler_steps: int | None = None,

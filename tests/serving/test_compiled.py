@@ -118,7 +118,7 @@ def test_background_compile_serves_eagerly_meanwhile_and_compiled_once_ready(tra
 
 @pytest.mark.parametrize("before_serving", [False, True])
 def test_a_background_compile_pauses_while_a_request_runs_and_resumes_after_it(trained, before_serving):
-    """A compile thread in pure Python takes the GIL from an eager request after each of its torch ops (13.7x slower
+    """A compile thread in pure Python takes the GIL from an eager request after each of its torch ops (19-21x slower
     through the node, docs/bench.md): it waits the request out instead, and goes on once it is answered. A count
     compiled before serving begins runs without the pause's hook, at full speed."""
     predictor = Predictor(trained, dtype="bfloat16")
@@ -130,31 +130,38 @@ def test_a_background_compile_pauses_while_a_request_runs_and_resumes_after_it(t
             progress.append(count)
         return 0.0
 
-    decode = predictor.representation.decode
+    def slowed(codec):  # lets go of the GIL for 0.2 s first, as a torch op does
+        def slow(images):
+            before = len(progress)
+            time.sleep(0.2)
+            during.append(len(progress) - before)
+            return codec(images)
+        return slow
 
-    def slow_decode(latents):  # a request that lets go of the GIL for 0.2 s, as a torch op does
-        before = len(progress)
-        time.sleep(0.2)
-        during.append(len(progress) - before)
-        return decode(latents)
-
-    predictor.representation.decode = slow_decode
+    representation = predictor.representation
+    representation.encode, representation.decode = slowed(representation.encode), slowed(representation.decode)
     background = BackgroundCompile(busy_compile, [1], gate=predictor.requests,
                                    before_serving=[1] if before_serving else []).start()
     try:
         while len(progress) < 1000:  # compiling
             time.sleep(0.01)
-        predictor.predict(actions(2))
+        predictor.predict(actions(2))  # decodes
+        predictor.plan(frames(2)[1], num_candidates=4, iterations=1, top_k=2)  # encodes the goal, decodes
+        predictor.add_frame(frames(3)[2], 1)  # encodes
         answered = len(progress)
-        predictor.plan(frames(1)[0], num_candidates=4, iterations=1, top_k=2)
+        for _ in range(500):  # the compile goes on once they are answered
+            if len(progress) > answered + 1000:
+                break
+            time.sleep(0.01)
     finally:
         stop.set()
     assert background.wait([1], 10.0) and background.states == {1: "ready"}
     if before_serving:
-        assert min(during) > 0  # unhooked, it ran on during both
+        assert len(during) == 4 and min(during) > 0  # unhooked, it ran on throughout
     else:
-        assert during == [0, 0]  # not one call of the compile while the prediction, then the plan, ran
-        assert len(progress) > answered  # and it went on between and after them
+        # at most the one call the compile was making as each began (the hook runs before a call): millions unhooked
+        assert len(during) == 4 and max(during) <= 1
+        assert len(progress) > answered + 1000  # and it went on after them
 
 
 def test_a_request_waiting_on_the_paused_compile_thread_is_let_through_after_the_gates_patience():
