@@ -92,9 +92,11 @@ class RequestGate:
     Requests enter `with gate.request():`; the compile thread calls `pause` at each of its Python calls (a
     profile hook on that thread alone) and sleeps there while any request runs. Should a request wait on
     something the paused thread holds (a module being imported, a logging handler), the thread resumes
-    after `patience_s` and does not pause again for that request: a request is never held up longer."""
+    after `patience_s` and does not pause again for that spell of requests: a request is never held up
+    longer. The cost of that guard is that a spell longer than `patience_s` (an eager plan of 120 candidates
+    takes about 1 s here, so the default is 3 s) shares the GIL with the compile for the rest of it."""
 
-    def __init__(self, patience_s: float = 1.0):
+    def __init__(self, patience_s: float = 3.0):
         self.patience_s = patience_s
         self._lock, self._idle = threading.Lock(), threading.Event()
         self._idle.set()
