@@ -4,11 +4,18 @@ by normalised cross-correlation over a central window above the horizon; score a
 a goal straight ahead and near needs little zoom, one in line little shift. Weights chosen on the first 12 tuning
 goals' paths (score-eval's candidate poses and draws), then read on the next 8; the pooled cosine beside them.
 
+`confirm`: the one setting that beat the cosine's regret on both tuning sets, a=1 b=0.5 c=4, seen only after
+reading the second, on 20 confirmation worlds (CONFIRM_SEED) no choice has seen, against the pooled cosine.
+Rule set before the run: a lead only if its mean regret is lower and the paired bootstrap interval (over goals)
+of the difference lies below zero.
+
     cd docs/results/goal_score/probes && ../../../../.venv/bin/python homing_rank.py > homing_rank.log
+    cd docs/results/goal_score/probes && ../../../../.venv/bin/python homing_rank.py confirm > homing_confirm.log
 """
 import itertools
+import sys
 import numpy as np, torch
-from nwm_core.data.splits import NAV_TUNING_SEED
+from nwm_core.data.splits import CONFIRM_SEED, NAV_TUNING_SEED
 from nwm_core.data.synth.render import Camera, Renderer
 from nwm_core.evaluate.goal_score import CANDIDATE_SPACING_M, candidate_endpoints, path_views
 from nwm_core.planning.cem import PlanConfig, goal_scorer
@@ -54,9 +61,9 @@ def homing(view, goal):
     return best
 
 
-def goals(first, count):
+def goals(first, count, base=NAV_TUNING_SEED):
     gen = torch.Generator().manual_seed(0)
-    for seed in range(NAV_TUNING_SEED + first, NAV_TUNING_SEED + first + count):
+    for seed in range(base + first, base + first + count):
         world, task = navigation_task(seed)
         r = Renderer(world, CAM)
         goal_rgb = r.render(task.goal[None])
@@ -83,6 +90,25 @@ def table(poses, label):
     return out
 
 
+def confirm(weights=(1, 0.5, 4), worlds=20, draws=10_000):
+    per_goal = {}  # seed -> [(cosine regret, homing regret)] over its poses
+    for seed, cosine, parts, metres in goals(0, worlds, CONFIRM_SEED):
+        per_goal.setdefault(seed, []).append((candidate_ranking(cosine, metres)["regret_m"],
+                                              candidate_ranking(parts @ np.array(weights), metres)["regret_m"]))
+    means = np.array([np.mean(v, 0) for v in per_goal.values()])  # (goals, 2)
+    difference = means[:, 1] - means[:, 0]
+    rng = np.random.default_rng(0)
+    boots = difference[rng.integers(0, len(difference), (draws, len(difference)))].mean(1)
+    low, high = np.percentile(boots, [2.5, 97.5])
+    print(f"{len(per_goal)} confirmation goals, {sum(map(len, per_goal.values()))} poses; regret (mean over goals): "
+          f"pooled cosine {means[:, 0].mean():.3f} m, homing a,b,c={weights} {means[:, 1].mean():.3f} m; "
+          f"difference {difference.mean():+.3f} m [{low:+.3f}, {high:+.3f}]: "
+          f"{'a lead' if high < 0 else 'not a lead'} by the rule")
+
+
+if sys.argv[1:] == ["confirm"]:
+    confirm()
+    sys.exit()
 choose = table(list(goals(0, 12)), "first 12 tuning goals (weights chosen here)")
 best = min((k for k in choose if k.startswith("homing")), key=lambda k: choose[k]["regret_m"])
 check = table(list(goals(12, 8)), "next 8 tuning goals")
