@@ -271,8 +271,8 @@ class NwmNode(FrameIntake, PredictionServices, PlanAction, RouteAction, Lifecycl
         self.warmup_s = self.predictor.warm_up([*counts, *COMPILE_DEFAULT, 32, 1])  # warm_up takes each once
         message = f"warmed up in {self.warmup_s:.1f} s"
         if counts:
-            waited_for = [PLANNER_CANDIDATES] if self.param("compile_wait_s") else []  # `_await_planner_compile`
-            self.predictor.compile_in_background(counts, on_done=self._compiled, before_serving=waited_for)
+            self.predictor.compile_in_background(counts, on_done=self._compiled,
+                                                 before_serving=self._counts_activation_waits_for(counts))
             message += f"; compiling the query path for {', '.join(map(str, counts))} candidates in the background"
         self.get_logger().info(message)
 
@@ -282,11 +282,15 @@ class NwmNode(FrameIntake, PredictionServices, PlanAction, RouteAction, Lifecycl
         elif state == "ready":
             self.get_logger().info(f"compiled the query path for {count} candidates in {seconds:.1f} s")
 
+    def _counts_activation_waits_for(self, counts) -> list[int]:
+        """The planner's count, where it is compiled and `compile_wait_s` is set (`_await_planner_compile`)."""
+        return [PLANNER_CANDIDATES] if PLANNER_CANDIDATES in counts and self.param("compile_wait_s") else []
+
     def _await_planner_compile(self) -> None:
         """Activation waits (up to `compile_wait_s`) for the planner's candidate count, so its first plan and a
         predict of its size run as fast as later ones; the other counts keep compiling while the node serves."""
         background, wait_s = self.predictor.background_compile, self.param("compile_wait_s")
-        if background is None or PLANNER_CANDIDATES not in background.counts or not wait_s:
+        if background is None or not self._counts_activation_waits_for(background.counts):
             return
         started = time.monotonic()
         done = background.wait([PLANNER_CANDIDATES], wait_s)

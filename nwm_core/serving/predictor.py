@@ -16,6 +16,7 @@ import math
 import threading
 import time
 from collections import OrderedDict
+from collections.abc import Sequence
 from dataclasses import dataclass, replace
 from typing import Callable
 
@@ -256,7 +257,7 @@ class Predictor:
         return self.model.compiled_queries
 
     def compile_in_background(self, counts: list[int], on_done=None,
-                              before_serving: list[int] = ()) -> BackgroundCompile:
+                              before_serving: Sequence[int] = ()) -> BackgroundCompile:
         """`compile_queries` for each of `counts` in turn on a background thread (`BackgroundCompile`), while
         requests are served: eagerly until their count is ready, then compiled, the compile pausing while one
         runs. A server's start-up path. `on_done(count, state, seconds, error)` is called on the compile thread
